@@ -1,0 +1,1 @@
+"""barrierless: a Drake-based vision SSM cell: simulate, run and verify."""
