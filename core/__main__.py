@@ -1,0 +1,5 @@
+import sys
+
+from barrierless.cli import main
+
+sys.exit(main())
