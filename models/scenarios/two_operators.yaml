@@ -1,5 +1,5 @@
-# Two operators. Bob crosses the cell in front of the robot through yellow; Alice comes in
-# from the other side while Bob is still in yellow, enters red (the closest operator decides:
+# Two operators. Bob crosses in front of the robot through yellow; Alice comes in from
+# the other side as Bob leaves, enters red (the closest operator decides:
 # the robot stops), leaves, and Bob comes back for a second pass into red.
 # Each operator crosses green -> yellow -> red and back out.
 mode: static

@@ -1,0 +1,206 @@
+"""Run the cell of a scenario and return its logs (no judgement here: see verification.metrics)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+
+from barrierless.diagrams.cell import CellDiagram, build_cell, finger_positions_from_opening
+from barrierless.scenario import Scenario
+from barrierless.ssm import SsmResult
+from barrierless.systems.operators import STATE_SIZE
+
+
+@dataclasses.dataclass
+class SimulationLog:
+    """Everything a run recorded, sampled every ``scenario.rates.log_period``.
+
+    Attributes:
+        scenario: the scenario that ran.
+        ssm: its zone boundaries.
+        times: sample times (T,), s.
+        operator_states: ground truth (T, N, 4): x, y, height, present.
+        zones: zone per operator as the safety function saw it (T, N).
+        distances: horizontal base distance per operator as the safety function saw it (T, N).
+        closest: [distance, zone, index] of the closest operator (T, 3).
+        speed_scale: commanded speed scale (T,).
+        protective_stop: 1 while a category-2 stop was requested (T,).
+        path_speed: the trajectory source's actual path speed (T,).
+        arm_q: measured UR3 joint positions (T, 6), rad.
+        arm_v: measured UR3 joint velocities (T, 6), rad/s.
+        arm_q_commanded: commanded UR3 joint positions (T, 6), rad.
+        separation: least operator-robot signed distance at each sample (T,), m.
+        min_separation: least separation over the run at the controller rate, m.
+        stop_count: number of category-2 stops requested.
+        operator_names: names of the operators.
+        arm_velocity_limits: UR3 joint velocity limits, rad/s.
+        p_WBase_xy: horizontal position of the robot base in the world, m.
+        scenario_name: the scenario's file stem (or a label given by the caller).
+        simulated_s: simulated time reached (less than the duration if interrupted), s.
+        wall_s: wall-clock time of the simulation loop (build excluded), s.
+        interrupted: True when the run was stopped early (Ctrl-C).
+    """
+
+    scenario: Scenario
+    ssm: SsmResult
+    times: np.ndarray
+    operator_states: np.ndarray
+    zones: np.ndarray
+    distances: np.ndarray
+    closest: np.ndarray
+    speed_scale: np.ndarray
+    protective_stop: np.ndarray
+    path_speed: np.ndarray
+    arm_q: np.ndarray
+    arm_v: np.ndarray
+    arm_q_commanded: np.ndarray
+    separation: np.ndarray
+    min_separation: float
+    stop_count: int
+    operator_names: list[str]
+    arm_velocity_limits: np.ndarray
+    p_WBase_xy: np.ndarray
+    simulated_s: float
+    wall_s: float
+    interrupted: bool = False
+    scenario_name: str = ""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The sampled arrays by name (for saving with numpy.savez)."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if isinstance(getattr(self, f.name), np.ndarray)
+        }
+
+
+def _collect(
+    cell: CellDiagram,
+    context,
+    scenario: Scenario,
+    simulated_s: float,
+    wall_s: float,
+    interrupted: bool,
+) -> SimulationLog:
+    logs = {name: logger.FindLog(context) for name, logger in cell.loggers.items()}
+    times = logs["speed_scale"].sample_times()
+    n = cell.operators.num_operators
+    T = len(times)
+
+    def data(name: str) -> np.ndarray:
+        values = logs[name].data().T
+        if values.shape[0] != T:
+            raise RuntimeError(f"log {name} has {values.shape[0]} samples, expected {T}")
+        return values
+
+    arm_state = data("arm_state")
+    monitor_context = cell.monitor.GetMyContextFromRoot(context)
+    final_separation = monitor_context.get_discrete_state(0).value()
+    supervisor_context = cell.supervisor.GetMyContextFromRoot(context)
+    return SimulationLog(
+        scenario=scenario,
+        ssm=cell.ssm,
+        times=times,
+        operator_states=data("operator_states").reshape(T, n, STATE_SIZE),
+        zones=data("zones").reshape(T, n),
+        distances=data("distances").reshape(T, n),
+        closest=data("closest"),
+        speed_scale=data("speed_scale")[:, 0],
+        protective_stop=data("protective_stop")[:, 0],
+        path_speed=data("path_speed")[:, 0],
+        arm_q=arm_state[:, :6],
+        arm_v=arm_state[:, 6:],
+        arm_q_commanded=data("arm_position_commanded"),
+        separation=data("separation")[:, 0],
+        min_separation=float(final_separation[1]),
+        stop_count=int(round(supervisor_context.get_discrete_state(0).value()[2])),
+        operator_names=[op.name for op in scenario.operators],
+        arm_velocity_limits=cell.arm_velocity_limits,
+        p_WBase_xy=cell.p_WBase[:2].copy(),
+        simulated_s=simulated_s,
+        wall_s=wall_s,
+        interrupted=interrupted,
+    )
+
+
+def simulate(
+    *,
+    scenario: Scenario,
+    duration: float | None = None,
+    meshcat: Meshcat | None = None,
+    progress: bool = False,
+    chunk_s: float = 0.25,
+) -> SimulationLog:
+    """Builds the cell of `scenario` and simulates it.
+
+    Ctrl-C stops the run early; the log then covers the time simulated so far and says
+    ``interrupted=True``.
+
+    Args:
+        scenario: the scenario.
+        duration: simulated time, s; None takes ``scenario.duration``.
+        meshcat: when given, the run is drawn and recorded there (see ``replay.html``).
+        progress: show a progress bar on stderr.
+        chunk_s: simulated seconds between progress updates.
+
+    Returns:
+        The run's logs.
+    """
+    duration = scenario.duration if duration is None else float(duration)
+    if not duration > 0:
+        raise ValueError(f"duration={duration!r} must be > 0")
+    cell = build_cell(scenario, meshcat=meshcat)
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    plant_context = cell.plant.GetMyMutableContextFromRoot(context)
+    arm = cell.plant.GetModelInstanceByName("ur3")
+    gripper = cell.plant.GetModelInstanceByName("gripper")
+    cell.plant.SetPositions(plant_context, arm, cell.trajectory.eval_nominal(0.0)[0])
+    opening = float(
+        cell.trajectory.GetOutputPort("gripper_opening").Eval(
+            cell.trajectory.GetMyContextFromRoot(context)
+        )[0]
+    )
+    cell.plant.SetPositions(plant_context, gripper, finger_positions_from_opening(opening))
+    simulator.set_target_realtime_rate(0.0)
+    simulator.Initialize()
+    if meshcat is not None:
+        meshcat.StartRecording(
+            frames_per_second=1.0 / scenario.rates.visualization_period,
+            set_visualizations_while_recording=False,
+        )
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=duration,
+            unit="sim-s",
+            desc="simulate",
+            bar_format=(
+                "{l_bar}{bar}| {n:.2f}/{total:.2f} sim-s [{elapsed}<{remaining}, {rate_fmt}]"
+            ),
+        )
+    interrupted = False
+    start = time.perf_counter()
+    try:
+        t = 0.0
+        while t < duration - 1e-12:
+            t = min(duration, t + chunk_s)
+            simulator.AdvanceTo(t)
+            if bar is not None:
+                bar.n = t
+                bar.refresh()
+    except KeyboardInterrupt:
+        interrupted = True
+    wall = time.perf_counter() - start
+    if bar is not None:
+        bar.close()
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+    return _collect(cell, context, scenario, context.get_time(), wall, interrupted)
