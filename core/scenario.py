@@ -17,8 +17,12 @@ import pathlib
 import types
 import typing
 
+import numpy as np
 import yaml
+from pydrake.common.schema import Rotation, Transform
+from pydrake.math import RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.systems.sensors import CameraConfig
 
 from barrierless.ssm import SsmResult, compute_ssm
 
@@ -26,7 +30,7 @@ MODELS_DIR = pathlib.Path(__file__).resolve().parent.parent / "models"
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 
 MODES = ("static",)  # "dynamic" and "avoidance" arrive with their own issue.
-PERCEPTIONS = ("ground_truth",)  # "rendered" arrives with the perception chain.
+PERCEPTIONS = ("ground_truth", "rendered")
 
 
 @dc.dataclass
@@ -142,12 +146,113 @@ class Rates:
 
     # UR controller cycle: trajectory source, supervisor and separation monitor, s (125 Hz).
     control_period: float = 0.008
-    # How often the operator positions reach the zone classifier (the camera rate), s.
-    perception_period: float = 0.0333333333333333
     # How often the log samples the cell (reports, plots, metrics), s.
     log_period: float = 0.0078125
     # How often Meshcat draws the cell (and the frame rate of replay.html), s.
     visualization_period: float = 0.03125
+
+
+def default_camera() -> CameraConfig:
+    """The paper's Kinect v1 geometry, placed so that heads in all three zones are in view.
+
+    640 x 480 at 30 Hz, fx = fy = 525 px, principal point at the image centre, 3.45 m above the
+    floor looking straight down. At head height (1.75 m) the image covers about 2.07 m x 1.55 m,
+    so a camera centred over the robot base could never see a head in the green zone: the
+    camera sits 1.0 m off the base along -y with the image's long (u) axis along world +y,
+    covering y in [-2.03, 0.03] m and x in [-0.78, 0.78] m at head height: red, yellow and the
+    inner green zone on the -y side of the table.
+    """
+    return CameraConfig(
+        width=640,
+        height=480,
+        focal=CameraConfig.FocalLength(x=525.0, y=525.0),
+        center_x=319.5,
+        center_y=239.5,
+        clipping_near=0.1,
+        clipping_far=10.0,
+        z_near=0.1,
+        z_far=10.0,
+        X_PB=Transform(
+            base_frame="world",
+            translation=[0.0, -1.0, 3.45],
+            rotation=Rotation(RollPitchYaw(np.deg2rad([180.0, 0.0, 90.0]))),
+        ),
+        renderer_name="vtk",
+        renderer_class="RenderEngineVtk",
+        name="overhead_camera",
+        fps=30.0,
+        rgb=False,
+        depth=True,
+        label=True,
+    )
+
+
+@dc.dataclass
+class DepthNoise:
+    """Kinect v1-like depth error model applied to the rendered depth (SI units)."""
+
+    # Apply the model at all (false: perfect depth, still quantized to millimetres).
+    enabled: bool = True
+    # Axial noise sigma_z = axial_a + axial_b (z - axial_z0)^2 (Nguyen, Izadi & Lovell 2012), m.
+    axial_a: float = 0.0012
+    axial_b: float = 0.0019
+    axial_z0: float = 0.4
+    # Disparity quantization: depth steps of z^2 * disparity_step / (focal_px * baseline), with
+    # the Kinect's 7.5 cm baseline and 1/8-pixel disparity resolution.
+    baseline: float = 0.075
+    disparity_step: float = 0.125
+    # Holes at depth edges: a pixel whose 3x3 neighbourhood spans more than edge_jump metres is
+    # dropped with probability edge_hole_probability.
+    edge_jump: float = 0.05
+    edge_hole_probability: float = 0.5
+    # Random isolated dropouts, probability per pixel.
+    dropout_probability: float = 0.002
+    # A band without depth at the image border, pixels: [left, right, top, bottom] (the
+    # "disparity effect" that caused the paper's green-zone misses).
+    border_px: list[int] = dc.field(default_factory=lambda: [8, 8, 4, 4])
+    # Measurable range; outside it the Kinect reports no depth (0), m.
+    min_range: float = 0.5
+    max_range: float = 4.5
+
+
+@dc.dataclass
+class DetectorConfig:
+    """The CNN head detector."""
+
+    # Weights file (package:// or a path), loaded with torch.load(..., weights_only=True).
+    weights: str = "package://barrierless/head_detector.pt"
+    # Detections scoring below this are dropped.
+    score_threshold: float = 0.5
+
+
+@dc.dataclass
+class TrackerConfig:
+    """SORT: constant-velocity Kalman filter per head, Hungarian association."""
+
+    # A track that misses this many frames in a row is deleted (it coasts, marked predicted,
+    # until then).
+    max_age: int = 10
+    # Frames a new track must be matched before it is reported.
+    min_hits: int = 2
+    # Largest distance between a track's prediction and a detection that may be matched, px.
+    gating_px: float = 60.0
+    # Kalman filter noise: measurement sigma (px) and acceleration sigma (px/s^2).
+    measurement_sigma_px: float = 3.0
+    acceleration_sigma_px: float = 800.0
+
+
+@dc.dataclass
+class PerceptionConfig:
+    """The rendered perception chain (used when Scenario.perception == "rendered")."""
+
+    # Radius assumed for every head when turning its surface depth into its centre, m.
+    head_radius: float = 0.11
+    # Slots in the estimator's operator_states output (the most operators tracked at once).
+    max_operators: int = 6
+    # Time from frame capture to estimated positions (the chain's compute time), s.
+    processing_latency: float = 0.015625
+    detector: DetectorConfig = dc.field(default_factory=DetectorConfig)
+    tracker: TrackerConfig = dc.field(default_factory=TrackerConfig)
 
 
 @dc.dataclass
@@ -168,8 +273,15 @@ class Scenario:
     static_mode: StaticModeTable = dc.field(default_factory=StaticModeTable)
     # SSM inputs; the zone boundaries are computed from them.
     ssm: SsmParameters = dc.field(default_factory=SsmParameters)
-    # Where the operator positions come from: "ground_truth" (the scene itself).
+    # Where the operator positions come from: "ground_truth" (the scene itself, sampled at the
+    # camera's fps) or "rendered" (depth camera -> head detector -> tracker -> estimator).
     perception: str = "ground_truth"
+    # The overhead depth camera (Drake's CameraConfig schema).
+    camera: CameraConfig = dc.field(default_factory=default_camera)
+    # The camera's depth error model.
+    depth_noise: DepthNoise = dc.field(default_factory=DepthNoise)
+    # Detector, tracker and estimator settings.
+    perception_config: PerceptionConfig = dc.field(default_factory=PerceptionConfig)
     # Periods.
     rates: Rates = dc.field(default_factory=Rates)
     # The MultibodyPlant (Drake's schema). A 4 ms step (two per controller cycle): the cell
@@ -245,19 +357,18 @@ def _check_yaml_against_schema(data: object, tp: object, field: str, source: str
                 raise ScenarioError(source, path, value, f"unknown field (known: {known})")
             _check_yaml_against_schema(value, hints[key], path, source)
         return
-    if hasattr(tp, "__fields__") and isinstance(
-        tp, type
-    ):  # a Drake struct (e.g. MultibodyPlantConfig)
+    if hasattr(tp, "__fields__") and isinstance(tp, type):  # a Drake struct (CameraConfig, ...)
         if not isinstance(data, dict):
             raise ScenarioError(source, field, data, f"expected a mapping ({tp.__name__})")
         hints = {f.name: f.type for f in tp.__fields__}
         for key, value in data.items():
             path = f"{field}.{key}" if field else str(key)
             if key not in hints:
-                raise ScenarioError(
-                    source, path, value, f"unknown field (known: {', '.join(hints)})"
-                )
-            _check_yaml_against_schema(value, hints[key], path, source)
+                known = ", ".join(hints)
+                raise ScenarioError(source, path, value, f"unknown field (known: {known})")
+            # Nested Drake types (transforms, focal-length variants) are left to Drake's loader.
+            if hints[key] in (bool, int, float, str):
+                _check_yaml_against_schema(value, hints[key], path, source)
         return
     if origin is list:
         if not isinstance(data, list):
@@ -285,9 +396,24 @@ def _check_yaml_against_schema(data: object, tp: object, field: str, source: str
     raise TypeError(f"schema type {_type_name(tp)} at {field} is not handled")  # a schema bug
 
 
+class _TagTolerantLoader(yaml.SafeLoader):
+    """A safe loader that reads Drake's type tags (!Rpy, !FocalLength, ...) as plain nodes."""
+
+
+def _construct_tagged(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> object:
+    if isinstance(node, yaml.MappingNode):
+        return loader.construct_mapping(node, deep=True)
+    if isinstance(node, yaml.SequenceNode):
+        return loader.construct_sequence(node, deep=True)
+    return loader.construct_scalar(node)
+
+
+_TagTolerantLoader.add_multi_constructor("!", _construct_tagged)
+
+
 def _parse_yaml(text: str, source: str) -> object:
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_TagTolerantLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "YAML"
@@ -300,7 +426,10 @@ def _drake_load(text: str, defaults: Scenario, source: str) -> Scenario:
     try:
         return yaml_load_typed(schema=Scenario, data=text, defaults=defaults)
     except (RuntimeError, ValueError, TypeError) as e:  # what the pre-check did not catch
-        raise ScenarioError(source, "scenario", text.strip()[:60], str(e)) from None
+        message = " ".join(str(e).split())  # one line
+        if len(message) > 300:
+            message = message[:297] + "..."
+        raise ScenarioError(source, "scenario", text.strip()[:60], message) from None
 
 
 def load_scenario(
@@ -422,7 +551,14 @@ def validate_scenario(
         f"must be one of {PERCEPTIONS}",
     )
     _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
-    for name in ("control_period", "perception_period", "log_period", "visualization_period"):
+    _require(
+        _finite(s.camera.fps) and s.camera.fps > 0,
+        source,
+        "camera.fps",
+        s.camera.fps,
+        "must be > 0",
+    )
+    for name in ("control_period", "log_period", "visualization_period"):
         value = getattr(s.rates, name)
         _require(_finite(value) and value > 0, source, f"rates.{name}", value, "must be > 0")
     step = s.plant_config.time_step

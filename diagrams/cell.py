@@ -303,7 +303,7 @@ def build_cell(
 
     # SSM: sampled operator positions -> zones -> supervisor -> speed scale.
     num_operators = len(shapes)
-    sampler = builder.AddSystem(ZeroOrderHold(rates.perception_period, 4 * num_operators))
+    sampler = builder.AddSystem(ZeroOrderHold(1.0 / scenario.camera.fps, 4 * num_operators))
     sampler.set_name("operator_sampler")
     classifier = builder.AddSystem(
         ZoneClassifier(

@@ -103,7 +103,7 @@ def test_standstill_in_red_within_stop_time(runs, name):
     for k in range(1, len(log.times)):
         red_since[k] = red_since[k - 1] + (log.times[k] - log.times[k - 1]) if in_red[k] else 0.0
     # Reaction budget: one camera period, one controller cycle, then the stop itself.
-    budget = log.scenario.rates.perception_period + log.scenario.rates.control_period + T_s
+    budget = 1.0 / log.scenario.camera.fps + log.scenario.rates.control_period + T_s
     settled = red_since > budget
     assert settled.any()
     assert np.abs(log.arm_v[settled]).max() < 0.01
