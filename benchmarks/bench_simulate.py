@@ -39,7 +39,12 @@ def main() -> None:
     parser.add_argument("--scenario", default="two_operators")
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--scenario_text", default="", help="YAML overrides of the scenario")
+    parser.add_argument(
+        "--scenario_text",
+        default="{perception: ground_truth}",
+        help="YAML overrides of the scenario (default: operators seen at their true positions; "
+        'pass "" for the scenario as shipped, e.g. with the rendered camera chain)',
+    )
     args = parser.parse_args()
     scenario = load_scenario(args.scenario, scenario_text=args.scenario_text)
     cell_rtf, base_rtf = [], []

@@ -49,8 +49,9 @@ _KP, _KD = 400.0, 40.0
 # Names of the VectorLogSinks that `build_cell` adds (see CellDiagram.loggers).
 LOGGED_SIGNALS = (
     "operator_states",  # ground truth x, y, height, present per operator
-    "zones",  # zone per operator, as the safety function sees it
-    "distances",  # horizontal distance per operator, as the safety function sees it
+    "seen_states",  # x, y, height, present per slot, as the safety function sees them
+    "zones",  # zone per slot, as the safety function sees it
+    "distances",  # horizontal base distance per slot, as the safety function sees it
     "closest",  # [distance, zone, index] of the closest operator
     "speed_scale",  # commanded speed scale
     "protective_stop",  # 1 while a category-2 stop is requested
@@ -59,6 +60,77 @@ LOGGED_SIGNALS = (
     "arm_position_commanded",  # ur3 joint positions commanded by the trajectory source
     "separation",  # [current, minimum so far, operator index] least operator-robot distance
 )
+
+
+@dataclasses.dataclass
+class PerceptionChain:
+    """Handles to the rendered perception chain of a cell.
+
+    Attributes:
+        camera: the depth camera (RgbdSensor + Kinect error model) handles.
+        detector: the HeadDetector.
+        tracker: the SortTracker.
+        estimator: the PositionEstimator (its ``operator_states`` feed the ZoneClassifier).
+    """
+
+    camera: object
+    detector: object
+    tracker: object
+    estimator: object
+
+
+def _add_rendered_perception(builder, scene_graph, plant, scenario: Scenario) -> PerceptionChain:
+    """Depth camera -> head detector -> SORT tracker -> position estimator, in world coordinates.
+
+    The camera captures at ``camera.fps`` (offset ``camera.capture_offset``); the tracker and
+    the estimator update ``perception_config.processing_latency`` later, standing in for the
+    chain's compute time.
+    """
+    from barrierless.systems.camera import add_depth_camera
+    from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
+    from barrierless.systems.position_estimator import PositionEstimator
+    from barrierless.systems.tracker import SortTracker
+
+    config = scenario.perception_config
+    camera = add_depth_camera(
+        builder,
+        scene_graph,
+        camera=scenario.camera,
+        noise=scenario.depth_noise,
+        seed=scenario.random_seed,
+        plant=plant,
+    )
+    detector = builder.AddSystem(
+        HeadDetector(
+            model=HeadDetectorModel.load(config.detector.weights),
+            score_threshold=config.detector.score_threshold,
+        )
+    )
+    detector.set_name("head_detector")
+    period = 1.0 / scenario.camera.fps
+    tracker = builder.AddSystem(
+        SortTracker(
+            config=config.tracker,
+            period=period,
+            offset=scenario.camera.capture_offset + config.processing_latency,
+        )
+    )
+    tracker.set_name("tracker")
+    estimator = builder.AddSystem(
+        PositionEstimator(
+            K=camera.K,
+            X_RC=camera.X_WC,
+            head_radius=config.head_radius,
+            max_operators=config.max_operators,
+        )
+    )
+    estimator.set_name("position_estimator")
+    depth = camera.model.GetOutputPort("depth_image_16u")
+    builder.Connect(depth, detector.GetInputPort("depth_image_16u"))
+    builder.Connect(detector.GetOutputPort("detections"), tracker.GetInputPort("detections"))
+    builder.Connect(tracker.GetOutputPort("tracks"), estimator.GetInputPort("tracks"))
+    builder.Connect(depth, estimator.GetInputPort("depth_image_16u"))
+    return PerceptionChain(camera=camera, detector=detector, tracker=tracker, estimator=estimator)
 
 
 @dataclasses.dataclass
@@ -75,6 +147,8 @@ class CellDiagram:
         trajectory: the SpeedScaledTrajectorySource.
         monitor: the SeparationMonitor.
         loggers: LOGGED_SIGNALS name -> VectorLogSink.
+        perception: the camera-to-positions chain when the scenario's perception is
+            "rendered", else None.
         ssm: the zone boundaries in force.
         p_WBase: the robot base position in the world frame.
         arm_velocity_limits: the UR3 joint velocity limits read from the model, rad/s.
@@ -89,6 +163,7 @@ class CellDiagram:
     trajectory: SpeedScaledTrajectorySource
     monitor: SeparationMonitor
     loggers: dict[str, VectorLogSink]
+    perception: PerceptionChain | None
     ssm: SsmResult
     p_WBase: np.ndarray
     arm_velocity_limits: np.ndarray
@@ -301,14 +376,22 @@ def build_cell(
     builder.Connect(plant.get_state_output_port(), controller.get_input_port_estimated_state())
     builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port())
 
-    # SSM: sampled operator positions -> zones -> supervisor -> speed scale.
+    # SSM: seen operator positions -> zones -> supervisor -> speed scale.
     num_operators = len(shapes)
-    sampler = builder.AddSystem(ZeroOrderHold(1.0 / scenario.camera.fps, 4 * num_operators))
-    sampler.set_name("operator_sampler")
+    if scenario.perception == "rendered":
+        perception = _add_rendered_perception(builder, scene_graph, plant, scenario)
+        seen_states = perception.estimator.GetOutputPort("operator_states")
+        num_slots = scenario.perception_config.max_operators
+    else:
+        # Ground truth, sampled at the camera rate.
+        sampler = builder.AddSystem(ZeroOrderHold(1.0 / scenario.camera.fps, 4 * num_operators))
+        sampler.set_name("operator_sampler")
+        builder.Connect(operators.GetOutputPort("operator_states"), sampler.get_input_port())
+        perception = None
+        seen_states = sampler.get_output_port()
+        num_slots = num_operators
     classifier = builder.AddSystem(
-        ZoneClassifier(
-            num_slots=num_operators, p_WBase_xy=p_WBase[:2], S_a=ssm.S_a_m, S_b=ssm.S_b_m
-        )
+        ZoneClassifier(num_slots=num_slots, p_WBase_xy=p_WBase[:2], S_a=ssm.S_a_m, S_b=ssm.S_b_m)
     )
     classifier.set_name("zone_classifier")
     supervisor = builder.AddSystem(
@@ -319,8 +402,7 @@ def build_cell(
         )
     )
     supervisor.set_name("mode_supervisor")
-    builder.Connect(operators.GetOutputPort("operator_states"), sampler.get_input_port())
-    builder.Connect(sampler.get_output_port(), classifier.GetInputPort("operator_states"))
+    builder.Connect(seen_states, classifier.GetInputPort("operator_states"))
     builder.Connect(classifier.GetOutputPort("closest"), supervisor.GetInputPort("closest"))
     builder.Connect(supervisor.GetOutputPort("speed_scale"), trajectory.GetInputPort("speed_scale"))
 
@@ -358,6 +440,7 @@ def build_cell(
     # Loggers.
     sources = {
         "operator_states": operators.GetOutputPort("operator_states"),
+        "seen_states": seen_states,
         "zones": classifier.GetOutputPort("zones"),
         "distances": classifier.GetOutputPort("distances"),
         "closest": classifier.GetOutputPort("closest"),
@@ -387,6 +470,7 @@ def build_cell(
             ZoneMeshcatVisualizer(
                 meshcat=meshcat,
                 shapes=shapes,
+                num_slots=num_slots,
                 p_WBase_xy=p_WBase[:2],
                 boundaries=(ssm.S_a_m, ssm.S_b_m),
                 publish_period=rates.visualization_period,
@@ -394,8 +478,9 @@ def build_cell(
         )
         visualizer.set_name("zone_visualizer")
         builder.Connect(
-            operators.GetOutputPort("operator_states"), visualizer.GetInputPort("operator_states")
+            operators.GetOutputPort("operator_states"), visualizer.GetInputPort("true_states")
         )
+        builder.Connect(seen_states, visualizer.GetInputPort("seen_states"))
         builder.Connect(classifier.GetOutputPort("zones"), visualizer.GetInputPort("zones"))
 
     cell = CellDiagram(
@@ -408,6 +493,7 @@ def build_cell(
         trajectory=trajectory,
         monitor=monitor,
         loggers=loggers,
+        perception=perception,
         ssm=ssm,
         p_WBase=np.asarray(p_WBase),
         arm_velocity_limits=np.asarray(arm_velocity_limits),

@@ -24,8 +24,10 @@ class SimulationLog:
         ssm: its zone boundaries.
         times: sample times (T,), s.
         operator_states: ground truth (T, N, 4): x, y, height, present.
-        zones: zone per operator as the safety function saw it (T, N).
-        distances: horizontal base distance per operator as the safety function saw it (T, N).
+        seen_states: what the safety function saw (T, S, 4) per slot; with ground-truth
+            perception slot i is operator i, with rendered perception slots follow tracks.
+        zones: zone per slot as the safety function saw it (T, S).
+        distances: horizontal base distance per slot as the safety function saw it (T, S).
         closest: [distance, zone, index] of the closest operator (T, 3).
         speed_scale: commanded speed scale (T,).
         protective_stop: 1 while a category-2 stop was requested (T,).
@@ -49,6 +51,7 @@ class SimulationLog:
     ssm: SsmResult
     times: np.ndarray
     operator_states: np.ndarray
+    seen_states: np.ndarray
     zones: np.ndarray
     distances: np.ndarray
     closest: np.ndarray
@@ -106,8 +109,9 @@ def _collect(
         ssm=cell.ssm,
         times=times,
         operator_states=data("operator_states").reshape(T, n, STATE_SIZE),
-        zones=data("zones").reshape(T, n),
-        distances=data("distances").reshape(T, n),
+        seen_states=data("seen_states").reshape(T, -1, STATE_SIZE),
+        zones=data("zones").reshape(T, -1),
+        distances=data("distances").reshape(T, -1),
         closest=data("closest"),
         speed_scale=data("speed_scale")[:, 0],
         protective_stop=data("protective_stop")[:, 0],
@@ -134,6 +138,7 @@ def simulate(
     meshcat: Meshcat | None = None,
     progress: bool = False,
     chunk_s: float = 0.25,
+    prebuild_callback=None,
 ) -> SimulationLog:
     """Builds the cell of `scenario` and simulates it.
 
@@ -146,6 +151,7 @@ def simulate(
         meshcat: when given, the run is drawn and recorded there (see ``replay.html``).
         progress: show a progress bar on stderr.
         chunk_s: simulated seconds between progress updates.
+        prebuild_callback: passed to :func:`build_cell` (add probes or other systems).
 
     Returns:
         The run's logs.
@@ -153,7 +159,7 @@ def simulate(
     duration = scenario.duration if duration is None else float(duration)
     if not duration > 0:
         raise ValueError(f"duration={duration!r} must be > 0")
-    cell = build_cell(scenario, meshcat=meshcat)
+    cell = build_cell(scenario, meshcat=meshcat, prebuild_callback=prebuild_callback)
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
     plant_context = cell.plant.GetMyMutableContextFromRoot(context)

@@ -1,6 +1,5 @@
-"""Meshcat drawing of the SSM layer: zone rings on the floor and operators coloured by zone."""
-
-from __future__ import annotations
+"""Meshcat drawing of the SSM layer: zone rings, the true operators, and what the safety
+function sees, coloured by zone."""
 
 from collections.abc import Sequence
 
@@ -13,19 +12,28 @@ from barrierless.systems.operators import STATE_SIZE, OperatorShape
 from barrierless.systems.zones import ZONE_COLORS_RGBA, Zone
 
 _PREFIX = "/ssm"
+_TRUTH_RGBA = (0.55, 0.55, 0.6, 0.45)
+# Size of the marker drawn for a seen operator: a head sphere at the seen height and a disc on
+# the floor at the seen position.
+_SEEN_HEAD_RADIUS = 0.12
+_SEEN_DISC_RADIUS = 0.30
 
 
 class ZoneMeshcatVisualizer(LeafSystem):
-    """Draws the zone rings once and, every ``publish_period``, each operator in its zone colour.
+    """Draws the zone rings once and, every ``publish_period``, the operators.
 
-    Each operator is drawn three times (green, yellow, red variants) and only the variant of its
-    current zone is visible; transforms and visibility go through Meshcat's recording times, so
-    an exported recording replays the colours too.
+    Two layers: ``/ssm/truth/operator_i`` is each true operator (translucent grey body and
+    head); ``/ssm/seen/slot_j`` is what the safety function sees in slot j (an estimated head at
+    its estimated height over a floor disc), drawn in the colour of its zone, as the paper draws
+    its operators. Each seen marker exists in three colour variants of which only the current
+    zone's is visible; transforms and visibility carry Meshcat recording times, so an exported
+    recording replays the colours too.
 
     .. pydrake_system::
         name: ZoneMeshcatVisualizer
         input_ports:
-        - operator_states
+        - true_states
+        - seen_states
         - zones
     """
 
@@ -34,6 +42,7 @@ class ZoneMeshcatVisualizer(LeafSystem):
         *,
         meshcat: Meshcat,
         shapes: Sequence[OperatorShape],
+        num_slots: int,
         p_WBase_xy: Sequence[float],
         boundaries: Sequence[float],
         publish_period: float,
@@ -43,29 +52,35 @@ class ZoneMeshcatVisualizer(LeafSystem):
             raise ValueError(f"publish_period={publish_period!r} must be > 0")
         self._meshcat = meshcat
         self._shapes = tuple(shapes)
-        n = len(self._shapes)
-        self._states_port = self.DeclareVectorInputPort("operator_states", STATE_SIZE * n)
-        self._zones_port = self.DeclareVectorInputPort("zones", n)
+        self._num_slots = int(num_slots)
+        self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * len(self._shapes))
+        self._seen_port = self.DeclareVectorInputPort("seen_states", STATE_SIZE * self._num_slots)
+        self._zones_port = self.DeclareVectorInputPort("zones", self._num_slots)
         self._draw_rings(np.asarray(p_WBase_xy, dtype=float), boundaries)
         for i, shape in enumerate(self._shapes):
+            path = f"{_PREFIX}/truth/operator_{i}"
+            body_length = shape.height - 2 * shape.head_radius
+            meshcat.SetObject(
+                f"{path}/body", Cylinder(shape.body_radius, body_length), Rgba(*_TRUTH_RGBA)
+            )
+            meshcat.SetTransform(f"{path}/body", RigidTransform([0, 0, body_length / 2]))
+            meshcat.SetObject(f"{path}/head", Sphere(shape.head_radius), Rgba(*_TRUTH_RGBA))
+            meshcat.SetTransform(
+                f"{path}/head", RigidTransform([0, 0, shape.height - shape.head_radius])
+            )
+        for j in range(self._num_slots):
             for zone, rgba in ZONE_COLORS_RGBA.items():
-                path = self._variant_path(i, zone)
-                body_length = shape.height - 2 * shape.head_radius
-                meshcat.SetObject(
-                    f"{path}/body", Cylinder(shape.body_radius, body_length), Rgba(*rgba)
-                )
-                meshcat.SetTransform(f"{path}/body", RigidTransform([0, 0, body_length / 2]))
-                meshcat.SetObject(f"{path}/head", Sphere(shape.head_radius), Rgba(*rgba))
-                meshcat.SetTransform(
-                    f"{path}/head", RigidTransform([0, 0, shape.height - shape.head_radius])
-                )
-                meshcat.SetProperty(path, "visible", zone == Zone.GREEN)
+                path = self._variant_path(j, zone)
+                meshcat.SetObject(f"{path}/head", Sphere(_SEEN_HEAD_RADIUS), Rgba(*rgba))
+                meshcat.SetObject(f"{path}/disc", Cylinder(_SEEN_DISC_RADIUS, 0.02), Rgba(*rgba))
+                meshcat.SetTransform(f"{path}/disc", RigidTransform([0, 0, 0.01]))
+                meshcat.SetProperty(path, "visible", False)
         self.DeclarePeriodicPublishEvent(publish_period, 0.0, self._Publish)
         self.DeclareForcedPublishEvent(self._Publish)
 
     @staticmethod
-    def _variant_path(i: int, zone: Zone) -> str:
-        return f"{_PREFIX}/operator_{i}/{zone.name.lower()}"
+    def _variant_path(j: int, zone: Zone) -> str:
+        return f"{_PREFIX}/seen/slot_{j}/{zone.name.lower()}"
 
     def _draw_rings(self, center_xy: np.ndarray, boundaries: Sequence[float]) -> None:
         angles = np.linspace(0.0, 2 * np.pi, 129)
@@ -83,18 +98,27 @@ class ZoneMeshcatVisualizer(LeafSystem):
 
     def _Publish(self, context):
         t = context.get_time()
-        states = self._states_port.Eval(context).reshape(-1, STATE_SIZE)
-        zones = self._zones_port.Eval(context)
+        truth = self._true_port.Eval(context).reshape(-1, STATE_SIZE)
         for i in range(len(self._shapes)):
-            x, y, _, present = states[i]
+            x, y = truth[i, 0:2]
             self._meshcat.SetTransform(
-                f"{_PREFIX}/operator_{i}", RigidTransform([x, y, 0.0]), time_in_recording=t
+                f"{_PREFIX}/truth/operator_{i}", RigidTransform([x, y, 0.0]), time_in_recording=t
             )
-            zone = int(round(zones[i]))
+        seen = self._seen_port.Eval(context).reshape(-1, STATE_SIZE)
+        zones = self._zones_port.Eval(context)
+        for j in range(self._num_slots):
+            x, y, height, present = seen[j]
+            zone = int(round(zones[j]))
+            self._meshcat.SetTransform(
+                f"{_PREFIX}/seen/slot_{j}", RigidTransform([x, y, 0.0]), time_in_recording=t
+            )
             for variant in ZONE_COLORS_RGBA:
-                self._meshcat.SetProperty(
-                    self._variant_path(i, variant),
-                    "visible",
-                    bool(present > 0.5 and variant == zone),
-                    time_in_recording=t,
-                )
+                path = self._variant_path(j, variant)
+                visible = bool(present > 0.5 and variant == zone)
+                self._meshcat.SetProperty(path, "visible", visible, time_in_recording=t)
+                if visible:
+                    self._meshcat.SetTransform(
+                        f"{path}/head",
+                        RigidTransform([0, 0, max(height - _SEEN_HEAD_RADIUS, 0.0)]),
+                        time_in_recording=t,
+                    )

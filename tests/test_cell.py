@@ -42,18 +42,23 @@ EXPECTED_SEQUENCES = {
 }
 
 
+# These runs see the operators at their true positions (sampled at the camera rate); the
+# rendered camera chain has its own closed-loop test in test_perception_loop.py.
+GROUND_TRUTH = "{perception: ground_truth}"
+
+
 @pytest.fixture(scope="module")
 def runs():
     results = {}
     for name in EXPECTED_SEQUENCES:
-        log = simulate(scenario=load_scenario(name))
+        log = simulate(scenario=load_scenario(name, scenario_text=GROUND_TRUTH))
         log.scenario_name = name
         results[name] = (log, summarize(log))
     return results
 
 
 def test_structure():
-    cell = build_cell(load_scenario("two_operators"))
+    cell = build_cell(load_scenario("two_operators", scenario_text=GROUND_TRUTH))
     diagram = cell.diagram
     names = [diagram.get_output_port(i).get_name() for i in range(diagram.num_output_ports())]
     for port in EXPORTED:
@@ -195,7 +200,8 @@ def test_simulate_command_writes_the_report(tmp_path):
         base64.b64decode(b)
         for b in re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
     ]
-    assert any(b"/ssm/operator_0" in b for b in blobs)  # the operator, coloured by zone
+    assert any(b"/ssm/truth/operator_0" in b for b in blobs)  # the true operator
+    assert any(b"/ssm/seen/slot_0/red" in b for b in blobs)  # as seen, coloured by zone
     assert any(b"/ssm/rings/red" in b for b in blobs)  # the zone rings
     assert any(b"set_animation" in b for b in blobs)  # a recording, not a still
     assert load_scenario(str(out / "scenario.yaml")).duration == pytest.approx(2.5)

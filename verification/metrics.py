@@ -143,7 +143,6 @@ def summarize(log) -> dict:
     scenario = log.scenario
     period = scenario.rates.log_period
     closest_zone = log.closest[:, 1].astype(int) if len(log.times) else np.zeros(0, int)
-    seen = log.zones.astype(int)
     truth = ground_truth_zones(
         log.operator_states, log.p_WBase_xy, S_a=log.ssm.S_a_m, S_b=log.ssm.S_b_m
     )
@@ -169,19 +168,35 @@ def summarize(log) -> dict:
         ),
         "stop_times_s": stop_times,
         "zone_boundaries_m": {"S_a": log.ssm.S_a_m, "S_b": log.ssm.S_b_m},
+        # The zone of the closest operator: as the safety function saw it, and the truth.
+        "closest_zone_sequence": zone_sequence(closest_zone),
+        "closest_zone_sequence_true": zone_sequence(_closest_true_zone(truth)),
         "operators": {
-            name: {
-                "zone_sequence": zone_sequence(truth[:, i]),
-                "zone_sequence_seen": zone_sequence(seen[:, i]),
-                "time_in_zone_s": time_in_zone(log.times, truth[:, i], period),
-                "min_base_distance_m": float(np.min(log.distances[:, i]))
-                if len(log.times)
-                else float("nan"),
-            }
-            for i, name in enumerate(log.operator_names)
+            name: _operator_summary(log, truth, i) for i, name in enumerate(log.operator_names)
         },
         "real_time_factor": float(log.simulated_s / log.wall_s) if log.wall_s > 0 else float("nan"),
     }
+
+
+def _closest_true_zone(truth: np.ndarray) -> np.ndarray:
+    """Per sample, the worst (highest) true zone over the operators; NONE for an empty cell."""
+    if truth.shape[1] == 0:
+        return np.full(truth.shape[0], int(Zone.NONE))
+    return truth.max(axis=1)
+
+
+def _operator_summary(log, truth: np.ndarray, i: int) -> dict:
+    states = log.operator_states[:, i]
+    base_distance = np.linalg.norm(states[:, 0:2] - np.asarray(log.p_WBase_xy), axis=1)
+    summary = {
+        "zone_sequence": zone_sequence(truth[:, i]),
+        "time_in_zone_s": time_in_zone(log.times, truth[:, i], log.scenario.rates.log_period),
+        "min_base_distance_m": float(base_distance.min()) if len(base_distance) else float("nan"),
+    }
+    if log.scenario.perception == "ground_truth":
+        # Slot i of the safety function is operator i, seen at the camera rate.
+        summary["zone_sequence_seen"] = zone_sequence(log.zones[:, i].astype(int))
+    return summary
 
 
 def scenario_name(log) -> str:

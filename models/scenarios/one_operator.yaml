@@ -1,5 +1,6 @@
-# One operator walks in from the green zone, through yellow into red, stands next to the
-# table for 2 s and walks back out: green -> yellow -> red -> yellow -> green.
+# One operator walks in under the camera from the green zone, through yellow into red,
+# stands 2 s beside the table and walks back out: green -> yellow -> red -> yellow -> green.
+# The path stays inside the default camera's view at head height (y in [-2.0, 0], |x| < 0.75).
 # Fields not given here take the defaults of barrierless.scenario.Scenario.
 mode: static
 duration: 12.0
@@ -10,6 +11,6 @@ operators:
   body_radius: 0.22
   start_time: 1.0
   path:
-  - {xy: [2.60, 0.50], speed: 1.2}
-  - {xy: [0.30, 0.68], speed: 1.0, pause: 2.0}
-  - {xy: [2.60, -0.60]}
+  - {xy: [0.40, -2.60], speed: 1.2}
+  - {xy: [0.25, -0.68], speed: 1.0, pause: 2.0}
+  - {xy: [-0.30, -2.60]}

@@ -1,0 +1,97 @@
+"""Perception metrics on hand-built frames."""
+
+import numpy as np
+import pytest
+
+from barrierless.verification.zone_metrics import (
+    FrameRecord,
+    confusion_matrix,
+    detection_metrics,
+    per_zone_metrics,
+    position_errors,
+    tracking_metrics,
+    zone_pairs,
+)
+
+
+def frame(
+    true_xy, true_zone, in_view, track_xy, track_zone, track_ids=None, detections=None, t=0.0
+):
+    true_xy = np.asarray(true_xy, float).reshape(-1, 2)
+    track_xy = np.asarray(track_xy, float).reshape(-1, 2)
+    n, m = len(true_xy), len(track_xy)
+    return FrameRecord(
+        time=t,
+        true_xy=true_xy,
+        true_zone=list(true_zone),
+        in_view=np.asarray(in_view, bool),
+        true_uv=true_xy * 100.0,  # a fake projection: 1 cm = 1 px
+        visible_fraction=np.where(np.asarray(in_view, bool), 1.0, 0.0),
+        radius_px=np.full(n, 30.0),
+        detections=np.zeros((0, 3)) if detections is None else np.asarray(detections, float),
+        track_ids=np.arange(m) if track_ids is None else np.asarray(track_ids),
+        track_xy=track_xy,
+        track_zone=list(track_zone),
+        track_predicted=np.zeros(m, bool),
+    )
+
+
+def test_pairs_count_hits_misses_ghosts_and_skip_out_of_view():
+    r = frame(
+        true_xy=[[0.0, -0.7], [0.0, -1.2], [0.0, -2.5]],
+        true_zone=["red", "yellow", "green"],
+        in_view=[True, True, False],
+        track_xy=[[0.02, -0.72], [0.0, -2.45], [0.5, -1.9]],  # red hit, out-of-view follower, ghost
+        track_zone=["red", "green", "green"],
+    )
+    assert sorted(zone_pairs(r)) == sorted([("red", "red"), ("yellow", "none"), ("none", "green")])
+
+
+def test_per_zone_metrics_one_vs_rest():
+    pairs = [("green", "green")] * 8 + [("green", "none")] * 2 + [("yellow", "yellow")] * 5
+    pairs += [("yellow", "red")] + [("red", "red")] * 4 + [("none", "red")]
+    m = per_zone_metrics(confusion_matrix(pairs))
+    assert m["green"]["recall"] == pytest.approx(0.8) and m["green"]["precision"] == 1.0
+    assert m["red"]["precision"] == pytest.approx(4 / 6) and m["red"]["recall"] == 1.0
+    assert m["yellow"]["recall"] == pytest.approx(5 / 6)
+    assert m["red"]["accuracy"] == pytest.approx((4 + 15) / 21)
+    assert m["green"]["f1"] == pytest.approx(2 * 0.8 / 1.8)
+
+
+def test_detection_metrics_ignore_partly_visible_heads():
+    r = frame(
+        true_xy=[[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]],
+        true_zone=["green"] * 3,
+        in_view=[True, True, False],
+        track_xy=np.zeros((0, 2)),
+        track_zone=[],
+        detections=[[101.0, 99.0, 0.9], [300.0, 302.0, 0.8], [500.0, 500.0, 0.7]],
+    )
+    r.visible_fraction = np.array([1.0, 1.0, 0.2])
+    d = detection_metrics([r])
+    # head 0 found, head 1 missed, head 2 partly visible (ignored), one detection at nothing.
+    assert (d["true_positives"], d["false_negatives"], d["false_positives"]) == (1, 1, 1)
+
+
+def test_position_errors_and_tracking():
+    frames = []
+    for k in range(10):
+        x = 0.1 * k
+        ids = [7, 8] if k < 5 else [8, 7]  # an identity swap half-way
+        frames.append(
+            frame(
+                true_xy=[[x, -1.0], [x, -1.6]],
+                true_zone=["yellow", "green"],
+                in_view=[True, True],
+                track_xy=[[x + 0.03, -1.0], [x, -1.56]],
+                track_zone=["yellow", "green"],
+                track_ids=ids,
+                t=k / 30,
+            )
+        )
+    errors = position_errors(frames)
+    assert len(errors) == 20 and errors.max() == pytest.approx(0.04)
+    t = tracking_metrics(frames)
+    assert t["mota"] < 1.0 and t["id_switches"] == 2
+    perfect = tracking_metrics(frames[:5])
+    assert perfect["mota"] == pytest.approx(1.0) and perfect["idf1"] == pytest.approx(1.0)

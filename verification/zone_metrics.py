@@ -1,0 +1,214 @@
+"""Perception metrics on per-frame records: zone classification per zone, detection precision and
+recall, tracking MOTA / IDF1 and head position error. Pure functions (tested on hand-built
+frames); `verification.perception_eval` produces the records from a simulated recording.
+
+How a frame-operator pair is counted (the unit of the zone table):
+
+1. A *frame* is one camera frame, evaluated when the tracker has processed it.
+2. A ground-truth operator is *in view* in a frame when its head-sphere centre projects inside
+   the image and at least ``MIN_VISIBLE_FRACTION`` of its head disc is visible in the label
+   image (what a person labelling the frames would mark).
+3. Reported tracks (coasting ones included) are matched one-to-one to the ground-truth
+   operators of the frame (all of them, in view or not) by the Hungarian algorithm on the
+   horizontal distance between estimated and true head positions, pairs farther than
+   ``MATCH_RADIUS_M`` apart not allowed.
+4. Pairs: every in-view operator gives one pair (true zone, predicted zone), the predicted zone
+   being the zone of its matched track or ``none`` when no track matched (a miss); every track
+   matched to no operator at all gives a pair (``none``, its zone) (a ghost). A track matched
+   to an operator who is not in view (e.g. coasting just past the image border) is correct but
+   not counted.
+5. Per zone Z, one-vs-rest over all pairs: TP = true Z and predicted Z; FN = true Z, predicted
+   not Z; FP = predicted Z, true not Z; TN = the rest. accuracy = (TP + TN) / pairs, precision
+   = TP / (TP + FP), recall = TP / (TP + FN), F1 their harmonic mean.
+"""
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+ZONES = ("green", "yellow", "red")
+NONE = "none"
+LABELS = (*ZONES, NONE)
+MIN_VISIBLE_FRACTION = 0.5
+MATCH_RADIUS_M = 0.5
+DETECTION_MATCH_PX = 10.0
+
+# The paper's Table IV (green / yellow / red), fractions.
+PAPER_TABLE_IV = {
+    "green": {"accuracy": 0.856, "precision": 0.977, "recall": 0.574, "f1": 0.723},
+    "yellow": {"accuracy": 0.919, "precision": 0.994, "recall": 0.819, "f1": 0.898},
+    "red": {"accuracy": 0.979, "precision": 0.995, "recall": 0.915, "f1": 0.953},
+}
+
+
+@dataclasses.dataclass
+class FrameRecord:
+    """What happened in one camera frame.
+
+    Attributes:
+        time: capture time, s.
+        true_xy: (N, 2) true head (body axis) positions, world, m.
+        true_zone: (N,) zone names of the true positions.
+        in_view: (N,) bool, the operator's head is in view (see module docstring).
+        true_uv: (N, 2) projected head centres, px.
+        visible_fraction: (N,) visible share of each head disc.
+        radius_px: (N,) projected head radius, px.
+        detections: (K, 3) detector output [u, v, score].
+        track_ids: (M,) reported track ids.
+        track_xy: (M, 2) estimated head positions, world, m.
+        track_zone: (M,) zone names of the estimates.
+        track_predicted: (M,) bool, the track coasted through this frame.
+    """
+
+    time: float
+    true_xy: np.ndarray
+    true_zone: list[str]
+    in_view: np.ndarray
+    true_uv: np.ndarray
+    visible_fraction: np.ndarray
+    radius_px: np.ndarray
+    detections: np.ndarray
+    track_ids: np.ndarray
+    track_xy: np.ndarray
+    track_zone: list[str]
+    track_predicted: np.ndarray
+
+
+def match_tracks(record: FrameRecord) -> list[tuple[int, int]]:
+    """(operator index, track index) pairs: Hungarian on horizontal distance, gated."""
+    n, m = len(record.true_xy), len(record.track_xy)
+    if n == 0 or m == 0:
+        return []
+    cost = np.linalg.norm(record.true_xy[:, None, :] - record.track_xy[None, :, :], axis=2)
+    rows, cols = linear_sum_assignment(np.where(cost <= MATCH_RADIUS_M, cost, 1e6))
+    return [
+        (int(i), int(j)) for i, j in zip(rows, cols, strict=True) if cost[i, j] <= MATCH_RADIUS_M
+    ]
+
+
+def zone_pairs(record: FrameRecord) -> list[tuple[str, str]]:
+    """The (true zone, predicted zone) pairs of one frame (module docstring, rule 4)."""
+    matches = match_tracks(record)
+    track_of = dict(matches)
+    matched_tracks = {j for _, j in matches}
+    pairs = []
+    for i in range(len(record.true_xy)):
+        if record.in_view[i]:
+            j = track_of.get(i)
+            pairs.append((record.true_zone[i], record.track_zone[j] if j is not None else NONE))
+    for j in range(len(record.track_xy)):
+        if j not in matched_tracks:
+            pairs.append((NONE, record.track_zone[j]))
+    return pairs
+
+
+def confusion_matrix(pairs: list[tuple[str, str]]) -> np.ndarray:
+    """4 x 4 counts, rows = true (green, yellow, red, none), columns = predicted."""
+    index = {label: k for k, label in enumerate(LABELS)}
+    matrix = np.zeros((len(LABELS), len(LABELS)), dtype=int)
+    for true, predicted in pairs:
+        matrix[index[true], index[predicted]] += 1
+    return matrix
+
+
+def _ratio(num: float, den: float) -> float:
+    return float(num / den) if den > 0 else float("nan")
+
+
+def per_zone_metrics(matrix: np.ndarray) -> dict[str, dict[str, float]]:
+    """Accuracy, precision, recall, F1 per zone (one-vs-rest) from a confusion matrix."""
+    total = matrix.sum()
+    result = {}
+    for k, zone in enumerate(ZONES):
+        tp = matrix[k, k]
+        fn = matrix[k, :].sum() - tp
+        fp = matrix[:, k].sum() - tp
+        tn = total - tp - fn - fp
+        precision, recall = _ratio(tp, tp + fp), _ratio(tp, tp + fn)
+        f1 = _ratio(2 * precision * recall, precision + recall) if tp > 0 else 0.0
+        result[zone] = {
+            "accuracy": _ratio(tp + tn, total),
+            "precision": precision,
+            "recall": recall,
+            "f1": f1,
+            "support": int(tp + fn),
+        }
+    return result
+
+
+def detection_metrics(records: list[FrameRecord]) -> dict[str, float]:
+    """Detector precision and recall against in-view heads.
+
+    A detection within max(DETECTION_MATCH_PX, radius_px / 2) of an in-view head's projected
+    centre is a true positive (one per head, Hungarian); one that matches a partly visible head
+    (0 < visible share < MIN_VISIBLE_FRACTION) is ignored; any other detection is a false
+    positive; an in-view head without a detection is a false negative.
+    """
+    tp = fp = fn = 0
+    for r in records:
+        det = np.asarray(r.detections, dtype=float).reshape(-1, 3)
+        heads = np.asarray(r.true_uv, dtype=float).reshape(-1, 2)
+        matched: dict[int, int] = {}  # head -> detection
+        if len(det) and len(heads):
+            cost = np.linalg.norm(heads[:, None, :] - det[None, :, 0:2], axis=2)
+            gate = np.maximum(DETECTION_MATCH_PX, 0.5 * np.asarray(r.radius_px, dtype=float))
+            cost = np.where(cost <= gate[:, None], cost, np.inf)
+            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
+            matched = {
+                int(i): int(j) for i, j in zip(rows, cols, strict=True) if np.isfinite(cost[i, j])
+            }
+        for i in range(len(heads)):
+            if r.in_view[i]:
+                if i in matched:
+                    tp += 1
+                else:
+                    fn += 1
+        fp += len(det) - len(matched)  # detections of partly visible heads are matched, ignored
+    return {
+        "precision": _ratio(tp, tp + fp),
+        "recall": _ratio(tp, tp + fn),
+        "true_positives": tp,
+        "false_positives": fp,
+        "false_negatives": fn,
+    }
+
+
+def position_errors(records: list[FrameRecord]) -> np.ndarray:
+    """Horizontal errors (m) of the tracks matched to in-view operators, over all frames."""
+    errors = []
+    for r in records:
+        for i, j in match_tracks(r):
+            if r.in_view[i]:
+                errors.append(float(np.linalg.norm(r.true_xy[i] - r.track_xy[j])))
+    return np.asarray(errors)
+
+
+def tracking_metrics(records: list[FrameRecord]) -> dict[str, float]:
+    """MOTA, IDF1 and identity switches (motmetrics) over in-view operators and all tracks,
+    horizontal distance in metres, matches beyond MATCH_RADIUS_M not allowed."""
+    import motmetrics
+
+    accumulator = motmetrics.MOTAccumulator(auto_id=True)
+    for r in records:
+        objects = [i for i in range(len(r.true_xy)) if r.in_view[i]]
+        # Tracks following an operator who is out of view are neither hits nor false alarms.
+        out_of_view = {j for i, j in match_tracks(r) if not r.in_view[i]}
+        kept = [j for j in range(len(r.track_ids)) if j not in out_of_view]
+        hypotheses = [int(r.track_ids[j]) for j in kept]
+        distances = motmetrics.distances.norm2squared_matrix(
+            r.true_xy[objects].reshape(-1, 2),
+            r.track_xy[kept].reshape(-1, 2),
+            max_d2=MATCH_RADIUS_M**2,
+        )
+        accumulator.update(objects, hypotheses, np.sqrt(distances))
+    handler = motmetrics.metrics.create()
+    summary = handler.compute(
+        accumulator, metrics=["mota", "idf1", "num_switches", "num_frames"], name="all"
+    )
+    return {
+        "mota": float(summary["mota"].iloc[0]),
+        "idf1": float(summary["idf1"].iloc[0]),
+        "id_switches": int(summary["num_switches"].iloc[0]),
+        "frames": int(summary["num_frames"].iloc[0]),
+    }
