@@ -229,8 +229,8 @@ class DetectorConfig:
 class TrackerConfig:
     """SORT: constant-velocity Kalman filter per head, Hungarian association."""
 
-    # A track that misses this many frames in a row is deleted (it coasts, marked predicted,
-    # until then).
+    # A track survives this many missed frames in a row, coasting on its prediction (marked
+    # predicted); it is deleted at the next miss.
     max_age: int = 10
     # Frames a new track must be matched before it is reported.
     min_hits: int = 2
