@@ -17,6 +17,7 @@ from pydrake.geometry import (
     PerceptionProperties,
     ProximityProperties,
     RenderLabel,
+    Rgba,
     SceneGraph,
     Sphere,
 )
@@ -166,7 +167,7 @@ class OperatorMotion(LeafSystem):
                 instance.set_proximity_properties(ProximityProperties())
                 perception = PerceptionProperties()
                 perception.AddProperty("label", "id", RenderLabel(FIRST_OPERATOR_LABEL + i))
-                perception.AddProperty("phong", "diffuse", np.array([0.8, 0.6, 0.5, 1.0]))
+                perception.AddProperty("phong", "diffuse", Rgba(0.8, 0.6, 0.5, 1.0))
                 instance.set_perception_properties(perception)
                 # Illustration stays unset: the zone visualizer draws operators in zone colours.
                 self._geometry_ids.append(

@@ -1,0 +1,847 @@
+"""Randomized overhead depth frames of the cell with people in it, for the head detector.
+
+:func:`generate_frames` builds one Drake diagram (the cell plant of ``cell.dmd.yaml``: floor,
+table, UR3 and gripper; a SceneGraph source holding a pool of people parts and a camera mount
+frame; an RgbdSensor built from the cell's CameraConfig with
+:func:`barrierless.systems.camera.make_render_cameras`) and renders every frame by moving that
+geometry: random robot joint positions, random people, a jittered (and sometimes moved) camera.
+The rendered depth goes through the cell's Kinect error model
+(:func:`barrierless.systems.camera.apply_kinect_noise`).
+
+The people are built from a fixed pool of geometries (changing shapes or registering geometry per
+frame is slow): head spheres of 12 radii across 0.085-0.12 m, each with its own helmet and cap,
+body cylinders of 12 radii across 0.17-0.26 m (1.9 m long: a person's height is set by sinking
+the cylinder into the floor, which hides the rest), shoulder ellipsoids, arms, boxes and floor
+crates, all as low-poly meshes (:func:`~barrierless.systems.camera.low_poly_shape`, as are the
+arm's curved shapes). Unused parts are parked high above the camera, out of view. The floor is
+not rendered but composited as the plane z = 0 (a full-image floor costs ~2.5 ms per image on
+this software renderer, and a plane has no edge for a moved camera to see past).
+
+Label images: the plant's bodies keep their body-index labels (< 100; the floor is 1), body
+parts are ``FIRST_BODY_LABEL`` + pool index (100-199), head j of the pool (its sphere, helmet,
+cap and visor) is ``FIRST_HEAD_LABEL + j`` (200-211), arms and carried boxes are
+``ACCESSORY_LABEL``, floor crates ``CLUTTER_LABEL``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import math
+import multiprocessing
+import os
+import pathlib
+
+import numpy as np
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.geometry import (
+    Box,
+    Cylinder,
+    Ellipsoid,
+    FramePoseVector,
+    GeometryFrame,
+    GeometryInstance,
+    PerceptionProperties,
+    RenderLabel,
+    Rgba,
+    Role,
+    Sphere,
+)
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.sensors import CameraConfig, RgbdSensor
+from tqdm import tqdm
+
+from barrierless.models import (
+    GRIPPER_MODEL_NAME,
+    GRIPPER_STROKE_M,
+    TCP_FRAME_NAME,
+    UR3_MODEL_NAME,
+    load_cell,
+)
+from barrierless.scenario import DepthNoise, RobotRoutine, default_camera
+from barrierless.systems.camera import (
+    add_vtk_renderer,
+    apply_kinect_noise,
+    camera_intrinsics,
+    low_poly_shape,
+    make_render_cameras,
+    project_points,
+    resolve_camera_pose,
+    simplify_perception_geometry,
+)
+
+FIRST_BODY_LABEL = 100
+FIRST_HEAD_LABEL = 200
+ACCESSORY_LABEL = 300
+CLUTTER_LABEL = 301
+
+# Ranges of the people (metres).
+STANDING_HEIGHT = (1.50, 1.95)
+CROUCHING_HEIGHT = (1.00, 1.30)
+BODY_RADIUS = (0.17, 0.26)
+HEAD_RADIUS = (0.085, 0.12)
+
+# The pool.
+_NUM_HEADS = 12
+_NUM_BODIES = 12
+_NUM_SHOULDERS = 6
+_NUM_ARMS = 12
+_NUM_BOXES = 4
+_NUM_CRATES = 4
+_MAX_PEOPLE = 6
+_BODY_LENGTH = 1.9
+# Where unused parts wait: far above any camera that looks down.
+_X_PARKED = RigidTransform([0.0, 0.0, 500.0])
+# The table top's footprint (models/table.urdf), x and y half-extents, and its height.
+_TABLE_HALF_XY = (0.6, 0.4)
+_TABLE_TOP_Z = 0.75
+# People stay within the cell's 6 m x 6 m floor, centred on the world origin.
+_FLOOR_HALF = 2.8
+
+_SKIN = Rgba(0.8, 0.6, 0.5, 1.0)
+
+
+@dataclasses.dataclass
+class FrameSet:
+    """Depth frames with their ground-truth heads.
+
+    Attributes:
+        depth_mm: Noisy depth images, (N, H, W) uint16 millimetres, 0 = no depth.
+        heads: One (K_i, 4) float array per frame, a row per person in the scene, columns u, v
+            (pixel of the projected head-sphere centre; may lie outside the image), radius_px
+            (radius of the disc with the area of the projected head sphere) and
+            visible_fraction (head pixels in the label image, hat included, over the pixels of
+            the projected head, 0..1; 0 for heads out of view or hidden).
+        labels: Ground-truth label images (N, H, W) int16, or None.
+        head_labels: One (K_i,) int array per frame: the render label of each row's head.
+        K: The 3x3 intrinsic matrix of the depth camera.
+        X_WC: The depth camera pose of each frame, (N, 4, 4).
+    """
+
+    depth_mm: np.ndarray
+    heads: list[np.ndarray]
+    labels: np.ndarray | None = None
+    head_labels: list[np.ndarray] | None = None
+    K: np.ndarray | None = None
+    X_WC: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.depth_mm.shape[0])
+
+    def save_npz(self, path: str | os.PathLike) -> None:
+        """Writes the frames to a compressed ``.npz`` file (see :meth:`load_npz`).
+
+        Args:
+            path: The file to write.
+        """
+        counts = np.array([len(h) for h in self.heads], dtype=np.int64)
+        arrays = {
+            "depth_mm": self.depth_mm,
+            "head_counts": counts,
+            "heads": _concatenate(self.heads, (0, 4), float),
+        }
+        if self.labels is not None:
+            arrays["labels"] = self.labels
+        if self.head_labels is not None:
+            arrays["head_labels"] = _concatenate(self.head_labels, (0,), np.int64)
+        if self.K is not None:
+            arrays["K"] = self.K
+        if self.X_WC is not None:
+            arrays["X_WC"] = self.X_WC
+        np.savez_compressed(pathlib.Path(path), **arrays)
+
+    @classmethod
+    def load_npz(cls, path: str | os.PathLike) -> FrameSet:
+        """Reads frames written by :meth:`save_npz`.
+
+        Args:
+            path: The file to read.
+
+        Returns:
+            The frames.
+        """
+        with np.load(pathlib.Path(path)) as data:
+            counts = data["head_counts"]
+            splits = np.cumsum(counts)[:-1]
+            head_labels = None
+            if "head_labels" in data:
+                head_labels = list(np.split(data["head_labels"], splits))
+            return cls(
+                depth_mm=data["depth_mm"],
+                heads=list(np.split(data["heads"], splits)),
+                labels=data["labels"] if "labels" in data else None,
+                head_labels=head_labels,
+                K=data["K"] if "K" in data else None,
+                X_WC=data["X_WC"] if "X_WC" in data else None,
+            )
+
+
+def load_npz(path: str | os.PathLike) -> FrameSet:
+    """Reads frames written by :meth:`FrameSet.save_npz`."""
+    return FrameSet.load_npz(path)
+
+
+def _concatenate(parts: list[np.ndarray], empty_shape: tuple[int, ...], dtype) -> np.ndarray:
+    if not parts:
+        return np.zeros(empty_shape, dtype=dtype)
+    return np.concatenate(
+        [np.asarray(p, dtype=dtype).reshape((-1,) + empty_shape[1:]) for p in parts]
+    )
+
+
+@dataclasses.dataclass
+class _Part:
+    """One pool geometry, on its own frame."""
+
+    frame_id: object
+    size: tuple[float, ...]
+
+
+@dataclasses.dataclass
+class _Person:
+    """One sampled person (world frame, metres)."""
+
+    xy: np.ndarray
+    yaw: float
+    height: float
+    head: int
+    body: int
+    shoulders: int | None
+    hat: str | None
+    arms: str
+    lean: np.ndarray
+
+    def head_center(self, pool: _Pool) -> np.ndarray:
+        r = pool.head_radii[self.head]
+        return np.array([*(self.xy + self.lean), self.height - r])
+
+    def half_width(self, pool: _Pool) -> float:
+        width = pool.body_radii[self.body]
+        if self.shoulders is not None:
+            width = max(width, pool.shoulders[self.shoulders].size[0])
+        return width
+
+
+class _Pool:
+    """The people geometries, registered once with the SceneGraph."""
+
+    def __init__(self, scene_graph):
+        self.source_id = scene_graph.RegisterSource("scene_people")
+        self._scene_graph = scene_graph
+        self.head_radii = np.linspace(*HEAD_RADIUS, _NUM_HEADS)
+        self.body_radii = np.linspace(*BODY_RADIUS, _NUM_BODIES)
+        self.heads, self.helmets, self.caps, self.visors = [], [], [], []
+        for j, r in enumerate(self.head_radii):
+            label = FIRST_HEAD_LABEL + j
+            self.heads.append(self._add(f"head_{j}", Sphere(r), (r,), label))
+            helmet = (1.3 * r, 1.2 * r, 0.75 * r)
+            self.helmets.append(self._add(f"helmet_{j}", Ellipsoid(*helmet), helmet, label))
+            cap = (1.03 * r, 0.5 * r)
+            self.caps.append(self._add(f"cap_{j}", Cylinder(*cap), cap, label))
+            visor = (0.10, 1.4 * r, 0.012)
+            self.visors.append(self._add(f"visor_{j}", Box(*visor), visor, label))
+        self.bodies = [
+            self._add(
+                f"body_{j}", Cylinder(r, _BODY_LENGTH), (r, _BODY_LENGTH), FIRST_BODY_LABEL + j
+            )
+            for j, r in enumerate(self.body_radii)
+        ]
+        self.shoulders = []
+        for k, a in enumerate(np.linspace(0.20, 0.27, _NUM_SHOULDERS)):
+            size = (a, 0.55 * a, 0.09)
+            label = FIRST_BODY_LABEL + _NUM_BODIES + k
+            self.shoulders.append(self._add(f"shoulders_{k}", Ellipsoid(*size), size, label))
+        self.arms = []
+        for k in range(_NUM_ARMS):
+            size = (0.045 + 0.01 * (k % 3) / 2, 0.62 + 0.1 * (k % 4) / 3)
+            self.arms.append(self._add(f"arm_{k}", Cylinder(*size), size, ACCESSORY_LABEL))
+        box_sizes = [(0.30, 0.40, 0.25), (0.35, 0.45, 0.30), (0.25, 0.35, 0.20)]
+        self.boxes = [
+            self._add(f"box_{k}", Box(*box_sizes[k % 3]), box_sizes[k % 3], ACCESSORY_LABEL)
+            for k in range(_NUM_BOXES)
+        ]
+        crate_sizes = [(0.6, 0.4, 0.45), (0.5, 0.5, 0.9), (0.4, 0.3, 0.3), (1.0, 0.6, 0.7)]
+        self.crates = [
+            self._add(f"crate_{k}", Box(*crate_sizes[k % 4]), crate_sizes[k % 4], CLUTTER_LABEL)
+            for k in range(_NUM_CRATES)
+        ]
+        self.mount = scene_graph.RegisterFrame(self.source_id, GeometryFrame("camera_mount"))
+        self.all_parts = (
+            self.heads
+            + self.helmets
+            + self.caps
+            + self.visors
+            + self.bodies
+            + self.shoulders
+            + self.arms
+            + self.boxes
+            + self.crates
+        )
+
+    def _add(self, name: str, shape, size: tuple[float, ...], label: int) -> _Part:
+        frame_id = self._scene_graph.RegisterFrame(self.source_id, GeometryFrame(name))
+        instance = GeometryInstance(RigidTransform(), low_poly_shape(shape) or shape, name)
+        perception = PerceptionProperties()
+        perception.AddProperty("label", "id", RenderLabel(int(label)))
+        perception.AddProperty("phong", "diffuse", _SKIN)
+        instance.set_perception_properties(perception)
+        self._scene_graph.RegisterGeometry(self.source_id, frame_id, instance)
+        return _Part(frame_id=frame_id, size=tuple(float(s) for s in size))
+
+
+def _rotation_z(angle: float) -> RotationMatrix:
+    return RotationMatrix.MakeZRotation(angle)
+
+
+def _along(direction: np.ndarray) -> RotationMatrix:
+    """A rotation whose z axis points along ``direction``."""
+    return RotationMatrix.MakeFromOneVector(direction, 2)
+
+
+class _SceneGenerator:
+    """The diagram and the samplers; one instance renders any number of frames."""
+
+    def __init__(self, camera: CameraConfig, noise: DepthNoise):
+        self.camera = camera
+        self.noise = noise
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        load_cell(plant)
+        plant.Finalize()
+        self.plant = plant
+        self.scene_graph = scene_graph
+        self.arm = plant.GetModelInstanceByName(UR3_MODEL_NAME)
+        self.gripper = plant.GetModelInstanceByName(GRIPPER_MODEL_NAME)
+        self.tcp = plant.GetFrameByName(TCP_FRAME_NAME, self.gripper)
+        self.wrist = plant.GetFrameByName("wrist_1_link", self.arm)
+        # Curved plant shapes (the arm's cylinders and capsules) render 5x faster as meshes.
+        simplify_perception_geometry(scene_graph, [plant.get_source_id()])
+        self.pool = _Pool(scene_graph)
+        self._take_floor_out_of_renders(scene_graph)
+        add_vtk_renderer(scene_graph, camera)
+        color_camera, depth_camera = make_render_cameras(camera)
+        _, _, self.X_WB_nominal = resolve_camera_pose(camera, scene_graph, plant)
+        self.X_BC = depth_camera.core().sensor_pose_in_camera_body()
+        intrinsics = camera_intrinsics(camera)
+        self.K = np.asarray(intrinsics.intrinsic_matrix(), dtype=float)
+        self.width, self.height = intrinsics.width(), intrinsics.height()
+        self.focal_px = intrinsics.focal_x()
+        self.z_far = depth_camera.depth_range().max_depth()
+        self.sensor = builder.AddSystem(
+            RgbdSensor(self.pool.mount, RigidTransform(), color_camera, depth_camera)
+        )
+        self.sensor.set_name(camera.name)
+        builder.Connect(scene_graph.get_query_output_port(), self.sensor.query_object_input_port())
+        self.diagram = builder.Build()
+        self.context = self.diagram.CreateDefaultContext()
+        self.plant_context = plant.GetMyContextFromRoot(self.context)
+        self.scene_graph_context = scene_graph.GetMyContextFromRoot(self.context)
+        self.sensor_context = self.sensor.GetMyContextFromRoot(self.context)
+        self.home_q = np.asarray(RobotRoutine().home_q)
+
+    def _take_floor_out_of_renders(self, scene_graph) -> None:
+        """Replaces the rendered floor slab by the analytic plane z = 0 (see _add_floor).
+
+        A floor filling the image costs ~2.5 ms per rendered image here; a plane is a division
+        per pixel, has no edge for moved cameras to see past, and hides the body cylinders'
+        sunk parts.
+        """
+        inspector = scene_graph.model_inspector()
+        floor_body = self.plant.GetBodyByName("floor")
+        floor_frame = self.plant.GetBodyFrameIdOrThrow(floor_body.index())
+        (floor_geometry, *_) = inspector.GetGeometries(floor_frame, Role.kPerception)
+        label = inspector.GetPerceptionProperties(floor_geometry).GetProperty("label", "id")
+        self.floor_label = np.int16(int(label))
+        scene_graph.RemoveRole(self.plant.get_source_id(), floor_frame, Role.kPerception)
+
+    def _add_floor(self, X_WC: RigidTransform, depth: np.ndarray, labels: np.ndarray) -> None:
+        """Composites the floor plane z = 0 into rendered depth and labels (in place)."""
+        K = self.K
+        x = ((np.arange(self.width) - K[0, 2]) / K[0, 0]).astype(np.float32)
+        y = ((np.arange(self.height) - K[1, 2]) / K[1, 1]).astype(np.float32)
+        R = X_WC.rotation().matrix().astype(np.float32)
+        # The world z component of each pixel's ray (camera z = 1); the floor is hit for < 0.
+        down = (R[2, 0] * x)[None, :] + (R[2, 1] * y + R[2, 2])[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            floor = np.divide(np.float32(-X_WC.translation()[2]), down, out=down)
+        nearer = (floor > 0) & (floor < depth) & (floor <= self.z_far)
+        np.copyto(depth, floor, where=nearer)
+        np.copyto(labels, self.floor_label, where=nearer)
+
+    # ----------------------------------------------------------------------------------------
+    # Sampling.
+
+    def _sample_camera(self, rng: np.random.Generator) -> RigidTransform:
+        X = self.X_WB_nominal
+        if rng.random() < 0.3:  # Moved: elsewhere over the cell, turned, a little tilted.
+            dp = np.array(
+                [rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.45, 0.35)]
+            )
+            yaw = rng.integers(4) * math.pi / 2 + rng.normal(0.0, math.radians(8.0))
+            roll, pitch = rng.normal(0.0, math.radians(4.0), size=2)
+        else:  # Jittered: a few cm and degrees.
+            dp = np.array([rng.normal(0, 0.03), rng.normal(0, 0.03), rng.normal(0, 0.03)])
+            yaw = rng.normal(0.0, math.radians(2.0))
+            roll, pitch = rng.normal(0.0, math.radians(1.5), size=2)
+        R = RollPitchYaw(roll, pitch, yaw).ToRotationMatrix() @ X.rotation()
+        return RigidTransform(R, X.translation() + dp)
+
+    def _sample_person(self, rng: np.random.Generator, used: dict[str, set]) -> _Person:
+        crouch = rng.random() < 0.12
+        height = rng.uniform(*(CROUCHING_HEIGHT if crouch else STANDING_HEIGHT))
+        head = _nearest_unused(self.pool.head_radii, rng.uniform(*HEAD_RADIUS), used["head"])
+        head_r = self.pool.head_radii[head]
+        body_r = max(rng.uniform(*BODY_RADIUS), head_r + 0.05)
+        body = _nearest_unused(self.pool.body_radii, body_r, used["body"])
+        shoulders = None
+        if rng.random() < 0.25:
+            widths = np.array([p.size[0] for p in self.pool.shoulders])
+            shoulders = _nearest_unused(
+                widths, self.pool.body_radii[body] + 0.03, used["shoulders"]
+            )
+        hat = rng.choice(np.array(["none", "helmet", "cap"]), p=[0.7, 0.15, 0.15])
+        arms = str(
+            rng.choice(
+                np.array(["none", "raise_one", "raise_both", "reach_one", "reach_both", "box"]),
+                p=[0.5, 0.1, 0.07, 0.13, 0.1, 0.1],
+            )
+        )
+        lean = np.zeros(2)
+        yaw = rng.uniform(-math.pi, math.pi)
+        if rng.random() < 0.5 or crouch:
+            lean_m = rng.uniform(0.0, 0.15 if crouch else 0.07)
+            lean = lean_m * np.array([math.cos(yaw), math.sin(yaw)])
+        return _Person(
+            xy=np.zeros(2),
+            yaw=yaw,
+            height=height,
+            head=head,
+            body=body,
+            shoulders=shoulders,
+            hat=None if hat == "none" else str(hat),
+            arms=arms,
+            lean=lean,
+        )
+
+    def _pixel_to_floor_xy(
+        self, X_WC: RigidTransform, uv: np.ndarray, z: float
+    ) -> np.ndarray | None:
+        """The world xy where the ray through pixel uv meets the plane at height z."""
+        ray_C = np.linalg.solve(self.K, np.array([uv[0], uv[1], 1.0]))
+        ray_W = X_WC.rotation() @ ray_C
+        origin = X_WC.translation()
+        if ray_W[2] >= -1e-6:
+            return None
+        s = (z - origin[2]) / ray_W[2]
+        return (origin + s * ray_W)[:2]
+
+    def _sample_head_pixel(self, rng: np.random.Generator) -> np.ndarray:
+        if rng.random() < 0.15:  # At or beyond a border: cut heads and bodies.
+            across = rng.uniform(-70.0, 40.0)
+            side = rng.integers(4)
+            if side < 2:
+                u = across if side == 0 else self.width - 1 - across
+                return np.array([u, rng.uniform(0, self.height)])
+            v = across if side == 2 else self.height - 1 - across
+            return np.array([rng.uniform(0, self.width), v])
+        return np.array([rng.uniform(0, self.width), rng.uniform(0, self.height)])
+
+    def _fits(self, person: _Person, others: list[_Person]) -> bool:
+        x, y = person.xy
+        if abs(x) > _FLOOR_HALF or abs(y) > _FLOOR_HALF:
+            return False
+        r = self.pool.body_radii[person.body]
+        if abs(x) < _TABLE_HALF_XY[0] + 0.7 * r and abs(y) < _TABLE_HALF_XY[1] + 0.7 * r:
+            return False
+        w = person.half_width(self.pool)
+        for other in others:
+            gap = np.linalg.norm(other.xy - person.xy)
+            if gap < 0.95 * (w + other.half_width(self.pool)):
+                return False
+        return True
+
+    def _place_people(self, rng: np.random.Generator, X_WC: RigidTransform) -> tuple[list, bool]:
+        """Samples the people; returns them and whether one stands at the robot for occlusion."""
+        if rng.random() < 0.1:
+            return [], False
+        count = int(rng.choice(np.arange(1, _MAX_PEOPLE + 1), p=[0.3, 0.3, 0.2, 0.12, 0.05, 0.03]))
+        used = {"head": set(), "body": set(), "shoulders": set()}
+        people: list[_Person] = []
+        at_robot = rng.random() < 0.15
+        group_left = 0
+        for index in range(count):
+            person = self._sample_person(rng, used)
+            placed = False
+            for _ in range(25):
+                if index == 0 and at_robot:
+                    self._put_at_table(rng, person)
+                elif group_left > 0 and people:
+                    leader = people[-1]
+                    side = 1.0 if rng.random() < 0.5 else -1.0
+                    lateral = leader.yaw + side * math.pi / 2
+                    gap = leader.half_width(self.pool) + person.half_width(self.pool)
+                    gap += rng.uniform(0.0, 0.04)
+                    person.xy = leader.xy + gap * np.array([math.cos(lateral), math.sin(lateral)])
+                    person.yaw = leader.yaw + rng.normal(0.0, 0.3)
+                else:
+                    head_z = person.height - self.pool.head_radii[person.head]
+                    xy = self._pixel_to_floor_xy(X_WC, self._sample_head_pixel(rng), head_z)
+                    if xy is None:
+                        continue
+                    person.xy = xy - person.lean
+                if self._fits(person, people):
+                    placed = True
+                    break
+            if not placed:
+                group_left = 0
+                continue
+            used["head"].add(person.head)
+            used["body"].add(person.body)
+            if person.shoulders is not None:
+                used["shoulders"].add(person.shoulders)
+            people.append(person)
+            if group_left > 0:
+                group_left -= 1
+            elif index + 1 < count and rng.random() < 0.3:
+                group_left = int(rng.integers(1, 3))
+        return people, at_robot and bool(people)
+
+    def _put_at_table(self, rng: np.random.Generator, person: _Person) -> None:
+        """At a table side, facing the robot, often crouching and leaning in under its arm."""
+        r = self.pool.body_radii[person.body] + rng.uniform(0.0, 0.08)
+        hx, hy = _TABLE_HALF_XY
+        side = rng.integers(4)
+        if side < 2:
+            xy = np.array([rng.uniform(-hx, hx), (hy + r) * (1 if side else -1)])
+        else:
+            xy = np.array([(hx + r) * (1 if side == 3 else -1), rng.uniform(-hy, hy)])
+        person.xy = xy
+        if rng.random() < 0.6:
+            person.height = rng.uniform(CROUCHING_HEIGHT[0], 1.2)
+        person.yaw = math.atan2(-xy[1], -xy[0]) + rng.normal(0.0, 0.3)
+        person.lean = rng.uniform(0.05, 0.18) * np.array(
+            [math.cos(person.yaw), math.sin(person.yaw)]
+        )
+
+    def _sample_robot(self, rng: np.random.Generator, target_xy: np.ndarray | None) -> None:
+        plant, context = self.plant, self.plant_context
+        plant.SetPositions(
+            context, self.gripper, np.full(2, rng.uniform(0.0, GRIPPER_STROKE_M / 2))
+        )
+        for _ in range(10):
+            mode = rng.random()
+            if target_xy is not None:  # Reach out toward (over) the person at the table.
+                q = np.array(
+                    [
+                        0.0,
+                        rng.uniform(-0.8, -0.1),
+                        rng.uniform(-0.5, 0.6),
+                        rng.uniform(-math.pi, math.pi),
+                        rng.uniform(-math.pi, math.pi),
+                        rng.uniform(-math.pi, math.pi),
+                    ]
+                )
+                plant.SetPositions(context, self.arm, q)
+                p = self.tcp.CalcPoseInWorld(context).translation()
+                q[0] = math.atan2(target_xy[1], target_xy[0]) - math.atan2(p[1], p[0])
+                q[0] += rng.normal(0.0, 0.15)
+            elif mode < 0.4:  # Around the routine's home pose.
+                q = self.home_q + rng.normal(0.0, 0.35, size=6)
+            else:
+                q = np.array(
+                    [
+                        rng.uniform(-math.pi, math.pi),
+                        rng.uniform(-math.pi, 0.0),
+                        rng.uniform(-2.6, 2.6),
+                        rng.uniform(-math.pi, math.pi),
+                        rng.uniform(-math.pi, math.pi),
+                        rng.uniform(-math.pi, math.pi),
+                    ]
+                )
+            plant.SetPositions(context, self.arm, q)
+            low = min(
+                self.tcp.CalcPoseInWorld(context).translation()[2],
+                self.wrist.CalcPoseInWorld(context).translation()[2],
+            )
+            if low > _TABLE_TOP_Z + 0.05:
+                return
+
+    # ----------------------------------------------------------------------------------------
+    # Poses.
+
+    def _person_poses(
+        self, rng: np.random.Generator, person: _Person, poses: dict, arms: list, boxes: list
+    ) -> None:
+        pool = self.pool
+        yaw = person.yaw
+        forward = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        lateral = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+        up = np.array([0.0, 0.0, 1.0])
+        R_yaw = _rotation_z(yaw)
+        r = pool.head_radii[person.head]
+        p_head = person.head_center(pool)
+        poses[person.head, "heads"] = RigidTransform(R_yaw, p_head)
+        if person.hat == "helmet":
+            poses[person.head, "helmets"] = RigidTransform(R_yaw, p_head + 0.3 * r * up)
+        elif person.hat == "cap":
+            poses[person.head, "caps"] = RigidTransform(R_yaw, p_head + 0.55 * r * up)
+            p_visor = p_head + (0.9 * r + 0.05) * forward + 0.35 * r * up
+            poses[person.head, "visors"] = RigidTransform(R_yaw, p_visor)
+        top = person.height - 2 * r
+        base = np.array([*person.xy, 0.0])
+        poses[person.body, "bodies"] = RigidTransform(R_yaw, base + (top - _BODY_LENGTH / 2) * up)
+        if person.shoulders is not None:
+            R_shoulders = _rotation_z(yaw + math.pi / 2)
+            p = base + (top - 0.04) * up
+            poses[person.shoulders, "shoulders"] = RigidTransform(R_shoulders, p)
+        if person.arms == "none" or len(arms) < 2:
+            return
+        half_width = person.half_width(pool)
+        shoulder_z = top - 0.06
+        box_index = boxes.pop() if person.arms == "box" and boxes else None
+        sides = [1.0, -1.0]
+        if person.arms in ("raise_one", "reach_one"):
+            sides = [sides[int(rng.integers(2))]]
+        for side in sides:
+            arm = arms.pop()
+            radius, length = pool.arms[arm].size
+            if person.arms.startswith("raise"):
+                elevation = rng.uniform(math.radians(45), math.radians(88))
+                azimuth = rng.uniform(math.radians(-45), math.radians(60))
+            elif person.arms.startswith("reach"):
+                elevation = rng.uniform(math.radians(-30), math.radians(25))
+                azimuth = rng.uniform(math.radians(-25), math.radians(40))
+            else:
+                elevation = rng.uniform(math.radians(-40), math.radians(-15))
+                azimuth = rng.uniform(math.radians(-12), math.radians(0))
+            horizontal = math.cos(azimuth) * forward + math.sin(azimuth) * side * lateral
+            direction = math.cos(elevation) * horizontal + math.sin(elevation) * up
+            shoulder = base + shoulder_z * up + side * (half_width - radius) * lateral
+            poses[arm, "arms"] = RigidTransform(
+                _along(direction), shoulder + 0.5 * length * direction
+            )
+        if box_index is not None:
+            size = pool.boxes[box_index].size
+            hand_z = shoulder_z + math.sin(elevation) * length
+            reach = math.cos(elevation) * length
+            p_box = base + max(half_width + size[0] / 2, reach) * forward + hand_z * up
+            poses[box_index, "boxes"] = RigidTransform(R_yaw, p_box)
+
+    def _crate_poses(self, rng: np.random.Generator, X_WC: RigidTransform, poses: dict) -> None:
+        if rng.random() >= 0.3:
+            return
+        for k in rng.permutation(_NUM_CRATES)[: int(rng.integers(1, 3))]:
+            size = self.pool.crates[k].size
+            xy = self._pixel_to_floor_xy(X_WC, self._sample_head_pixel(rng), 0.0)
+            if xy is None:
+                continue
+            if abs(xy[0]) < _TABLE_HALF_XY[0] + 0.5 and abs(xy[1]) < _TABLE_HALF_XY[1] + 0.5:
+                continue
+            X = RigidTransform(_rotation_z(rng.uniform(-math.pi, math.pi)), [*xy, size[2] / 2])
+            poses[int(k), "crates"] = X
+
+    # ----------------------------------------------------------------------------------------
+    # One frame.
+
+    def frame(self, rng: np.random.Generator, keep_labels: bool):
+        X_WB = self._sample_camera(rng)
+        X_WC = X_WB @ self.X_BC
+        people, at_robot = self._place_people(rng, X_WC)
+        self._sample_robot(rng, people[0].xy if at_robot else None)
+        poses: dict = {}
+        arms = list(rng.permutation(_NUM_ARMS))
+        boxes = list(rng.permutation(_NUM_BOXES))
+        for person in people:
+            self._person_poses(rng, person, poses, arms, boxes)
+        self._crate_poses(rng, X_WC, poses)
+
+        pose_vector = FramePoseVector()
+        for group in (
+            "heads",
+            "helmets",
+            "caps",
+            "visors",
+            "bodies",
+            "shoulders",
+            "arms",
+            "boxes",
+            "crates",
+        ):
+            for index, part in enumerate(getattr(self.pool, group)):
+                pose_vector.set_value(part.frame_id, poses.get((index, group), _X_PARKED))
+        pose_vector.set_value(self.pool.mount, X_WB)
+        self.scene_graph.get_source_pose_port(self.pool.source_id).FixValue(
+            self.scene_graph_context, pose_vector
+        )
+        depth = self.sensor.depth_image_32F_output_port().Eval(self.sensor_context).data[:, :, 0]
+        labels = self.sensor.label_image_output_port().Eval(self.sensor_context).data[:, :, 0]
+        depth, labels = depth.copy(), labels.copy()
+        self._add_floor(X_WC, depth, labels)
+        depth_mm = apply_kinect_noise(depth, noise=self.noise, focal_px=self.focal_px, rng=rng)
+        heads, head_labels = self._ground_truth(people, X_WC, labels)
+        return depth_mm, heads, head_labels, (labels if keep_labels else None), X_WC
+
+    def _ground_truth(self, people: list[_Person], X_WC: RigidTransform, labels: np.ndarray):
+        if not people:
+            return np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
+        pool = self.pool
+        head_ids = np.array([p.head for p in people])
+        centers = np.array([p.head_center(pool) for p in people])
+        radii = pool.head_radii[head_ids]
+        uv = project_points(self.K, X_WC, centers)
+        p_C = (centers - X_WC.translation()) @ X_WC.rotation().matrix()
+        focal = math.sqrt(self.K[0, 0] * self.K[1, 1])
+        distance = np.linalg.norm(p_C, axis=1)
+        sin_alpha = radii / distance
+        cos_theta = p_C[:, 2] / distance
+        denominator = np.maximum(cos_theta**2 - sin_alpha**2, 1e-9)
+        minor = focal * sin_alpha / np.sqrt(denominator)
+        major = focal * sin_alpha * np.sqrt(1 - sin_alpha**2) / denominator
+        radius_px = np.sqrt(minor * major)
+        # Hats widen the head seen from above.
+        widen = np.array([{"helmet": 1.25, "cap": 1.05}.get(p.hat, 1.0) for p in people])
+        lab = labels.reshape(-1)
+        in_range = (lab >= FIRST_HEAD_LABEL) & (lab < FIRST_HEAD_LABEL + _NUM_HEADS)
+        counts = np.bincount(lab[in_range] - FIRST_HEAD_LABEL, minlength=_NUM_HEADS)
+        visible = counts[head_ids] / (math.pi * (radius_px * widen) ** 2)
+        heads = np.column_stack([uv, radius_px, np.clip(visible, 0.0, 1.0)])
+        return heads, (FIRST_HEAD_LABEL + head_ids).astype(np.int64)
+
+
+def _nearest_unused(values: np.ndarray, target: float, used: set) -> int:
+    order = np.argsort(np.abs(values - target), kind="stable")
+    for index in order:
+        if int(index) not in used:
+            return int(index)
+    raise ValueError(f"no unused pool entry left for target={target!r}")
+
+
+# The generator of a worker process (see generate_frames(workers=...)), built by _start_worker.
+_worker_generator: _SceneGenerator | None = None
+# Frames per task handed to a worker.
+_CHUNK = 25
+
+
+def _start_worker(camera_yaml: str, noise: DepthNoise) -> None:
+    global _worker_generator
+    camera = yaml_load_typed(schema=CameraConfig, data=camera_yaml)
+    _worker_generator = _SceneGenerator(camera, noise)
+
+
+def _render_chunk(seed: int, indices: range, keep_labels: bool) -> list:
+    assert _worker_generator is not None
+    return [_render(_worker_generator, seed, i, keep_labels) for i in indices]
+
+
+def _render(generator: _SceneGenerator, seed: int, index: int, keep_labels: bool) -> tuple:
+    depth, heads, head_labels, labels, X_WC = generator.frame(
+        np.random.default_rng([int(seed), int(index)]), keep_labels
+    )
+    return depth, heads, head_labels, labels, X_WC.GetAsMatrix4()
+
+
+def generate_frames(
+    *,
+    num_frames: int,
+    seed: int,
+    camera: CameraConfig | None = None,
+    noise: DepthNoise | None = None,
+    progress: bool = False,
+    keep_labels: bool = False,
+    workers: int = 1,
+) -> FrameSet:
+    """Renders randomized overhead depth frames of the cell with people and their true heads.
+
+    Frame i draws everything (camera pose, robot pose, people, noise) from
+    ``np.random.default_rng([seed, i])``, so a frame does not depend on ``num_frames`` (nor on
+    ``workers``) and the same seed gives the same arrays.
+
+    What varies: 10 % of the frames are empty, the others hold 1-6 people (mostly 1-3), 30 %
+    of the multi-person frames with two or three shoulder to shoulder. A person is standing
+    (1.50-1.95 m) or, 12 %, crouching (1.00-1.30 m), with a body radius of 0.17-0.26 m, a head
+    radius of 0.085-0.12 m, half of them leaning (head off the body axis), a quarter with
+    ellipsoid shoulders; 15 % wear a helmet, 15 % a cap with a visor; arms are down (50 %),
+    one or both raised, one or both reaching, or carrying a box. 15 % of the heads are placed
+    at or beyond the image border (cut or outside, bodies still in view); in 15 % of the
+    frames someone stands at the table, often crouching and leaning in under the arm, which
+    reaches toward them. The robot's joints are random (40 % near the routine's home pose),
+    with the wrist and tool above the table. 30 % of the frames have floor crates. The camera
+    is the given one, jittered by ~3 cm and ~2 degrees, and in 30 % of the frames moved (up
+    to 0.6 m sideways, 3.0-3.8 m high, turned by a multiple of 90 degrees, tilted ~4 degrees).
+
+    Args:
+        num_frames: How many frames (>= 0).
+        seed: The seed (an integer >= 0).
+        camera: The nominal camera (default: the cell's ``default_camera()``).
+        noise: The depth error model (default: ``DepthNoise()``).
+        progress: Show a tqdm progress bar.
+        keep_labels: Also return the ground-truth label images.
+        workers: Processes rendering in parallel (1: this process). More than one starts
+            fresh interpreters (``spawn``): call it from code under ``if __name__ ==
+            "__main__":`` or from an installed command, and only for a few hundred frames or
+            more (each worker takes ~2 s to start).
+
+    Returns:
+        The frames.
+
+    Raises:
+        ValueError: If num_frames, seed or workers is out of range or not an integer.
+    """
+    if int(num_frames) != num_frames or num_frames < 0:
+        raise ValueError(f"num_frames={num_frames!r} must be an integer >= 0")
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"seed={seed!r} must be an integer >= 0")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers={workers!r} must be an integer >= 1")
+    num_frames, seed, workers = int(num_frames), int(seed), int(workers)
+    camera = default_camera() if camera is None else camera
+    noise = DepthNoise() if noise is None else noise
+    intrinsics = camera_intrinsics(camera)
+    shape = (num_frames, intrinsics.height(), intrinsics.width())
+    depth_mm = np.zeros(shape, dtype=np.uint16)
+    labels = np.zeros(shape, dtype=np.int16) if keep_labels else None
+    heads, head_labels = [], []
+    X_WC = np.zeros((num_frames, 4, 4))
+
+    def store(i: int, frame: tuple) -> None:
+        depth_mm[i] = frame[0]
+        heads.append(frame[1])
+        head_labels.append(frame[2])
+        if labels is not None:
+            labels[i] = frame[3]
+        X_WC[i] = frame[4]
+
+    with tqdm(total=num_frames, desc="frames", disable=not progress) as bar:
+        if workers == 1 or num_frames <= _CHUNK:
+            generator = _SceneGenerator(camera, noise)
+            for i in range(num_frames):
+                store(i, _render(generator, seed, i, keep_labels))
+                bar.update(1)
+        else:
+            chunks = [range(k, min(k + _CHUNK, num_frames)) for k in range(0, num_frames, _CHUNK)]
+            with concurrent.futures.ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_start_worker,
+                initargs=(yaml_dump_typed(camera), noise),
+            ) as pool:
+                results = pool.map(
+                    _render_chunk,
+                    [seed] * len(chunks),
+                    chunks,
+                    [keep_labels] * len(chunks),
+                )
+                for chunk, frames in zip(chunks, results, strict=True):
+                    for i, frame in zip(chunk, frames, strict=True):
+                        store(i, frame)
+                    bar.update(len(chunk))
+    return FrameSet(
+        depth_mm=depth_mm,
+        heads=heads,
+        labels=labels,
+        head_labels=head_labels,
+        K=np.asarray(intrinsics.intrinsic_matrix(), dtype=float),
+        X_WC=X_WC,
+    )
