@@ -160,6 +160,90 @@ def _cmd_simulate(args) -> int:
     return 130 if log.interrupted else 0
 
 
+def _cmd_train_detector(args) -> int:
+    from barrierless.training import train_detector
+
+    metrics = train_detector(
+        seed=args.seed,
+        num_train=args.frames,
+        num_val=args.val_frames,
+        epochs=args.epochs,
+        out=pathlib.Path(args.out),
+        report_dir=pathlib.Path(args.report),
+        data_cache=pathlib.Path(args.data_cache) if args.data_cache else None,
+        progress=not args.quiet,
+    )
+    print(json.dumps(metrics, indent=2, default=str))
+    return 0
+
+
+def _cmd_perceive(args) -> int:
+    from barrierless.perceive import perceive_folder
+    from barrierless.scenario import scenario_ssm
+
+    scenario = _load(args)
+    summary = perceive_folder(
+        frames_dir=pathlib.Path(args.frames),
+        camera_file=pathlib.Path(args.camera),
+        out_dir=pathlib.Path(args.out),
+        ssm=scenario_ssm(scenario),
+        config=scenario.perception_config,
+        base_height=args.base_height,
+        progress=not args.quiet,
+    )
+    for skip in summary["skipped"]:
+        print(f"skipped frame {skip['frame']} ({skip['file']}): {skip['reason']}", file=sys.stderr)
+    per_zone = ", ".join(f"{zone} {n}" for zone, n in summary["rows_per_zone"].items())
+    stages = ", ".join(f"{stage} {ms:.1f}" for stage, ms in summary["median_ms"].items())
+    print(
+        f"{summary['processed']} of {summary['frames']} frames processed, "
+        f"{len(summary['skipped'])} skipped; {summary['tracks']} tracks"
+    )
+    print(f"  track rows per zone: {per_zone}")
+    print(f"  median ms per frame: {stages}")
+    print(f"  wrote {summary['tracks_csv']}")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    from barrierless.scenario import ScenarioError
+    from barrierless.systems.head_detector import HeadDetectorModel
+    from barrierless.verification.perception_eval import (
+        evaluate_records,
+        make_evaluation_scenario,
+        markdown_table,
+        record_perception,
+        write_zone_report,
+    )
+
+    base = _load(args) if args.scenario or args.scenario_text else None
+    scenario = make_evaluation_scenario(seed=args.seed, frames=args.frames, base=base)
+    weights = scenario.perception_config.detector.weights
+    used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
+    if args.seed in set(used.values()):
+        raise ScenarioError(
+            "command line", "seed", args.seed, f"was used to train the detector {weights} ({used})"
+        )
+    if args.frames < 1:
+        raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
+    records = record_perception(scenario, progress=not args.quiet)
+    metrics = evaluate_records(records)
+    out = pathlib.Path(args.out)
+    write_zone_report(metrics, out, scenario=scenario)
+    print(markdown_table(metrics), end="")
+    d, t, e = metrics["detector"], metrics["tracking"], metrics["head_position_error_m"]
+    print(f"detector: precision {100 * d['precision']:.2f} %, recall {100 * d['recall']:.2f} %")
+    print(
+        f"tracking: MOTA {100 * t['mota']:.2f} %, IDF1 {100 * t['idf1']:.2f} %, "
+        f"{t['id_switches']} identity switches"
+    )
+    print(
+        f"head position error: mean {100 * e['mean']:.2f} cm, 95th percentile {100 * e['p95']:.2f} cm"
+    )
+    print(f"{metrics['frames']} frames, {metrics['pairs']} frame-operator pairs; report in {out}/")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     """The argument parser of the `barrierless` command."""
     parser = argparse.ArgumentParser(
@@ -215,6 +299,75 @@ def make_parser() -> argparse.ArgumentParser:
     risk.add_argument("--avoidance", choices=["P1", "P2"], required=True)
     risk.add_argument("--json", action="store_true")
     risk.set_defaults(func=_cmd_risk)
+
+    train = sub.add_parser(
+        "train-detector",
+        help="regenerate the training frames and retrain the CNN head detector",
+        description="Render randomized overhead depth frames with the cell's own camera model, "
+        "train the head detector from SEED (reproducibly, on the CPU) and write the weights, "
+        "per-epoch metrics and a PNG of the learning curves.",
+    )
+    train.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    train.add_argument("--frames", type=int, default=6000, help="training frames (default 6000)")
+    train.add_argument(
+        "--val-frames", type=int, default=600, help="validation frames (default 600)"
+    )
+    train.add_argument("--epochs", type=int, default=12, help="epochs (default 12)")
+    train.add_argument("--out", default="models/head_detector.pt", help="weights file to write")
+    train.add_argument(
+        "--report",
+        default="out/train_detector",
+        metavar="DIR",
+        help="folder for learning_curves.png and training_metrics.json",
+    )
+    train.add_argument(
+        "--data-cache", metavar="DIR", help="keep the generated frames here and reuse them"
+    )
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(func=_cmd_train_detector)
+
+    perceive = sub.add_parser(
+        "perceive",
+        help="run detector, tracker, estimator and zones on recorded depth frames",
+        description="Run the perception chain on a folder of 16-bit PNG depth frames "
+        "(millimetres, sorted by name) with a camera file in Drake's CameraConfig YAML form "
+        "(width, height, focal, center_x, center_y, fps, X_PB = camera pose in the robot base "
+        "frame). Writes DIR/tracks.csv: frame,track_id,x_m,y_m,height_m,zone,predicted. "
+        "Unreadable frames or frames of the wrong dtype or size are reported and skipped.",
+    )
+    perceive.add_argument(
+        "--frames", required=True, metavar="DIR", help="folder of *.png depth frames"
+    )
+    perceive.add_argument("--camera", required=True, metavar="FILE", help="CameraConfig YAML file")
+    perceive.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    perceive.add_argument(
+        "--base-height",
+        type=float,
+        default=0.75,
+        metavar="M",
+        help="height of the robot base above the floor, m (default 0.75: the table); "
+        "height_m in tracks.csv is measured from the floor",
+    )
+    _add_scenario_args(perceive, default=None)
+    perceive.add_argument("--quiet", action="store_true", help="no progress bar")
+    perceive.set_defaults(func=_cmd_perceive)
+
+    evaluate = sub.add_parser(
+        "evaluate",
+        help="the paper's experiments on synthetic recordings (evaluate zones)",
+        description="evaluate zones: simulate a synthetic recording (1 to 3 operators walking "
+        "through all zones under the camera, drawn from SEED) with the rendered perception "
+        "chain and score it against the scene's ground truth: per-zone accuracy, precision, "
+        "recall and F-score beside the paper's Table IV, detector precision/recall, MOTA, IDF1 "
+        "and head position error.",
+    )
+    evaluate.add_argument("experiment", choices=["zones"])
+    evaluate.add_argument("--frames", type=int, default=900, help="camera frames (default 900)")
+    evaluate.add_argument("--seed", type=int, default=100, help="recording seed (default 100)")
+    evaluate.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _add_scenario_args(evaluate, default=None)
+    evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
+    evaluate.set_defaults(func=_cmd_evaluate)
     return parser
 
 

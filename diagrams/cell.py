@@ -108,12 +108,9 @@ def _add_rendered_perception(builder, scene_graph, plant, scenario: Scenario) ->
     )
     detector.set_name("head_detector")
     period = 1.0 / scenario.camera.fps
+    tracker_offset = scenario.camera.capture_offset + config.processing_latency
     tracker = builder.AddSystem(
-        SortTracker(
-            config=config.tracker,
-            period=period,
-            offset=scenario.camera.capture_offset + config.processing_latency,
-        )
+        SortTracker(config=config.tracker, period=period, offset=tracker_offset)
     )
     tracker.set_name("tracker")
     estimator = builder.AddSystem(
@@ -122,6 +119,8 @@ def _add_rendered_perception(builder, scene_graph, plant, scenario: Scenario) ->
             X_RC=camera.X_WC,
             head_radius=config.head_radius,
             max_operators=config.max_operators,
+            period=period,
+            offset=tracker_offset,
         )
     )
     estimator.set_name("position_estimator")
@@ -379,6 +378,10 @@ def build_cell(
     # SSM: seen operator positions -> zones -> supervisor -> speed scale.
     num_operators = len(shapes)
     if scenario.perception == "rendered":
+        from barrierless.systems.camera import simplify_perception_geometry
+
+        # Render curved shapes as low-poly meshes (as the detector's training frames are).
+        simplify_perception_geometry(scene_graph, [plant.get_source_id(), operators.source_id])
         perception = _add_rendered_perception(builder, scene_graph, plant, scenario)
         seen_states = perception.estimator.GetOutputPort("operator_states")
         num_slots = scenario.perception_config.max_operators

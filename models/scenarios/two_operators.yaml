@@ -4,6 +4,8 @@
 # Each operator crosses green -> yellow -> red and back out; the paths stay inside the
 # default camera's view at head height (y in [-2.0, 0], |x| < 0.75) except where they start.
 mode: static
+# Seen through the overhead depth camera, the CNN head detector, SORT and the estimator.
+perception: rendered
 duration: 20.0
 random_seed: 2
 operators:

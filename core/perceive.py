@@ -1,0 +1,226 @@
+"""The perception chain without the simulator: recorded depth frames in, tracks and zones out.
+
+`barrierless perceive` runs it on a folder of 16-bit PNG depth frames (millimetres) from a real
+Kinect or RealSense with a camera file in Drake's CameraConfig YAML form; the latency benchmark
+runs the same chain on rendered frames. The stages are the same functions the cell's
+LeafSystems call.
+"""
+
+import csv
+import dataclasses
+import pathlib
+import time
+
+import numpy as np
+
+from barrierless.scenario import PerceptionConfig, ScenarioError
+from barrierless.ssm import SsmResult
+from barrierless.systems.zones import Zone, classify_distances
+
+_ZONE_NAME = {int(Zone.GREEN): "green", int(Zone.YELLOW): "yellow", int(Zone.RED): "red"}
+STAGES = ("detector", "tracker", "estimator", "classifier")
+
+
+def load_camera_file(path: pathlib.Path):
+    """A CameraConfig from YAML (width, height, focal, center_x, center_y, X_PB = the camera pose
+    in the robot base frame, fps).
+
+    Raises:
+        ScenarioError: missing or unreadable file, or fields Drake's loader rejects.
+    """
+    from pydrake.common.yaml import yaml_load_typed
+    from pydrake.systems.sensors import CameraConfig
+
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ScenarioError(str(path), "camera", str(path), "no such file")
+    try:
+        return yaml_load_typed(schema=CameraConfig, filename=str(path), defaults=CameraConfig())
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise ScenarioError(
+            str(path), "camera", path.name, " ".join(str(e).split())[:300]
+        ) from None
+
+
+def camera_intrinsics(camera) -> np.ndarray:
+    """The 3x3 intrinsic matrix of a CameraConfig's depth camera (as configured)."""
+    from barrierless.systems import camera as camera_module
+
+    return np.asarray(camera_module.camera_intrinsics(camera).intrinsic_matrix(), dtype=float)
+
+
+def camera_pose(camera):
+    """X_RC: the depth sensor's pose in the frame that ``camera.X_PB`` is given in (its
+    base_frame is ignored): camera body X_PB times the sensor's pose in the body (X_BD)."""
+    from pydrake.math import RigidTransform
+
+    _, depth_camera = camera.MakeCameras()
+    X_PB = RigidTransform(camera.X_PB.GetDeterministicValue())
+    return X_PB @ depth_camera.core().sensor_pose_in_camera_body()
+
+
+@dataclasses.dataclass
+class ChainOutput:
+    """One frame's result: estimates (M, 7) [track_id, x, y, height, predicted, u, v] in the
+    reference frame, their zones, the detections (K, 3) and per-stage seconds."""
+
+    estimates: np.ndarray
+    zones: list[str]
+    detections: np.ndarray
+    seconds: dict[str, float]
+
+
+class OfflineChain:
+    """Detector -> SORT -> position estimator -> zone classifier, frame by frame."""
+
+    def __init__(self, *, camera, X_RC, p_RBase_xy, ssm: SsmResult, config: PerceptionConfig):
+        from barrierless.systems.head_detector import HeadDetectorModel
+        from barrierless.systems.position_estimator import PositionEstimator
+        from barrierless.systems.tracker import TrackerState
+
+        self._camera = camera
+        self._K = camera_intrinsics(camera)
+        self._X_RC = X_RC
+        self._p_RBase_xy = np.asarray(p_RBase_xy, dtype=float)
+        self._ssm = ssm
+        self._config = config
+        self._model = HeadDetectorModel.load(config.detector.weights)
+        self._tracker_state = TrackerState()
+        self._dt = 1.0 / camera.fps
+        self._estimator = PositionEstimator(
+            K=self._K,
+            X_RC=X_RC,
+            head_radius=config.head_radius,
+            max_operators=config.max_operators,
+            period=self._dt,
+        )
+        self._memory = self._estimator.initial_memory()
+
+    def process(self, depth_mm: np.ndarray) -> ChainOutput:
+        """Runs one frame through every stage."""
+        from barrierless.systems.tracker import reported_tracks, sort_step
+
+        seconds = {}
+        t0 = time.perf_counter()
+        detections = self._model.detect(depth_mm, self._config.detector.score_threshold)
+        t1 = time.perf_counter()
+        self._tracker_state = sort_step(
+            self._tracker_state, detections, self._dt, self._config.tracker
+        )
+        tracks = reported_tracks(self._tracker_state, self._config.tracker)
+        t2 = time.perf_counter()
+        estimates, _, self._memory = self._estimator.estimate_frame(tracks, depth_mm, self._memory)
+        t3 = time.perf_counter()
+        d = np.linalg.norm(estimates[:, 1:3] - self._p_RBase_xy, axis=1)
+        zones = [
+            _ZONE_NAME[int(z)]
+            for z in classify_distances(d, S_a=self._ssm.S_a_m, S_b=self._ssm.S_b_m)
+        ]
+        t4 = time.perf_counter()
+        seconds = {
+            "detector": t1 - t0,
+            "tracker": t2 - t1,
+            "estimator": t3 - t2,
+            "classifier": t4 - t3,
+        }
+        return ChainOutput(estimates=estimates, zones=zones, detections=detections, seconds=seconds)
+
+
+def read_depth_png(path: pathlib.Path, *, width: int, height: int) -> tuple[np.ndarray | None, str]:
+    """(frame, "") or (None, why it was skipped)."""
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        return None, "unreadable"
+    if image.dtype != np.uint16:
+        return None, f"dtype {image.dtype}, expected uint16 millimetres"
+    if image.ndim != 2:
+        return None, f"shape {image.shape}, expected a single channel"
+    if image.shape != (height, width):
+        return None, f"size {image.shape[1]}x{image.shape[0]}, expected {width}x{height}"
+    return image, ""
+
+
+def perceive_folder(
+    *,
+    frames_dir: pathlib.Path,
+    camera_file: pathlib.Path,
+    out_dir: pathlib.Path,
+    ssm: SsmResult,
+    config: PerceptionConfig,
+    base_height: float = 0.75,
+    progress: bool = True,
+) -> dict:
+    """Runs the chain over ``frames_dir/*.png`` (sorted by name) and writes out_dir/tracks.csv.
+
+    Columns: frame (index in name order), track_id, x_m, y_m (head position in the robot base
+    frame), height_m (standing height above the floor, which lies `base_height` below the
+    base), zone, predicted (1 = coasting through missed detections). Frames that cannot be
+    read, or have the wrong dtype or size, are reported and skipped.
+
+    Returns:
+        A summary: frame counts, skipped frames with reasons, track count, rows per zone,
+        median seconds per stage.
+    """
+    camera = load_camera_file(camera_file)
+    frames_dir = pathlib.Path(frames_dir)
+    if not frames_dir.is_dir():
+        raise ScenarioError(str(frames_dir), "frames", str(frames_dir), "no such folder")
+    paths = sorted(frames_dir.glob("*.png"))
+    if not paths:
+        raise ScenarioError(str(frames_dir), "frames", str(frames_dir), "holds no .png frames")
+    from pydrake.math import RigidTransform
+
+    if not np.isfinite(base_height):
+        raise ScenarioError("command line", "base-height", base_height, "must be a number")
+    # Work in the frame F under the base, on the floor: x, y as in the base frame, z from the
+    # floor (heights are standing heights).
+    X_FC = RigidTransform([0.0, 0.0, float(base_height)]) @ camera_pose(camera)
+    chain = OfflineChain(camera=camera, X_RC=X_FC, p_RBase_xy=[0.0, 0.0], ssm=ssm, config=config)
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    skipped, timings, track_ids = [], {stage: [] for stage in STAGES}, set()
+    rows_per_zone = dict.fromkeys(_ZONE_NAME.values(), 0)
+    iterator = paths
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(paths, desc="perceive", unit="frame")
+    with open(out_dir / "tracks.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["frame", "track_id", "x_m", "y_m", "height_m", "zone", "predicted"])
+        for index, path in enumerate(iterator):
+            depth, why = read_depth_png(path, width=camera.width, height=camera.height)
+            if depth is None:
+                skipped.append({"frame": index, "file": path.name, "reason": why})
+                continue
+            result = chain.process(depth)
+            for stage in STAGES:
+                timings[stage].append(result.seconds[stage])
+            for estimate, zone in zip(result.estimates, result.zones, strict=True):
+                track_id, x, y, height, predicted = estimate[:5]
+                writer.writerow(
+                    [
+                        index,
+                        int(track_id),
+                        f"{x:.4f}",
+                        f"{y:.4f}",
+                        f"{height:.4f}",
+                        zone,
+                        int(predicted > 0.5),
+                    ]
+                )
+                track_ids.add(int(track_id))
+                rows_per_zone[zone] += 1
+    return {
+        "frames": len(paths),
+        "processed": len(paths) - len(skipped),
+        "skipped": skipped,
+        "tracks": len(track_ids),
+        "rows_per_zone": rows_per_zone,
+        "median_ms": {
+            s: 1000 * float(np.median(v)) if v else float("nan") for s, v in timings.items()
+        },
+        "tracks_csv": str(out_dir / "tracks.csv"),
+    }

@@ -1,0 +1,350 @@
+"""The CNN head detector: shipped weights on rendered frames, the training code path, the
+LeafSystem, the pure pieces (preprocessing, decoding, matching, augmentation) and bad input."""
+
+import json
+import math
+import pathlib
+
+import numpy as np
+import pytest
+import torch
+from pydrake.systems.sensors import ImageDepth16U
+
+from barrierless.models import MODELS_DIR
+from barrierless.systems.head_detector import (
+    WEIGHTS_FORMAT,
+    HeadDetector,
+    HeadDetectorModel,
+    HeadNet,
+    Preprocessing,
+    decode_heatmap,
+    preprocess_depth,
+)
+from barrierless.training import (
+    PreparedFrames,
+    augment,
+    data_seeds,
+    make_targets,
+    match_detections,
+    prepare_frames,
+    train_detector,
+)
+
+SHIPPED_WEIGHTS = MODELS_DIR / "head_detector.pt"
+# Never a training seed of the shipped weights (those are data_seeds(0): 1 and 2).
+TEST_SEED = 20240615
+HEAD_TOLERANCE_PX = 8.0
+
+
+def _disk_frame(heads_uvr, *, floor_mm=3450, top_mm=1700, shape=(480, 640)) -> np.ndarray:
+    """A synthetic stand-in frame: hemispherical bumps (head tops) on the floor plane."""
+    height, width = shape
+    v, u = np.mgrid[0:height, 0:width].astype(float)
+    depth = np.full(shape, float(floor_mm))
+    for cu, cv, r in heads_uvr:
+        d2 = (u - cu) ** 2 + (v - cv) ** 2
+        bump = top_mm + 110.0 * (1 - np.sqrt(np.clip(1 - d2 / r**2, 0, 1)))
+        depth = np.where(d2 <= r**2, np.minimum(depth, bump), depth)
+    depth = np.round(depth).astype(np.uint16)
+    depth[:, :8] = 0
+    depth[:, -8:] = 0
+    return depth
+
+
+@pytest.fixture(scope="module")
+def shipped_model() -> HeadDetectorModel:
+    return HeadDetectorModel.load("package://barrierless/head_detector.pt")
+
+
+@pytest.fixture(scope="module")
+def rendered_frames():
+    from barrierless.diagrams.scenes import generate_frames
+
+    return generate_frames(num_frames=60, seed=TEST_SEED)
+
+
+def test_shipped_weights_load_with_weights_only():
+    assert SHIPPED_WEIGHTS.is_file()
+    assert SHIPPED_WEIGHTS.stat().st_size < 4 * 2**20
+    data = torch.load(SHIPPED_WEIGHTS, map_location="cpu", weights_only=True)
+    assert data["format"] == WEIGHTS_FORMAT
+    assert data["architecture"]["name"] == "HeadNet"
+    assert data["training"]["data_seeds"] == data_seeds(data["training"]["seed"])
+    assert TEST_SEED not in data["training"]["data_seeds"].values()
+    num_params = sum(t.numel() for k, t in data["state_dict"].items() if "running" not in k)
+    assert 1_000 < num_params < 500_000
+
+
+def test_shipped_detector_finds_every_head_in_the_cell():
+    """Three people standing under the cell's camera (red, yellow, green; one crouching-tall
+    mix of heights), rendered with the cell's own camera model and depth noise."""
+    from barrierless.scenario import load_scenario
+    from barrierless.verification.perception_eval import record_perception
+    from barrierless.verification.zone_metrics import detection_metrics
+
+    scenario = load_scenario(
+        "one_operator",
+        scenario_text="{perception: rendered, duration: 0.5, random_seed: 31337, operators: ["
+        "{name: a, height: 1.55, path: [{xy: [0.30, -0.70]}]},"
+        "{name: b, height: 1.95, path: [{xy: [-0.40, -1.20]}]},"
+        "{name: c, height: 1.75, body_radius: 0.2, path: [{xy: [0.35, -1.70]}]}]}",
+    )
+    records = record_perception(scenario)
+    assert len(records) >= 14
+    assert all(r.in_view.all() for r in records)
+    d = detection_metrics(records)
+    assert d["false_negatives"] == 0 and d["false_positives"] == 0, d
+    assert d["true_positives"] == 3 * len(records)
+
+
+def test_shipped_detector_on_randomized_hard_frames(shipped_model, rendered_frames):
+    """Frames of the training distribution (moved and tilted cameras, crouching, boxes, groups,
+    heads cut by the border, the robot occluding): the shipped weights reach 98.7 % recall and
+    99.7 % precision on 1000 validation frames (training_metrics.json); on these 60 frames, no
+    detection away from a labelled head, nothing on empty frames, recall >= 95 %."""
+    height, width = rendered_frames.depth_mm.shape[1:]
+    found = wanted = empty = 0
+    for depth, heads in zip(rendered_frames.depth_mm, rendered_frames.heads, strict=True):
+        detections = shipped_model.detect(depth, 0.5)
+        inside = (
+            (heads[:, 0] >= 0) & (heads[:, 0] < width) & (heads[:, 1] >= 0) & (heads[:, 1] < height)
+        )
+        visible = heads[inside & (heads[:, 3] >= 0.5)]
+        if len(heads) == 0:
+            empty += 1
+            assert len(detections) == 0, f"detections {detections} on an empty frame"
+            continue
+        for u, v, _, _ in visible:
+            wanted += 1
+            error = np.hypot(detections[:, 0] - u, detections[:, 1] - v)
+            found += bool(error.size and error.min() <= HEAD_TOLERANCE_PX)
+        # No detection away from every (even partly) labelled head.
+        for u, v, _ in detections:
+            near = np.hypot(heads[:, 0] - u, heads[:, 1] - v) <= heads[:, 2] + 8
+            assert (near & (heads[:, 3] > 0)).any(), f"false detection at ({u:.1f}, {v:.1f})"
+    assert wanted >= 8 and empty >= 1, (wanted, empty)
+    assert found / wanted >= 0.95, (found, wanted)
+
+
+def test_short_training_run_writes_loadable_weights_and_report(tmp_path):
+    kwargs = dict(
+        seed=3,
+        num_train=8,
+        num_val=4,
+        epochs=1,
+        report_dir=tmp_path / "report",
+        data_cache=tmp_path / "cache",
+        progress=False,
+        batch_size=4,
+        widths=(4, 8, 8),
+    )
+    metrics = train_detector(out=tmp_path / "a.pt", **kwargs)
+    assert metrics["data_seeds"] == {"train": 3001, "val": 3002}
+    assert len(metrics["history"]) == 1
+    for key in ("train_loss", "val_loss", "precision", "recall", "f1"):
+        assert math.isfinite(metrics["history"][0][key]), key
+    report = json.loads((tmp_path / "report" / "training_metrics.json").read_text())
+    assert report["history"] == json.loads(json.dumps(metrics["history"]))
+    assert (tmp_path / "report" / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 2
+    model = HeadDetectorModel.load(tmp_path / "a.pt")
+    assert model.metadata["training"]["num_train"] == 8
+    assert model.detect(np.zeros((480, 640), np.uint16), 0.0).shape[1] == 3
+    # Reproducible: the same seed (from the cached data) gives the same weights.
+    train_detector(out=tmp_path / "b.pt", **kwargs)
+    a = torch.load(tmp_path / "a.pt", weights_only=True)["state_dict"]
+    b = torch.load(tmp_path / "b.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_leaf_system_outputs_the_detections_of_detect_once_per_image(shipped_model):
+    system = HeadDetector(model=shipped_model, score_threshold=0.5)
+    assert system.get_input_port(0).get_name() == "depth_image_16u"
+    assert system.get_output_port(0).get_name() == "detections"
+    depth = _disk_frame([(200.0, 150.0, 30.0), (450.0, 300.0, 28.0)])
+    image = ImageDepth16U(640, 480)
+    image.mutable_data[:, :, 0] = depth
+    context = system.CreateDefaultContext()
+    system.get_input_port(0).FixValue(context, image)
+    calls = []
+    original = shipped_model.detect
+
+    def counting_detect(depth_mm, score_threshold):
+        calls.append(score_threshold)
+        return original(depth_mm, score_threshold)
+
+    shipped_model.detect = counting_detect
+    try:
+        first = system.get_output_port(0).Eval(context)
+        second = system.get_output_port(0).Eval(context)
+        np.testing.assert_array_equal(first, original(depth, 0.5))
+        np.testing.assert_array_equal(second, first)
+        assert calls == [0.5]
+        image.mutable_data[:, :, 0] = _disk_frame([(300.0, 240.0, 30.0)])
+        system.get_input_port(0).FixValue(context, image)
+        third = system.get_output_port(0).Eval(context)
+        assert calls == [0.5, 0.5]
+        np.testing.assert_array_equal(third, original(image.data[:, :, 0].copy(), 0.5))
+    finally:
+        del shipped_model.detect
+    assert first.dtype == np.float64 and first.shape[1] == 3
+
+
+def test_bad_input_raises_clear_errors(shipped_model, tmp_path):
+    depth = np.zeros((480, 640), np.uint16)
+    with pytest.raises(ValueError, match=r"dtype=dtype\('float32'\).*uint16"):
+        shipped_model.detect(depth.astype(np.float32), 0.5)
+    with pytest.raises(ValueError, match=r"shape=\(1, 480, 640\).*\(H, W\)"):
+        shipped_model.detect(depth[None], 0.5)
+    with pytest.raises(ValueError, match=r"shape=\(480, 641\).*multiples of downsample=4"):
+        shipped_model.detect(np.zeros((480, 641), np.uint16), 0.5)
+    with pytest.raises(ValueError, match=r"score_threshold=1.5"):
+        shipped_model.detect(depth, 1.5)
+    with pytest.raises(ValueError, match=r"score_threshold=-0.1"):
+        HeadDetector(model=shipped_model, score_threshold=-0.1)
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        HeadDetectorModel.load(missing)
+    with pytest.raises(FileNotFoundError, match="package://barrierless/missing.pt"):
+        HeadDetectorModel.load("package://barrierless/missing.pt")
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a torch file")
+    with pytest.raises(ValueError, match="corrupt.pt.*could not be read"):
+        HeadDetectorModel.load(corrupt)
+    wrong = tmp_path / "wrong.pt"
+    torch.save({"state_dict": {}}, wrong)
+    with pytest.raises(ValueError, match="wrong.pt.*format None"):
+        HeadDetectorModel.load(wrong)
+
+
+def test_preprocess_matches_a_slow_reference():
+    rng = np.random.default_rng(0)
+    depth = rng.integers(500, 4500, (2, 48, 64)).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.3] = 0
+    depth[0, :4, :4] = 0  # a block without depth
+    p = Preprocessing(downsample=4, floor_quantile=None, floor_depth_m=3.45, height_scale_m=2.0)
+    x = preprocess_depth(depth, preprocessing=p).numpy()
+    assert x.shape == (2, 2, 12, 16)
+    for n in range(2):
+        for i in range(12):
+            for j in range(16):
+                block = depth[n, 4 * i : 4 * i + 4, 4 * j : 4 * j + 4].astype(float)
+                valid = block[block > 0]
+                expected = (3.45 - valid.mean() / 1000) / 2.0 if valid.size else 0.0
+                assert x[n, 0, i, j] == pytest.approx(expected, abs=1e-5)
+                assert x[n, 1, i, j] == pytest.approx(valid.size / 16)
+    assert x[0, :, 0, 0].tolist() == [0.0, 0.0]
+
+
+def test_preprocess_estimates_the_floor_per_frame():
+    # A floor 3.2 m (tilted by 2 cm across the frame) below the camera, a 1.7 m head bump, a
+    # crate and a band without depth: heights are relative to the estimated floor.
+    depth = _disk_frame([(320.0, 240.0, 30.0)], floor_mm=3200, top_mm=3200 - 1700)
+    depth[100:200, 400:600] = 3200 - 900
+    depth = (depth + np.where(depth > 0, np.linspace(0, 20, 640), 0)).astype(np.uint16)
+    x = preprocess_depth(depth[None], preprocessing=Preprocessing()).numpy()
+    floor = x[0, 0][x[0, 1] > 0.5]
+    assert np.percentile(floor, 50) == pytest.approx(0.0, abs=0.01)
+    assert x[0, 0, 60, 80] == pytest.approx(1.7 / 2.0, abs=0.01)
+    assert x[0, 0, 37, 125] == pytest.approx(0.9 / 2.0, abs=0.01)
+    # The camera's height does not matter: the same scene 0.4 m farther gives the same input.
+    farther = np.where(depth > 0, depth + 400, 0).astype(np.uint16)
+    y = preprocess_depth(farther[None], preprocessing=Preprocessing()).numpy()
+    np.testing.assert_allclose(y, x, atol=1e-4)
+
+
+def test_decode_returns_full_resolution_local_maxima():
+    heat = torch.zeros(30, 40)
+    offsets = torch.zeros(2, 30, 40)
+    heat[5, 10], offsets[:, 5, 10] = 0.9, torch.tensor([0.25, 0.75])
+    heat[5, 11] = 0.8  # a neighbour of the first peak: suppressed
+    heat[20, 30] = 0.6
+    heat[25, 2] = 0.4  # below the threshold
+    detections = decode_heatmap(heat, offsets, stride=16, score_threshold=0.5)
+    assert detections.dtype == np.float64
+    np.testing.assert_allclose(
+        detections, [[10.25 * 16, 5.75 * 16, 0.9], [30 * 16, 20 * 16, 0.6]], rtol=1e-6
+    )
+    assert decode_heatmap(heat, offsets, stride=16, score_threshold=0.95).shape == (0, 3)
+
+
+def test_match_detections_counts_tp_fp_fn_and_dont_care():
+    heads = np.array(
+        [
+            [100.0, 100.0, 30.0, 1.0],  # positive, found
+            [300.0, 200.0, 30.0, 0.8],  # positive, missed
+            [500.0, 300.0, 30.0, 0.1],  # barely visible: don't care
+            [-10.0, 200.0, 30.0, 0.4],  # centred outside the image: don't care
+        ]
+    )
+    detections = np.array(
+        [
+            [103.0, 104.0, 0.9],  # TP (5 px)
+            [110.0, 100.0, 0.8],  # duplicate of the found head: FP
+            [505.0, 300.0, 0.7],  # on the don't-care head: ignored
+            [5.0, 200.0, 0.6],  # on the head outside the image: ignored
+            [600.0, 50.0, 0.55],  # nothing there: FP
+        ]
+    )
+    result = match_detections(detections, heads, image_shape=(480, 640))
+    assert (result.tp, result.fp, result.fn) == (1, 2, 1)
+    assert result.errors_px == [pytest.approx(5.0)]
+    m = result.as_dict()
+    assert m["precision"] == pytest.approx(1 / 3) and m["recall"] == pytest.approx(1 / 2)
+    # Tolerance: max(8 px, 0.5 radius): 14 px away from a 30 px head is a TP, 16 px is not.
+    assert match_detections([[114.0, 100.0, 1.0]], heads[:1], image_shape=(480, 640)).tp == 1
+    assert match_detections([[116.0, 100.0, 1.0]], heads[:1], image_shape=(480, 640)).tp == 0
+
+
+def test_targets_and_augmentation_keep_labels_on_their_heads():
+    p = Preprocessing()
+    heads = [np.array([[200.0, 150.0, 30.0, 1.0], [500.0, 90.0, 28.0, 1.0]]), np.zeros((0, 4))]
+    depth = np.stack([_disk_frame(h[:, :3]) for h in (heads[0], np.zeros((0, 3)))])
+    data = prepare_frames(depth, heads, preprocessing=p)
+    assert isinstance(data, PreparedFrames) and data.inputs.dtype == torch.float16
+    generator = torch.Generator().manual_seed(0)
+    seen_rotated = seen_flipped = False
+    for _ in range(12):
+        x, moved, shape = augment(
+            data.inputs, data.heads, image_shape=(480, 640), preprocessing=p, generator=generator
+        )
+        assert tuple(x.shape[-2:]) == (shape[0] // 4, shape[1] // 4)
+        seen_rotated |= shape == (640, 480)
+        for u, v, *_ in moved[0]:
+            # The label sits on the top of its bump in the augmented input.
+            i, j = int(v // 4), int(u // 4)
+            window = x[0, 0, max(i - 10, 0) : i + 11, max(j - 10, 0) : j + 11]
+            assert float(x[0, 0, i, j]) >= float(window.max()) - 0.003
+            seen_flipped |= abs(u - 200.0) > 1 and abs(u - 150.0) > 1
+        heat, peaks, weight, offsets = make_targets(
+            moved, image_shape=shape, grid_shape=(shape[0] // 16, shape[1] // 16), stride=16
+        )
+        assert float(peaks[0].sum()) == 2 and float(peaks[1].sum()) == 0
+        for u, v, *_ in moved[0]:
+            i, j = int(v // 16), int(u // 16)
+            assert float(peaks[0, i, j]) == 1 and float(heat[0, i, j]) == 1
+            np.testing.assert_allclose(offsets[0, :, i, j], [u / 16 - j, v / 16 - i], atol=1e-5)
+    assert seen_rotated and seen_flipped
+
+
+def test_headnet_is_fully_convolutional_and_small():
+    net = HeadNet()
+    assert sum(p.numel() for p in net.parameters()) < 500_000
+    assert tuple(net(torch.zeros(1, 2, 120, 160)).shape) == (1, 3, 60, 80)
+    assert tuple(net(torch.zeros(2, 2, 160, 120)).shape) == (2, 3, 80, 60)
+    assert tuple(HeadNet(net_stride=4)(torch.zeros(1, 2, 120, 160)).shape) == (1, 3, 30, 40)
+    with pytest.raises(ValueError, match=r"widths=\(8, 8\)"):
+        HeadNet(widths=(8, 8))
+    with pytest.raises(ValueError, match=r"net_stride=3"):
+        HeadNet(net_stride=3)
+
+
+def test_weights_resolve_and_torch_settings_are_restored(shipped_model):
+    threads = torch.get_num_threads()
+    model = HeadDetectorModel.load(pathlib.Path(SHIPPED_WEIGHTS), num_threads=1)
+    depth = _disk_frame([(320.0, 240.0, 30.0)])
+    np.testing.assert_allclose(
+        model.detect(depth, 0.5), shipped_model.detect(depth, 0.5), rtol=1e-4, atol=1e-3
+    )
+    assert torch.get_num_threads() == threads
+    assert not torch.is_inference_mode_enabled()

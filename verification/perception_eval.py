@@ -1,0 +1,434 @@
+"""The paper's first experiment: zone classification on a synthetic recording, judged against the
+scene's ground truth (see `verification.zone_metrics` for how frame-operator pairs count)."""
+
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.primitives import ZeroOrderHold
+
+from barrierless.scenario import Operator, PathPoint, Scenario, load_scenario, scenario_ssm
+from barrierless.systems.operators import STATE_SIZE, WalkingPath
+from barrierless.systems.zones import Zone, classify_distances
+from barrierless.verification.zone_metrics import (
+    LABELS,
+    MIN_VISIBLE_FRACTION,
+    PAPER_TABLE_IV,
+    ZONES,
+    FrameRecord,
+    confusion_matrix,
+    detection_metrics,
+    per_zone_metrics,
+    position_errors,
+    tracking_metrics,
+    zone_pairs,
+)
+
+# Least gap between two operators' bodies in a generated recording, m.
+MIN_OPERATOR_GAP_M = 0.05
+_ZONE_NAME = {int(Zone.GREEN): "green", int(Zone.YELLOW): "yellow", int(Zone.RED): "red"}
+# A little after the tracker's update, so the probe sees the frame it processed.
+_PROBE_DELAY = 1.0 / 1024
+
+
+def _zone_names(d: np.ndarray, S_a: float, S_b: float) -> list[str]:
+    return [_ZONE_NAME[int(z)] for z in classify_distances(d, S_a=S_a, S_b=S_b)]
+
+
+def visible_region_xy(scenario: Scenario, head_height: float, *, margin_px: int = 40) -> np.ndarray:
+    """Corners (4, 2) of the floor-plane region whose points, at `head_height`, the camera sees
+    (the image shrunk by `margin_px`)."""
+    from barrierless.perceive import camera_intrinsics, camera_pose
+    from barrierless.systems.camera import deproject_pixels
+
+    camera = scenario.camera
+    K = camera_intrinsics(camera)
+    X_WC = camera_pose(camera)  # the default camera hangs on the world frame
+    corners = np.array(
+        [
+            [margin_px, margin_px],
+            [camera.width - margin_px, margin_px],
+            [camera.width - margin_px, camera.height - margin_px],
+            [margin_px, camera.height - margin_px],
+        ],
+        dtype=float,
+    )
+    depth = X_WC.translation()[2] - head_height  # camera looks straight down
+    return deproject_pixels(K, X_WC, corners, np.full(4, depth))[:, 0:2]
+
+
+def _draw_point(rng, lo, hi, band: tuple[float, float], radius: float) -> list[float]:
+    """A point in the box [lo, hi] whose base distance lies inside `band` and whose body (of
+    `radius`) clears the 1.2 m x 0.8 m table centred under the base."""
+    for _ in range(5000):
+        xy = rng.uniform(lo, hi)
+        d = float(np.hypot(*xy))
+        clear_of_table = abs(xy[0]) > 0.6 + radius or abs(xy[1]) > 0.4 + radius
+        if band[0] + 0.05 < d <= band[1] - 0.02 and clear_of_table:
+            return [float(xy[0]), float(xy[1])]
+    raise RuntimeError(f"no point with a base distance in {band} is in view of the camera")
+
+
+def _walk(operator: Operator, times: np.ndarray) -> np.ndarray:
+    path = WalkingPath.from_waypoints(
+        xy=[p.xy for p in operator.path],
+        speeds=[p.speed for p in operator.path],
+        pauses=[p.pause for p in operator.path],
+        start_time=operator.start_time,
+    )
+    return np.array([path.position(t) for t in times])
+
+
+def _draw_operator(rng, *, name, lo, hi, bands, park, window) -> Operator:
+    """An operator who walks in from `park` (out of view) at window[0], visits green, yellow,
+    red, yellow ... targets inside the box [lo, hi] until window[1], and walks back to `park`."""
+    radius = float(rng.uniform(0.18, 0.24))
+    path = [PathPoint(xy=list(park), speed=float(rng.uniform(0.8, 1.6)))]
+    t = window[0]
+    order = ("green", "yellow", "red", "yellow")
+    while t < window[1]:
+        for zone in order:
+            xy = _draw_point(rng, lo, hi, bands[zone], radius)
+            t += float(np.hypot(*np.subtract(xy, path[-1].xy))) / path[-1].speed
+            point = PathPoint(
+                xy=xy,
+                speed=float(rng.uniform(0.6, 1.6)),
+                pause=float(rng.choice([0.0, 0.0, 0.5, 1.0])),
+            )
+            t += point.pause
+            path.append(point)
+            if t >= window[1]:
+                break
+    path.append(PathPoint(xy=list(park)))
+    return Operator(
+        name=name,
+        height=float(rng.uniform(1.55, 1.95)),
+        body_radius=radius,
+        start_time=float(window[0]),
+        path=path,
+    )
+
+
+def make_evaluation_scenario(*, seed: int, frames: int, base: Scenario | None = None) -> Scenario:
+    """A rendered-perception scenario of `frames` camera frames: 1 to 3 operators walking, in view
+    of the camera, through green, yellow and red zones (drawn from `seed`).
+
+    People do not walk through one another: the view is split into a left and a right half
+    (|x| >= body radius + gap/2 each side), one operator per half at a time; a third operator
+    takes over the left half from the first half-way through the recording. Every path is
+    checked, and redrawn if two bodies ever come closer than MIN_OPERATOR_GAP_M. Operators keep
+    clear of the table, visit targets in each zone in turn with pauses, and wait out of view
+    when not on duty; heights 1.55-1.95 m, body radii 0.18-0.24 m, speeds 0.6-1.6 m/s.
+    """
+    scenario = dataclasses.replace(base or load_scenario(None), perception="rendered")
+    rng = np.random.default_rng([seed, 20261214])
+    ssm = scenario_ssm(scenario)
+    duration = frames / scenario.camera.fps
+    region = visible_region_xy(scenario, 1.95)
+    lo, hi = region.min(axis=0), region.max(axis=0)
+    bands = {"red": (0.0, ssm.S_a_m), "yellow": (ssm.S_a_m, ssm.S_b_m), "green": (ssm.S_b_m, 9.0)}
+    half_gap = 0.24 + MIN_OPERATOR_GAP_M / 2
+    halves = {
+        "left": (np.array([lo[0], lo[1]]), np.array([-half_gap, hi[1]])),
+        "right": (np.array([half_gap, lo[1]]), np.array([hi[0], hi[1]])),
+    }
+    park_y = lo[1] - 0.9  # out of view, beyond the image's far edge
+    count = int(rng.integers(1, 4))
+    duties = [("left", (-0.40, park_y), (float(rng.uniform(0.0, 2.0)), duration))]
+    if count >= 2:
+        duties.append(("right", (0.40, park_y), (float(rng.uniform(0.0, 4.0)), duration)))
+    if count == 3:  # the left half changes hands half-way
+        duties[0] = ("left", (-0.40, park_y), (duties[0][2][0], duration / 2))
+        duties.append(("left", (-0.95, park_y), (duration / 2 + 3.0, duration)))
+    times = np.arange(0.0, duration + 1e-9, 0.05)
+    operators: list[Operator] = []
+    walks: list[np.ndarray] = []
+    for i, (half, park, window) in enumerate(duties):
+        for _ in range(500):
+            operator = _draw_operator(
+                rng,
+                name=f"op{i}",
+                lo=halves[half][0],
+                hi=halves[half][1],
+                bands=bands,
+                park=park,
+                window=window,
+            )
+            xy = _walk(operator, times)
+            if all(
+                np.min(np.linalg.norm(xy - other_xy, axis=1))
+                >= operator.body_radius + other.body_radius + MIN_OPERATOR_GAP_M
+                for other_xy, other in zip(walks, operators, strict=True)
+            ):
+                operators.append(operator)
+                walks.append(xy)
+                break
+        else:
+            raise RuntimeError(f"seed {seed}: could not place operator {i} clear of the others")
+    return dataclasses.replace(scenario, operators=operators, duration=duration, random_seed=seed)
+
+
+class PerceptionProbe(LeafSystem):
+    """Records, for every camera frame, the truth and what the perception chain made of it.
+
+    A judge, not part of the safety function: its records accumulate in ``records``.
+
+    .. pydrake_system::
+        name: PerceptionProbe
+        input_ports:
+        - true_states
+        - label_image
+        - detections
+        - estimates
+    """
+
+    def __init__(
+        self, *, scenario: Scenario, K: np.ndarray, X_WC, p_WBase_xy, period: float, offset: float
+    ):
+        super().__init__()
+        from pydrake.systems.sensors import ImageLabel16I
+
+        self._n = len(scenario.operators)
+        self._head_radius = np.array([op.head_radius for op in scenario.operators])
+        self._K = np.asarray(K)
+        self._X_WC = X_WC
+        self._p_WBase_xy = np.asarray(p_WBase_xy)
+        ssm = scenario_ssm(scenario)
+        self._S_a, self._S_b = ssm.S_a_m, ssm.S_b_m
+        self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
+        self._label_port = self.DeclareAbstractInputPort(
+            "label_image", AbstractValue.Make(ImageLabel16I())
+        )
+        self._det_port = self.DeclareAbstractInputPort(
+            "detections", AbstractValue.Make(np.zeros((0, 3)))
+        )
+        self._est_port = self.DeclareAbstractInputPort(
+            "estimates", AbstractValue.Make(np.zeros((0, 7)))
+        )
+        self.records: list[FrameRecord] = []
+        self.DeclarePeriodicPublishEvent(period, offset, self._Record)
+
+    def _Record(self, context):
+        from barrierless.systems.camera import project_points
+        from barrierless.systems.operators import FIRST_OPERATOR_LABEL
+
+        states = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
+        labels = np.asarray(self._label_port.Eval(context).data)[:, :, 0]
+        height, width = labels.shape
+        head_centres = np.column_stack(
+            [states[:, 0], states[:, 1], states[:, 2] - self._head_radius]
+        )
+        uv = project_points(self._K, self._X_WC, head_centres) if self._n else np.zeros((0, 2))
+        depth = (self._X_WC.inverse().multiply(head_centres.T))[2] if self._n else np.zeros(0)
+        radius_px = self._K[0, 0] * self._head_radius / np.maximum(depth, 1e-6)
+        visible = np.zeros(self._n)
+        rows, cols = np.mgrid[0:height, 0:width]
+        for i in range(self._n):
+            u, v, r = uv[i, 0], uv[i, 1], radius_px[i]
+            box = (
+                slice(max(0, int(v - r)), min(height, int(v + r) + 2)),
+                slice(max(0, int(u - r)), min(width, int(u + r) + 2)),
+            )
+            disc = (rows[box] - v) ** 2 + (cols[box] - u) ** 2 <= r * r
+            visible[i] = np.sum(disc & (labels[box] == FIRST_OPERATOR_LABEL + i)) / (np.pi * r * r)
+        d_true = np.linalg.norm(states[:, 0:2] - self._p_WBase_xy, axis=1)
+        estimates = np.asarray(self._est_port.Eval(context)).reshape(-1, 7)
+        d_est = np.linalg.norm(estimates[:, 1:3] - self._p_WBase_xy, axis=1)
+        self.records.append(
+            FrameRecord(
+                time=context.get_time(),
+                true_xy=states[:, 0:2].copy(),
+                true_zone=_zone_names(d_true, self._S_a, self._S_b),
+                in_view=visible >= MIN_VISIBLE_FRACTION,
+                true_uv=uv,
+                visible_fraction=np.minimum(visible, 1.0),
+                radius_px=radius_px,
+                detections=np.asarray(self._det_port.Eval(context)).reshape(-1, 3).copy(),
+                track_ids=estimates[:, 0].astype(int),
+                track_xy=estimates[:, 1:3].copy(),
+                track_zone=_zone_names(d_est, self._S_a, self._S_b),
+                track_predicted=estimates[:, 4] > 0.5,
+            )
+        )
+
+
+def record_perception(scenario: Scenario, *, progress: bool = False) -> list[FrameRecord]:
+    """Simulates the cell of a rendered-perception scenario and records every camera frame."""
+    from barrierless.diagrams.simulate import simulate
+
+    holder = {}
+
+    def add_probe(builder, cell):
+        chain = cell.perception
+        probe = builder.AddSystem(
+            PerceptionProbe(
+                scenario=scenario,
+                K=chain.camera.K,
+                X_WC=chain.camera.X_WC,
+                p_WBase_xy=cell.p_WBase[:2],
+                period=1.0 / scenario.camera.fps,
+                offset=scenario.camera.capture_offset
+                + scenario.perception_config.processing_latency
+                + _PROBE_DELAY,
+            )
+        )
+        probe.set_name("perception_probe")
+        # The truth of a frame is the scene at its capture time (what the camera rendered), not
+        # at the probe's later evaluation time.
+        at_capture = builder.AddSystem(
+            ZeroOrderHold(
+                1.0 / scenario.camera.fps,
+                STATE_SIZE * len(scenario.operators),
+                scenario.camera.capture_offset,
+            )
+        )
+        at_capture.set_name("truth_at_capture")
+        builder.Connect(
+            cell.operators.GetOutputPort("operator_states"), at_capture.get_input_port()
+        )
+        builder.Connect(at_capture.get_output_port(), probe.GetInputPort("true_states"))
+        builder.Connect(
+            chain.camera.model.GetOutputPort("label_image"), probe.GetInputPort("label_image")
+        )
+        builder.Connect(
+            chain.detector.GetOutputPort("detections"), probe.GetInputPort("detections")
+        )
+        builder.Connect(chain.estimator.GetOutputPort("estimates"), probe.GetInputPort("estimates"))
+        holder["probe"] = probe
+
+    simulate(scenario=scenario, progress=progress, prebuild_callback=add_probe)
+    return holder["probe"].records
+
+
+def evaluate_records(records: list[FrameRecord]) -> dict:
+    """All perception metrics of a recording."""
+    pairs = [pair for r in records for pair in zone_pairs(r)]
+    matrix = confusion_matrix(pairs)
+    errors = position_errors(records)
+    return {
+        "frames": len(records),
+        "pairs": len(pairs),
+        "zones": per_zone_metrics(matrix),
+        "confusion_matrix": {
+            "labels": list(LABELS),
+            "rows_true_columns_predicted": matrix.tolist(),
+        },
+        "detector": detection_metrics(records),
+        "tracking": tracking_metrics(records),
+        "head_position_error_m": {
+            "mean": float(errors.mean()) if errors.size else float("nan"),
+            "p95": float(np.percentile(errors, 95)) if errors.size else float("nan"),
+            "max": float(errors.max()) if errors.size else float("nan"),
+            "samples": int(errors.size),
+        },
+    }
+
+
+def markdown_table(metrics: dict) -> str:
+    """The per-zone metrics beside the paper's Table IV."""
+    lines = [
+        "| measure | green (ours) | green (paper) | yellow (ours) | yellow (paper) | red (ours) | red (paper) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for measure in ("accuracy", "precision", "recall", "f1"):
+        cells = []
+        for zone in ZONES:
+            ours = metrics["zones"][zone][measure]
+            cells += [f"{100 * ours:.1f} %", f"{100 * PAPER_TABLE_IV[zone][measure]:.1f} %"]
+        lines.append(f"| {measure} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
+    """The zone confusion matrix as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    matrix = np.asarray(metrics["confusion_matrix"]["rows_true_columns_predicted"])
+    fig, ax = plt.subplots(figsize=(5, 4.4))
+    ax.imshow(np.log1p(matrix), cmap="Blues")
+    for i in range(matrix.shape[0]):
+        for j in range(matrix.shape[1]):
+            ax.text(j, i, str(matrix[i, j]), ha="center", va="center", fontsize=10)
+    ax.set_xticks(range(len(LABELS)), LABELS)
+    ax.set_yticks(range(len(LABELS)), LABELS)
+    ax.set_xlabel("predicted zone")
+    ax.set_ylabel("true zone")
+    ax.set_title(f"Zone confusion, {metrics['frames']} frames, {metrics['pairs']} pairs")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_zone_report(metrics: dict, out: pathlib.Path, *, scenario: Scenario) -> None:
+    """zone_metrics.json (the per-zone fractions), perception_metrics.json (everything),
+    zone_table.md, confusion_matrix.png and the scenario."""
+    from barrierless.scenario import scenario_to_yaml
+
+    out.mkdir(parents=True, exist_ok=True)
+    zone_only = {
+        zone: {k: metrics["zones"][zone][k] for k in ("accuracy", "precision", "recall", "f1")}
+        for zone in ZONES
+    }
+    (out / "zone_metrics.json").write_text(json.dumps(zone_only, indent=2) + "\n")
+    (out / "perception_metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (out / "zone_table.md").write_text(markdown_table(metrics))
+    (out / "scenario.yaml").write_text(scenario_to_yaml(scenario))
+    plot_confusion(metrics, out / "confusion_matrix.png")
+
+
+@dataclasses.dataclass
+class DepthRecording:
+    """Depth frames of a run and the camera pose they were taken from."""
+
+    depth_mm: list[np.ndarray]
+    X_WC: object
+    p_WBase_xy: np.ndarray
+
+
+class _DepthGrabber(LeafSystem):
+    def __init__(self, *, period: float, offset: float):
+        super().__init__()
+        from pydrake.systems.sensors import ImageDepth16U
+
+        self._port = self.DeclareAbstractInputPort(
+            "depth_image_16u", AbstractValue.Make(ImageDepth16U())
+        )
+        self.frames: list[np.ndarray] = []
+        self.DeclarePeriodicPublishEvent(period, offset, self._Grab)
+
+    def _Grab(self, context):
+        self.frames.append(np.array(self._port.Eval(context).data)[:, :, 0].copy())
+
+
+def record_depth_frames(scenario: Scenario) -> DepthRecording:
+    """Simulates a rendered-perception scenario and keeps every noisy depth frame (uint16 mm)."""
+    from barrierless.diagrams.simulate import simulate
+
+    holder = {}
+
+    def add_grabber(builder, cell):
+        grabber = builder.AddSystem(
+            _DepthGrabber(
+                period=1.0 / scenario.camera.fps,
+                offset=scenario.camera.capture_offset + _PROBE_DELAY,
+            )
+        )
+        builder.Connect(
+            cell.perception.camera.model.GetOutputPort("depth_image_16u"),
+            grabber.GetInputPort("depth_image_16u"),
+        )
+        holder["grabber"], holder["cell"] = grabber, cell
+
+    simulate(scenario=scenario, prebuild_callback=add_grabber)
+    cell = holder["cell"]
+    return DepthRecording(
+        depth_mm=holder["grabber"].frames,
+        X_WC=cell.perception.camera.X_WC,
+        p_WBase_xy=cell.p_WBase[:2],
+    )
