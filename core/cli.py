@@ -310,9 +310,9 @@ def make_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     train.add_argument("--frames", type=int, default=6000, help="training frames (default 6000)")
     train.add_argument(
-        "--val-frames", type=int, default=600, help="validation frames (default 600)"
+        "--val-frames", type=int, default=1000, help="validation frames (default 1000)"
     )
-    train.add_argument("--epochs", type=int, default=12, help="epochs (default 12)")
+    train.add_argument("--epochs", type=int, default=30, help="epochs (default 30)")
     train.add_argument("--out", default="models/head_detector.pt", help="weights file to write")
     train.add_argument(
         "--report",

@@ -137,6 +137,8 @@ def make_evaluation_scenario(*, seed: int, frames: int, base: Scenario | None = 
     }
     park_y = lo[1] - 0.9  # out of view, beyond the image's far edge
     count = int(rng.integers(1, 4))
+    if duration < 12.0:  # too short for the left half to change hands
+        count = min(count, 2)
     duties = [("left", (-0.40, park_y), (float(rng.uniform(0.0, 2.0)), duration))]
     if count >= 2:
         duties.append(("right", (0.40, park_y), (float(rng.uniform(0.0, 4.0)), duration)))
