@@ -26,6 +26,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_simulate.py
+	$(VENV)/bin/python benchmarks/bench_perception.py
 
 clean:
 	rm -rf $(VENV) out *.egg-info
