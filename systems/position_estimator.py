@@ -30,6 +30,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
 from pydrake.systems.sensors import ImageDepth16U
 
+from barrierless.systems.camera import deproject_pixels, project_points
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.tracker import TRACK_COLUMNS
 
@@ -125,7 +126,8 @@ def _check_intrinsics(K: np.ndarray) -> np.ndarray:
 def deproject(
     K: np.ndarray, X_RC: RigidTransform, u: float, v: float, depth_z_m: float
 ) -> np.ndarray:
-    """The point of pixel (u, v) at depth z (along the optical axis), in frame R.
+    """The point of pixel (u, v) at depth z (along the optical axis), in frame R (one pixel of
+    :func:`barrierless.systems.camera.deproject_pixels`).
 
     Args:
         K: (3, 3) camera intrinsics.
@@ -137,8 +139,7 @@ def deproject(
     Returns:
         p_RP (3,), metres.
     """
-    p_CP = depth_z_m * np.linalg.solve(K, np.array([u, v, 1.0]))
-    return X_RC.rotation().matrix() @ p_CP + X_RC.translation()
+    return deproject_pixels(K, X_RC, [[u, v]], [depth_z_m])[0]
 
 
 def project(K: np.ndarray, X_RC: RigidTransform, p_RP: np.ndarray) -> tuple[float, float]:
@@ -152,9 +153,8 @@ def project(K: np.ndarray, X_RC: RigidTransform, p_RP: np.ndarray) -> tuple[floa
     Returns:
         (u, v), px.
     """
-    p_CP = X_RC.rotation().matrix().T @ (np.asarray(p_RP, dtype=float) - X_RC.translation())
-    uvw = K @ p_CP
-    return float(uvw[0] / uvw[2]), float(uvw[1] / uvw[2])
+    u, v = project_points(K, X_RC, np.asarray(p_RP, dtype=float).reshape(1, 3))[0]
+    return float(u), float(v)
 
 
 def head_centre_from_surface(
