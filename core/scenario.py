@@ -160,7 +160,8 @@ def default_camera() -> CameraConfig:
     so a camera centred over the robot base could never see a head in the green zone: the
     camera sits 1.0 m off the base along -y with the image's long (u) axis along world +y,
     covering y in [-2.03, 0.03] m and x in [-0.78, 0.78] m at head height: red, yellow and the
-    inner green zone on the -y side of the table.
+    inner green zone on the -y side of the table. The pose is the `camera` frame of
+    models/cell.dmd.yaml (tests/test_models.py checks that the two agree).
     """
     return CameraConfig(
         width=640,

@@ -52,12 +52,14 @@ directives:
     - gripper::right_finger
     ignored_collision_filter_groups: [robot]
 
-# Overhead Kinect: 3.45 m above the floor point under the base, looking straight down.
-# Drake camera convention: +z out of the lens (world -z), +x right and +y down in the
-# image (world +x and world -y).
+# Overhead Kinect: 3.45 m above the floor, looking straight down, 1 m off the base along -y
+# with the image's long (u) axis along world +y, so that heads in the red, yellow and green
+# zones are all in view (see default_camera() in core/scenario.py, which must match: a test
+# checks it). Drake camera convention: +z out of the lens (world -z), +x right (u, world +y)
+# and +y down (v, world +x) in the image.
 - add_frame:
     name: camera
     X_PF:
       base_frame: world
-      translation: [0.0, 0.0, 3.45]
-      rotation: !Rpy { deg: [180.0, 0.0, 0.0] }
+      translation: [0.0, -1.0, 3.45]
+      rotation: !Rpy { deg: [180.0, 0.0, 90.0] }

@@ -196,10 +196,15 @@ def test_cell_directives(cell: models.CellPlant, plant_context: Context):
     np.testing.assert_allclose(X_WB.rotation().matrix(), np.eye(3), atol=1e-15)
     np.testing.assert_allclose(X_WB.translation(), [0.0, 0.0, 0.75], atol=1e-15)
     X_WC = plant.GetFrameByName(models.CAMERA_FRAME_NAME).CalcPoseInWorld(plant_context)
-    np.testing.assert_allclose(X_WC.translation(), [0.0, 0.0, 3.45], atol=1e-15)
+    np.testing.assert_allclose(X_WC.translation(), [0.0, -1.0, 3.45], atol=1e-15)
     R_WC = X_WC.rotation().matrix()
     np.testing.assert_allclose(R_WC[:, 2], [0.0, 0.0, -1.0], atol=1e-12)  # Looks down.
-    np.testing.assert_allclose(R_WC[:, 0], [1.0, 0.0, 0.0], atol=1e-12)  # Image +x = world +x.
+    np.testing.assert_allclose(R_WC[:, 0], [0.0, 1.0, 0.0], atol=1e-12)  # Image +x = world +y.
+    # The scenario's default camera is the same pose (stated twice: checked here).
+    from barrierless.scenario import default_camera
+
+    X_WB = default_camera().X_PB.GetDeterministicValue()
+    np.testing.assert_allclose(X_WB.GetAsMatrix4(), X_WC.GetAsMatrix4(), atol=1e-12)
 
 
 def test_table_and_floor_surfaces(cell: models.CellPlant, plant_context: Context):
