@@ -237,8 +237,11 @@ class TrackerConfig:
     min_hits: int = 2
     # Largest distance between a track's prediction and a detection that may be matched, px.
     gating_px: float = 60.0
-    # Kalman filter noise: measurement sigma (px) and acceleration sigma (px/s^2).
-    measurement_sigma_px: float = 3.0
+    # Kalman filter noise: measurement sigma (px) and acceleration sigma (px/s^2). The detector's
+    # sub-pixel centres are good to about a pixel; 1.5 px (rather than 3 or 8) keeps the filter's
+    # lag at walking speed small: evaluate zones, seed 100, head error mean 0.48 / 0.72 / 1.61 cm
+    # for 1.5 / 3 / 8 px.
+    measurement_sigma_px: float = 1.5
     acceleration_sigma_px: float = 800.0
 
 

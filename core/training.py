@@ -407,6 +407,13 @@ def evaluate(
     return loss_sum / max(weight_sum, 1.0), metrics
 
 
+def _save_checkpoint(path: pathlib.Path, **state) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
 def _plot_learning_curves(history: list[dict], path: pathlib.Path) -> None:
     # A Figure with its own Agg canvas: no global matplotlib backend is selected.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -450,6 +457,7 @@ def train_detector(
     net_stride: int = 2,
     preprocessing: Preprocessing | None = None,
     num_threads: int | None = None,
+    checkpoint: pathlib.Path | None = None,
 ) -> dict:
     """Generates data, trains a :class:`HeadNet`, writes its weights and a report.
 
@@ -476,6 +484,9 @@ def train_detector(
         num_threads: torch intra-op threads for the run (restored afterwards); None keeps
             torch's setting. On a shared machine 1 avoids the slow-down of more threads than
             free cores.
+        checkpoint: A file to save the run's state to after every epoch and to resume from
+            (it must come from the same arguments); the resumed run gives the same weights as
+            an uninterrupted one. None: no checkpoints.
 
     Returns:
         The metrics also written to ``training_metrics.json``: the per-epoch history, the
@@ -548,8 +559,38 @@ def train_detector(
                 total_steps=epochs * len(loader),
                 pct_start=min(0.3, 1.0 / epochs + 0.05),
             )
-            bar = tqdm(total=epochs * len(loader), desc="train-detector", disable=not progress)
-            for epoch in range(1, epochs + 1):
+            run_key = {
+                "seed": seed,
+                "data_seeds": seeds,
+                "num_train": num_train,
+                "num_val": num_val,
+                "epochs": epochs,
+                "batch_size": batch_size,
+                "learning_rate": learning_rate,
+                "architecture": net.architecture(),
+                "preprocessing": dataclasses.asdict(preprocessing),
+            }
+            first_epoch = 1
+            if checkpoint is not None and pathlib.Path(checkpoint).is_file():
+                state = torch.load(checkpoint, weights_only=True)
+                if state["run"] != json.loads(json.dumps(run_key)):
+                    raise ValueError(
+                        f"checkpoint={str(checkpoint)!r} belongs to another run: {state['run']!r}"
+                    )
+                net.load_state_dict(state["net"])
+                optimizer.load_state_dict(state["optimizer"])
+                scheduler.load_state_dict(state["scheduler"])
+                generator.set_state(state["generator"])
+                history = list(state["history"])
+                first_epoch = len(history) + 1
+                log(f"resuming from {checkpoint} after epoch {len(history)}")
+            bar = tqdm(
+                total=epochs * len(loader),
+                initial=(first_epoch - 1) * len(loader),
+                desc="train-detector",
+                disable=not progress,
+            )
+            for epoch in range(first_epoch, epochs + 1):
                 net.train()
                 t_epoch = time.perf_counter()
                 loss_sum, steps = 0.0, 0
@@ -597,6 +638,16 @@ def train_detector(
                     f"{m['visible_0.5']['precision']:.4f} R {m['visible_0.5']['recall']:.4f})  "
                     f"{row['seconds']:.0f} s"
                 )
+                if checkpoint is not None:
+                    _save_checkpoint(
+                        pathlib.Path(checkpoint),
+                        run=run_key,
+                        net=net.state_dict(),
+                        optimizer=optimizer.state_dict(),
+                        scheduler=scheduler.state_dict(),
+                        generator=generator.get_state(),
+                        history=json.loads(json.dumps(history)),
+                    )
             bar.close()
             _, final = evaluate(net, val, preprocessing=preprocessing, thresholds=REPORT_THRESHOLDS)
             run_threads = torch.get_num_threads()
