@@ -126,12 +126,12 @@ def test_shipped_detector_on_randomized_hard_frames(shipped_model, rendered_fram
     assert found / wanted >= 0.95, (found, wanted)
 
 
-def test_short_training_run_writes_loadable_weights_and_report(tmp_path):
+def test_short_training_run_writes_loadable_weights_and_report(tmp_path, monkeypatch):
     kwargs = dict(
         seed=3,
         num_train=8,
         num_val=4,
-        epochs=1,
+        epochs=2,
         report_dir=tmp_path / "report",
         data_cache=tmp_path / "cache",
         progress=False,
@@ -140,21 +140,40 @@ def test_short_training_run_writes_loadable_weights_and_report(tmp_path):
     )
     metrics = train_detector(out=tmp_path / "a.pt", **kwargs)
     assert metrics["data_seeds"] == {"train": 3001, "val": 3002}
-    assert len(metrics["history"]) == 1
+    assert [row["epoch"] for row in metrics["history"]] == [1, 2]
     for key in ("train_loss", "val_loss", "precision", "recall", "f1"):
-        assert math.isfinite(metrics["history"][0][key]), key
+        assert math.isfinite(metrics["history"][-1][key]), key
     report = json.loads((tmp_path / "report" / "training_metrics.json").read_text())
     assert report["history"] == json.loads(json.dumps(metrics["history"]))
+    assert set(report["val_by_threshold"]) == {"0.3", "0.4", "0.5", "0.6", "0.7"}
     assert (tmp_path / "report" / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(list((tmp_path / "cache").glob("*.npz"))) == 2
     model = HeadDetectorModel.load(tmp_path / "a.pt")
     assert model.metadata["training"]["num_train"] == 8
     assert model.detect(np.zeros((480, 640), np.uint16), 0.0).shape[1] == 3
-    # Reproducible: the same seed (from the cached data) gives the same weights.
-    train_detector(out=tmp_path / "b.pt", **kwargs)
+
+    # Reproducible, also across an interruption: a run stopped after its first epoch and
+    # resumed from its checkpoint (and the cached data) gives the same weights.
+    import barrierless.training as training
+
+    save = training._save_checkpoint
+
+    def save_then_stop(path, **state):
+        save(path, **state)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training, "_save_checkpoint", save_then_stop)
+    checkpoint = tmp_path / "run.ckpt"
+    with pytest.raises(KeyboardInterrupt):
+        train_detector(out=tmp_path / "b.pt", checkpoint=checkpoint, **kwargs)
+    assert not (tmp_path / "b.pt").exists()
+    monkeypatch.setattr(training, "_save_checkpoint", save)
+    train_detector(out=tmp_path / "b.pt", checkpoint=checkpoint, **kwargs)
     a = torch.load(tmp_path / "a.pt", weights_only=True)["state_dict"]
     b = torch.load(tmp_path / "b.pt", weights_only=True)["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(ValueError, match="belongs to another run"):
+        train_detector(out=tmp_path / "c.pt", checkpoint=checkpoint, **{**kwargs, "seed": 4})
 
 
 def test_leaf_system_outputs_the_detections_of_detect_once_per_image(shipped_model):
