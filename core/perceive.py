@@ -15,9 +15,9 @@ import numpy as np
 
 from barrierless.scenario import PerceptionConfig, ScenarioError
 from barrierless.ssm import SsmResult
-from barrierless.systems.zones import Zone, classify_distances
+from barrierless.systems.zones import classify_distances
+from barrierless.verification.metrics import ZONE_NAMES
 
-_ZONE_NAME = {int(Zone.GREEN): "green", int(Zone.YELLOW): "yellow", int(Zone.RED): "red"}
 STAGES = ("detector", "tracker", "estimator", "classifier")
 
 
@@ -113,7 +113,7 @@ class OfflineChain:
         t3 = time.perf_counter()
         d = np.linalg.norm(estimates[:, 1:3] - self._p_RBase_xy, axis=1)
         zones = [
-            _ZONE_NAME[int(z)]
+            ZONE_NAMES[int(z)]
             for z in classify_distances(d, S_a=self._ssm.S_a_m, S_b=self._ssm.S_b_m)
         ]
         t4 = time.perf_counter()
@@ -181,7 +181,7 @@ def perceive_folder(
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     skipped, timings, track_ids = [], {stage: [] for stage in STAGES}, set()
-    rows_per_zone = dict.fromkeys(_ZONE_NAME.values(), 0)
+    rows_per_zone = dict.fromkeys(ZONE_NAMES.values(), 0)
     iterator = paths
     if progress:
         from tqdm import tqdm

@@ -12,7 +12,8 @@ from pydrake.systems.primitives import ZeroOrderHold
 
 from barrierless.scenario import Operator, PathPoint, Scenario, load_scenario, scenario_ssm
 from barrierless.systems.operators import STATE_SIZE, WalkingPath
-from barrierless.systems.zones import Zone, classify_distances
+from barrierless.systems.zones import classify_distances
+from barrierless.verification.metrics import ZONE_NAMES
 from barrierless.verification.zone_metrics import (
     LABELS,
     MIN_VISIBLE_FRACTION,
@@ -29,13 +30,12 @@ from barrierless.verification.zone_metrics import (
 
 # Least gap between two operators' bodies in a generated recording, m.
 MIN_OPERATOR_GAP_M = 0.05
-_ZONE_NAME = {int(Zone.GREEN): "green", int(Zone.YELLOW): "yellow", int(Zone.RED): "red"}
 # A little after the tracker's update, so the probe sees the frame it processed.
 _PROBE_DELAY = 1.0 / 1024
 
 
 def _zone_names(d: np.ndarray, S_a: float, S_b: float) -> list[str]:
-    return [_ZONE_NAME[int(z)] for z in classify_distances(d, S_a=S_a, S_b=S_b)]
+    return [ZONE_NAMES[int(z)] for z in classify_distances(d, S_a=S_a, S_b=S_b)]
 
 
 def visible_region_xy(scenario: Scenario, head_height: float, *, margin_px: int = 40) -> np.ndarray:
