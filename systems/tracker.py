@@ -22,6 +22,13 @@ Conventions, all in image pixels (u right, v down, pixel centres at integer coor
   hit-streak rule (report only while matched ``min_hits`` frames in a row) is deliberately not
   used: a person whose head the detector misses for a few frames must not vanish from the
   safety function; the ``predicted`` flag says that the position is a prediction.
+- Reported position: a track matched in the latest frame reports the pixel of the detection it
+  was matched to; a coasting track reports its prediction. The filter's posterior lags a person
+  who changes pace (the constant-velocity model trusts its prediction): on the development
+  recordings of `evaluate zones` (seeds 102 and 103) its error along the walking direction had
+  a 1st percentile of -6.2 px (2 cm behind the person), the detection's -1.5 px, and its mean
+  error 1.25 px against the detection's 0.79 px. A lag puts an approaching person farther from
+  the robot than they are, the unsafe side, so the filter serves association and coasting only.
 - Detection scores are not used for association (the detector already dropped low scores); the
   last matched score is kept on the track.
 """
@@ -60,6 +67,7 @@ class Track:
         age: frames since the track was created.
         time_since_update: consecutive frames without a match (0: matched in the latest frame).
         score: score of the latest matched detection.
+        detection_uv: pixel [u, v] of the latest matched (or creating) detection.
     """
 
     id: int
@@ -69,6 +77,7 @@ class Track:
     age: int = 0
     time_since_update: int = 0
     score: float = 0.0
+    detection_uv: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,6 +210,7 @@ def sort_step(
             hits=tracks[i].hits + 1,
             time_since_update=0,
             score=float(detections[k, 2]),
+            detection_uv=detections[k, :2].copy(),
         )
         matched_detections.add(k)
 
@@ -219,6 +229,7 @@ def sort_step(
                 mean=np.array([detections[k, 0], detections[k, 1], 0.0, 0.0]),
                 covariance=initial_covariance.copy(),
                 score=float(detections[k, 2]),
+                detection_uv=detections[k, :2].copy(),
             )
         )
         next_id += 1
@@ -235,14 +246,17 @@ def reported_tracks(state: TrackerState, config: TrackerConfig) -> np.ndarray:
         config: the tracker settings.
 
     Returns:
-        (M, 6) float array [track_id, u, v, du, dv, predicted], in id order; predicted is 1 when
-        the track was not matched in the latest frame (it coasts on its prediction), else 0.
+        (M, 6) float array [track_id, u, v, du, dv, predicted], in id order. For a track matched
+        in the latest frame (predicted = 0), (u, v) is its detection's pixel; for a coasting one
+        (predicted = 1) the filter's prediction. (du, dv) is always the filter's velocity.
     """
-    rows = [
-        [float(t.id), *t.mean, 1.0 if t.time_since_update > 0 else 0.0]
-        for t in state.tracks
-        if t.hits >= config.min_hits
-    ]
+    rows = []
+    for t in state.tracks:
+        if t.hits < config.min_hits:
+            continue
+        coasting = t.time_since_update > 0
+        u, v = t.mean[:2] if coasting or t.detection_uv is None else t.detection_uv
+        rows.append([float(t.id), u, v, t.mean[2], t.mean[3], 1.0 if coasting else 0.0])
     return np.array(rows, dtype=float).reshape(-1, len(TRACK_COLUMNS))
 
 

@@ -90,6 +90,35 @@ def test_track_coasts_through_five_missed_frames_and_keeps_its_id():
     assert state.next_id == 1
 
 
+def test_matched_track_reports_its_detection_without_the_filters_lag():
+    # A head walks at 1.6 m/s, stops dead, then walks back: the constant-velocity filter's
+    # posterior overshoots the stop and lags the turn by pixels; the reported pixel of a matched
+    # track is its detection, so it follows the head exactly. A coasting frame reports the
+    # filter's prediction and is flagged.
+    config = TrackerConfig()
+    u = np.concatenate([64.0 + SPEED_PX * np.arange(16), np.full(6, 64.0 + SPEED_PX * 15)])
+    u = np.concatenate([u, u[-1] - SPEED_PX * np.arange(1, 9)])
+    frames = [np.array([[x, 240.0, 0.9]]) for x in u]
+    frames[-1] = np.zeros((0, 3))  # the last frame misses the head
+    state = TrackerState()
+    lags = []
+    for k, detections in enumerate(frames):
+        state = sort_step(state, detections, PERIOD, config)
+        report = reported_tracks(state, config)
+        if k + 1 < config.min_hits:
+            continue
+        assert len(report) == 1
+        (track,) = state.tracks
+        if k + 1 < len(frames):
+            assert report[0, 5] == 0.0
+            np.testing.assert_allclose(report[0, 1:3], [u[k], 240.0], atol=1e-12)
+            lags.append(abs(track.mean[0] - u[k]))
+        else:
+            assert report[0, 5] == 1.0
+            np.testing.assert_allclose(report[0, 1:3], track.mean[:2], atol=1e-12)
+    assert max(lags) > 3.0  # the filter alone would have been pixels off after the stop
+
+
 def test_track_is_deleted_after_more_than_max_age_misses():
     config = TrackerConfig(max_age=3)
     frames = [np.array([[100.0, 100.0, 1.0]])] * 3 + [np.zeros((0, 3))] * 4
