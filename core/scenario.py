@@ -238,9 +238,8 @@ class TrackerConfig:
     # Largest distance between a track's prediction and a detection that may be matched, px.
     gating_px: float = 60.0
     # Kalman filter noise: measurement sigma (px) and acceleration sigma (px/s^2). The detector's
-    # sub-pixel centres are good to about a pixel; 1.5 px (rather than 3 or 8) keeps the filter's
-    # lag at walking speed small: evaluate zones, seed 100, head error mean 0.48 / 0.72 / 1.61 cm
-    # for 1.5 / 3 / 8 px.
+    # sub-pixel centres are good to about a pixel. The filter predicts for association and for
+    # coasting through missed frames; a matched track reports its detection, not the filter.
     measurement_sigma_px: float = 1.5
     acceleration_sigma_px: float = 800.0
 
