@@ -27,6 +27,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_simulate.py
 	$(VENV)/bin/python benchmarks/bench_perception.py
+	$(VENV)/bin/python benchmarks/bench_estimator.py
 
 clean:
 	rm -rf $(VENV) out *.egg-info

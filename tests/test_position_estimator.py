@@ -7,7 +7,8 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.sensors import ImageDepth16U
 
-from barrierless.scenario import PerceptionConfig, default_camera
+from barrierless.scenario import DepthNoise, PerceptionConfig, default_camera
+from barrierless.systems.camera import apply_kinect_noise
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import (
     EMPTY_SLOT,
@@ -15,9 +16,10 @@ from barrierless.systems.position_estimator import (
     PositionEstimator,
     assign_slots,
     deproject,
-    head_centre_from_surface,
+    fit_head_centre,
+    head_centre_range,
+    head_silhouette_radius,
     project,
-    robust_head_depth,
 )
 
 PERIOD = 1.0 / 32.0
@@ -68,51 +70,170 @@ def test_deproject_project_round_trip():
         assert p_C[2] == pytest.approx(z, abs=1e-12)  # depth is along the optical axis
 
 
-def test_head_centre_recovers_an_off_axis_sphere_where_the_naive_read_does_not():
+def _centre_from_range(K, X_WC, u, v, t):
+    ray_C = np.linalg.solve(K, np.array([u, v, 1.0]))
+    return X_WC.multiply(t * ray_C / np.linalg.norm(ray_C))
+
+
+def test_head_centre_range_recovers_off_axis_spheres_where_single_depth_reads_do_not():
     K, X_WC = _camera()
     radius = 0.11
-    # 0.3 m across and 0.6 m along the image from the optical axis: 20 degrees off vertical.
-    centre_W = np.array([0.3, -1.6, 1.75 - radius])
-    depth_mm = _render_heads(K, X_WC, [centre_W], radius)
-    u, v = project(K, X_WC, centre_W)
-    z = robust_head_depth(depth_mm, u, v, radius_px=16)
-    p_surface_W = deproject(K, X_WC, u, v, z)
-    p_head_W = head_centre_from_surface(p_surface_W, X_WC.translation(), radius)
-    error_xy = np.linalg.norm(p_head_W[:2] - centre_W[:2])
-    naive_error_xy = np.linalg.norm(p_surface_W[:2] - centre_W[:2])
-    assert error_xy < 0.01
-    assert naive_error_xy > 0.03  # "top of the head straight above the centre"
-    assert p_head_W[2] + radius == pytest.approx(1.75, abs=0.01)
+    rows, cols = np.mgrid[0:HEIGHT, 0:WIDTH]
+    single_read_errors, naive_errors = [], []
+    # Under the camera, 20 and 35 degrees off the vertical, and at the image corners.
+    for centre_xy in [(0.0, -1.0), (0.3, -1.6), (0.7, -2.1), (-0.6, -0.15), (0.75, -0.1)]:
+        centre_W = np.array([*centre_xy, 1.75 - radius])
+        depth_mm = _render_heads(K, X_WC, [centre_W], radius)
+        u, v = project(K, X_WC, centre_W)
+        t = head_centre_range(depth_mm, K, u, v, head_radius=radius, radius_px=16)
+        p_head_W = _centre_from_range(K, X_WC, u, v, t)
+        assert np.linalg.norm(p_head_W[:2] - centre_W[:2]) < 0.001
+        assert p_head_W[2] == pytest.approx(centre_W[2], abs=0.001)
+        # The reads this replaces: the 10th-percentile depth of the disc taken as the surface
+        # on the centre ray with the centre one radius beyond it, and the surface point's x, y
+        # taken as the position ("the top of the head straight above the centre").
+        ray_C = np.linalg.solve(K, np.array([u, v, 1.0]))
+        disc = (rows - v) ** 2 + (cols - u) ** 2 <= 16**2
+        p_surface_W = X_WC.multiply(np.percentile(depth_mm[disc], 10.0) / 1000.0 * ray_C)
+        direction_W = X_WC.rotation().multiply(ray_C / np.linalg.norm(ray_C))
+        single_read = p_surface_W + radius * direction_W
+        single_read_errors.append(np.linalg.norm(single_read[:2] - centre_W[:2]))
+        naive_errors.append(np.linalg.norm(p_surface_W[:2] - centre_W[:2]))
+    assert max(single_read_errors) > 0.006
+    assert max(naive_errors) > 0.05
 
 
-def test_robust_head_depth_ignores_holes_and_outliers():
+def test_head_centre_range_ignores_holes_outliers_and_the_floor():
     rng = np.random.default_rng(5)
-    depth_mm = np.full((HEIGHT, WIDTH), 1700, dtype=np.uint16)
-    window = (slice(224, 257), slice(304, 337))  # the 33 x 33 box around (320, 240)
-    patch = depth_mm[window]
+    K, X_WC = _camera()
+    radius = 0.11
+    centre_W = np.array([0.2, -1.4, 1.80 - radius])
+    clean = _render_heads(K, X_WC, [centre_W], radius)
+    u, v = project(K, X_WC, centre_W)
+    t_clean = head_centre_range(clean, K, u, v, head_radius=radius, radius_px=16)
+    iu, iv = int(round(u)), int(round(v))
+    noisy = clean.copy()
+    patch = noisy[iv - 16 : iv + 17, iu - 16 : iu + 17]
     patch[rng.random(patch.shape) < 0.3] = 0  # 30 % holes
-    # Scattered near outliers (speckle), about 6 % of the valid pixels, all nearer than the head.
     valid = np.argwhere(patch > 0)
     picked = valid[rng.choice(len(valid), size=40, replace=False)]
-    patch[picked[:, 0], picked[:, 1]] = rng.integers(200, 1200, size=40)
-    assert robust_head_depth(depth_mm, 320.0, 240.0, radius_px=16) == pytest.approx(1.7, abs=0.003)
-    # Even the minimum of the kept depths is the head, not the speckle.
-    z_min = robust_head_depth(depth_mm, 320.0, 240.0, radius_px=16, percentile=0.0)
-    assert z_min == pytest.approx(1.7, abs=0.003)
-    # Half head, half floor: the nearest surface is the head.
-    split = np.full((HEIGHT, WIDTH), FLOOR_MM, dtype=np.uint16)
-    split[:, :320] = 1700
-    assert robust_head_depth(split, 320.0, 240.0, radius_px=16) == pytest.approx(1.7, abs=0.001)
+    patch[picked[:, 0], picked[:, 1]] = rng.integers(200, 1200, size=40)  # near speckle
+    t = head_centre_range(noisy, K, u, v, head_radius=radius, radius_px=16)
+    assert t == pytest.approx(t_clean, abs=0.002)
+    # A third of the disc sees the floor (a head at the edge of a window): still the head.
+    floor_side = clean.copy()
+    floor_side[iv - 16 : iv + 17, iu + 6 : iu + 17] = FLOOR_MM
+    t = head_centre_range(floor_side, K, u, v, head_radius=radius, radius_px=16)
+    assert t == pytest.approx(t_clean, abs=0.003)
 
 
-def test_robust_head_depth_returns_none_without_enough_depth():
-    assert robust_head_depth(np.zeros((HEIGHT, WIDTH), np.uint16), 320, 240, radius_px=16) is None
+def test_fit_head_centre_corrects_an_offset_detector_pixel_on_noisy_depth():
+    # Kinect-like depth of heads all over the view; the detector's pixel 1.5 px off the true
+    # centre's projection (5 mm at head height): the centre on that pixel's ray inherits the
+    # offset, the sphere fitted to the head's surface does not.
+    rng = np.random.default_rng(11)
+    K, X_WC = _camera()
+    radius = 0.11
+    ray_errors, fit_errors = [], []
+    for _ in range(12):
+        centre_W = np.array([*rng.uniform([-0.7, -2.0], [0.7, -0.1]), rng.uniform(1.5, 1.95)])
+        centre_W[2] -= radius
+        exact = _render_heads(K, X_WC, [centre_W], radius).astype(float) / 1000.0
+        depth_mm = apply_kinect_noise(
+            exact, noise=DepthNoise(border_px=[0, 0, 0, 0]), focal_px=K[0, 0], rng=rng
+        )
+        angle = rng.uniform(0, 2 * np.pi)
+        u, v = np.add(project(K, X_WC, centre_W), 1.5 * np.array([np.cos(angle), np.sin(angle)]))
+        t = head_centre_range(depth_mm, K, u, v, head_radius=radius, radius_px=16)
+        ray_errors.append(np.linalg.norm(_centre_from_range(K, X_WC, u, v, t)[:2] - centre_W[:2]))
+        p_head_C = fit_head_centre(depth_mm, K, u, v, head_radius=radius, range_m=t)
+        fit_errors.append(np.linalg.norm(X_WC.multiply(p_head_C)[:2] - centre_W[:2]))
+    assert min(ray_errors) > 0.003
+    assert max(fit_errors) < 0.002
+
+
+def test_fit_head_centre_recovers_a_pixel_centimetres_off_and_refuses_beyond_its_limits():
+    K, X_WC = _camera()
+    radius = 0.11
+    centre_W = np.array([0.2, -1.3, 1.75 - radius])
+    depth_mm = _render_heads(K, X_WC, [centre_W], radius)
+    u, v = project(K, X_WC, centre_W + [0.03, 0.0, 0.0])  # 3 cm beside the head centre
+    t = head_centre_range(depth_mm, K, u, v, head_radius=radius, radius_px=16)
+    p_head_C = fit_head_centre(depth_mm, K, u, v, head_radius=radius, range_m=t)
+    assert np.linalg.norm(X_WC.multiply(p_head_C) - centre_W) < 0.0005
+    # The same fit, allowed to move the centre 2 cm at most, is refused.
+    assert (
+        fit_head_centre(depth_mm, K, u, v, head_radius=radius, range_m=t, max_shift_m=0.02) is None
+    )
+    # 8 cm beside the head centre, too little of the disc lies on the head: refused.
+    u, v = project(K, X_WC, centre_W + [0.08, 0.0, 0.0])
+    assert fit_head_centre(depth_mm, K, u, v, head_radius=radius, range_m=1.8) is None
+    no_depth = np.zeros((HEIGHT, WIDTH), np.uint16)
+    assert fit_head_centre(no_depth, K, 320, 240, head_radius=radius, range_m=1.7) is None
+    with pytest.raises(ValueError, match="range_m"):
+        fit_head_centre(no_depth, K, 320.0, 240.0, head_radius=radius, range_m=0.05)
+
+
+@pytest.mark.parametrize("true_radius", [0.095, 0.11, 0.125])
+def test_estimator_measures_the_head_radius_and_places_heads_of_any_size(true_radius):
+    # Heads smaller and larger than the assumed 0.11 m, Kinect noise, the detector's pixel a
+    # pixel off: the outline gives the radius to a few millimetres, and the estimate stays
+    # within 2.5 mm; the sphere fitted with the assumed radius alone is off by more off-axis.
+    rng = np.random.default_rng(int(true_radius * 1000))
+    estimator, K, X_WC, assumed = _estimator(max_operators=1)
+    worst, worst_assumed = 0.0, 0.0
+    for centre_xy in [(0.3, -1.6), (0.7, -2.0), (-0.6, -0.3), (0.0, -1.0)]:
+        centre_W = np.array([*centre_xy, 1.75 - true_radius])
+        exact = _render_heads(K, X_WC, [centre_W], true_radius).astype(float) / 1000.0
+        depth_mm = apply_kinect_noise(
+            exact, noise=DepthNoise(border_px=[0, 0, 0, 0]), focal_px=K[0, 0], rng=rng
+        )
+        u, v = np.add(project(K, X_WC, centre_W), [0.7, -0.7])
+        t = head_centre_range(depth_mm, K, u, v, head_radius=assumed, radius_px=16)
+        on_ray = _centre_from_range(K, X_WC, u, v, t)
+        radius = head_silhouette_radius(
+            depth_mm, K, X_WC.inverse().multiply(on_ray), head_radius=assumed
+        )
+        assert radius == pytest.approx(true_radius, abs=0.003)
+        p_head_W, height, measured = estimator.estimate_track(depth_mm, u, v, False, None)
+        assert measured and height == pytest.approx(1.75, abs=0.005)
+        worst = max(worst, np.linalg.norm(p_head_W[:2] - centre_W[:2]))
+        fitted = fit_head_centre(depth_mm, K, u, v, head_radius=assumed, range_m=t)
+        worst_assumed = max(worst_assumed, np.linalg.norm(X_WC.multiply(fitted)[:2] - centre_W[:2]))
+    assert worst < 0.0025
+    if abs(true_radius - assumed) > 0.01:
+        assert worst_assumed > 0.004
+
+
+def test_head_silhouette_radius_needs_an_outline():
+    K, X_WC = _camera()
+    centre_C = np.array([0.0, 0.0, 1.7])
+    flat = np.full((HEIGHT, WIDTH), 1590, dtype=np.uint16)  # a surface, no head standing out
+    assert head_silhouette_radius(flat, K, centre_C, head_radius=0.11) is None
+    no_depth = np.zeros((HEIGHT, WIDTH), np.uint16)
+    assert head_silhouette_radius(no_depth, K, centre_C, head_radius=0.11) is None
+    # A 0.2 m "head" (a ball, say) lies outside the accepted radii.
+    centre_W = np.array([0.0, -1.0, 1.3])
+    ball = _render_heads(K, X_WC, [centre_W], 0.2)
+    ball_C = X_WC.inverse().multiply(centre_W)
+    assert head_silhouette_radius(ball, K, ball_C, head_radius=0.11) is None
+    with pytest.raises(ValueError, match="radius_range"):
+        head_silhouette_radius(flat, K, centre_C, head_radius=0.11, radius_range=(0.2, 0.1))
+
+
+def test_head_centre_range_returns_none_without_enough_depth():
+    K, _ = _camera()
+    kwargs = dict(head_radius=0.11, radius_px=16)
+    assert head_centre_range(np.zeros((HEIGHT, WIDTH), np.uint16), K, 320, 240, **kwargs) is None
     flat = np.full((HEIGHT, WIDTH), 1700, dtype=np.uint16)
-    assert robust_head_depth(flat, -6.0, -6.0, radius_px=16) is None  # mostly off the image
-    assert robust_head_depth(flat, -40.0, 240.0, radius_px=16) is None  # entirely off
-    assert robust_head_depth(flat, 3.0, 240.0, radius_px=16) == pytest.approx(1.7)  # clipped
+    assert head_centre_range(flat, K, -6.0, -6.0, **kwargs) is None  # mostly off the image
+    assert head_centre_range(flat, K, -40.0, 240.0, **kwargs) is None  # entirely off
+    assert head_centre_range(flat, K, float("nan"), 240.0, **kwargs) is None
+    assert head_centre_range(flat, K, 3.0, 240.0, **kwargs) is not None  # clipped, enough left
     with pytest.raises(ValueError, match="radius_px=0"):
-        robust_head_depth(flat, 3.0, 240.0, radius_px=0)
+        head_centre_range(flat, K, 3.0, 240.0, head_radius=0.11, radius_px=0)
+    with pytest.raises(ValueError, match="head_radius=0"):
+        head_centre_range(flat, K, 3.0, 240.0, head_radius=0, radius_px=16)
 
 
 def test_assign_slots_keeps_slots_while_tracks_live():
