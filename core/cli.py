@@ -209,27 +209,41 @@ def _cmd_evaluate(args) -> int:
     from barrierless.scenario import ScenarioError
     from barrierless.systems.head_detector import HeadDetectorModel
     from barrierless.verification.perception_eval import (
-        evaluate_records,
+        evaluate_recordings,
         make_evaluation_scenario,
         markdown_table,
-        record_perception,
+        recording_cached,
         write_zone_report,
     )
 
-    base = _load(args) if args.scenario or args.scenario_text else None
-    scenario = make_evaluation_scenario(seed=args.seed, frames=args.frames, base=base)
-    weights = scenario.perception_config.detector.weights
-    used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
-    if args.seed in set(used.values()):
-        raise ScenarioError(
-            "command line", "seed", args.seed, f"was used to train the detector {weights} ({used})"
-        )
     if args.frames < 1:
         raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
-    records = record_perception(scenario, progress=not args.quiet)
-    metrics = evaluate_records(records)
+    if args.recordings < 1:
+        raise ScenarioError("command line", "recordings", args.recordings, "must be >= 1")
+    base = _load(args) if args.scenario or args.scenario_text else None
+    seeds = list(range(args.seed, args.seed + args.recordings))
+    scenarios = [make_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds]
+    weights = scenarios[0].perception_config.detector.weights
+    used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
+    for seed in seeds:
+        if seed in set(used.values()):
+            raise ScenarioError(
+                "command line", "seed", seed, f"was used to train the detector {weights} ({used})"
+            )
     out = pathlib.Path(args.out)
-    write_zone_report(metrics, out, scenario=scenario)
+    recordings = []
+    for k, (seed, scenario) in enumerate(zip(seeds, scenarios, strict=True)):
+        if len(seeds) > 1 and not args.quiet:
+            print(
+                f"recording {k + 1}/{len(seeds)}: seed {seed}, {len(scenario.operators)} operators"
+            )
+        recordings.append(
+            recording_cached(
+                scenario, out / "recordings" / f"seed_{seed}.json", progress=not args.quiet
+            )
+        )
+    metrics = evaluate_recordings(recordings, seeds)
+    write_zone_report(metrics, out, scenario=scenarios[0])
     print(markdown_table(metrics), end="")
     d, t, e = metrics["detector"], metrics["tracking"], metrics["head_position_error_m"]
     print(f"detector: precision {100 * d['precision']:.2f} %, recall {100 * d['recall']:.2f} %")
@@ -240,7 +254,10 @@ def _cmd_evaluate(args) -> int:
     print(
         f"head position error: mean {100 * e['mean']:.2f} cm, 95th percentile {100 * e['p95']:.2f} cm"
     )
-    print(f"{metrics['frames']} frames, {metrics['pairs']} frame-operator pairs; report in {out}/")
+    print(
+        f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}), {metrics['frames']} frames, "
+        f"{metrics['pairs']} frame-operator pairs; report in {out}/"
+    )
     return 0
 
 
@@ -359,11 +376,23 @@ def make_parser() -> argparse.ArgumentParser:
         "through all zones under the camera, drawn from SEED) with the rendered perception "
         "chain and score it against the scene's ground truth: per-zone accuracy, precision, "
         "recall and F-score beside the paper's Table IV, detector precision/recall, MOTA, IDF1 "
-        "and head position error.",
+        "and head position error. With --recordings N, seeds SEED .. SEED+N-1 are pooled (and "
+        "95 % lower confidence bounds given); each recording is kept in DIR/recordings/, so an "
+        "interrupted run resumes, and a second process given the same DIR and a later SEED "
+        "shares the work.",
     )
     evaluate.add_argument("experiment", choices=["zones"])
     evaluate.add_argument("--frames", type=int, default=900, help="camera frames (default 900)")
-    evaluate.add_argument("--seed", type=int, default=100, help="recording seed (default 100)")
+    evaluate.add_argument(
+        "--seed", type=int, default=100, help="recording seed, the first one (default 100)"
+    )
+    evaluate.add_argument(
+        "--recordings",
+        type=int,
+        default=1,
+        metavar="N",
+        help="recordings to pool, seeds SEED .. SEED+N-1 (default 1)",
+    )
     evaluate.add_argument("--out", required=True, metavar="DIR", help="output folder")
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -7,9 +7,14 @@ from barrierless.verification.zone_metrics import (
     FrameRecord,
     confusion_matrix,
     detection_metrics,
+    lower_confidence_bound,
     per_zone_metrics,
     position_errors,
+    record_from_json,
+    record_to_json,
     tracking_metrics,
+    tracking_metrics_many,
+    zone_confidence_bounds,
     zone_pairs,
 )
 
@@ -95,3 +100,60 @@ def test_position_errors_and_tracking():
     assert t["mota"] < 1.0 and t["id_switches"] == 2
     perfect = tracking_metrics(frames[:5])
     assert perfect["mota"] == pytest.approx(1.0) and perfect["idf1"] == pytest.approx(1.0)
+
+
+def test_tracking_over_several_recordings_keeps_their_identities_apart():
+    # Object 0 of each recording is a different person, followed by track 0 and track 5: pooled
+    # as recordings, nobody switched; run as one recording, object 0 seems to change tracks.
+    first = [
+        frame([[0.1 * k, -1.0]], ["yellow"], [True], [[0.1 * k, -1.0]], ["yellow"], [0])
+        for k in range(6)
+    ]
+    second = [
+        frame([[0.1 * k, -1.8]], ["green"], [True], [[0.1 * k, -1.8]], ["green"], [5])
+        for k in range(4)
+    ]
+    pooled = tracking_metrics_many([first, second])
+    assert pooled["frames"] == 10 and pooled["id_switches"] == 0
+    assert pooled["mota"] == pytest.approx(1.0) and pooled["idf1"] == pytest.approx(1.0)
+    assert tracking_metrics(first + second)["id_switches"] == 1
+
+
+def test_lower_confidence_bounds_are_clopper_pearson():
+    # No failure in n trials: the bound solves p^n = 5 %, 99.0 % for n = 298 (the "rule of three").
+    assert lower_confidence_bound(298, 298) == pytest.approx(0.05 ** (1 / 298), rel=1e-9)
+    assert lower_confidence_bound(298, 298) == pytest.approx(0.99, abs=5e-4)
+    assert lower_confidence_bound(0, 10) == 0.0
+    assert np.isnan(lower_confidence_bound(0, 0))
+    assert lower_confidence_bound(95, 100) < 0.95 < lower_confidence_bound(990, 1000) + 0.05
+    pairs = [("red", "red")] * 298 + [("yellow", "yellow")] * 50 + [("yellow", "red")] * 2
+    bounds = zone_confidence_bounds(confusion_matrix(pairs))
+    assert bounds["red"]["recall"] == pytest.approx(0.99, abs=5e-4)
+    assert bounds["red"]["precision"] == pytest.approx(lower_confidence_bound(298, 300))
+    assert bounds["green"]["precision"] != bounds["green"]["precision"]  # nan: no green pairs
+
+
+def test_records_survive_a_json_round_trip():
+    import json
+
+    r = frame(
+        true_xy=[[0.0, -0.7], [0.3, -1.2]],
+        true_zone=["red", "yellow"],
+        in_view=[True, False],
+        track_xy=[[0.02, -0.72]],
+        track_zone=["red"],
+        track_ids=[4],
+        detections=[[101.0, 99.0, 0.9]],
+        t=0.5,
+    )
+    empty = frame(np.zeros((0, 2)), [], [], np.zeros((0, 2)), [], t=1.0)
+    for record in (r, empty):
+        back = record_from_json(json.loads(json.dumps(record_to_json(record))))
+        assert back.time == record.time and back.true_zone == record.true_zone
+        for name in ("true_xy", "in_view", "true_uv", "detections", "track_ids", "track_xy"):
+            value = getattr(back, name)
+            assert value.shape == getattr(record, name).shape
+            np.testing.assert_array_equal(value, getattr(record, name))
+        assert zone_pairs(back) == zone_pairs(record)
+    with pytest.raises(KeyError):
+        record_from_json({"time": 0.0})

@@ -3,6 +3,7 @@ scene's ground truth (see `verification.zone_metrics` for how frame-operator pai
 
 import dataclasses
 import json
+import os
 import pathlib
 
 import numpy as np
@@ -24,12 +25,18 @@ from barrierless.verification.zone_metrics import (
     detection_metrics,
     per_zone_metrics,
     position_errors,
-    tracking_metrics,
+    record_from_json,
+    record_to_json,
+    tracking_metrics_many,
+    zone_confidence_bounds,
     zone_pairs,
 )
 
 # Least gap between two operators' bodies in a generated recording, m.
 MIN_OPERATOR_GAP_M = 0.05
+# Head radii of the generated operators, m. The estimator assumes one radius for every head
+# (PerceptionConfig.head_radius, 0.11 m); real heads differ, so the recordings do too.
+HEAD_RADIUS_RANGE_M = (0.10, 0.12)
 # A little after the tracker's update, so the probe sees the frame it processed.
 _PROBE_DELAY = 1.0 / 1024
 
@@ -107,6 +114,7 @@ def _draw_operator(rng, *, name, lo, hi, bands, park, window) -> Operator:
         name=name,
         height=float(rng.uniform(1.55, 1.95)),
         body_radius=radius,
+        head_radius=float(rng.uniform(*HEAD_RADIUS_RANGE_M)),
         start_time=float(window[0]),
         path=path,
     )
@@ -121,7 +129,8 @@ def make_evaluation_scenario(*, seed: int, frames: int, base: Scenario | None = 
     takes over the left half from the first half-way through the recording. Every path is
     checked, and redrawn if two bodies ever come closer than MIN_OPERATOR_GAP_M. Operators keep
     clear of the table, visit targets in each zone in turn with pauses, and wait out of view
-    when not on duty; heights 1.55-1.95 m, body radii 0.18-0.24 m, speeds 0.6-1.6 m/s.
+    when not on duty; heights 1.55-1.95 m, body radii 0.18-0.24 m, head radii
+    HEAD_RADIUS_RANGE_M, speeds 0.6-1.6 m/s.
     """
     scenario = dataclasses.replace(base or load_scenario(None), perception="rendered")
     rng = np.random.default_rng([seed, 20261214])
@@ -307,19 +316,31 @@ def record_perception(scenario: Scenario, *, progress: bool = False) -> list[Fra
 
 def evaluate_records(records: list[FrameRecord]) -> dict:
     """All perception metrics of a recording."""
+    return evaluate_recordings([records])
+
+
+def evaluate_recordings(
+    recordings: list[list[FrameRecord]], seeds: list[int] | None = None
+) -> dict:
+    """All perception metrics, pooled over the frames of several recordings (tracking: one
+    motmetrics accumulator per recording), with 95 % lower confidence bounds on the per-zone
+    precision and recall; with more than one recording also each one's zone metrics."""
+    records = [r for recording in recordings for r in recording]
     pairs = [pair for r in records for pair in zone_pairs(r)]
     matrix = confusion_matrix(pairs)
     errors = position_errors(records)
-    return {
+    metrics = {
+        "recordings": len(recordings),
         "frames": len(records),
         "pairs": len(pairs),
         "zones": per_zone_metrics(matrix),
+        "zones_95_lower_bound": zone_confidence_bounds(matrix),
         "confusion_matrix": {
             "labels": list(LABELS),
             "rows_true_columns_predicted": matrix.tolist(),
         },
         "detector": detection_metrics(records),
-        "tracking": tracking_metrics(records),
+        "tracking": tracking_metrics_many(recordings),
         "head_position_error_m": {
             "mean": float(errors.mean()) if errors.size else float("nan"),
             "p95": float(np.percentile(errors, 95)) if errors.size else float("nan"),
@@ -327,10 +348,50 @@ def evaluate_records(records: list[FrameRecord]) -> dict:
             "samples": int(errors.size),
         },
     }
+    if len(recordings) > 1:
+        metrics["per_recording"] = []
+        for k, recording in enumerate(recordings):
+            one = confusion_matrix([pair for r in recording for pair in zone_pairs(r)])
+            metrics["per_recording"].append(
+                {
+                    "seed": seeds[k] if seeds else k,
+                    "frames": len(recording),
+                    "pairs": int(one.sum()),
+                    "zones": per_zone_metrics(one),
+                    "confusion_matrix": one.tolist(),
+                }
+            )
+    return metrics
+
+
+def recording_cached(
+    scenario: Scenario, cache: pathlib.Path, *, progress: bool = False
+) -> list[FrameRecord]:
+    """:func:`record_perception`, kept in the JSON file `cache`: a file holding the records of
+    the same scenario is read instead of simulating again (an interrupted multi-recording
+    evaluation resumes where it stopped). The file is written atomically."""
+    from barrierless.scenario import scenario_to_yaml
+
+    key = scenario_to_yaml(scenario)
+    if cache.exists():
+        try:
+            data = json.loads(cache.read_text())
+            if data.get("scenario") == key:
+                return [record_from_json(r) for r in data["records"]]
+        except (ValueError, KeyError, TypeError):
+            pass  # unreadable or from an older layout: simulate again and overwrite
+    records = record_perception(scenario, progress=progress)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    partial = cache.with_name(cache.name + f".{os.getpid()}.partial")
+    partial.write_text(
+        json.dumps({"scenario": key, "records": [record_to_json(r) for r in records]})
+    )
+    os.replace(partial, cache)
+    return records
 
 
 def markdown_table(metrics: dict) -> str:
-    """The per-zone metrics beside the paper's Table IV."""
+    """The per-zone metrics beside the paper's Table IV, with the 95 % lower bounds."""
     lines = [
         "| measure | green (ours) | green (paper) | yellow (ours) | yellow (paper) | red (ours) | red (paper) |",
         "|---|---|---|---|---|---|---|",
@@ -341,6 +402,13 @@ def markdown_table(metrics: dict) -> str:
             ours = metrics["zones"][zone][measure]
             cells += [f"{100 * ours:.1f} %", f"{100 * PAPER_TABLE_IV[zone][measure]:.1f} %"]
         lines.append(f"| {measure} | " + " | ".join(cells) + " |")
+    bounds = metrics.get("zones_95_lower_bound")
+    if bounds:
+        for measure in ("precision", "recall"):
+            cells = []
+            for zone in ZONES:
+                cells += [f"{100 * bounds[zone][measure]:.1f} %", "-"]
+            lines.append(f"| {measure}, 95 % lower bound | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -361,7 +429,12 @@ def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
     ax.set_yticks(range(len(LABELS)), LABELS)
     ax.set_xlabel("predicted zone")
     ax.set_ylabel("true zone")
-    ax.set_title(f"Zone confusion, {metrics['frames']} frames, {metrics['pairs']} pairs")
+    recordings = metrics.get("recordings", 1)
+    ax.set_title(
+        f"Zone confusion, {recordings} recording{'s' if recordings > 1 else ''}, "
+        f"{metrics['frames']} frames, {metrics['pairs']} pairs",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -369,7 +442,7 @@ def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
 
 def write_zone_report(metrics: dict, out: pathlib.Path, *, scenario: Scenario) -> None:
     """zone_metrics.json (the per-zone fractions), perception_metrics.json (everything),
-    zone_table.md, confusion_matrix.png and the scenario."""
+    zone_table.md, confusion_matrix.png and the scenario (of the first recording)."""
     from barrierless.scenario import scenario_to_yaml
 
     out.mkdir(parents=True, exist_ok=True)

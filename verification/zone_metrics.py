@@ -187,28 +187,111 @@ def position_errors(records: list[FrameRecord]) -> np.ndarray:
 def tracking_metrics(records: list[FrameRecord]) -> dict[str, float]:
     """MOTA, IDF1 and identity switches (motmetrics) over in-view operators and all tracks,
     horizontal distance in metres, matches beyond MATCH_RADIUS_M not allowed."""
+    return tracking_metrics_many([records])
+
+
+def tracking_metrics_many(recordings: list[list[FrameRecord]]) -> dict[str, float]:
+    """:func:`tracking_metrics` over several recordings at once: one motmetrics accumulator
+    per recording (identities are a recording's own), the overall figures pooled over all."""
     import motmetrics
 
-    accumulator = motmetrics.MOTAccumulator(auto_id=True)
-    for r in records:
-        objects = [i for i in range(len(r.true_xy)) if r.in_view[i]]
-        # Tracks following an operator who is out of view are neither hits nor false alarms.
-        out_of_view = {j for i, j in match_tracks(r) if not r.in_view[i]}
-        kept = [j for j in range(len(r.track_ids)) if j not in out_of_view]
-        hypotheses = [int(r.track_ids[j]) for j in kept]
-        distances = motmetrics.distances.norm2squared_matrix(
-            r.true_xy[objects].reshape(-1, 2),
-            r.track_xy[kept].reshape(-1, 2),
-            max_d2=MATCH_RADIUS_M**2,
-        )
-        accumulator.update(objects, hypotheses, np.sqrt(distances))
+    accumulators = []
+    for records in recordings:
+        accumulator = motmetrics.MOTAccumulator(auto_id=True)
+        for r in records:
+            objects = [i for i in range(len(r.true_xy)) if r.in_view[i]]
+            # Tracks following an operator who is out of view are neither hits nor false alarms.
+            out_of_view = {j for i, j in match_tracks(r) if not r.in_view[i]}
+            kept = [j for j in range(len(r.track_ids)) if j not in out_of_view]
+            hypotheses = [int(r.track_ids[j]) for j in kept]
+            distances = motmetrics.distances.norm2squared_matrix(
+                r.true_xy[objects].reshape(-1, 2),
+                r.track_xy[kept].reshape(-1, 2),
+                max_d2=MATCH_RADIUS_M**2,
+            )
+            accumulator.update(objects, hypotheses, np.sqrt(distances))
+        accumulators.append(accumulator)
     handler = motmetrics.metrics.create()
-    summary = handler.compute(
-        accumulator, metrics=["mota", "idf1", "num_switches", "num_frames"], name="all"
+    names = [f"recording_{k}" for k in range(len(accumulators))]
+    summary = handler.compute_many(
+        accumulators,
+        metrics=["mota", "idf1", "num_switches", "num_frames"],
+        names=names,
+        generate_overall=len(accumulators) > 1,
     )
+    row = summary.loc["OVERALL"] if len(accumulators) > 1 else summary.iloc[0]
     return {
-        "mota": float(summary["mota"].iloc[0]),
-        "idf1": float(summary["idf1"].iloc[0]),
-        "id_switches": int(summary["num_switches"].iloc[0]),
-        "frames": int(summary["num_frames"].iloc[0]),
+        "mota": float(row["mota"]),
+        "idf1": float(row["idf1"]),
+        "id_switches": int(row["num_switches"]),
+        "frames": int(row["num_frames"]),
     }
+
+
+def lower_confidence_bound(successes: int, trials: int, confidence: float = 0.95) -> float:
+    """One-sided Clopper-Pearson lower bound on a proportion: the true rate is at least this
+    with the given confidence (nan without trials)."""
+    from scipy.stats import beta
+
+    if trials <= 0:
+        return float("nan")
+    if successes <= 0:
+        return 0.0
+    return float(beta.ppf(1.0 - confidence, successes, trials - successes + 1))
+
+
+def zone_confidence_bounds(matrix: np.ndarray, confidence: float = 0.95) -> dict:
+    """Per zone, the Clopper-Pearson lower bounds of precision and recall from a confusion
+    matrix (:func:`confusion_matrix`), treating pairs as independent trials. (Successive frames
+    are not independent, so read the bounds as optimistic.)"""
+    bounds = {}
+    for k, zone in enumerate(ZONES):
+        tp = int(matrix[k, k])
+        bounds[zone] = {
+            "precision": lower_confidence_bound(tp, int(matrix[:, k].sum()), confidence),
+            "recall": lower_confidence_bound(tp, int(matrix[k, :].sum()), confidence),
+        }
+    return bounds
+
+
+# Shapes of the array fields of a FrameRecord (-1: any length), for record_from_json.
+_ARRAY_FIELDS = {
+    "true_xy": ((-1, 2), float),
+    "in_view": ((-1,), bool),
+    "true_uv": ((-1, 2), float),
+    "visible_fraction": ((-1,), float),
+    "radius_px": ((-1,), float),
+    "detections": ((-1, 3), float),
+    "track_ids": ((-1,), int),
+    "track_xy": ((-1, 2), float),
+    "track_predicted": ((-1,), bool),
+}
+
+
+def record_to_json(record: FrameRecord) -> dict:
+    """A FrameRecord as plain JSON values (arrays as nested lists)."""
+    out = {}
+    for field in dataclasses.fields(FrameRecord):
+        value = getattr(record, field.name)
+        out[field.name] = np.asarray(value).tolist() if field.name in _ARRAY_FIELDS else value
+    return out
+
+
+def record_from_json(data: dict) -> FrameRecord:
+    """The inverse of :func:`record_to_json`.
+
+    Raises:
+        KeyError, ValueError: a field is missing or has the wrong shape.
+    """
+    values = {}
+    for field in dataclasses.fields(FrameRecord):
+        value = data[field.name]
+        if field.name in _ARRAY_FIELDS:
+            shape, dtype = _ARRAY_FIELDS[field.name]
+            value = np.asarray(value, dtype=dtype).reshape(shape)
+        elif field.name == "time":
+            value = float(value)
+        else:
+            value = [str(z) for z in value]
+        values[field.name] = value
+    return FrameRecord(**values)

@@ -1,0 +1,98 @@
+"""`barrierless evaluate zones` end to end with the simulation replaced by hand-built records:
+pooling several recordings, the report files, resuming from the kept recordings, refusing
+training seeds and bad counts."""
+
+import json
+
+import numpy as np
+import pytest
+
+from barrierless import cli
+from barrierless.verification import perception_eval
+from barrierless.verification.zone_metrics import FrameRecord
+
+
+def _records(scenario):
+    """One operator per frame, in red for the first half of the frames, yellow after; the last
+    frame's track is a false red (the estimate just inside S_a)."""
+    frames = int(round(scenario.duration * scenario.camera.fps))
+    records = []
+    for k in range(frames):
+        zone = "red" if k < frames // 2 else "yellow"
+        seen = "red" if k == frames - 1 else zone
+        xy = np.array([[0.0, -0.7 if zone == "red" else -1.2]])
+        records.append(
+            FrameRecord(
+                time=k / scenario.camera.fps,
+                true_xy=xy,
+                true_zone=[zone],
+                in_view=np.array([True]),
+                true_uv=np.array([[320.0, 240.0]]),
+                visible_fraction=np.array([1.0]),
+                radius_px=np.array([30.0]),
+                detections=np.array([[320.0, 240.0, 0.9]]),
+                track_ids=np.array([0]),
+                track_xy=xy + 0.001,
+                track_zone=[seen],
+                track_predicted=np.array([False]),
+            )
+        )
+    return records
+
+
+@pytest.fixture
+def fake_recorder(monkeypatch):
+    calls = []
+
+    def record(scenario, *, progress=False):
+        calls.append(scenario.random_seed)
+        return _records(scenario)
+
+    monkeypatch.setattr(perception_eval, "record_perception", record)
+    return calls
+
+
+def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, capsys):
+    out = tmp_path / "zones"
+    argv = ["evaluate", "zones", "--frames", "20", "--seed", "300", "--recordings", "3"]
+    assert cli.main([*argv, "--out", str(out), "--quiet"]) == 0
+    assert fake_recorder == [300, 301, 302]
+    zones = json.loads((out / "zone_metrics.json").read_text())
+    assert set(zones) == {"green", "yellow", "red"}
+    assert set(zones["red"]) == {"accuracy", "precision", "recall", "f1"}
+    # 3 recordings x (10 red + 10 yellow pairs, one yellow seen as red).
+    assert zones["red"]["precision"] == pytest.approx(30 / 33)
+    assert zones["yellow"]["recall"] == pytest.approx(27 / 30)
+    metrics = json.loads((out / "perception_metrics.json").read_text())
+    assert metrics["recordings"] == 3 and metrics["pairs"] == 60
+    assert [r["seed"] for r in metrics["per_recording"]] == [300, 301, 302]
+    assert 0.0 < metrics["zones_95_lower_bound"]["red"]["precision"] < 30 / 33
+    assert (out / "confusion_matrix.png").stat().st_size > 0
+    assert "95 % lower bound" in (out / "zone_table.md").read_text()
+    assert sorted(p.name for p in (out / "recordings").iterdir()) == [
+        "seed_300.json",
+        "seed_301.json",
+        "seed_302.json",
+    ]
+    # A rerun reads the kept recordings; one more recording simulates only the new seed.
+    assert cli.main([*argv[:-1], "4", "--out", str(out), "--quiet"]) == 0
+    assert fake_recorder == [300, 301, 302, 303]
+    assert json.loads((out / "perception_metrics.json").read_text())["recordings"] == 4
+    # A kept recording of other settings (here: frames) or an unreadable one is recomputed.
+    (out / "recordings" / "seed_301.json").write_text("{not json")
+    argv = ["evaluate", "zones", "--frames", "10", "--seed", "300", "--recordings", "2"]
+    assert cli.main([*argv, "--out", str(out), "--quiet"]) == 0
+    assert fake_recorder[4:] == [300, 301]
+    assert "2 recording(s) (seeds 300..301)" in capsys.readouterr().out
+
+
+def test_training_seeds_and_bad_counts_are_refused(tmp_path, fake_recorder, capsys):
+    out = str(tmp_path / "zones")
+    # The shipped detector was trained on data seeds 1 and 2: seeds 0..2 include them.
+    assert cli.main(["evaluate", "zones", "--seed", "0", "--recordings", "3", "--out", out]) == 2
+    assert "seed" in capsys.readouterr().err
+    assert cli.main(["evaluate", "zones", "--recordings", "0", "--out", out]) == 2
+    assert "recordings" in capsys.readouterr().err
+    assert cli.main(["evaluate", "zones", "--frames", "0", "--out", out]) == 2
+    assert "frames" in capsys.readouterr().err
+    assert fake_recorder == []
