@@ -106,6 +106,12 @@ def _supported(values: np.ndarray, tolerance: float, min_support_fraction: float
     return values[support >= max(3, min_support_fraction * len(values))]
 
 
+def _pixel_rays(K: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """(3, N) camera-frame rays with z = 1 of the pixel rows [column, row, ...]; times the
+    depth in metres they are the surface points."""
+    return np.linalg.solve(K, np.vstack([pixels[:, 0], pixels[:, 1], np.ones(len(pixels))]))
+
+
 def head_centre_range(
     depth_mm: np.ndarray,
     K: np.ndarray,
@@ -162,12 +168,9 @@ def head_centre_range(
     pixels = _window_depths(depth_mm, u, v, radius_px, min_valid_fraction)
     if pixels is None:
         return None
-    K_inv = np.linalg.inv(K)
-    d = K_inv @ np.array([u, v, 1.0])
+    d = np.linalg.solve(K, np.array([u, v, 1.0]))
     d /= np.linalg.norm(d)
-    q = (K_inv @ np.vstack([pixels[:, 0], pixels[:, 1], np.ones(len(pixels))])) * (
-        pixels[:, 2] / 1000.0
-    )
+    q = _pixel_rays(K, pixels) * (pixels[:, 2] / 1000.0)
     along = d @ q
     off_ray_sq = np.sum(q * q, axis=0) - along**2
     on_head = off_ray_sq <= head_radius**2
@@ -239,12 +242,9 @@ def fit_head_centre(
     pixels = _window_depths(depth_mm, u, v, window, 0.25, stride_px=stride_px)
     if pixels is None:
         return None
-    K_inv = np.linalg.inv(K)
-    ray = K_inv @ np.array([u, v, 1.0])
+    ray = np.linalg.solve(K, np.array([u, v, 1.0]))
     start = range_m * ray / np.linalg.norm(ray)
-    q = (K_inv @ np.vstack([pixels[:, 0], pixels[:, 1], np.ones(len(pixels))])) * (
-        pixels[:, 2] / 1000.0
-    )
+    q = _pixel_rays(K, pixels) * (pixels[:, 2] / 1000.0)
     least_points = max(12, 0.25 * len(pixels))
     centre = start.copy() if start_C is None else np.asarray(start_C, dtype=float).copy()
     for _ in range(iterations):
@@ -330,7 +330,7 @@ def head_silhouette_radius(
     pixels = _window_depths(depth_mm, u, v, window, 0.0, stride_px=stride_px)
     if pixels is None or len(pixels) < 12:
         return None
-    rays = np.linalg.solve(K, np.vstack([pixels[:, 0], pixels[:, 1], np.ones(len(pixels))]))
+    rays = _pixel_rays(K, pixels)
     units = rays / np.linalg.norm(rays, axis=0)
     rho = np.linalg.norm(centre_C[:, None] - units * (centre_C @ units), axis=0)
     points = rays * (pixels[:, 2] / 1000.0)
