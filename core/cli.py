@@ -161,8 +161,11 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_train_detector(args) -> int:
+    from barrierless.scenario import ScenarioError
     from barrierless.training import train_detector
 
+    if args.threads is not None and args.threads < 1:
+        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
     metrics = train_detector(
         seed=args.seed,
         num_train=args.frames,
@@ -172,6 +175,8 @@ def _cmd_train_detector(args) -> int:
         report_dir=pathlib.Path(args.report),
         data_cache=pathlib.Path(args.data_cache) if args.data_cache else None,
         progress=not args.quiet,
+        num_threads=args.threads,
+        checkpoint=pathlib.Path(args.checkpoint) if args.checkpoint else None,
     )
     print(json.dumps(metrics, indent=2, default=str))
     return 0
@@ -339,6 +344,20 @@ def make_parser() -> argparse.ArgumentParser:
     )
     train.add_argument(
         "--data-cache", metavar="DIR", help="keep the generated frames here and reuse them"
+    )
+    train.add_argument(
+        "--threads",
+        type=int,
+        metavar="N",
+        help="torch intra-op threads (default: torch's, one per core). The weights are "
+        "reproducible for a seed, data, torch version and thread count; the shipped weights "
+        "record theirs in their metadata",
+    )
+    train.add_argument(
+        "--checkpoint",
+        metavar="FILE",
+        help="save the run here after every epoch and resume from it when it exists (an "
+        "interrupted run then ends with the same weights)",
     )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=_cmd_train_detector)

@@ -367,3 +367,22 @@ def test_weights_resolve_and_torch_settings_are_restored(shipped_model):
     )
     assert torch.get_num_threads() == threads
     assert not torch.is_inference_mode_enabled()
+
+
+def test_train_detector_command_passes_threads_and_checkpoint(tmp_path, monkeypatch, capsys):
+    import barrierless.training as training
+    from barrierless import cli
+
+    seen = {}
+    monkeypatch.setattr(training, "train_detector", lambda **kwargs: seen.update(kwargs) or {})
+    argv = ["train-detector", "--frames", "8", "--out", str(tmp_path / "w.pt"), "--quiet"]
+    checkpoint = str(tmp_path / "run.ckpt")
+    assert cli.main([*argv, "--threads", "2", "--checkpoint", checkpoint]) == 0
+    assert seen["num_threads"] == 2 and str(seen["checkpoint"]) == checkpoint
+    assert seen["num_train"] == 8 and seen["progress"] is False
+    seen.clear()
+    assert cli.main(argv) == 0
+    assert seen["num_threads"] is None and seen["checkpoint"] is None
+    seen.clear()
+    assert cli.main([*argv, "--threads", "0"]) == 2
+    assert "threads=0" in capsys.readouterr().err and not seen
