@@ -248,7 +248,8 @@ class TrackerConfig:
 class PerceptionConfig:
     """The rendered perception chain (used when Scenario.perception == "rendered")."""
 
-    # Radius assumed for every head when turning its surface depth into its centre, m.
+    # Head radius, m: where the estimator starts, and what it keeps when a head's outline gives
+    # no radius of its own (no clear depth edge; see position_estimator.head_silhouette_radius).
     head_radius: float = 0.11
     # Slots in the estimator's operator_states output (the most operators tracked at once).
     max_operators: int = 6
