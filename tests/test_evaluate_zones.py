@@ -78,6 +78,23 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
     assert cli.main([*argv[:-1], "4", "--out", str(out), "--quiet"]) == 0
     assert fake_recorder == [300, 301, 302, 303]
     assert json.loads((out / "perception_metrics.json").read_text())["recordings"] == 4
+    # Other detector weights (the same file name, other bytes) make every recording stale.
+    import shutil
+
+    from barrierless.systems.head_detector import resolve_weights_path
+
+    weights = tmp_path / "copy.pt"
+    shutil.copyfile(resolve_weights_path("package://barrierless/head_detector.pt"), weights)
+    retrained = f"{{perception_config: {{detector: {{weights: '{weights}'}}}}}}"
+    copy_argv = [*argv[:-1], "1", "--scenario_text", retrained, "--out", str(out), "--quiet"]
+    assert cli.main(copy_argv) == 0
+    assert fake_recorder == [300, 301, 302, 303, 300]  # the path differs: a new scenario
+    assert cli.main(copy_argv) == 0
+    assert fake_recorder == [300, 301, 302, 303, 300]  # same path, same bytes: kept
+    weights.write_bytes(weights.read_bytes() + b"\0")
+    assert cli.main(copy_argv) == 0
+    assert fake_recorder == [300, 301, 302, 303, 300, 300]  # same path, other bytes
+    del fake_recorder[4:]
     # A kept recording of other settings (here: frames) or an unreadable one is recomputed.
     (out / "recordings" / "seed_301.json").write_text("{not json")
     argv = ["evaluate", "zones", "--frames", "10", "--seed", "300", "--recordings", "2"]

@@ -368,11 +368,17 @@ def recording_cached(
     scenario: Scenario, cache: pathlib.Path, *, progress: bool = False
 ) -> list[FrameRecord]:
     """:func:`record_perception`, kept in the JSON file `cache`: a file holding the records of
-    the same scenario is read instead of simulating again (an interrupted multi-recording
-    evaluation resumes where it stopped). The file is written atomically."""
-    from barrierless.scenario import scenario_to_yaml
+    the same scenario and detector weights (their SHA-256) is read instead of simulating again
+    (an interrupted multi-recording evaluation resumes where it stopped). The file is written
+    atomically. A change of code is not seen: delete the folder after one."""
+    import hashlib
 
-    key = scenario_to_yaml(scenario)
+    from barrierless.scenario import scenario_to_yaml
+    from barrierless.systems.head_detector import resolve_weights_path
+
+    weights = resolve_weights_path(scenario.perception_config.detector.weights)
+    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
+    key = f"{scenario_to_yaml(scenario)}\n# detector weights sha256 {digest}\n"
     if cache.exists():
         try:
             data = json.loads(cache.read_text())
