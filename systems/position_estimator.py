@@ -196,8 +196,6 @@ def fit_head_centre(
     residual_gate_m: float = 0.02,
     max_shift_m: float = 0.05,
     iterations: int = 4,
-    start_C: np.ndarray | None = None,
-    stride_px: int = 1,
 ) -> np.ndarray | None:
     """The head centre (camera frame) fitted to the depth of the head: a sphere of radius
     ``head_radius`` through the surface points of a disc around (u, v), by Gauss-Newton least
@@ -221,9 +219,6 @@ def fit_head_centre(
         residual_gate_m: largest residual of a point used in a step, m.
         max_shift_m: the fit is refused when it moves the centre farther than this, m.
         iterations: Gauss-Newton steps.
-        start_C: where to start instead (camera frame, m), e.g. an earlier fit's centre; the
-            shift limit still counts from the centre on the ray.
-        stride_px: use every stride_px-th row and column of the disc (fewer points, faster).
 
     Returns:
         The centre (3,) in the camera frame, or None when the fit is refused (too few points
@@ -239,14 +234,14 @@ def fit_head_centre(
         raise ValueError(f"range_m={range_m!r} must exceed head_radius={head_radius!r}")
     K = _check_intrinsics(K)
     window = max(2, int(round(window_scale * K[0, 0] * head_radius / range_m)))
-    pixels = _window_depths(depth_mm, u, v, window, 0.25, stride_px=stride_px)
+    pixels = _window_depths(depth_mm, u, v, window, 0.25)
     if pixels is None:
         return None
     ray = np.linalg.solve(K, np.array([u, v, 1.0]))
     start = range_m * ray / np.linalg.norm(ray)
     q = _pixel_rays(K, pixels) * (pixels[:, 2] / 1000.0)
     least_points = max(12, 0.25 * len(pixels))
-    centre = start.copy() if start_C is None else np.asarray(start_C, dtype=float).copy()
+    centre = start.copy()
     for _ in range(iterations):
         offsets = q - centre[:, None]
         distances = np.linalg.norm(offsets, axis=0)
@@ -282,16 +277,17 @@ def head_silhouette_radius(
     image: the distance from the centre at which rays stop meeting the head.
 
     For every valid pixel of a disc around the centre's pixel (every ``stride_px``-th row and
-    column around it, out to 1.5 x the image radius of a head of radius_range[1]), rho is the distance
-    between its ray and the centre, and the pixel is *on the head* when its surface point lies
-    within head_radius + on_head_margin_m of the centre (shoulders, floor, another person or
-    an arm above are not). The radius is the rho threshold that best separates on-head pixels
-    (below) from the rest (above): the fewest pixels on the wrong side.
+    column around it, out to 1.5 x the image radius of a head of radius_range[1]), rho is the
+    distance between its ray and the centre, and the pixel is *on the head* when its surface
+    point lies within head_radius + on_head_margin_m of the centre (shoulders, floor, another
+    person or an arm above are not). The radius is the rho threshold that best separates
+    on-head pixels (below) from the rest (above): the fewest pixels on the wrong side.
 
     The centre need not be exact: on the detector's ray (a few millimetres off sideways) or
     fitted with a radius 1 cm wrong (1 cm off along the ray), the outline pixels on one side
-    move in rho as those on the other move out, and the threshold barely moves. Depth holes at the outline
-    (the Kinect drops pixels on both sides of a depth edge alike) do not bias the threshold.
+    move in rho as those on the other move out, and the threshold barely moves. Depth holes at
+    the outline (the Kinect drops pixels on both sides of a depth edge alike) do not bias the
+    threshold.
 
     Args:
         depth_mm: (H, W) uint16 depth image, millimetres, 0 = no depth.
