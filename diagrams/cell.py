@@ -1,50 +1,48 @@
-"""The one builder of the cell Diagram: UR3 + gripper, operators, zones, supervisor, loggers."""
+"""The cell: station + safety controller + judge + loggers, connected by port name in one loop.
+
+The station (:mod:`barrierless.diagrams.station`) stands for the hardware, the safety controller
+(:mod:`barrierless.diagrams.safety_controller`) for everything a real cell would run; the judge
+(SeparationMonitor) and the loggers see the simulation's truth. :meth:`CellDiagram.set_trial`
+resets one built cell for the next trial (operators, seed), so trials need no rebuild.
+"""
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
-from pydrake.geometry import (
-    CollisionFilterDeclaration,
-    GeometrySet,
-    Meshcat,
-    MeshcatVisualizer,
-    MeshcatVisualizerParams,
-    Role,
-)
-from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlant, AddMultibodyPlantSceneGraph, MultibodyPlant
-from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.controllers import InverseDynamicsController
-from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import (
-    AffineSystem,
-    ConstantVectorSource,
-    Demultiplexer,
-    LogVectorOutput,
-    MatrixGain,
-    Multiplexer,
-    VectorLogSink,
-    ZeroOrderHold,
-)
+from pydrake.geometry import Meshcat
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
-from barrierless.models import GRIPPER_STROKE_M, add_package_paths
-from barrierless.scenario import Scenario, scenario_ssm
+from barrierless.diagrams.safety_controller import (
+    GROUND_TRUTH_INPUT,
+    RobotModel,
+    make_safety_controller,
+    robot_model,
+)
+from barrierless.diagrams.station import (
+    camera_port_name,
+    finger_positions_from_opening,
+    is_simulation_only,
+    label_port_name,
+    make_station,
+    operator_paths,
+    operator_shapes,
+    station_cameras,
+    station_parts,
+)
+from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME
+from barrierless.scenario import Operator, Scenario, scenario_ssm, validate_scenario
 from barrierless.ssm import SsmResult
-from barrierless.systems.operators import OperatorMotion, OperatorShape, WalkingPath
+from barrierless.systems.camera import low_poly_shape
+from barrierless.systems.operators import OperatorMotion
 from barrierless.systems.separation import SeparationMonitor
 from barrierless.systems.supervisor import ModeSupervisor
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
 from barrierless.systems.visualization import ZoneMeshcatVisualizer
 from barrierless.systems.zones import ZoneClassifier
-
-ARM_MODEL = "ur3"
-GRIPPER_MODEL = "gripper"
-ROBOT_BASE_BODY = "base_link"
-# Joint-space tracking gains of the simulated UR controller (per joint, 1/s^2 and 1/s).
-_KP, _KD = 400.0, 40.0
 
 # Names of the VectorLogSinks that `build_cell` adds (see CellDiagram.loggers).
 LOGGED_SIGNALS = (
@@ -64,72 +62,27 @@ LOGGED_SIGNALS = (
 
 @dataclasses.dataclass
 class PerceptionChain:
-    """Handles to the rendered perception chain of a cell.
+    """The rendered perception chain of a cell, as ports of the cell's builder and handles.
 
     Attributes:
-        camera: the depth camera (RgbdSensor + Kinect error model) handles.
-        detector: the HeadDetector.
-        tracker: the SortTracker.
-        estimator: the PositionEstimator (its ``operator_states`` feed the ZoneClassifier).
+        K: the camera's 3x3 intrinsic matrix.
+        X_WC: the camera's depth frame in the world.
+        depth_image: the station's noisy depth output (uint16 mm).
+        label_image: the station's simulation-only label image (which operator is where).
+        detections: the safety controller's head detections.
+        estimates: the safety controller's position estimates.
+        detector, tracker, estimator: the systems inside the safety controller.
     """
 
-    camera: object
+    K: np.ndarray
+    X_WC: object
+    depth_image: OutputPort
+    label_image: OutputPort
+    detections: OutputPort
+    estimates: OutputPort
     detector: object
     tracker: object
     estimator: object
-
-
-def _add_rendered_perception(builder, scene_graph, plant, scenario: Scenario) -> PerceptionChain:
-    """Depth camera -> head detector -> SORT tracker -> position estimator, in world coordinates.
-
-    The camera captures at ``camera.fps`` (offset ``camera.capture_offset``); the tracker and
-    the estimator update ``perception_config.processing_latency`` later, standing in for the
-    chain's compute time.
-    """
-    from barrierless.systems.camera import add_depth_camera
-    from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
-    from barrierless.systems.position_estimator import PositionEstimator
-    from barrierless.systems.tracker import SortTracker
-
-    config = scenario.perception_config
-    camera = add_depth_camera(
-        builder,
-        scene_graph,
-        camera=scenario.camera,
-        noise=scenario.depth_noise,
-        seed=scenario.random_seed,
-        plant=plant,
-    )
-    detector = builder.AddSystem(
-        HeadDetector(
-            model=HeadDetectorModel.load(config.detector.weights),
-            score_threshold=config.detector.score_threshold,
-        )
-    )
-    detector.set_name("head_detector")
-    period = 1.0 / scenario.camera.fps
-    tracker_offset = scenario.camera.capture_offset + config.processing_latency
-    tracker = builder.AddSystem(
-        SortTracker(config=config.tracker, period=period, offset=tracker_offset)
-    )
-    tracker.set_name("tracker")
-    estimator = builder.AddSystem(
-        PositionEstimator(
-            K=camera.K,
-            X_RC=camera.X_WC,
-            head_radius=config.head_radius,
-            max_operators=config.max_operators,
-            period=period,
-            offset=tracker_offset,
-        )
-    )
-    estimator.set_name("position_estimator")
-    depth = camera.model.GetOutputPort("depth_image_16u")
-    builder.Connect(depth, detector.GetInputPort("depth_image_16u"))
-    builder.Connect(detector.GetOutputPort("detections"), tracker.GetInputPort("detections"))
-    builder.Connect(tracker.GetOutputPort("tracks"), estimator.GetInputPort("tracks"))
-    builder.Connect(depth, estimator.GetInputPort("depth_image_16u"))
-    return PerceptionChain(camera=camera, detector=detector, tracker=tracker, estimator=estimator)
 
 
 @dataclasses.dataclass
@@ -138,23 +91,30 @@ class CellDiagram:
 
     Attributes:
         diagram: the cell Diagram.
-        plant: the MultibodyPlant (UR3, gripper, table, floor).
-        scene_graph: the SceneGraph.
-        operators: the OperatorMotion system.
+        station: the station Diagram inside it.
+        controller: the safety controller Diagram inside it.
+        scenario: the scenario it was built from.
+        robot: what the safety controller knows of the robot.
+        plant: the station's MultibodyPlant (UR3, gripper, table, floor).
+        scene_graph: the station's SceneGraph.
+        operators: the station's OperatorMotion system.
         classifier: the ZoneClassifier.
         supervisor: the ModeSupervisor.
         trajectory: the SpeedScaledTrajectorySource.
-        monitor: the SeparationMonitor.
+        monitor: the SeparationMonitor (the judge).
         loggers: LOGGED_SIGNALS name -> VectorLogSink.
-        perception: the camera-to-positions chain when the scenario's perception is
-            "rendered", else None.
+        perception: the rendered perception chain, or None with ground-truth perception.
         ssm: the zone boundaries in force.
         p_WBase: the robot base position in the world frame.
         arm_velocity_limits: the UR3 joint velocity limits read from the model, rad/s.
     """
 
     diagram: Diagram
-    plant: MultibodyPlant
+    station: Diagram
+    controller: Diagram
+    scenario: Scenario
+    robot: RobotModel
+    plant: object
     scene_graph: object
     operators: OperatorMotion
     classifier: ZoneClassifier
@@ -167,339 +127,236 @@ class CellDiagram:
     p_WBase: np.ndarray
     arm_velocity_limits: np.ndarray
 
+    def set_trial(
+        self,
+        context: Context,
+        *,
+        operators: Sequence[Operator] | None = None,
+        seed: int | None = None,
+    ) -> None:
+        """Resets ``context`` (a Context of :attr:`diagram`) to the start of a new trial.
 
-def _add_robot(builder: DiagramBuilder, scenario: Scenario):
-    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    plant.set_name("plant")
-    parser = Parser(plant)
-    add_package_paths(parser.package_map())
-    parser.AddModels(url=scenario.directives_file)
-    # The arm is position-controlled and its routine is planned collision-free: contact between
-    # plant bodies is excluded so that no contact force fights the controller (the separation
-    # monitor, not contact, judges operator safety).
-    plant_geometries = GeometrySet()
-    for body_index in range(plant.num_bodies()):
-        body = plant.get_body(BodyIndex(body_index))
-        plant_geometries.Add(plant.GetCollisionGeometriesForBody(body))
-    plant.Finalize()
-    scene_graph.collision_filter_manager().Apply(
-        CollisionFilterDeclaration().ExcludeWithin(plant_geometries)
-    )
-    return plant, scene_graph, plant_geometries
+        Every state and parameter goes back to its default, then the trial's operators and
+        seed are set, the arm is put at the routine's start pose and the logs are cleared. Call
+        ``Simulator.Initialize()`` afterwards.
 
+        Args:
+            context: the cell's root Context (e.g. ``simulator.get_mutable_context()``).
+            operators: who walks in this trial (scenario Operator entries, validated as a
+                scenario's); None keeps the scenario's. At most the cell's operator slots.
+            seed: the depth-noise seed; None keeps the scenario's ``random_seed``.
 
-def _robot_geometry_ids(plant: MultibodyPlant) -> list:
-    ids = []
-    for model_name in (ARM_MODEL, GRIPPER_MODEL):
-        instance = plant.GetModelInstanceByName(model_name)
-        for body_index in plant.GetBodyIndices(instance):
-            ids.extend(plant.GetCollisionGeometriesForBody(plant.get_body(body_index)))
-    return ids
-
-
-def _desired_state_permutation(plant: MultibodyPlant) -> np.ndarray:
-    """Matrix P with x_desired(plant order) = P @ [q_arm(6), q_fingers(2), v_arm(6), v_fingers(2)]."""
-    nq, nv = plant.num_positions(), plant.num_velocities()
-    arm = plant.GetModelInstanceByName(ARM_MODEL)
-    gripper = plant.GetModelInstanceByName(GRIPPER_MODEL)
-    columns_q, columns_v = [], []
-    for instance in (arm, gripper):
-        for joint_index in plant.GetJointIndices(instance):
-            joint = plant.get_joint(joint_index)
-            if joint.num_positions() == 0:
-                continue
-            columns_q.append(joint.position_start())
-            columns_v.append(nq + joint.velocity_start())
-    stacked = columns_q + columns_v
-    if len(stacked) != nq + nv:
-        raise RuntimeError(
-            f"the cell plant has {nq} positions and {nv} velocities, but the arm and gripper "
-            f"provide {len(columns_q)}: every plant joint must belong to the robot"
+        Raises:
+            ValueError: an operator entry is invalid, or there are more operators than slots.
+        """
+        self.diagram.SetDefaultContext(context)
+        context.SetTime(0.0)
+        if operators is not None:
+            trial = dataclasses.replace(self.scenario, operators=list(operators))
+            validate_scenario(trial)
+            self.operators.set_operators(
+                context,
+                shapes=operator_shapes(trial),
+                paths=operator_paths(trial.operators),
+                perception_shape=low_poly_shape if self.perception is not None else None,
+            )
+        if seed is not None:
+            for camera in station_parts(self.station, self.scenario).camera_models.values():
+                camera.set_seed(camera.GetMyMutableContextFromRoot(context), int(seed))
+        plant_context = self.plant.GetMyMutableContextFromRoot(context)
+        self.plant.SetPositions(
+            plant_context,
+            self.plant.GetModelInstanceByName(UR3_MODEL_NAME),
+            self.trajectory.eval_nominal(0.0)[0],
         )
-    permutation = np.zeros((nq + nv, nq + nv))
-    for k, row in enumerate(stacked):
-        permutation[row, k] = 1.0
-    return permutation
+        opening = self.trajectory.GetOutputPort("gripper_opening").Eval(
+            self.trajectory.GetMyContextFromRoot(context)
+        )[0]
+        self.plant.SetPositions(
+            plant_context,
+            self.plant.GetModelInstanceByName(GRIPPER_MODEL_NAME),
+            finger_positions_from_opening(float(opening)),
+        )
+        for logger in self.loggers.values():
+            logger.FindMutableLog(context).Clear()
 
 
-def finger_positions_from_opening(opening: float) -> np.ndarray:
-    """Finger joint positions (left, right) of a gripper opening width, metres."""
-    closing = (GRIPPER_STROKE_M - float(opening)) / 2
-    return np.array([closing, closing])
+def connect_station_and_controller(
+    builder: DiagramBuilder, station: Diagram, controller: Diagram
+) -> None:
+    """Controller outputs -> station inputs and station outputs -> controller inputs, by name.
 
-
-def finger_positions_from_opening_system() -> AffineSystem:
-    """The stateless system y = finger_positions_from_opening(u)."""
-    return AffineSystem(
-        A=np.zeros((0, 0)),
-        B=np.zeros((0, 1)),
-        f0=np.zeros(0),
-        C=np.zeros((2, 0)),
-        D=np.array([[-0.5], [-0.5]]),
-        y0=np.full(2, GRIPPER_STROKE_M / 2),
-    )
+    The one exception is the ground-truth stand-in for perception, which reads the station's
+    simulation-only ``operators.true_states``; no other simulation-only output may feed the
+    safety controller.
+    """
+    station_outputs = {
+        station.get_output_port(i).get_name(): station.get_output_port(i)
+        for i in range(station.num_output_ports())
+    }
+    for i in range(station.num_input_ports()):
+        name = station.get_input_port(i).get_name()
+        builder.Connect(controller.GetOutputPort(name), station.get_input_port(i))
+    for i in range(controller.num_input_ports()):
+        port = controller.get_input_port(i)
+        name = port.get_name()
+        if name == GROUND_TRUTH_INPUT:
+            builder.Connect(station_outputs["operators.true_states"], port)
+        elif name in station_outputs and not is_simulation_only(name):
+            builder.Connect(station_outputs[name], port)
+        else:
+            raise ValueError(f"safety controller input {name!r} has no station output to read")
 
 
 def build_cell(
     scenario: Scenario,
     *,
     meshcat: Meshcat | None = None,
+    max_operators: int | None = None,
     prebuild_callback: Callable[[DiagramBuilder, CellDiagram], None] | None = None,
 ) -> CellDiagram:
-    """Builds the cell Diagram of a scenario.
+    """Builds the cell Diagram of a scenario: station, safety controller, judge, loggers.
 
-    Exported ports (namespaced as in a hardware station):
-    ``ur3.position_commanded``, ``ur3.velocity_commanded``, ``ur3.state_measured``,
+    Exported ports: ``ur3.position_commanded``, ``ur3.velocity_commanded``,
+    ``ur3.state_measured``, ``ur3.position_measured``, ``ur3.velocity_estimated``,
     ``gripper.opening_commanded``, ``operators.states``, ``ssm.zones``, ``ssm.closest``,
     ``ssm.speed_scale``, ``ssm.protective_stop``, ``separation``, ``query_object``.
 
     Args:
         scenario: the (validated) scenario.
         meshcat: when given, the robot and the SSM layer are drawn there.
+        max_operators: operator slots, the most operators a trial may have (default: the
+            scenario's count).
         prebuild_callback: called with the builder and the (not yet built) CellDiagram handles
             just before the Diagram is built; add or connect systems there.
 
     Returns:
         The built cell.
     """
-    # Imported here: routine planning needs the models package and IK only at build time.
-    from barrierless.diagrams.routine import plan_routine_waypoints
-
+    num_slots = len(scenario.operators) if max_operators is None else int(max_operators)
     builder = DiagramBuilder()
-    ssm = scenario_ssm(scenario)
-    rates = scenario.rates
-    plant, scene_graph, plant_geometries = _add_robot(builder, scenario)
-    arm = plant.GetModelInstanceByName(ARM_MODEL)
-    plant_context = plant.CreateDefaultContext()
-    p_WBase = plant.EvalBodyPoseInWorld(
-        plant_context, plant.GetBodyByName(ROBOT_BASE_BODY, arm)
-    ).translation()
-    arm_velocity_limits = plant.GetVelocityUpperLimits()[
-        [
-            plant.get_joint(j).velocity_start()
-            for j in plant.GetJointIndices(arm)
-            if plant.get_joint(j).num_velocities() > 0
-        ]
-    ]
-
-    # Operators.
-    shapes = [
-        OperatorShape(
-            name=op.name, height=op.height, body_radius=op.body_radius, head_radius=op.head_radius
-        )
-        for op in scenario.operators
-    ]
-    paths = [
-        WalkingPath.from_waypoints(
-            xy=[p.xy for p in op.path],
-            speeds=[p.speed for p in op.path],
-            pauses=[p.pause for p in op.path],
-            start_time=op.start_time,
-        )
-        for op in scenario.operators
-    ]
-    operators = builder.AddSystem(
-        OperatorMotion(
-            shapes=shapes, paths=paths, scene_graph=scene_graph, update_period=rates.control_period
-        )
-    )
-    operators.set_name("operators")
-    builder.Connect(
-        operators.GetOutputPort("geometry_pose"),
-        scene_graph.get_source_pose_port(operators.source_id),
-    )
-    operators.filter_collisions_with(scene_graph, plant_geometries)
-
-    # Routine and trajectory source.
-    routine = scenario.routine
-    if routine.joint_waypoints:
-        q_waypoints = np.asarray(routine.joint_waypoints, dtype=float)
-        gripper_closed = list(routine.joint_gripper_closed) or [False] * len(q_waypoints)
-    else:
-        # IK needs geometry queries: plan on a plant of the same directives in its own diagram.
-        planning_builder = DiagramBuilder()
-        planning_plant, _ = AddMultibodyPlantSceneGraph(planning_builder, time_step=0.0)
-        planning_parser = Parser(planning_plant)
-        add_package_paths(planning_parser.package_map())
-        planning_parser.AddModels(url=scenario.directives_file)
-        planning_plant.Finalize()
-        planning_diagram = planning_builder.Build()
-        planning_context = planning_diagram.CreateDefaultContext()
-        plan = plan_routine_waypoints(
-            planning_plant,
-            planning_plant.GetMyMutableContextFromRoot(planning_context),
-            pick_xyz=routine.pick_xyz,
-            place_xyz=routine.place_xyz,
-            approach_height=routine.approach_height,
-            home_q=routine.home_q,
-        )
-        q_waypoints, gripper_closed = plan.q_waypoints, plan.gripper_closed
-    trajectory = builder.AddSystem(
-        SpeedScaledTrajectorySource(
-            q_waypoints=q_waypoints,
-            gripper_closed=gripper_closed,
-            dwell_s=routine.dwell,
-            velocity_limits=arm_velocity_limits,
-            acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
-            stop_time_s=scenario.ssm.stop_time,
-            update_period_s=rates.control_period,
-            initial_speed_scale=scenario.static_mode.green,
-        )
-    )
-    trajectory.set_name("trajectory")
-
-    # Controller: inverse dynamics on the whole robot (arm + fingers).
-    n = plant.num_positions()
+    station = builder.AddSystem(make_station(scenario, meshcat=meshcat, max_operators=num_slots))
+    robot = robot_model(scenario)
     controller = builder.AddSystem(
-        InverseDynamicsController(
-            plant,
-            kp=np.full(n, _KP),
-            ki=np.zeros(n),
-            kd=np.full(n, _KD),
-            has_reference_acceleration=False,
-        )
+        make_safety_controller(scenario, num_operators=num_slots, model=robot)
     )
-    controller.set_name("controller")
-    # Opening width -> finger joints (0 = open, GRIPPER_STROKE_M / 2 = closed, each).
-    finger_split = builder.AddSystem(finger_positions_from_opening_system())
-    finger_velocity = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
-    mux = builder.AddSystem(Multiplexer([6, 2, 6, 2]))
-    reorder = builder.AddSystem(MatrixGain(_desired_state_permutation(plant)))
-    builder.Connect(trajectory.GetOutputPort("gripper_opening"), finger_split.get_input_port())
-    builder.Connect(trajectory.GetOutputPort("position"), mux.get_input_port(0))
-    builder.Connect(finger_split.get_output_port(), mux.get_input_port(1))
-    builder.Connect(trajectory.GetOutputPort("velocity"), mux.get_input_port(2))
-    builder.Connect(finger_velocity.get_output_port(), mux.get_input_port(3))
-    builder.Connect(mux.get_output_port(), reorder.get_input_port())
-    builder.Connect(reorder.get_output_port(), controller.get_input_port_desired_state())
-    builder.Connect(plant.get_state_output_port(), controller.get_input_port_estimated_state())
-    builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port())
-
-    # SSM: seen operator positions -> zones -> supervisor -> speed scale.
-    num_operators = len(shapes)
-    if scenario.perception == "rendered":
-        from barrierless.systems.camera import simplify_perception_geometry
-
-        # Render curved shapes as low-poly meshes (as the detector's training frames are).
-        simplify_perception_geometry(scene_graph, [plant.get_source_id(), operators.source_id])
-        perception = _add_rendered_perception(builder, scene_graph, plant, scenario)
-        seen_states = perception.estimator.GetOutputPort("operator_states")
-        num_slots = scenario.perception_config.max_operators
-    else:
-        # Ground truth, sampled at the camera rate.
-        sampler = builder.AddSystem(ZeroOrderHold(1.0 / scenario.camera.fps, 4 * num_operators))
-        sampler.set_name("operator_sampler")
-        builder.Connect(operators.GetOutputPort("operator_states"), sampler.get_input_port())
-        perception = None
-        seen_states = sampler.get_output_port()
-        num_slots = num_operators
-    classifier = builder.AddSystem(
-        ZoneClassifier(num_slots=num_slots, p_WBase_xy=p_WBase[:2], S_a=ssm.S_a_m, S_b=ssm.S_b_m)
-    )
-    classifier.set_name("zone_classifier")
-    supervisor = builder.AddSystem(
-        ModeSupervisor(
-            update_period=rates.control_period,
-            green_scale=scenario.static_mode.green,
-            yellow_scale=scenario.static_mode.yellow,
-        )
-    )
-    supervisor.set_name("mode_supervisor")
-    builder.Connect(seen_states, classifier.GetInputPort("operator_states"))
-    builder.Connect(classifier.GetOutputPort("closest"), supervisor.GetInputPort("closest"))
-    builder.Connect(supervisor.GetOutputPort("speed_scale"), trajectory.GetInputPort("speed_scale"))
+    connect_station_and_controller(builder, station, controller)
+    parts = station_parts(station, scenario)
+    plant = parts.plant
 
     # The judge: true separation between operator and robot geometry.
-    monitor = builder.AddSystem(
+    robot_geometry_ids = [
+        geometry_id
+        for name in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)
+        for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name))
+        for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index))
+    ]
+    monitor = builder.AddNamedSystem(
+        "separation_monitor",
         SeparationMonitor(
             operator_geometry_ids=[
-                operators.operator_geometry_ids(i) for i in range(num_operators)
+                parts.operators.operator_geometry_ids(i) for i in range(num_slots)
             ],
-            robot_geometry_ids=_robot_geometry_ids(plant),
-            update_period=rates.control_period,
-        )
+            robot_geometry_ids=robot_geometry_ids,
+            update_period=scenario.rates.control_period,
+        ),
     )
-    monitor.set_name("separation_monitor")
-    builder.Connect(scene_graph.get_query_output_port(), monitor.GetInputPort("query_object"))
+    builder.Connect(station.GetOutputPort("query_object"), monitor.GetInputPort("query_object"))
+    arm_state = builder.AddNamedSystem("ur3_state_measured", Multiplexer([6, 6]))
+    builder.Connect(station.GetOutputPort("ur3.position_measured"), arm_state.get_input_port(0))
+    builder.Connect(station.GetOutputPort("ur3.velocity_estimated"), arm_state.get_input_port(1))
 
-    arm_state = builder.AddSystem(Demultiplexer([6, 6]))
-    builder.Connect(plant.get_state_output_port(arm), arm_state.get_input_port())
+    exported = {
+        "ur3.position_commanded": controller.GetOutputPort("ur3.position_commanded"),
+        "ur3.velocity_commanded": controller.GetOutputPort("ur3.velocity_commanded"),
+        "ur3.state_measured": arm_state.get_output_port(),
+        "ur3.position_measured": station.GetOutputPort("ur3.position_measured"),
+        "ur3.velocity_estimated": station.GetOutputPort("ur3.velocity_estimated"),
+        "gripper.opening_commanded": controller.GetOutputPort("gripper.opening_commanded"),
+        "operators.states": station.GetOutputPort("operators.true_states"),
+        "ssm.zones": controller.GetOutputPort("ssm.zones"),
+        "ssm.closest": controller.GetOutputPort("ssm.closest"),
+        "ssm.speed_scale": controller.GetOutputPort("ssm.speed_scale"),
+        "ssm.protective_stop": controller.GetOutputPort("ssm.protective_stop"),
+        "separation": monitor.GetOutputPort("separation"),
+        "query_object": station.GetOutputPort("query_object"),
+    }
+    for name, port in exported.items():
+        builder.ExportOutput(port, name)
 
-    # Exported ports.
-    builder.ExportOutput(trajectory.GetOutputPort("position"), "ur3.position_commanded")
-    builder.ExportOutput(trajectory.GetOutputPort("velocity"), "ur3.velocity_commanded")
-    builder.ExportOutput(plant.get_state_output_port(arm), "ur3.state_measured")
-    builder.ExportOutput(arm_state.get_output_port(0), "ur3.position_measured")
-    builder.ExportOutput(arm_state.get_output_port(1), "ur3.velocity_estimated")
-    builder.ExportOutput(trajectory.GetOutputPort("gripper_opening"), "gripper.opening_commanded")
-    builder.ExportOutput(operators.GetOutputPort("operator_states"), "operators.states")
-    builder.ExportOutput(classifier.GetOutputPort("zones"), "ssm.zones")
-    builder.ExportOutput(classifier.GetOutputPort("closest"), "ssm.closest")
-    builder.ExportOutput(supervisor.GetOutputPort("speed_scale"), "ssm.speed_scale")
-    builder.ExportOutput(supervisor.GetOutputPort("protective_stop"), "ssm.protective_stop")
-    builder.ExportOutput(monitor.GetOutputPort("separation"), "separation")
-    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
-
-    # Loggers.
     sources = {
-        "operator_states": operators.GetOutputPort("operator_states"),
-        "seen_states": seen_states,
-        "zones": classifier.GetOutputPort("zones"),
-        "distances": classifier.GetOutputPort("distances"),
-        "closest": classifier.GetOutputPort("closest"),
-        "speed_scale": supervisor.GetOutputPort("speed_scale"),
-        "protective_stop": supervisor.GetOutputPort("protective_stop"),
-        "path_speed": trajectory.GetOutputPort("path_speed"),
-        "arm_state": plant.get_state_output_port(arm),
-        "arm_position_commanded": trajectory.GetOutputPort("position"),
+        "operator_states": station.GetOutputPort("operators.true_states"),
+        "seen_states": controller.GetOutputPort("ssm.seen_states"),
+        "zones": controller.GetOutputPort("ssm.zones"),
+        "distances": controller.GetOutputPort("ssm.distances"),
+        "closest": controller.GetOutputPort("ssm.closest"),
+        "speed_scale": controller.GetOutputPort("ssm.speed_scale"),
+        "protective_stop": controller.GetOutputPort("ssm.protective_stop"),
+        "path_speed": controller.GetOutputPort("trajectory.path_speed"),
+        "arm_state": arm_state.get_output_port(),
+        "arm_position_commanded": controller.GetOutputPort("ur3.position_commanded"),
         "separation": monitor.GetOutputPort("separation"),
     }
     loggers = {}
     for name in LOGGED_SIGNALS:
-        logger = LogVectorOutput(sources[name], builder, rates.log_period)
+        logger = LogVectorOutput(sources[name], builder, scenario.rates.log_period)
         logger.set_name(f"log_{name}")
         loggers[name] = logger
 
+    ssm = scenario_ssm(scenario)
+    num_seen = controller.GetOutputPort("ssm.zones").size()
     if meshcat is not None:
-        MeshcatVisualizer.AddToBuilder(
-            builder,
-            scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(
-                role=Role.kIllustration, publish_period=rates.visualization_period
-            ),
-        )
-        visualizer = builder.AddSystem(
+        visualizer = builder.AddNamedSystem(
+            "zone_visualizer",
             ZoneMeshcatVisualizer(
                 meshcat=meshcat,
-                shapes=shapes,
-                num_slots=num_slots,
-                p_WBase_xy=p_WBase[:2],
+                shapes=operator_shapes(scenario),
+                num_slots=num_seen,
+                p_WBase_xy=robot.p_WBase[:2],
                 boundaries=(ssm.S_a_m, ssm.S_b_m),
-                publish_period=rates.visualization_period,
-            )
+                publish_period=scenario.rates.visualization_period,
+            ),
         )
-        visualizer.set_name("zone_visualizer")
         builder.Connect(
-            operators.GetOutputPort("operator_states"), visualizer.GetInputPort("true_states")
+            station.GetOutputPort("operators.true_states"), visualizer.GetInputPort("true_states")
         )
-        builder.Connect(seen_states, visualizer.GetInputPort("seen_states"))
-        builder.Connect(classifier.GetOutputPort("zones"), visualizer.GetInputPort("zones"))
+        builder.Connect(sources["seen_states"], visualizer.GetInputPort("seen_states"))
+        builder.Connect(sources["zones"], visualizer.GetInputPort("zones"))
 
+    perception = None
+    cameras = station_cameras(scenario)
+    if cameras:
+        name = cameras[0].name
+        K, X_WC = robot.camera_poses[name]
+        perception = PerceptionChain(
+            K=K,
+            X_WC=X_WC,
+            depth_image=station.GetOutputPort(camera_port_name(name)),
+            label_image=station.GetOutputPort(label_port_name(name)),
+            detections=controller.GetOutputPort("perception.detections"),
+            estimates=controller.GetOutputPort("perception.estimates"),
+            detector=controller.GetSubsystemByName("head_detector"),
+            tracker=controller.GetSubsystemByName("tracker"),
+            estimator=controller.GetSubsystemByName("position_estimator"),
+        )
     cell = CellDiagram(
         diagram=None,  # type: ignore[arg-type]  (set below, after the callback)
+        station=station,
+        controller=controller,
+        scenario=scenario,
+        robot=robot,
         plant=plant,
-        scene_graph=scene_graph,
-        operators=operators,
-        classifier=classifier,
-        supervisor=supervisor,
-        trajectory=trajectory,
+        scene_graph=parts.scene_graph,
+        operators=parts.operators,
+        classifier=controller.GetSubsystemByName("zone_classifier"),
+        supervisor=controller.GetSubsystemByName("mode_supervisor"),
+        trajectory=controller.GetSubsystemByName("trajectory"),
         monitor=monitor,
         loggers=loggers,
         perception=perception,
         ssm=ssm,
-        p_WBase=np.asarray(p_WBase),
-        arm_velocity_limits=np.asarray(arm_velocity_limits),
+        p_WBase=np.asarray(robot.p_WBase),
+        arm_velocity_limits=np.asarray(robot.arm_velocity_limits),
     )
     if prebuild_callback is not None:
         prebuild_callback(builder, cell)

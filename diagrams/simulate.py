@@ -8,8 +8,9 @@ import time
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
+from tqdm import tqdm
 
-from barrierless.diagrams.cell import CellDiagram, build_cell, finger_positions_from_opening
+from barrierless.diagrams.cell import CellDiagram, build_cell
 from barrierless.scenario import Scenario
 from barrierless.ssm import SsmResult
 from barrierless.systems.operators import STATE_SIZE
@@ -90,12 +91,13 @@ def _collect(
     interrupted: bool,
 ) -> SimulationLog:
     logs = {name: logger.FindLog(context) for name, logger in cell.loggers.items()}
-    times = logs["speed_scale"].sample_times()
+    # Copies: the sinks reuse their storage in the next trial on the same Context.
+    times = np.array(logs["speed_scale"].sample_times())
     n = cell.operators.num_operators
     T = len(times)
 
     def data(name: str) -> np.ndarray:
-        values = logs[name].data().T
+        values = np.array(logs[name].data().T)
         if values.shape[0] != T:
             raise RuntimeError(f"log {name} has {values.shape[0]} samples, expected {T}")
         return values
@@ -156,57 +158,97 @@ def simulate(
     Returns:
         The run's logs.
     """
-    duration = scenario.duration if duration is None else float(duration)
-    if not duration > 0:
-        raise ValueError(f"duration={duration!r} must be > 0")
     cell = build_cell(scenario, meshcat=meshcat, prebuild_callback=prebuild_callback)
-    simulator = Simulator(cell.diagram)
-    context = simulator.get_mutable_context()
-    plant_context = cell.plant.GetMyMutableContextFromRoot(context)
-    arm = cell.plant.GetModelInstanceByName("ur3")
-    gripper = cell.plant.GetModelInstanceByName("gripper")
-    cell.plant.SetPositions(plant_context, arm, cell.trajectory.eval_nominal(0.0)[0])
-    opening = float(
-        cell.trajectory.GetOutputPort("gripper_opening").Eval(
-            cell.trajectory.GetMyContextFromRoot(context)
-        )[0]
+    return TrialRunner(cell).run(
+        duration=duration, meshcat=meshcat, progress=progress, chunk_s=chunk_s
     )
-    cell.plant.SetPositions(plant_context, gripper, finger_positions_from_opening(opening))
-    simulator.set_target_realtime_rate(0.0)
-    simulator.Initialize()
-    if meshcat is not None:
-        meshcat.StartRecording(
-            frames_per_second=1.0 / scenario.rates.visualization_period,
-            set_visualizations_while_recording=False,
-        )
-    bar = None
-    if progress:
-        from tqdm import tqdm
 
-        bar = tqdm(
-            total=duration,
-            unit="sim-s",
-            desc="simulate",
-            bar_format=(
-                "{l_bar}{bar}| {n:.2f}/{total:.2f} sim-s [{elapsed}<{remaining}, {rate_fmt}]"
-            ),
-        )
-    interrupted = False
-    start = time.perf_counter()
-    try:
-        t = 0.0
-        while t < duration - 1e-12:
-            t = min(duration, t + chunk_s)
-            simulator.AdvanceTo(t)
-            if bar is not None:
-                bar.n = t
-                bar.refresh()
-    except KeyboardInterrupt:
-        interrupted = True
-    wall = time.perf_counter() - start
-    if bar is not None:
-        bar.close()
-    if meshcat is not None:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-    return _collect(cell, context, scenario, context.get_time(), wall, interrupted)
+
+class TrialRunner:
+    """Runs trial after trial on one built cell, resetting its Context in between.
+
+    Building a cell plans the routine (inverse kinematics, toppra) and sets up the geometry;
+    a trial only resets the Context (:meth:`CellDiagram.set_trial`), so Monte-Carlo trials
+    cost their simulation alone.
+    """
+
+    def __init__(self, cell: CellDiagram):
+        """
+        Args:
+            cell: the built cell (see :func:`build_cell`; give it ``max_operators`` slots for
+                trials with more operators than its scenario).
+        """
+        self.cell = cell
+        self.simulator = Simulator(cell.diagram)
+        self.simulator.set_target_realtime_rate(0.0)
+
+    def run(
+        self,
+        *,
+        operators=None,
+        seed: int | None = None,
+        duration: float | None = None,
+        meshcat: Meshcat | None = None,
+        progress: bool = False,
+        chunk_s: float = 0.25,
+    ) -> SimulationLog:
+        """Runs one trial from time 0.
+
+        Args:
+            operators: who walks (scenario Operator entries); None keeps the scenario's.
+            seed: the depth-noise seed; None keeps the scenario's.
+            duration: simulated time, s; None takes the scenario's.
+            meshcat: when given (the one the cell was built with), the run is recorded there.
+            progress: show a progress bar on stderr.
+            chunk_s: simulated seconds between progress updates.
+
+        Returns:
+            The trial's logs; their ``scenario`` holds this trial's operators and seed.
+        """
+        cell = self.cell
+        scenario = cell.scenario
+        if operators is not None:
+            scenario = dataclasses.replace(scenario, operators=list(operators))
+        if seed is not None:
+            scenario = dataclasses.replace(scenario, random_seed=int(seed))
+        duration = scenario.duration if duration is None else float(duration)
+        if not duration > 0:
+            raise ValueError(f"duration={duration!r} must be > 0")
+        simulator = self.simulator
+        context = simulator.get_mutable_context()
+        cell.set_trial(context, operators=operators, seed=seed)
+        simulator.Initialize()
+        if meshcat is not None:
+            meshcat.StartRecording(
+                frames_per_second=1.0 / scenario.rates.visualization_period,
+                set_visualizations_while_recording=False,
+            )
+        bar = None
+        if progress:
+            bar = tqdm(
+                total=duration,
+                unit="sim-s",
+                desc="simulate",
+                bar_format=(
+                    "{l_bar}{bar}| {n:.2f}/{total:.2f} sim-s [{elapsed}<{remaining}, {rate_fmt}]"
+                ),
+            )
+        interrupted = False
+        start = time.perf_counter()
+        try:
+            t = 0.0
+            while t < duration - 1e-12:
+                t = min(duration, t + chunk_s)
+                simulator.AdvanceTo(t)
+                if bar is not None:
+                    bar.n = t
+                    bar.refresh()
+        except KeyboardInterrupt:
+            interrupted = True
+        wall = time.perf_counter() - start
+        if bar is not None:
+            bar.close()
+        if meshcat is not None:
+            meshcat.StopRecording()
+            meshcat.PublishRecording()
+        return _collect(cell, context, scenario, context.get_time(), wall, interrupted)

@@ -36,6 +36,7 @@ UR3_MODEL_NAME = "ur3"
 GRIPPER_MODEL_NAME = "gripper"
 TOOL_FRAME_NAME = "tool0"
 TCP_FRAME_NAME = "tcp"
+ROBOT_BASE_BODY_NAME = "base_link"
 CAMERA_FRAME_NAME = "camera"
 
 UR3_JOINT_NAMES: tuple[str, ...] = (

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -19,6 +19,7 @@ from pydrake.geometry import (
     RenderLabel,
     Rgba,
     SceneGraph,
+    Shape,
     Sphere,
 )
 from pydrake.math import RigidTransform
@@ -104,14 +105,33 @@ class OperatorShape:
     head_radius: float
 
 
+# Where an unused operator slot stands: far outside any cell, so that no camera sees it and no
+# separation query finds it near the robot (slot i at PARKED_XY + (10 i, 0)).
+PARKED_XY = (1000.0, 1000.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class OperatorTrial:
+    """Who walks in one trial: a shape and a path per slot, None for an unused slot."""
+
+    shapes: tuple[OperatorShape, ...]
+    paths: tuple[WalkingPath | None, ...]
+
+
 class OperatorMotion(LeafSystem):
     """Operators walking their paths, as SceneGraph geometry: a cylinder body and a sphere head.
 
-    Each operator has its own frame (on the floor, at its body axis) and two geometries with
-    proximity and perception roles; the perception role carries RenderLabel(100 + i), so a label
-    image tells operators apart. Operators are not drawn by the illustration role: the cell's
-    ZoneMeshcatVisualizer draws them coloured by their zone. The operator geometry must be
-    collision-filtered against the plant (see :meth:`filter_collisions_with`).
+    The system has ``num_slots`` operator slots, each with its own frame (on the floor, at its
+    body axis) and two geometries with proximity and perception roles; the perception role
+    carries RenderLabel(100 + i), so a label image tells operators apart. Operators are not drawn
+    by the illustration role: the cell's ZoneMeshcatVisualizer draws them coloured by their
+    zone. The operator geometry must be collision-filtered against the plant (see
+    :meth:`filter_collisions_with`).
+
+    Who walks where lives in the Context (an abstract parameter holding an
+    :class:`OperatorTrial`), so one built cell runs trial after trial: :meth:`set_operators`
+    sets the shapes and paths of a trial, resizing the SceneGraph geometry in the same Context.
+    An unused slot stands at :data:`PARKED_XY` and reports present = 0.
 
     The positions are discrete state updated every ``update_period`` (so the plant's 1 kHz steps
     re-use the cached poses).
@@ -122,8 +142,8 @@ class OperatorMotion(LeafSystem):
         - geometry_pose
         - operator_states
 
-    ``operator_states`` holds ``STATE_SIZE`` values per operator: head centre x, y (world),
-    height, present (always 1 here).
+    ``operator_states`` holds ``STATE_SIZE`` values per slot: head centre x, y (world), height,
+    present (1 for a slot in use, 0 for an unused one).
     """
 
     def __init__(
@@ -133,36 +153,45 @@ class OperatorMotion(LeafSystem):
         paths: Sequence[WalkingPath],
         scene_graph: SceneGraph,
         update_period: float,
+        num_slots: int | None = None,
     ):
+        """
+        Args:
+            shapes: the default trial's operators.
+            paths: their paths, one per shape.
+            scene_graph: the SceneGraph to register the geometry with.
+            update_period: seconds between position updates.
+            num_slots: operator slots (the most operators a trial may have); default
+                len(shapes).
+
+        Raises:
+            ValueError: on mismatched lengths, a period <= 0 or fewer slots than shapes.
+        """
         super().__init__()
         if len(shapes) != len(paths):
             raise ValueError(f"len(shapes)={len(shapes)} != len(paths)={len(paths)}")
         if not update_period > 0:
             raise ValueError(f"update_period={update_period!r} must be > 0")
-        self._shapes = tuple(shapes)
-        self._paths = tuple(paths)
+        num_slots = len(shapes) if num_slots is None else int(num_slots)
+        if num_slots < len(shapes):
+            raise ValueError(f"num_slots={num_slots!r} must be >= len(shapes)={len(shapes)}")
+        self._num_slots = num_slots
+        unused = OperatorShape(name="unused", height=1.75, body_radius=0.22, head_radius=0.11)
+        default = OperatorTrial(
+            shapes=tuple(shapes) + (unused,) * (num_slots - len(shapes)),
+            paths=tuple(paths) + (None,) * (num_slots - len(shapes)),
+        )
+        self._scene_graph = scene_graph
+        self._filtered_against: GeometrySet | None = None
         self._source_id = scene_graph.RegisterSource("operators")
         self._frame_ids = []
         self._geometry_ids = []
-        for i, shape in enumerate(self._shapes):
+        for i, shape in enumerate(default.shapes):
             frame_id = scene_graph.RegisterFrame(
                 self._source_id, GeometryFrame(f"operator_{i}_{shape.name}")
             )
             self._frame_ids.append(frame_id)
-            body_length = shape.height - 2 * shape.head_radius
-            parts = [
-                (
-                    "body",
-                    Cylinder(shape.body_radius, body_length),
-                    RigidTransform([0.0, 0.0, body_length / 2]),
-                ),
-                (
-                    "head",
-                    Sphere(shape.head_radius),
-                    RigidTransform([0.0, 0.0, shape.height - shape.head_radius]),
-                ),
-            ]
-            for part, geometry, X_FG in parts:
+            for part, geometry, X_FG in _parts(shape):
                 instance = GeometryInstance(X_FG, geometry, f"operator_{i}_{part}")
                 instance.set_proximity_properties(ProximityProperties())
                 perception = PerceptionProperties()
@@ -173,19 +202,19 @@ class OperatorMotion(LeafSystem):
                 self._geometry_ids.append(
                     scene_graph.RegisterGeometry(self._source_id, frame_id, instance)
                 )
-        n = len(self._shapes)
-        self._state_index = self.DeclareDiscreteState(self._states_at(0.0))
+        self._trial_index = self.DeclareAbstractParameter(AbstractValue.Make(default))
+        self._state_index = self.DeclareDiscreteState(_states_at(default, 0.0))
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._UpdatePositions)
         self.DeclareInitializationDiscreteUpdateEvent(self._UpdatePositions)
         self._pose_port = self.DeclareAbstractOutputPort(
             "geometry_pose",
-            lambda: AbstractValue.Make(self._MakeFramePoses(np.zeros(STATE_SIZE * n))),
+            lambda: AbstractValue.Make(self._MakeFramePoses(np.zeros(STATE_SIZE * num_slots))),
             self._CalcFramePoses,
             prerequisites_of_calc={self.xd_ticket()},
         )
         self._states_port = self.DeclareVectorOutputPort(
             "operator_states",
-            BasicVector(STATE_SIZE * n),
+            BasicVector(STATE_SIZE * num_slots),
             self._CalcStates,
             prerequisites_of_calc={self.xd_ticket()},
         )
@@ -197,22 +226,84 @@ class OperatorMotion(LeafSystem):
 
     @property
     def geometry_ids(self) -> list:
-        """All operator geometry ids (body and head of each operator, in order)."""
+        """All operator geometry ids (body and head of each slot, in order)."""
         return list(self._geometry_ids)
 
     def operator_geometry_ids(self, i: int) -> list:
-        """The geometry ids (body, head) of operator i."""
+        """The geometry ids (body, head) of slot i."""
         return self._geometry_ids[2 * i : 2 * i + 2]
 
     @property
     def num_operators(self) -> int:
-        """The number of operators."""
-        return len(self._shapes)
+        """The number of operator slots."""
+        return self._num_slots
 
-    @property
-    def shapes(self) -> tuple[OperatorShape, ...]:
-        """The operator shapes."""
-        return self._shapes
+    def trial(self, context) -> OperatorTrial:
+        """The trial held in this system's Context."""
+        return context.get_abstract_parameter(self._trial_index).get_value()
+
+    def set_operators(
+        self,
+        root_context,
+        *,
+        shapes: Sequence[OperatorShape],
+        paths: Sequence[WalkingPath],
+        perception_shape: Callable[[Shape], Shape | None] | None = None,
+    ) -> None:
+        """Sets who walks in a trial, in the diagram Context ``root_context``.
+
+        Slots past len(shapes) stand unused. The SceneGraph geometry of every slot whose shape
+        changes is resized in the same Context; a geometry registered later on a slot's frame
+        (e.g. a low-poly perception stand-in named ``operator_<i>_<part>_low_poly``) is resized
+        too, through ``perception_shape``. Call it before ``Simulator.Initialize``.
+
+        Args:
+            root_context: the root Context of the diagram holding this system and its
+                SceneGraph.
+            shapes: the operators' shapes.
+            paths: their paths.
+            perception_shape: maps a body or head shape to its perception stand-in (e.g.
+                ``low_poly_shape``); None keeps the plain shape.
+
+        Raises:
+            ValueError: more operators than slots, or mismatched lengths.
+        """
+        if len(shapes) != len(paths):
+            raise ValueError(f"len(shapes)={len(shapes)} != len(paths)={len(paths)}")
+        if len(shapes) > self._num_slots:
+            raise ValueError(
+                f"{len(shapes)} operators do not fit the cell's {self._num_slots} operator slots"
+            )
+        context = self.GetMyMutableContextFromRoot(root_context)
+        old = self.trial(context)
+        unused = old.shapes[len(shapes) :]
+        new = OperatorTrial(
+            shapes=tuple(shapes) + tuple(unused),
+            paths=tuple(paths) + (None,) * (self._num_slots - len(shapes)),
+        )
+        scene_graph_context = self._scene_graph.GetMyMutableContextFromRoot(root_context)
+        inspector = self._scene_graph.model_inspector()
+        for i, (was, shape) in enumerate(zip(old.shapes, new.shapes, strict=True)):
+            if _geometry_of(was) == _geometry_of(shape):
+                continue
+            parts = {part: (geometry, X_FG) for part, geometry, X_FG in _parts(shape)}
+            for geometry_id in inspector.GetGeometries(self._frame_ids[i]):
+                name = inspector.GetName(geometry_id)
+                part = name.removeprefix(f"operator_{i}_").removesuffix("_low_poly")
+                if part not in parts:
+                    continue
+                geometry, X_FG = parts[part]
+                if name.endswith("_low_poly") and perception_shape is not None:
+                    geometry = perception_shape(geometry) or geometry
+                self._scene_graph.ChangeShape(
+                    scene_graph_context, self._source_id, geometry_id, geometry, X_FG
+                )
+        if self._filtered_against is not None:
+            # A changed shape is registered anew in the Context and loses its collision filters.
+            self._scene_graph.collision_filter_manager(scene_graph_context).Apply(
+                self._filter_declaration()
+            )
+        context.get_mutable_abstract_parameter(self._trial_index).set_value(new)
 
     def filter_collisions_with(self, scene_graph: SceneGraph, other: GeometrySet) -> None:
         """Excludes contact between the operators and `other` (and among operators).
@@ -220,19 +311,21 @@ class OperatorMotion(LeafSystem):
         MultibodyPlant must never see contact with geometry it does not own; signed-distance
         queries between filtered pairs still answer.
         """
-        mine = GeometrySet(self._geometry_ids)
-        manager = scene_graph.collision_filter_manager()
-        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(mine, other).ExcludeWithin(mine))
+        self._filtered_against = other
+        scene_graph.collision_filter_manager().Apply(self._filter_declaration())
 
-    def _states_at(self, t: float) -> np.ndarray:
-        values = np.zeros(STATE_SIZE * len(self._shapes))
-        for i, (shape, path) in enumerate(zip(self._shapes, self._paths, strict=True)):
-            x, y = path.position(t)
-            values[STATE_SIZE * i : STATE_SIZE * (i + 1)] = [x, y, shape.height, 1.0]
-        return values
+    def _filter_declaration(self) -> CollisionFilterDeclaration:
+        mine = GeometrySet(self._geometry_ids)
+        return (
+            CollisionFilterDeclaration()
+            .ExcludeBetween(mine, self._filtered_against)
+            .ExcludeWithin(mine)
+        )
 
     def _UpdatePositions(self, context, discrete_state):
-        discrete_state.set_value(self._state_index, self._states_at(context.get_time()))
+        discrete_state.set_value(
+            self._state_index, _states_at(self.trial(context), context.get_time())
+        )
 
     def _MakeFramePoses(self, states: np.ndarray) -> FramePoseVector:
         poses = FramePoseVector()
@@ -250,3 +343,35 @@ class OperatorMotion(LeafSystem):
 
     def _CalcStates(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._state_index).value())
+
+
+def _geometry_of(shape: OperatorShape) -> tuple[float, float, float]:
+    return (shape.height, shape.body_radius, shape.head_radius)
+
+
+def _parts(shape: OperatorShape) -> list[tuple[str, Shape, RigidTransform]]:
+    """(part name, shape, pose in the operator frame) of the body cylinder and the head."""
+    body_length = shape.height - 2 * shape.head_radius
+    return [
+        (
+            "body",
+            Cylinder(shape.body_radius, body_length),
+            RigidTransform([0.0, 0.0, body_length / 2]),
+        ),
+        (
+            "head",
+            Sphere(shape.head_radius),
+            RigidTransform([0.0, 0.0, shape.height - shape.head_radius]),
+        ),
+    ]
+
+
+def _states_at(trial: OperatorTrial, t: float) -> np.ndarray:
+    values = np.zeros(STATE_SIZE * len(trial.shapes))
+    for i, (shape, path) in enumerate(zip(trial.shapes, trial.paths, strict=True)):
+        if path is None:
+            x, y, present = PARKED_XY[0] + 10.0 * i, PARKED_XY[1], 0.0
+        else:
+            (x, y), present = path.position(t), 1.0
+        values[STATE_SIZE * i : STATE_SIZE * (i + 1)] = [x, y, shape.height, present]
+    return values

@@ -63,18 +63,6 @@ def test_structure():
     names = [diagram.get_output_port(i).get_name() for i in range(diagram.num_output_ports())]
     for port in EXPORTED:
         assert port in names
-    systems = {s.get_name() for s in diagram.GetSystems()}
-    for system in (
-        "plant",
-        "scene_graph",
-        "operators",
-        "trajectory",
-        "controller",
-        "zone_classifier",
-        "mode_supervisor",
-        "separation_monitor",
-    ):
-        assert system in systems
     assert cell.plant.num_actuators() == 8
     assert cell.operators.num_operators == 2
     np.testing.assert_allclose(cell.p_WBase, [0.0, 0.0, 0.75])

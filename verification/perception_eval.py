@@ -277,8 +277,8 @@ def record_perception(scenario: Scenario, *, progress: bool = False) -> list[Fra
         probe = builder.AddSystem(
             PerceptionProbe(
                 scenario=scenario,
-                K=chain.camera.K,
-                X_WC=chain.camera.X_WC,
+                K=chain.K,
+                X_WC=chain.X_WC,
                 p_WBase_xy=cell.p_WBase[:2],
                 period=1.0 / scenario.camera.fps,
                 offset=scenario.camera.capture_offset
@@ -298,16 +298,12 @@ def record_perception(scenario: Scenario, *, progress: bool = False) -> list[Fra
         )
         at_capture.set_name("truth_at_capture")
         builder.Connect(
-            cell.operators.GetOutputPort("operator_states"), at_capture.get_input_port()
+            cell.station.GetOutputPort("operators.true_states"), at_capture.get_input_port()
         )
         builder.Connect(at_capture.get_output_port(), probe.GetInputPort("true_states"))
-        builder.Connect(
-            chain.camera.model.GetOutputPort("label_image"), probe.GetInputPort("label_image")
-        )
-        builder.Connect(
-            chain.detector.GetOutputPort("detections"), probe.GetInputPort("detections")
-        )
-        builder.Connect(chain.estimator.GetOutputPort("estimates"), probe.GetInputPort("estimates"))
+        builder.Connect(chain.label_image, probe.GetInputPort("label_image"))
+        builder.Connect(chain.detections, probe.GetInputPort("detections"))
+        builder.Connect(chain.estimates, probe.GetInputPort("estimates"))
         holder["probe"] = probe
 
     simulate(scenario=scenario, progress=progress, prebuild_callback=add_probe)
@@ -500,16 +496,13 @@ def record_depth_frames(scenario: Scenario) -> DepthRecording:
                 offset=scenario.camera.capture_offset + _PROBE_DELAY,
             )
         )
-        builder.Connect(
-            cell.perception.camera.model.GetOutputPort("depth_image_16u"),
-            grabber.GetInputPort("depth_image_16u"),
-        )
+        builder.Connect(cell.perception.depth_image, grabber.GetInputPort("depth_image_16u"))
         holder["grabber"], holder["cell"] = grabber, cell
 
     simulate(scenario=scenario, prebuild_callback=add_grabber)
     cell = holder["cell"]
     return DepthRecording(
         depth_mm=holder["grabber"].frames,
-        X_WC=cell.perception.camera.X_WC,
+        X_WC=cell.perception.X_WC,
         p_WBase_xy=cell.p_WBase[:2],
     )

@@ -1,0 +1,270 @@
+"""The safety controller: everything a real cell would run, as one Diagram.
+
+It holds the perception chain (depth camera frames -> head detector -> SORT tracker -> position
+estimator), or in a ground-truth scenario an input of the true operator states sampled at the
+camera rate; the zone classifier; the mode supervisor; the routine planner and the
+speed-scaled trajectory source. Its inputs are station outputs and its outputs station inputs
+(see :mod:`barrierless.diagrams.station`), so the same controller runs against the simulated
+station, a stand-in, or real hardware.
+
+It knows the robot from its own model of the cell (the scenario's directives, loaded into a
+plant of its own for inverse kinematics, joint limits and the base pose), never from the
+station's plant.
+
+Ports:
+
+- inputs: ``camera_<name>.depth_image_16u`` per camera of a rendered-perception scenario; in a
+  ground-truth scenario ``perception.ground_truth`` instead (the cell feeds it the station's
+  simulation-only ``operators.true_states``: a stand-in for perception, named as one);
+- outputs to the station: ``ur3.position_commanded``, ``ur3.velocity_commanded``,
+  ``gripper.opening_commanded``;
+- monitoring outputs (:data:`MONITOR_OUTPUTS`): ``ssm.seen_states``, ``ssm.zones``,
+  ``ssm.distances``, ``ssm.closest``, ``ssm.speed_scale``, ``ssm.protective_stop``,
+  ``ssm.stop_count``, ``trajectory.path_speed``, ``trajectory.path_time``, and with rendered
+  perception ``perception.detections``, ``perception.tracks``, ``perception.estimates``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import ZeroOrderHold
+
+from barrierless.diagrams.routine import plan_routine_waypoints
+from barrierless.diagrams.station import camera_port_name, station_cameras
+from barrierless.models import ROBOT_BASE_BODY_NAME, UR3_MODEL_NAME, add_package_paths
+from barrierless.scenario import Scenario, scenario_ssm
+from barrierless.systems.camera import (
+    camera_intrinsics,
+    make_render_cameras,
+    resolve_camera_pose,
+)
+from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
+from barrierless.systems.operators import STATE_SIZE
+from barrierless.systems.position_estimator import PositionEstimator
+from barrierless.systems.supervisor import ModeSupervisor
+from barrierless.systems.tracker import SortTracker
+from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
+from barrierless.systems.zones import ZoneClassifier
+
+SAFETY_CONTROLLER_NAME = "safety_controller"
+GROUND_TRUTH_INPUT = "perception.ground_truth"
+MONITOR_OUTPUTS = (
+    "ssm.seen_states",
+    "ssm.zones",
+    "ssm.distances",
+    "ssm.closest",
+    "ssm.speed_scale",
+    "ssm.protective_stop",
+    "ssm.stop_count",
+    "trajectory.path_speed",
+    "trajectory.path_time",
+)
+PERCEPTION_OUTPUTS = ("perception.detections", "perception.tracks", "perception.estimates")
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotModel:
+    """What the safety controller knows of the robot, from its own model of the cell.
+
+    Attributes:
+        p_WBase: the robot base position in the world, m.
+        arm_velocity_limits: the UR3 joint velocity limits, rad/s.
+        q_waypoints: the routine's joint waypoints (K, 6), rad.
+        gripper_closed: the gripper state held after each waypoint.
+        camera_poses: per camera name, (K, X_WC): intrinsic matrix and the depth frame's pose.
+    """
+
+    p_WBase: np.ndarray
+    arm_velocity_limits: np.ndarray
+    q_waypoints: np.ndarray
+    gripper_closed: list[bool]
+    camera_poses: dict
+
+
+def _velocity_limits(plant: MultibodyPlant, instance) -> np.ndarray:
+    starts = [
+        plant.get_joint(j).velocity_start()
+        for j in plant.GetJointIndices(instance)
+        if plant.get_joint(j).num_velocities() > 0
+    ]
+    return np.asarray(plant.GetVelocityUpperLimits()[starts])
+
+
+def robot_model(scenario: Scenario) -> RobotModel:
+    """Loads the scenario's cell into a plant of the controller's own and reads the robot off it.
+
+    Plans the routine's joint waypoints by inverse kinematics unless the scenario gives them.
+    """
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    parser = Parser(plant)
+    add_package_paths(parser.package_map())
+    parser.AddModels(url=scenario.directives_file)
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    arm = plant.GetModelInstanceByName(UR3_MODEL_NAME)
+    p_WBase = plant.EvalBodyPoseInWorld(
+        plant_context, plant.GetBodyByName(ROBOT_BASE_BODY_NAME, arm)
+    ).translation()
+    routine = scenario.routine
+    if routine.joint_waypoints:
+        q_waypoints = np.asarray(routine.joint_waypoints, dtype=float)
+        gripper_closed = list(routine.joint_gripper_closed) or [False] * len(q_waypoints)
+    else:
+        plan = plan_routine_waypoints(
+            plant,
+            plant_context,
+            pick_xyz=routine.pick_xyz,
+            place_xyz=routine.place_xyz,
+            approach_height=routine.approach_height,
+            home_q=routine.home_q,
+        )
+        q_waypoints, gripper_closed = plan.q_waypoints, plan.gripper_closed
+    camera_poses = {}
+    for camera in station_cameras(scenario):
+        _, depth_camera = make_render_cameras(camera)
+        _, _, X_WB = resolve_camera_pose(camera, scene_graph, plant)
+        K = np.asarray(camera_intrinsics(camera).intrinsic_matrix(), dtype=float)
+        camera_poses[camera.name] = (K, X_WB @ depth_camera.core().sensor_pose_in_camera_body())
+    return RobotModel(
+        p_WBase=np.asarray(p_WBase),
+        arm_velocity_limits=_velocity_limits(plant, arm),
+        q_waypoints=q_waypoints,
+        gripper_closed=list(gripper_closed),
+        camera_poses=camera_poses,
+    )
+
+
+def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model: RobotModel):
+    """Depth frames -> head detector -> SORT tracker -> position estimator, world coordinates.
+
+    The tracker and the estimator update ``perception_config.processing_latency`` after each
+    capture, standing in for the chain's compute time. Returns the seen-states output port.
+    """
+    config = scenario.perception_config
+    (camera,) = station_cameras(scenario)  # one camera until the coverage issue adds more
+    K, X_WC = model.camera_poses[camera.name]
+    detector = builder.AddNamedSystem(
+        "head_detector",
+        HeadDetector(
+            model=HeadDetectorModel.load(config.detector.weights),
+            score_threshold=config.detector.score_threshold,
+        ),
+    )
+    period = 1.0 / camera.fps
+    offset = camera.capture_offset + config.processing_latency
+    tracker = builder.AddNamedSystem(
+        "tracker", SortTracker(config=config.tracker, period=period, offset=offset)
+    )
+    estimator = builder.AddNamedSystem(
+        "position_estimator",
+        PositionEstimator(
+            K=K,
+            X_RC=X_WC,
+            head_radius=config.head_radius,
+            max_operators=config.max_operators,
+            period=period,
+            offset=offset,
+        ),
+    )
+    depth_input = camera_port_name(camera.name)
+    builder.ExportInput(detector.GetInputPort("depth_image_16u"), depth_input)
+    builder.ConnectInput(depth_input, estimator.GetInputPort("depth_image_16u"))
+    builder.Connect(detector.GetOutputPort("detections"), tracker.GetInputPort("detections"))
+    builder.Connect(tracker.GetOutputPort("tracks"), estimator.GetInputPort("tracks"))
+    builder.ExportOutput(detector.GetOutputPort("detections"), "perception.detections")
+    builder.ExportOutput(tracker.GetOutputPort("tracks"), "perception.tracks")
+    builder.ExportOutput(estimator.GetOutputPort("estimates"), "perception.estimates")
+    return estimator.GetOutputPort("operator_states"), config.max_operators
+
+
+def make_safety_controller(
+    scenario: Scenario,
+    *,
+    num_operators: int | None = None,
+    model: RobotModel | None = None,
+) -> Diagram:
+    """Builds the safety controller Diagram of a scenario (ports: see the module docstring).
+
+    Args:
+        scenario: the (validated) scenario.
+        num_operators: with ground-truth perception, the operator slots of the station's
+            ``operators.true_states``; default the scenario's operator count.
+        model: the robot as :func:`robot_model` reads it (computed when not given).
+
+    Returns:
+        The Diagram, named :data:`SAFETY_CONTROLLER_NAME`.
+    """
+    model = robot_model(scenario) if model is None else model
+    ssm = scenario_ssm(scenario)
+    rates = scenario.rates
+    builder = DiagramBuilder()
+
+    if scenario.perception == "rendered":
+        seen_states, num_slots = _add_rendered_perception(builder, scenario, model)
+    else:
+        # Ground truth, sampled at the camera rate.
+        num_slots = len(scenario.operators) if num_operators is None else int(num_operators)
+        sampler = builder.AddNamedSystem(
+            "operator_sampler", ZeroOrderHold(1.0 / scenario.camera.fps, STATE_SIZE * num_slots)
+        )
+        builder.ExportInput(sampler.get_input_port(), GROUND_TRUTH_INPUT)
+        seen_states = sampler.get_output_port()
+
+    classifier = builder.AddNamedSystem(
+        "zone_classifier",
+        ZoneClassifier(
+            num_slots=num_slots, p_WBase_xy=model.p_WBase[:2], S_a=ssm.S_a_m, S_b=ssm.S_b_m
+        ),
+    )
+    supervisor = builder.AddNamedSystem(
+        "mode_supervisor",
+        ModeSupervisor(
+            update_period=rates.control_period,
+            green_scale=scenario.static_mode.green,
+            yellow_scale=scenario.static_mode.yellow,
+        ),
+    )
+    routine = scenario.routine
+    trajectory = builder.AddNamedSystem(
+        "trajectory",
+        SpeedScaledTrajectorySource(
+            q_waypoints=model.q_waypoints,
+            gripper_closed=model.gripper_closed,
+            dwell_s=routine.dwell,
+            velocity_limits=model.arm_velocity_limits,
+            acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
+            stop_time_s=scenario.ssm.stop_time,
+            update_period_s=rates.control_period,
+            initial_speed_scale=scenario.static_mode.green,
+        ),
+    )
+    builder.Connect(seen_states, classifier.GetInputPort("operator_states"))
+    builder.Connect(classifier.GetOutputPort("closest"), supervisor.GetInputPort("closest"))
+    builder.Connect(supervisor.GetOutputPort("speed_scale"), trajectory.GetInputPort("speed_scale"))
+
+    builder.ExportOutput(trajectory.GetOutputPort("position"), "ur3.position_commanded")
+    builder.ExportOutput(trajectory.GetOutputPort("velocity"), "ur3.velocity_commanded")
+    builder.ExportOutput(trajectory.GetOutputPort("gripper_opening"), "gripper.opening_commanded")
+    for name, port in (
+        ("ssm.seen_states", seen_states),
+        ("ssm.zones", classifier.GetOutputPort("zones")),
+        ("ssm.distances", classifier.GetOutputPort("distances")),
+        ("ssm.closest", classifier.GetOutputPort("closest")),
+        ("ssm.speed_scale", supervisor.GetOutputPort("speed_scale")),
+        ("ssm.protective_stop", supervisor.GetOutputPort("protective_stop")),
+        ("ssm.stop_count", supervisor.GetOutputPort("stop_count")),
+        ("trajectory.path_speed", trajectory.GetOutputPort("path_speed")),
+        ("trajectory.path_time", trajectory.GetOutputPort("path_time")),
+    ):
+        builder.ExportOutput(port, name)
+    controller = builder.Build()
+    controller.set_name(SAFETY_CONTROLLER_NAME)
+    return controller

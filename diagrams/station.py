@@ -1,0 +1,335 @@
+"""The station: the cell's hardware as one Diagram, with the ports a real UR3 and camera offer.
+
+Simulated, the station holds the plant (floor, table, UR3, gripper), the UR-like joint
+controller, the gripper's finger drive, the operators walking through the cell and the depth
+camera(s). A real station (``hardware=True``) will offer the same ports from drivers; until a
+driver exists it refuses with a clear error rather than pretend.
+
+Ports (see :data:`STATION_INPUTS`, :data:`STATION_OUTPUTS`, :func:`camera_port_name`):
+
+- inputs ``ur3.position_commanded`` (6), ``ur3.velocity_commanded`` (6),
+  ``gripper.opening_commanded`` (1, metres);
+- outputs ``ur3.position_measured`` (6), ``ur3.velocity_estimated`` (6),
+  ``gripper.opening_measured`` (1), and ``camera_<name>.depth_image_16u`` per camera of a
+  rendered-perception scenario;
+- simulation-only outputs, for the judge and the evaluation alone, never for the safety
+  function (:data:`SIMULATION_ONLY_OUTPUTS`): ``query_object``, ``operators.true_states`` and
+  ``camera_<name>.label_image``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    GeometrySet,
+    Meshcat,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    Role,
+)
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
+from pydrake.multibody.tree import BodyIndex
+from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import (
+    AffineSystem,
+    ConstantVectorSource,
+    Demultiplexer,
+    MatrixGain,
+    Multiplexer,
+)
+
+from barrierless.models import (
+    GRIPPER_MODEL_NAME,
+    GRIPPER_STROKE_M,
+    UR3_MODEL_NAME,
+    add_package_paths,
+)
+from barrierless.scenario import Scenario
+from barrierless.systems.camera import add_depth_camera, simplify_perception_geometry
+from barrierless.systems.operators import OperatorMotion, OperatorShape, WalkingPath
+
+STATION_NAME = "station"
+# The inputs a real UR3 (servoJ-like joint command) and a real gripper take.
+STATION_INPUTS = ("ur3.position_commanded", "ur3.velocity_commanded", "gripper.opening_commanded")
+# The outputs a real UR3 and gripper offer (cameras add camera_port_name(name)).
+STATION_OUTPUTS = ("ur3.position_measured", "ur3.velocity_estimated", "gripper.opening_measured")
+# Outputs that only a simulation has: the judge's and the evaluation's, never the safety
+# function's (a test checks that the safety controller takes none of them).
+SIMULATION_ONLY_OUTPUTS = ("query_object", "operators.true_states")
+# Per camera, a simulation-only label image (which pixel shows which operator).
+LABEL_IMAGE_SUFFIX = ".label_image"
+# Joint-space tracking gains of the simulated UR controller (per joint, 1/s^2 and 1/s).
+_KP, _KD = 400.0, 40.0
+
+
+def camera_port_name(camera_name: str) -> str:
+    """The station output carrying a camera's depth image (uint16 millimetres)."""
+    return f"camera_{camera_name}.depth_image_16u"
+
+
+def label_port_name(camera_name: str) -> str:
+    """The simulation-only station output carrying a camera's label image."""
+    return f"camera_{camera_name}{LABEL_IMAGE_SUFFIX}"
+
+
+def is_simulation_only(port_name: str) -> bool:
+    """Whether a station output exists in simulation only (the safety function must not read it)."""
+    return port_name in SIMULATION_ONLY_OUTPUTS or port_name.endswith(LABEL_IMAGE_SUFFIX)
+
+
+def station_cameras(scenario: Scenario) -> list:
+    """The cameras whose depth images the station outputs (none without rendered perception)."""
+    return [scenario.camera] if scenario.perception == "rendered" else []
+
+
+@dataclasses.dataclass
+class StationParts:
+    """Handles to the systems inside a simulated station (for tests, the judge and set-up).
+
+    Attributes:
+        plant: the MultibodyPlant (floor, table, UR3, gripper).
+        scene_graph: its SceneGraph.
+        operators: the OperatorMotion system.
+        camera_models: per camera name, its KinectDepthModel (the noisy depth frames).
+    """
+
+    plant: MultibodyPlant
+    scene_graph: object
+    operators: OperatorMotion
+    camera_models: dict
+
+
+def station_parts(station: Diagram, scenario: Scenario) -> StationParts:
+    """Handles to the systems of a station that :func:`make_station` built from ``scenario``."""
+    return StationParts(
+        plant=station.GetSubsystemByName("plant"),
+        scene_graph=station.GetSubsystemByName("scene_graph"),
+        operators=station.GetSubsystemByName("operators"),
+        camera_models={
+            camera.name: station.GetSubsystemByName(f"{camera.name}_kinect")
+            for camera in station_cameras(scenario)
+        },
+    )
+
+
+def operator_shapes(scenario: Scenario) -> list[OperatorShape]:
+    """The scenario's operators as shapes."""
+    return [
+        OperatorShape(
+            name=op.name, height=op.height, body_radius=op.body_radius, head_radius=op.head_radius
+        )
+        for op in scenario.operators
+    ]
+
+
+def operator_paths(operators) -> list[WalkingPath]:
+    """The walking paths of scenario operators (``scenario.operators``)."""
+    return [
+        WalkingPath.from_waypoints(
+            xy=[p.xy for p in op.path],
+            speeds=[p.speed for p in op.path],
+            pauses=[p.pause for p in op.path],
+            start_time=op.start_time,
+        )
+        for op in operators
+    ]
+
+
+def _add_plant(builder: DiagramBuilder, scenario: Scenario):
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    plant.set_name("plant")
+    parser = Parser(plant)
+    add_package_paths(parser.package_map())
+    parser.AddModels(url=scenario.directives_file)
+    # The arm is position-controlled and its routine is planned collision-free: contact between
+    # plant bodies is excluded so that no contact force fights the controller (the separation
+    # monitor, not contact, judges operator safety).
+    plant_geometries = GeometrySet()
+    for body_index in range(plant.num_bodies()):
+        body = plant.get_body(BodyIndex(body_index))
+        plant_geometries.Add(plant.GetCollisionGeometriesForBody(body))
+    plant.Finalize()
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(plant_geometries)
+    )
+    return plant, scene_graph, plant_geometries
+
+
+def _desired_state_permutation(plant: MultibodyPlant) -> np.ndarray:
+    """Matrix P with x_desired(plant order) = P @ [q_arm(6), q_fingers(2), v_arm(6), v_fingers(2)]."""
+    nq, nv = plant.num_positions(), plant.num_velocities()
+    columns_q, columns_v = [], []
+    for name in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME):
+        for joint_index in plant.GetJointIndices(plant.GetModelInstanceByName(name)):
+            joint = plant.get_joint(joint_index)
+            if joint.num_positions() == 0:
+                continue
+            columns_q.append(joint.position_start())
+            columns_v.append(nq + joint.velocity_start())
+    stacked = columns_q + columns_v
+    if len(stacked) != nq + nv:
+        raise RuntimeError(
+            f"the cell plant has {nq} positions and {nv} velocities, but the arm and gripper "
+            f"provide {len(columns_q)}: every plant joint must belong to the robot"
+        )
+    permutation = np.zeros((nq + nv, nq + nv))
+    for k, row in enumerate(stacked):
+        permutation[row, k] = 1.0
+    return permutation
+
+
+def finger_positions_from_opening(opening: float) -> np.ndarray:
+    """Finger joint positions (left, right) of a gripper opening width, metres."""
+    closing = (GRIPPER_STROKE_M - float(opening)) / 2
+    return np.array([closing, closing])
+
+
+def _finger_positions_from_opening_system() -> AffineSystem:
+    """The stateless system y = finger_positions_from_opening(u)."""
+    return AffineSystem(
+        A=np.zeros((0, 0)),
+        B=np.zeros((0, 1)),
+        f0=np.zeros(0),
+        C=np.zeros((2, 0)),
+        D=np.array([[-0.5], [-0.5]]),
+        y0=np.full(2, GRIPPER_STROKE_M / 2),
+    )
+
+
+def _opening_from_finger_state_system() -> AffineSystem:
+    """The stateless system opening = stroke - q_left - q_right, from [q_l, q_r, v_l, v_r]."""
+    return AffineSystem(
+        A=np.zeros((0, 0)),
+        B=np.zeros((0, 4)),
+        f0=np.zeros(0),
+        C=np.zeros((1, 0)),
+        D=np.array([[-1.0, -1.0, 0.0, 0.0]]),
+        y0=np.array([GRIPPER_STROKE_M]),
+    )
+
+
+def _add_robot_drive(builder: DiagramBuilder, plant: MultibodyPlant) -> None:
+    """The UR-like joint controller and the finger drive, with the station's robot ports."""
+    n = plant.num_positions()
+    controller = builder.AddSystem(
+        InverseDynamicsController(
+            plant,
+            kp=np.full(n, _KP),
+            ki=np.zeros(n),
+            kd=np.full(n, _KD),
+            has_reference_acceleration=False,
+        )
+    )
+    controller.set_name("controller")
+    # Opening width -> finger joints (0 = open, GRIPPER_STROKE_M / 2 = closed, each).
+    finger_split = builder.AddNamedSystem("finger_split", _finger_positions_from_opening_system())
+    finger_velocity = builder.AddNamedSystem("finger_velocity", ConstantVectorSource(np.zeros(2)))
+    mux = builder.AddNamedSystem("desired_state_mux", Multiplexer([6, 2, 6, 2]))
+    reorder = builder.AddNamedSystem("desired_state", MatrixGain(_desired_state_permutation(plant)))
+    builder.ExportInput(mux.get_input_port(0), "ur3.position_commanded")
+    builder.ExportInput(mux.get_input_port(2), "ur3.velocity_commanded")
+    builder.ExportInput(finger_split.get_input_port(), "gripper.opening_commanded")
+    builder.Connect(finger_split.get_output_port(), mux.get_input_port(1))
+    builder.Connect(finger_velocity.get_output_port(), mux.get_input_port(3))
+    builder.Connect(mux.get_output_port(), reorder.get_input_port())
+    builder.Connect(reorder.get_output_port(), controller.get_input_port_desired_state())
+    builder.Connect(plant.get_state_output_port(), controller.get_input_port_estimated_state())
+    builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port())
+
+    arm = plant.GetModelInstanceByName(UR3_MODEL_NAME)
+    arm_state = builder.AddNamedSystem("ur3_state", Demultiplexer([6, 6]))
+    builder.Connect(plant.get_state_output_port(arm), arm_state.get_input_port())
+    builder.ExportOutput(arm_state.get_output_port(0), "ur3.position_measured")
+    builder.ExportOutput(arm_state.get_output_port(1), "ur3.velocity_estimated")
+    gripper = plant.GetModelInstanceByName(GRIPPER_MODEL_NAME)
+    opening = builder.AddNamedSystem("gripper_opening", _opening_from_finger_state_system())
+    builder.Connect(plant.get_state_output_port(gripper), opening.get_input_port())
+    builder.ExportOutput(opening.get_output_port(), "gripper.opening_measured")
+
+
+def make_station(
+    scenario: Scenario,
+    *,
+    meshcat: Meshcat | None = None,
+    hardware: bool = False,
+    max_operators: int | None = None,
+) -> Diagram:
+    """Builds the station Diagram of a scenario (see the module docstring for its ports).
+
+    Args:
+        scenario: the (validated) scenario.
+        meshcat: when given, the station's geometry is drawn there.
+        hardware: True asks for the real arm and camera behind the same ports.
+        max_operators: operator slots (the most operators one trial may have); default the
+            scenario's operator count.
+
+    Returns:
+        The station Diagram, named :data:`STATION_NAME`; :func:`station_parts` gives handles to
+        its systems.
+
+    Raises:
+        NotImplementedError: for ``hardware=True``: no driver exists yet.
+    """
+    if hardware:
+        raise NotImplementedError(
+            "hardware=True: the real-hardware station is not available yet (no UR3 RTDE or "
+            "depth-camera driver exists in barrierless); run the simulated station instead"
+        )
+    builder = DiagramBuilder()
+    plant, scene_graph, plant_geometries = _add_plant(builder, scenario)
+    _add_robot_drive(builder, plant)
+
+    operators = builder.AddSystem(
+        OperatorMotion(
+            shapes=operator_shapes(scenario),
+            paths=operator_paths(scenario.operators),
+            scene_graph=scene_graph,
+            update_period=scenario.rates.control_period,
+            num_slots=max_operators,
+        )
+    )
+    operators.set_name("operators")
+    builder.Connect(
+        operators.GetOutputPort("geometry_pose"),
+        scene_graph.get_source_pose_port(operators.source_id),
+    )
+    operators.filter_collisions_with(scene_graph, plant_geometries)
+    builder.ExportOutput(operators.GetOutputPort("operator_states"), "operators.true_states")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+
+    if station_cameras(scenario):
+        # Render curved shapes as low-poly meshes (as the detector's training frames are).
+        simplify_perception_geometry(scene_graph, [plant.get_source_id(), operators.source_id])
+    for camera_config in station_cameras(scenario):
+        camera = add_depth_camera(
+            builder,
+            scene_graph,
+            camera=camera_config,
+            noise=scenario.depth_noise,
+            seed=scenario.random_seed,
+            plant=plant,
+        )
+        builder.ExportOutput(
+            camera.model.GetOutputPort("depth_image_16u"), camera_port_name(camera_config.name)
+        )
+        builder.ExportOutput(
+            camera.model.GetOutputPort("label_image"), label_port_name(camera_config.name)
+        )
+
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(
+            builder,
+            scene_graph,
+            meshcat,
+            MeshcatVisualizerParams(
+                role=Role.kIllustration, publish_period=scenario.rates.visualization_period
+            ),
+        )
+    station = builder.Build()
+    station.set_name(STATION_NAME)
+    return station
