@@ -208,6 +208,111 @@ def connect_station_and_controller(
             raise ValueError(f"safety controller input {name!r} has no station output to read")
 
 
+def _add_judge(builder: DiagramBuilder, station: Diagram, scenario: Scenario, num_slots: int):
+    """The SeparationMonitor: true separation between operator and robot geometry."""
+    parts = station_parts(station, scenario)
+    plant = parts.plant
+    robot_geometry_ids = [
+        geometry_id
+        for name in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)
+        for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name))
+        for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index))
+    ]
+    monitor = builder.AddNamedSystem(
+        "separation_monitor",
+        SeparationMonitor(
+            operator_geometry_ids=[
+                parts.operators.operator_geometry_ids(i) for i in range(num_slots)
+            ],
+            robot_geometry_ids=robot_geometry_ids,
+            update_period=scenario.rates.control_period,
+        ),
+    )
+    builder.Connect(station.GetOutputPort("query_object"), monitor.GetInputPort("query_object"))
+    return monitor
+
+
+def _signals(builder: DiagramBuilder, station: Diagram, controller: Diagram, monitor) -> dict:
+    """The cell's signals by name: what the loggers record and the cell exports."""
+    arm_state = builder.AddNamedSystem("ur3_state_measured", Multiplexer([6, 6]))
+    builder.Connect(station.GetOutputPort("ur3.position_measured"), arm_state.get_input_port(0))
+    builder.Connect(station.GetOutputPort("ur3.velocity_estimated"), arm_state.get_input_port(1))
+    return {
+        "operator_states": station.GetOutputPort("operators.true_states"),
+        "seen_states": controller.GetOutputPort("ssm.seen_states"),
+        "zones": controller.GetOutputPort("ssm.zones"),
+        "distances": controller.GetOutputPort("ssm.distances"),
+        "closest": controller.GetOutputPort("ssm.closest"),
+        "speed_scale": controller.GetOutputPort("ssm.speed_scale"),
+        "protective_stop": controller.GetOutputPort("ssm.protective_stop"),
+        "path_speed": controller.GetOutputPort("trajectory.path_speed"),
+        "arm_state": arm_state.get_output_port(),
+        "arm_position_commanded": controller.GetOutputPort("ur3.position_commanded"),
+        "separation": monitor.GetOutputPort("separation"),
+    }
+
+
+def _export(builder: DiagramBuilder, station: Diagram, controller: Diagram, signals: dict):
+    """The cell's exported outputs (see :func:`build_cell`)."""
+    for name, port in {
+        "ur3.position_commanded": controller.GetOutputPort("ur3.position_commanded"),
+        "ur3.velocity_commanded": controller.GetOutputPort("ur3.velocity_commanded"),
+        "ur3.state_measured": signals["arm_state"],
+        "ur3.position_measured": station.GetOutputPort("ur3.position_measured"),
+        "ur3.velocity_estimated": station.GetOutputPort("ur3.velocity_estimated"),
+        "gripper.opening_commanded": controller.GetOutputPort("gripper.opening_commanded"),
+        "operators.states": signals["operator_states"],
+        "ssm.zones": signals["zones"],
+        "ssm.closest": signals["closest"],
+        "ssm.speed_scale": signals["speed_scale"],
+        "ssm.protective_stop": signals["protective_stop"],
+        "separation": signals["separation"],
+        "query_object": station.GetOutputPort("query_object"),
+    }.items():
+        builder.ExportOutput(port, name)
+
+
+def _add_zone_visualizer(builder, meshcat, scenario: Scenario, robot: RobotModel, signals):
+    """Draws the true and the seen operators in Meshcat, coloured by zone, with the rings."""
+    ssm = scenario_ssm(scenario)
+    visualizer = builder.AddNamedSystem(
+        "zone_visualizer",
+        ZoneMeshcatVisualizer(
+            meshcat=meshcat,
+            shapes=operator_shapes(scenario),
+            num_slots=signals["zones"].size(),
+            p_WBase_xy=robot.p_WBase[:2],
+            boundaries=(ssm.S_a_m, ssm.S_b_m),
+            publish_period=scenario.rates.visualization_period,
+        ),
+    )
+    for signal, port in (
+        ("operator_states", "true_states"),
+        ("seen_states", "seen_states"),
+        ("zones", "zones"),
+    ):
+        builder.Connect(signals[signal], visualizer.GetInputPort(port))
+
+
+def _perception_chain(station, controller, scenario: Scenario, robot: RobotModel):
+    cameras = station_cameras(scenario)
+    if not cameras:
+        return None
+    name = cameras[0].name
+    K, X_WC = robot.camera_poses[name]
+    return PerceptionChain(
+        K=K,
+        X_WC=X_WC,
+        depth_image=station.GetOutputPort(camera_port_name(name)),
+        label_image=station.GetOutputPort(label_port_name(name)),
+        detections=controller.GetOutputPort("perception.detections"),
+        estimates=controller.GetOutputPort("perception.estimates"),
+        detector=controller.GetSubsystemByName("head_detector"),
+        tracker=controller.GetSubsystemByName("tracker"),
+        estimator=controller.GetSubsystemByName("position_estimator"),
+    )
+
+
 def build_cell(
     scenario: Scenario,
     *,
@@ -234,118 +339,30 @@ def build_cell(
         The built cell.
     """
     num_slots = len(scenario.operators) if max_operators is None else int(max_operators)
+    robot = robot_model(scenario)
     builder = DiagramBuilder()
     station = builder.AddSystem(make_station(scenario, meshcat=meshcat, max_operators=num_slots))
-    robot = robot_model(scenario)
     controller = builder.AddSystem(
         make_safety_controller(scenario, num_operators=num_slots, model=robot)
     )
     connect_station_and_controller(builder, station, controller)
-    parts = station_parts(station, scenario)
-    plant = parts.plant
-
-    # The judge: true separation between operator and robot geometry.
-    robot_geometry_ids = [
-        geometry_id
-        for name in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)
-        for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name))
-        for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index))
-    ]
-    monitor = builder.AddNamedSystem(
-        "separation_monitor",
-        SeparationMonitor(
-            operator_geometry_ids=[
-                parts.operators.operator_geometry_ids(i) for i in range(num_slots)
-            ],
-            robot_geometry_ids=robot_geometry_ids,
-            update_period=scenario.rates.control_period,
-        ),
-    )
-    builder.Connect(station.GetOutputPort("query_object"), monitor.GetInputPort("query_object"))
-    arm_state = builder.AddNamedSystem("ur3_state_measured", Multiplexer([6, 6]))
-    builder.Connect(station.GetOutputPort("ur3.position_measured"), arm_state.get_input_port(0))
-    builder.Connect(station.GetOutputPort("ur3.velocity_estimated"), arm_state.get_input_port(1))
-
-    exported = {
-        "ur3.position_commanded": controller.GetOutputPort("ur3.position_commanded"),
-        "ur3.velocity_commanded": controller.GetOutputPort("ur3.velocity_commanded"),
-        "ur3.state_measured": arm_state.get_output_port(),
-        "ur3.position_measured": station.GetOutputPort("ur3.position_measured"),
-        "ur3.velocity_estimated": station.GetOutputPort("ur3.velocity_estimated"),
-        "gripper.opening_commanded": controller.GetOutputPort("gripper.opening_commanded"),
-        "operators.states": station.GetOutputPort("operators.true_states"),
-        "ssm.zones": controller.GetOutputPort("ssm.zones"),
-        "ssm.closest": controller.GetOutputPort("ssm.closest"),
-        "ssm.speed_scale": controller.GetOutputPort("ssm.speed_scale"),
-        "ssm.protective_stop": controller.GetOutputPort("ssm.protective_stop"),
-        "separation": monitor.GetOutputPort("separation"),
-        "query_object": station.GetOutputPort("query_object"),
-    }
-    for name, port in exported.items():
-        builder.ExportOutput(port, name)
-
-    sources = {
-        "operator_states": station.GetOutputPort("operators.true_states"),
-        "seen_states": controller.GetOutputPort("ssm.seen_states"),
-        "zones": controller.GetOutputPort("ssm.zones"),
-        "distances": controller.GetOutputPort("ssm.distances"),
-        "closest": controller.GetOutputPort("ssm.closest"),
-        "speed_scale": controller.GetOutputPort("ssm.speed_scale"),
-        "protective_stop": controller.GetOutputPort("ssm.protective_stop"),
-        "path_speed": controller.GetOutputPort("trajectory.path_speed"),
-        "arm_state": arm_state.get_output_port(),
-        "arm_position_commanded": controller.GetOutputPort("ur3.position_commanded"),
-        "separation": monitor.GetOutputPort("separation"),
-    }
+    monitor = _add_judge(builder, station, scenario, num_slots)
+    signals = _signals(builder, station, controller, monitor)
+    _export(builder, station, controller, signals)
     loggers = {}
     for name in LOGGED_SIGNALS:
-        logger = LogVectorOutput(sources[name], builder, scenario.rates.log_period)
-        logger.set_name(f"log_{name}")
-        loggers[name] = logger
-
-    ssm = scenario_ssm(scenario)
-    num_seen = controller.GetOutputPort("ssm.zones").size()
+        loggers[name] = LogVectorOutput(signals[name], builder, scenario.rates.log_period)
+        loggers[name].set_name(f"log_{name}")
     if meshcat is not None:
-        visualizer = builder.AddNamedSystem(
-            "zone_visualizer",
-            ZoneMeshcatVisualizer(
-                meshcat=meshcat,
-                shapes=operator_shapes(scenario),
-                num_slots=num_seen,
-                p_WBase_xy=robot.p_WBase[:2],
-                boundaries=(ssm.S_a_m, ssm.S_b_m),
-                publish_period=scenario.rates.visualization_period,
-            ),
-        )
-        builder.Connect(
-            station.GetOutputPort("operators.true_states"), visualizer.GetInputPort("true_states")
-        )
-        builder.Connect(sources["seen_states"], visualizer.GetInputPort("seen_states"))
-        builder.Connect(sources["zones"], visualizer.GetInputPort("zones"))
-
-    perception = None
-    cameras = station_cameras(scenario)
-    if cameras:
-        name = cameras[0].name
-        K, X_WC = robot.camera_poses[name]
-        perception = PerceptionChain(
-            K=K,
-            X_WC=X_WC,
-            depth_image=station.GetOutputPort(camera_port_name(name)),
-            label_image=station.GetOutputPort(label_port_name(name)),
-            detections=controller.GetOutputPort("perception.detections"),
-            estimates=controller.GetOutputPort("perception.estimates"),
-            detector=controller.GetSubsystemByName("head_detector"),
-            tracker=controller.GetSubsystemByName("tracker"),
-            estimator=controller.GetSubsystemByName("position_estimator"),
-        )
+        _add_zone_visualizer(builder, meshcat, scenario, robot, signals)
+    parts = station_parts(station, scenario)
     cell = CellDiagram(
         diagram=None,  # type: ignore[arg-type]  (set below, after the callback)
         station=station,
         controller=controller,
         scenario=scenario,
         robot=robot,
-        plant=plant,
+        plant=parts.plant,
         scene_graph=parts.scene_graph,
         operators=parts.operators,
         classifier=controller.GetSubsystemByName("zone_classifier"),
@@ -353,8 +370,8 @@ def build_cell(
         trajectory=controller.GetSubsystemByName("trajectory"),
         monitor=monitor,
         loggers=loggers,
-        perception=perception,
-        ssm=ssm,
+        perception=_perception_chain(station, controller, scenario, robot),
+        ssm=scenario_ssm(scenario),
         p_WBase=np.asarray(robot.p_WBase),
         arm_velocity_limits=np.asarray(robot.arm_velocity_limits),
     )
