@@ -33,6 +33,7 @@ from pydrake.systems.primitives import (
 from barrierless.models import GRIPPER_STROKE_M, add_package_paths
 from barrierless.scenario import Scenario, scenario_ssm
 from barrierless.ssm import SsmResult
+from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.operators import OperatorMotion, OperatorShape, WalkingPath
 from barrierless.systems.separation import SeparationMonitor
 from barrierless.systems.supervisor import ModeSupervisor
@@ -336,12 +337,15 @@ def build_cell(
         q_waypoints, gripper_closed = plan.q_waypoints, plan.gripper_closed
     trajectory = builder.AddSystem(
         SpeedScaledTrajectorySource(
-            q_waypoints=q_waypoints,
-            gripper_closed=gripper_closed,
-            dwell_s=routine.dwell,
-            velocity_limits=arm_velocity_limits,
-            acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
-            stop_time_s=scenario.ssm.stop_time,
+            default_path=plan_nominal_path(
+                q_waypoints=q_waypoints,
+                gripper_closed=gripper_closed,
+                dwell_s=routine.dwell,
+                velocity_limits=arm_velocity_limits,
+                acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
+                stop_time_s=scenario.ssm.stop_time,
+                update_period_s=rates.control_period,
+            ),
             update_period_s=rates.control_period,
             initial_speed_scale=scenario.static_mode.green,
         )

@@ -1,6 +1,6 @@
-"""A looping, speed-scaled pick-and-place reference in joint space.
+"""A speed-scaled reference along a nominal joint-space path that can be replaced at run time.
 
-The nominal loop is time-optimal under a share of the joint acceleration limits (toppra); a
+The path comes from the ``path`` input (a `NominalPath`, e.g. from a `RoutinePlanner`); a
 jerk-limited path speed (ruckig) scales it from the ``speed_scale`` input that the Speed and
 Separation Monitoring supervisor drives (1 = nominal, 0 = category-2 stop on the path).
 """
@@ -9,98 +9,52 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 
 import numpy as np
-import ruckig
-import toppra
-import toppra.algorithm
-import toppra.constraint
-from numpy.typing import ArrayLike
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-# Share of the acceleration limits the nominal path may use is searched in this range; the rest
-# is the headroom for speed-scale transitions (see SpeedScaledTrajectorySource).
-_MIN_ACCELERATION_FRACTION = 0.05
-_MAX_ACCELERATION_FRACTION = 0.9
-# The path-speed ramps are fixed fractions of the stop time: sigma_dot reaches its limit
-# in stop_time_s / 16 of constant sigma_ddot plus stop_time_s / 32 of jerk ramps.
-_ACCELERATION_RAMP_SHARE = 1.0 / 16.0
-_JERK_RAMP_SHARE = 1.0 / 32.0
-# toppra is asked for limits this much tighter, to absorb its solver tolerance (~1e-8 relative).
-_TOPPRA_SHRINK = 1e-6
-# Path-speed states are pulled this far inside the ruckig limits before each solve: ruckig 0.19
-# can fail (RuckigError) or return a needlessly slow profile from a state exactly on a limit.
-_RUCKIG_STATE_SHRINK = (1e-9, 1e-6, 1e-3)
+from barrierless.systems.nominal_path import NominalPath, PathSpeedLimits, solve_path_speed
+
+__all__ = ["PathState", "PathSpeedLimits", "SpeedScaledTrajectorySource"]
+
+# A new path may start where the arm is (or will rest) this close, per joint (rad), and with the
+# gripper opening this close (m); anything further would be a jump.
+_POSITION_TOLERANCE_RAD = 1e-9
+_OPENING_TOLERANCE_M = 1e-9
 
 # Discrete-state layout.
 _TAU, _SIGMA, _SIGMA_DOT, _SIGMA_DDOT = range(4)
 
 
 @dataclasses.dataclass(frozen=True)
-class PathSpeedLimits:
-    """The limits derived for the path speed sigma = d(tau)/dt and what they give."""
+class PathState:
+    """The source's abstract state: the path it runs and what it did with those it was sent."""
 
-    nominal_acceleration_fraction: float  # share of the joint acceleration limits toppra used
-    velocity: float  # |sigma_dot| limit, 1/s
-    acceleration: float  # |sigma_ddot| limit, 1/s^2
-    jerk: float  # |sigma_dddot| limit, 1/s^3
-    full_speed_stop_s: float  # ruckig duration of the stop from steady sigma = 1 to rest
-    stopping_time_bound_s: float  # input at 0 -> commanded velocity 0 (see the class docstring)
+    active: NominalPath  # the path tau runs along
+    pending: NominalPath | None = None  # takes over when tau reaches switch_tau
+    switch_tau: float = math.nan  # rest point of the active path where pending starts (s)
+    seen_uid: str = ""  # uid of the last path read on the input, so each is judged once
+    switches: int = 0  # paths that became active at run time
+    rejected: int = 0  # paths refused because they would have made the command jump
 
+    def __copy__(self) -> PathState:
+        return self
 
-def _solve_sigma(
-    sigma: float,
-    sigma_dot: float,
-    sigma_ddot: float,
-    target: float,
-    velocity: float,
-    acceleration: float,
-    jerk: float,
-) -> ruckig.Trajectory:
-    """Solves the time-optimal jerk-limited path-speed trajectory to rest at target.
-
-    The ruckig objects are made per call (~3 us): held by a System they outlive the interpreter
-    and nanobind reports them as leaks at exit.
-    """
-    inp = ruckig.InputParameter(1)
-    inp.max_velocity = [velocity]
-    inp.max_acceleration = [acceleration]
-    inp.max_jerk = [jerk]
-    inp.target_position = [target]
-    inp.target_velocity = [0.0]
-    inp.target_acceleration = [0.0]
-    trajectory = ruckig.Trajectory(1)
-    otg = ruckig.Ruckig(1)
-    error: object = None
-    for shrink in _RUCKIG_STATE_SHRINK:
-        v_in = velocity * (1.0 - shrink)
-        a_in = acceleration * (1.0 - shrink)
-        inp.current_position = [sigma]
-        inp.current_velocity = [min(max(sigma_dot, -v_in), v_in)]
-        inp.current_acceleration = [min(max(sigma_ddot, -a_in), a_in)]
-        try:
-            result = otg.calculate(inp, trajectory)
-        except ruckig.RuckigError as e:
-            error = e
-            continue
-        if result in (ruckig.Result.Working, ruckig.Result.Finished):
-            return trajectory
-        error = result
-    raise RuntimeError(
-        f"ruckig failed from sigma={sigma!r}, sigma_dot={sigma_dot!r}, "
-        f"sigma_ddot={sigma_ddot!r} to {target!r}: {error}"
-    )
+    def __deepcopy__(self, memo: dict) -> PathState:
+        # Immutable: cloned Contexts share it (pydrake deep-copies Python values).
+        return self
 
 
 class SpeedScaledTrajectorySource(LeafSystem):
-    """Loops a pick-and-place routine in joint space at a commanded share of its nominal speed.
+    """Runs the nominal path from its ``path`` input at a commanded share of its nominal speed.
 
     .. pydrake_system::
 
         name: SpeedScaledTrajectorySource
         input_ports:
         - speed_scale
+        - path
         output_ports:
         - position
         - velocity
@@ -110,185 +64,106 @@ class SpeedScaledTrajectorySource(LeafSystem):
         - path_time
         - path_speed
         - waypoint_index
+        - path_switches
+        - rejected_paths
 
-    **Nominal path.** Segment k runs from waypoint k to waypoint k+1 along a toppra
-    ``SplineInterpolator`` through those two points, i.e. the straight joint-space line (a moveJ),
-    from rest to rest, so every waypoint is passed exactly. Each segment is time-parameterized by
-    TOPP-RA under the joint velocity limits and a fraction ``alpha`` of the joint acceleration
-    limits. Where the gripper state changes at a waypoint the arm then rests for ``dwell_s`` while
-    ``gripper_opening`` moves with a minimum-jerk blend. The result, q_nom(tau) over the path time
-    tau in [0, T_loop), is stored as piecewise-quadratic numpy arrays (exact for a straight line
-    under TOPP-RA's piecewise-constant path acceleration).
+    **Path speed.** The path time tau along the active path q_nom (see `plan_nominal_path`)
+    advances as d(tau)/dt = sigma and the command is q = q_nom(tau), qdot = q_nom'(tau) sigma,
+    so qddot = q_nom''(tau) sigma^2 + q_nom'(tau) sigma_dot. sigma follows the clamped
+    ``speed_scale`` through a 1-dof ruckig position-interface trajectory (target velocity and
+    acceleration 0) under the active path's `PathSpeedLimits`, which keep the joint velocity and
+    acceleration limits during any transition and a stop within the path's ``stop_time_s``.
+    Values are clamped to [0, 1] and NaN reads as 0 (stop, the safe side). 0 is a category-2
+    stop: sigma decelerates to 0 along the path, the output holds q_nom(tau) with zero velocity
+    (still powered), and a later positive scale resumes from the same tau.
 
-    **Path speed.** The path time advances as d(tau)/dt = sigma and the command is
-    q = q_nom(tau), qdot = q_nom'(tau) sigma, so
-    qddot = q_nom''(tau) sigma^2 + q_nom'(tau) sigma_dot.
-    sigma follows the clamped input through a 1-dof ruckig position-interface trajectory
-    (target velocity and acceleration 0) limited by V (sigma_dot), A (sigma_ddot) and J (jerk):
+    **Path input.** A path on ``path`` that differs (by ``uid``) from the last one read is judged
+    once, at the next update, against the commanded motion; the command never jumps:
 
-    - V = min_j (a_j - max|q_nom''_j|) / max|q_nom'_j|: with |sigma| <= 1 the joint acceleration
-      stays within a_j during any transition; |qdot_j| <= v_j holds because sigma <= 1.
-    - A = V / (stop_time_s / 16) and J = A / (stop_time_s / 32): the ramps scale with the stop time.
-    - The stop bound is one update period (the input is read at the next update) + the ruckig
-      stop from steady sigma = 1 + V/A + A/J (a stop that interrupts a speed-up must first reverse
-      sigma_dot; this allowance covered every stop in thousands of random switch histories, an
-      empirical bound, not a proof). ``alpha`` is the largest value in [0.05, 0.9] whose bound
-      fits ``stop_time_s``: max|q_nom'| grows with alpha (bounded analytically for the search,
-      then taken from the toppra plan), so the bound does too and a bisection finds it. If even
-      alpha = 0.05 misses, the constructor raises ValueError.
-      UR3 speed limits with 10/20 rad/s^2, T_s = 0.4 s and 125 Hz give V ~ 3.15/s, A ~ 126/s^2,
-      J ~ 1.0e4/s^3, alpha ~ 0.34 on a typical loop; the stop from full speed takes ~0.355 s.
+    - It starts at the commanded position (within 1e-9 rad per joint, gripper opening within
+      1e-9 m) and the commanded velocity is exactly 0 (sigma = 0, or q_nom' = 0 at a rest
+      point): it becomes active at once, tau := 0 on it.
+    - Else, it starts at the position (and gripper opening) of a rest point of the active path
+      ahead of tau, before the active path's end T: the first such rest point is scheduled, and
+      when tau reaches it the new path continues from its tau 0 (the overshoot of that update
+      carried over). Both ends are at rest, so q and qdot are continuous; the sigma state carries
+      over and the ruckig limits become the new path's. A stop before the rest point delays the
+      switch; a later accepted path replaces a scheduled one.
+    - Else it is rejected: the active path and any scheduled switch stay, ``rejected_paths``
+      counts it. So is a path with another number of joints or update period.
 
-    **Speed scale input.** Values are clamped to [0, 1] and NaN reads as 0 (stop, the safe side).
-    0 is a category-2 stop: sigma decelerates to 0 along the path, the output holds q_nom(tau)
-    with zero velocity (still powered), and a later positive scale resumes from the same tau.
+    The active path sent again cancels a scheduled switch. ``path_switches`` counts the paths
+    that became active at run time. At Initialize the source adopts the path on its input, from
+    tau = 0, if it is not the active one (nothing has moved yet; counted neither way). The input
+    may stay unconnected: the source then runs ``default_path``. A path with ``loop=False``
+    holds at its end (q_end, zero velocity; sigma keeps following the input) until it is
+    replaced; a looping path wraps tau at T.
 
-    **State** (discrete, updated every ``update_period_s``): [tau, sigma, sigma_dot, sigma_ddot].
-    The update at t_k reads the input, re-solves ruckig from the stored state (no hidden solver
-    state), advances sigma by one period and tau by the integral of sigma over it (Simpson's rule
-    on the ruckig profile), wrapping at T_loop; the outputs show the new state from t_k on
-    (a zero-order hold). They depend on this state only, so they are computed once per update
-    however often a 1 kHz plant asks. One update costs ~15 us, one output evaluation ~10 us.
+    **State**: discrete [tau, sigma, sigma_dot, sigma_ddot] and an abstract `PathState` (the
+    active and scheduled paths, the counts), both advanced by one unrestricted update every
+    ``update_period_s``. The update at t_k reads the inputs, re-solves ruckig from the stored
+    state (no hidden solver state), advances sigma by one period and tau by the integral of
+    sigma over it (Simpson's rule on the ruckig profile); the outputs show the new state from
+    t_k on (a zero-order hold). They depend on the state only, so they are computed once per
+    update however often a 1 kHz plant asks.
 
     Outputs: ``position`` / ``velocity`` (n), ``state`` (2n, position then velocity, e.g. for an
-    InverseDynamicsController), ``gripper_opening`` (m, blended across the dwell),
+    InverseDynamicsController), ``gripper_opening`` (m, blended across a dwell),
     ``gripper_closed`` (0/1, switches on arrival at the waypoint, i.e. at the start of the dwell),
-    ``path_time`` (tau, s), ``path_speed`` (sigma), ``waypoint_index`` (last waypoint reached;
-    K-1 only during the final dwell, then 0 again).
+    ``path_time`` (tau on the active path, s), ``path_speed`` (sigma), ``waypoint_index`` (last
+    waypoint of the active path reached; on a loop K-1 only during the final dwell, then 0
+    again), ``path_switches`` and ``rejected_paths`` (counts).
     """
 
     def __init__(
         self,
         *,
-        q_waypoints: ArrayLike,
-        gripper_closed: Sequence[bool],
-        dwell_s: float,
-        velocity_limits: ArrayLike,
-        acceleration_limits: ArrayLike,
-        stop_time_s: float = 0.4,
+        default_path: NominalPath,
         update_period_s: float,
-        gripper_open_m: float = 0.085,
-        gripper_closed_m: float = 0.0,
         initial_speed_scale: float = 1.0,
     ) -> None:
-        """Plans the nominal loop and declares the ports, state and update.
+        """Declares the ports, state and update.
 
         Args:
-            q_waypoints: K x n joint positions (rad) visited in order; K >= 3 and the last row
-                equals the first (a closed loop).
-            gripper_closed: K flags, the gripper state held after arriving at each waypoint; the
-                last equals the first.
-            dwell_s: rest (s of path time) at each waypoint whose gripper state changes.
-            velocity_limits: n joint speed limits (rad/s), > 0.
-            acceleration_limits: n joint acceleration limits (rad/s^2), > 0.
-            stop_time_s: a stop commanded by speed_scale = 0 reaches standstill within this (s).
-            update_period_s: period of the discrete update (s), e.g. 0.008 for 125 Hz.
-            gripper_open_m: opening width command when open (m).
-            gripper_closed_m: opening width command when closed (m).
+            default_path: the active path in a default Context and the ``path`` input's model
+                value; it sets the number of joints n.
+            update_period_s: period of the update (s), e.g. 0.008 for 125 Hz; every path must
+                have been planned for it.
             initial_speed_scale: sigma in the default context, in [0, 1].
 
         Raises:
-            ValueError: on malformed arguments, or when the limits cannot give both the joint
-                limits during transitions and the stop within stop_time_s.
+            ValueError: on malformed arguments.
         """
         super().__init__()
-        q = np.array(q_waypoints, dtype=float)
-        if q.ndim != 2 or q.shape[0] < 3 or q.shape[1] < 1:
-            raise ValueError(f"q_waypoints must be a K x n array with K >= 3, got shape {q.shape}")
-        if not np.all(np.isfinite(q)):
-            raise ValueError(f"q_waypoints must be finite, got {q!r}")
-        num_waypoints, n = q.shape
-        if not np.allclose(q[-1], q[0], rtol=0.0, atol=1e-9):
-            raise ValueError(f"q_waypoints must form a loop: last {q[-1]!r} != first {q[0]!r}")
-        q[-1] = q[0]
-        closed = [bool(c) for c in gripper_closed]
-        if len(closed) != num_waypoints:
-            raise ValueError(
-                f"gripper_closed has {len(closed)} entries, q_waypoints has {num_waypoints} rows"
-            )
-        if closed[-1] != closed[0]:
-            raise ValueError(
-                f"gripper_closed must form a loop: last {closed[-1]!r} != first {closed[0]!r}"
-            )
-        v_max = self._positive_vector("velocity_limits", velocity_limits, n)
-        a_max = self._positive_vector("acceleration_limits", acceleration_limits, n)
-        if not (math.isfinite(dwell_s) and dwell_s >= 0.0):
-            raise ValueError(f"dwell_s={dwell_s!r} must be finite and >= 0")
+        if not isinstance(default_path, NominalPath):
+            raise ValueError(f"default_path={default_path!r} must be a NominalPath")
         if not (math.isfinite(update_period_s) and update_period_s > 0.0):
             raise ValueError(f"update_period_s={update_period_s!r} must be finite and > 0")
-        if not (math.isfinite(stop_time_s) and stop_time_s > update_period_s):
+        if default_path.update_period_s != update_period_s:
             raise ValueError(
-                f"stop_time_s={stop_time_s!r} must be finite and > "
-                f"update_period_s={update_period_s!r}"
+                f"default_path was planned for update_period_s="
+                f"{default_path.update_period_s!r}, not update_period_s={update_period_s!r}"
             )
-        for name, width in (
-            ("gripper_open_m", gripper_open_m),
-            ("gripper_closed_m", gripper_closed_m),
-        ):
-            if not (math.isfinite(width) and width >= 0.0):
-                raise ValueError(f"{name}={width!r} must be finite and >= 0")
         if not (0.0 <= initial_speed_scale <= 1.0):
             raise ValueError(f"initial_speed_scale={initial_speed_scale!r} must be in [0, 1]")
-
         self._dt = float(update_period_s)
+        self._default_path = default_path
+        n = default_path.num_joints
+        self._num_joints = n
 
-        # Path speed limits and the share of the acceleration limits the nominal path gets.
-        ramp_a = _ACCELERATION_RAMP_SHARE * stop_time_s
-        ramp_j = _JERK_RAMP_SHARE * stop_time_s
-        displacements = np.diff(q, axis=0)
-
-        def bound_for(alpha: float) -> float:
-            peak = self._peak_joint_speeds(displacements, v_max, alpha * a_max)
-            velocity = self._sigma_velocity_limit(a_max - alpha * a_max, peak)
-            return self._limits_for(velocity, ramp_a, ramp_j).stopping_time_bound_s
-
-        if bound_for(_MIN_ACCELERATION_FRACTION) > stop_time_s:
-            alpha = _MIN_ACCELERATION_FRACTION
-            peak = self._peak_joint_speeds(displacements, v_max, alpha * a_max)
-            velocity = self._sigma_velocity_limit(a_max - alpha * a_max, peak)
-            limits = self._limits_for(velocity, ramp_a, ramp_j)
-            raise ValueError(
-                f"stop_time_s={stop_time_s!r} cannot be met: with the nominal path at "
-                f"{alpha:.0%} of acceleration_limits={a_max.tolist()!r} (peak joint speeds "
-                f"{np.round(peak, 3).tolist()!r} rad/s) the path speed may change by at most "
-                f"{velocity:.3g}/s, so the stop needs {limits.stopping_time_bound_s:.3f} s "
-                f"(incl. update_period_s={update_period_s!r})"
-            )
-        if bound_for(_MAX_ACCELERATION_FRACTION) <= stop_time_s:
-            alpha = _MAX_ACCELERATION_FRACTION
-        else:
-            low, high = _MIN_ACCELERATION_FRACTION, _MAX_ACCELERATION_FRACTION
-            for _ in range(40):
-                middle = 0.5 * (low + high)
-                low, high = (middle, high) if bound_for(middle) <= stop_time_s else (low, middle)
-            alpha = low
-
-        self._plan_nominal(
-            q, closed, dwell_s, v_max, alpha * a_max, gripper_open_m, gripper_closed_m
-        )
-        # The planned path: recompute the headroom from what toppra actually produced.
-        peak = np.max(np.abs(np.concatenate([self._v0, self._v1])), axis=0)
-        peak_accel = np.max(np.abs(self._a), axis=0)
-        if np.any(peak > v_max) or np.any(peak_accel > a_max * alpha):
-            raise RuntimeError(f"toppra exceeded the limits: {peak!r}, {peak_accel!r}")
-        velocity = self._sigma_velocity_limit(a_max - peak_accel, peak)
-        limits = self._limits_for(velocity, ramp_a, ramp_j)
-        if limits.stopping_time_bound_s > stop_time_s:
-            raise ValueError(
-                f"stop_time_s={stop_time_s!r} cannot be met: the planned path gives a stopping "
-                f"bound of {limits.stopping_time_bound_s:.4f} s"
-            )
-        self._limits = dataclasses.replace(limits, nominal_acceleration_fraction=alpha)
-
-        # Ports, state and update.
         self._speed_scale_port = self.DeclareVectorInputPort("speed_scale", 1)
-        self._state_index = self.DeclareDiscreteState(
+        self._path_port = self.DeclareAbstractInputPort("path", AbstractValue.Make(default_path))
+        self._path_speed_index = self.DeclareDiscreteState(
             BasicVector([0.0, float(initial_speed_scale), 0.0, 0.0])
         )
-        self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=self._dt, offset_sec=0.0, update=self._UpdatePathState
+        self._path_state_index = self.DeclareAbstractState(
+            AbstractValue.Make(PathState(active=default_path, seen_uid=default_path.uid))
         )
-        on_state = {self.xd_ticket()}
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            period_sec=self._dt, offset_sec=0.0, update=self._UpdatePath
+        )
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._AdoptInputPath)
+        on_state = {self.xd_ticket(), self.xa_ticket()}
         self.DeclareVectorOutputPort("position", n, self._CalcPosition, on_state)
         self.DeclareVectorOutputPort("velocity", n, self._CalcVelocity, on_state)
         self.DeclareVectorOutputPort("state", 2 * n, self._CalcState, on_state)
@@ -297,19 +172,17 @@ class SpeedScaledTrajectorySource(LeafSystem):
         self.DeclareVectorOutputPort("path_time", 1, self._CalcPathTime, on_state)
         self.DeclareVectorOutputPort("path_speed", 1, self._CalcPathSpeed, on_state)
         self.DeclareVectorOutputPort("waypoint_index", 1, self._CalcWaypointIndex, on_state)
+        self.DeclareVectorOutputPort("path_switches", 1, self._CalcPathSwitches, on_state)
+        self.DeclareVectorOutputPort("rejected_paths", 1, self._CalcRejectedPaths, on_state)
 
     # ---------------------------------------------------------------- helpers for others
 
-    def nominal_loop_time(self) -> float:
-        """Returns T_loop, the path time of one loop at sigma = 1 (s)."""
-        return float(self._breaks[-1])
-
-    def waypoint_arrival_times(self) -> np.ndarray:
-        """Returns the path time at which each of the K waypoints is reached (before its dwell)."""
-        return self._arrivals.copy()
+    def default_path(self) -> NominalPath:
+        """Returns the path given to the constructor (active in a default Context)."""
+        return self._default_path
 
     def eval_nominal(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Evaluates the nominal path at path time tau (wrapped into [0, T_loop)).
+        """Evaluates ``default_path`` at path time tau (see `NominalPath.eval`).
 
         Args:
             tau: path time (s).
@@ -317,151 +190,53 @@ class SpeedScaledTrajectorySource(LeafSystem):
         Returns:
             (q, qd, qdd): position, velocity and acceleration of q_nom with respect to tau.
         """
-        i, dt = self._locate(tau)
-        a = self._a[i]
-        qd = self._v0[i] + a * dt
-        return self._q0[i] + (self._v0[i] + 0.5 * a * dt) * dt, qd, a.copy()
+        return self._default_path.eval(tau)
 
-    def path_speed_limits(self) -> PathSpeedLimits:
-        """Returns the derived sigma limits and the stop timing."""
-        return self._limits
+    def get_path_state(self, context: Context) -> PathState:
+        """Returns the active and scheduled paths and the counts in this system's context."""
+        return context.get_abstract_state(self._path_state_index).get_value()
 
-    def stopping_time_bound(self) -> float:
-        """Returns the bound (s) from speed_scale = 0 to zero commanded velocity, <= stop_time_s."""
-        return self._limits.stopping_time_bound_s
+    def get_active_path(self, context: Context) -> NominalPath:
+        """Returns the path that tau runs along in this system's context."""
+        return self.get_path_state(context).active
 
     def get_speed_scale_input_port(self):
         """Returns the ``speed_scale`` input port."""
         return self._speed_scale_port
 
-    # ---------------------------------------------------------------- construction
-
-    @staticmethod
-    def _positive_vector(name: str, value: ArrayLike, n: int) -> np.ndarray:
-        vector = np.array(value, dtype=float)
-        if vector.shape != (n,) or not np.all(np.isfinite(vector)) or np.any(vector <= 0.0):
-            raise ValueError(f"{name}={value!r} must be {n} finite values > 0")
-        return vector
-
-    @staticmethod
-    def _peak_joint_speeds(
-        displacements: np.ndarray, v_max: np.ndarray, a_nominal: np.ndarray
-    ) -> np.ndarray:
-        """Bounds max |q_nom'_j| over rest-to-rest straight segments (triangle or trapezoid)."""
-        peak = np.zeros(displacements.shape[1])
-        for d in displacements:
-            moving = np.abs(d) > 0.0
-            if not np.any(moving):
-                continue
-            s_velocity = np.min(v_max[moving] / np.abs(d[moving]))
-            s_acceleration = np.min(a_nominal[moving] / np.abs(d[moving]))
-            peak = np.maximum(peak, np.abs(d) * min(s_velocity, math.sqrt(s_acceleration)))
-        return peak
-
-    def _sigma_velocity_limit(self, headroom: np.ndarray, peak_speed: np.ndarray) -> float:
-        moving = peak_speed > 0.0
-        # A path that does not move allows any rate; cap it at 0 -> 1 within one period.
-        cap = 1.0 / self._dt
-        if not np.any(moving):
-            return cap
-        return float(min(cap, np.min(headroom[moving] / peak_speed[moving])))
-
-    def _limits_for(self, velocity: float, ramp_a: float, ramp_j: float) -> PathSpeedLimits:
-        acceleration = velocity / ramp_a
-        jerk = acceleration / ramp_j
-        stop = _solve_sigma(1.0, 0.0, 0.0, 0.0, velocity, acceleration, jerk)
-        return PathSpeedLimits(
-            nominal_acceleration_fraction=math.nan,
-            velocity=velocity,
-            acceleration=acceleration,
-            jerk=jerk,
-            full_speed_stop_s=stop.duration,
-            stopping_time_bound_s=self._dt + stop.duration + ramp_a + ramp_j,
-        )
-
-    def _plan_nominal(
-        self,
-        q: np.ndarray,
-        closed: list[bool],
-        dwell_s: float,
-        v_max: np.ndarray,
-        a_nominal: np.ndarray,
-        open_m: float,
-        closed_m: float,
-    ) -> None:
-        n = q.shape[1]
-        width = {False: float(open_m), True: float(closed_m)}
-        durations: list[float] = []
-        q0: list[np.ndarray] = []
-        v0: list[np.ndarray] = []
-        accelerations: list[np.ndarray] = []
-        waypoint: list[int] = []
-        width_from: list[float] = []
-        width_to: list[float] = []
-        arrivals = [0.0]
-        velocity_constraint = toppra.constraint.JointVelocityConstraint(
-            np.column_stack([-v_max, v_max]) * (1.0 - _TOPPRA_SHRINK)
-        )
-        acceleration_constraint = toppra.constraint.JointAccelerationConstraint(
-            np.column_stack([-a_nominal, a_nominal]) * (1.0 - _TOPPRA_SHRINK)
-        )
-        for k in range(q.shape[0] - 1):
-            d = q[k + 1] - q[k]
-            w = width[closed[k]]
-            if np.max(np.abs(d)) > 0.0:
-                path = toppra.SplineInterpolator([0.0, 1.0], np.vstack([q[k], q[k + 1]]))
-                instance = toppra.algorithm.TOPPRA(
-                    [velocity_constraint, acceleration_constraint], path
-                )
-                _, s_dot, _ = instance.compute_parameterization(0.0, 0.0)
-                if s_dot is None or not np.all(np.isfinite(s_dot)):
-                    raise RuntimeError(f"toppra failed on segment {k}: {q[k]!r} -> {q[k + 1]!r}")
-                s = np.asarray(instance.gridpoints, dtype=float)
-                s_dot = np.maximum(np.asarray(s_dot, dtype=float), 0.0)
-                s_dot[0] = s_dot[-1] = 0.0
-                ds = np.diff(s)
-                x = s_dot**2
-                s_ddot = np.diff(x) / (2.0 * ds)  # constant per grid interval
-                piece_durations = 2.0 * ds / (s_dot[:-1] + s_dot[1:])
-                for i in range(len(ds)):
-                    durations.append(float(piece_durations[i]))
-                    q0.append(q[k] + s[i] * d)
-                    v0.append(s_dot[i] * d)
-                    accelerations.append(s_ddot[i] * d)
-                    waypoint.append(k)
-                    width_from.append(w)
-                    width_to.append(w)
-            arrivals.append(float(np.sum(durations)))
-            if closed[k + 1] != closed[k] and dwell_s > 0.0:
-                durations.append(float(dwell_s))
-                q0.append(q[k + 1].copy())
-                v0.append(np.zeros(n))
-                accelerations.append(np.zeros(n))
-                waypoint.append(k + 1)
-                width_from.append(w)
-                width_to.append(width[closed[k + 1]])
-        if not durations:
-            raise ValueError(
-                "the loop neither moves nor dwells: q_waypoints are all equal and no gripper "
-                f"change (gripper_closed={closed!r}, dwell_s={dwell_s!r})"
-            )
-        self._breaks = np.concatenate([[0.0], np.cumsum(durations)])
-        self._durations = np.array(durations)
-        self._q0 = np.array(q0)
-        self._v0 = np.array(v0)
-        self._a = np.array(accelerations)
-        self._v1 = self._v0 + self._a * self._durations[:, None]
-        self._waypoint = np.array(waypoint, dtype=float)
-        self._width_from = np.array(width_from)
-        self._width_to = np.array(width_to)
-        self._arrivals = np.array(arrivals)
-        # Motion pieces of segment k hold waypoint k's state; a dwell holds its waypoint's.
-        self._piece_closed = np.array([float(closed[k]) for k in waypoint])
+    def get_path_input_port(self):
+        """Returns the ``path`` input port."""
+        return self._path_port
 
     # ---------------------------------------------------------------- runtime
 
-    def _UpdatePathState(self, context: Context, discrete_state: DiscreteValues) -> None:
-        tau, sigma, sigma_dot, sigma_ddot = context.get_discrete_state(self._state_index).value()
+    def _AdoptInputPath(self, context: Context, state: State) -> None:
+        if not self._path_port.HasValue(context):
+            return
+        path = self._path_port.Eval(context)
+        record = self.get_path_state(context)
+        if path.uid == record.active.uid or not self._compatible(path):
+            return
+        state.get_mutable_abstract_state(self._path_state_index).set_value(
+            dataclasses.replace(
+                record, active=path, pending=None, switch_tau=math.nan, seen_uid=path.uid
+            )
+        )
+        state.get_mutable_discrete_state(self._path_speed_index).SetAtIndex(_TAU, 0.0)
+
+    def _UpdatePath(self, context: Context, state: State) -> None:
+        x = context.get_discrete_state(self._path_speed_index).value()
+        tau, sigma, sigma_dot, sigma_ddot = x.tolist()
+        old_record = self.get_path_state(context)
+        record = old_record
+        if self._path_port.HasValue(context):
+            requested = self._path_port.Eval(context)
+            if not isinstance(requested, NominalPath):
+                raise ValueError(f"the path input holds {requested!r}, not a NominalPath")
+            if requested.uid != record.seen_uid:
+                record, tau = self._judge(record, requested, tau, sigma)
+        path = record.active
+
         scale = float(self._speed_scale_port.Eval(context)[0])
         target = 0.0 if math.isnan(scale) else min(max(scale, 0.0), 1.0)
         dt = self._dt
@@ -469,8 +244,8 @@ class SpeedScaledTrajectorySource(LeafSystem):
             new = (target, 0.0, 0.0)
             sigma_middle = target
         else:
-            limits = self._limits
-            trajectory = _solve_sigma(
+            limits = path.limits
+            trajectory = solve_path_speed(
                 sigma,
                 sigma_dot,
                 sigma_ddot,
@@ -487,31 +262,75 @@ class SpeedScaledTrajectorySource(LeafSystem):
                 new = (min(max(p[0], 0.0), 1.0), v[0], a[0])
         # Simpson's rule: exact for the cubic pieces of a jerk-limited profile.
         tau += dt * (sigma + 4.0 * min(max(sigma_middle, 0.0), 1.0) + new[0]) / 6.0
-        loop_time = self._breaks[-1]
-        if tau >= loop_time:
-            tau = math.fmod(tau, loop_time)
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(
+        if record.pending is not None and tau >= record.switch_tau:
+            tau -= record.switch_tau
+            record = dataclasses.replace(
+                record,
+                active=record.pending,
+                pending=None,
+                switch_tau=math.nan,
+                switches=record.switches + 1,
+            )
+            path = record.active
+        end = path.breaks[-1]
+        if tau >= end:
+            tau = math.fmod(tau, end) if path.loop else end
+        state.get_mutable_discrete_state(self._path_speed_index).SetFromVector(
             [tau, new[0], new[1], new[2]]
         )
+        if record is not old_record:
+            state.get_mutable_abstract_state(self._path_state_index).set_value(record)
 
-    def _locate(self, tau: float) -> tuple[int, float]:
-        tau = math.fmod(tau, self._breaks[-1])
-        if tau < 0.0:
-            tau += self._breaks[-1]
-        i = int(np.searchsorted(self._breaks, tau, side="right")) - 1
-        i = min(max(i, 0), len(self._durations) - 1)
-        return i, tau - self._breaks[i]
+    def _compatible(self, path: NominalPath) -> bool:
+        return path.num_joints == self._num_joints and path.update_period_s == self._dt
 
-    def _tau_sigma(self, context: Context) -> tuple[float, float]:
-        x = context.get_discrete_state(self._state_index).value()
-        return float(x[_TAU]), float(x[_SIGMA])
+    def _judge(
+        self, record: PathState, path: NominalPath, tau: float, sigma: float
+    ) -> tuple[PathState, float]:
+        """Applies the switching policy (class docstring) to a newly read path.
+
+        Returns:
+            The new PathState and tau (0 on an immediate switch, else unchanged).
+        """
+        seen = dataclasses.replace(record, seen_uid=path.uid)
+        if not self._compatible(path):
+            return dataclasses.replace(seen, rejected=record.rejected + 1), tau
+        if path.uid == record.active.uid:
+            return dataclasses.replace(seen, pending=None, switch_tau=math.nan), tau
+        active = record.active
+        q, qd = active.position_velocity(tau)
+        if not np.any(qd * sigma) and self._starts_at(path, q, active.gripper_opening(tau)):
+            switched = dataclasses.replace(
+                seen,
+                active=path,
+                pending=None,
+                switch_tau=math.nan,
+                switches=record.switches + 1,
+            )
+            return switched, 0.0
+        for rest in active.rest_times:
+            if rest <= tau:
+                continue
+            q_rest = active.position_velocity(rest)[0]
+            if self._starts_at(path, q_rest, active.gripper_opening(rest)):
+                return dataclasses.replace(seen, pending=path, switch_tau=float(rest)), tau
+        return dataclasses.replace(seen, rejected=record.rejected + 1), tau
+
+    @staticmethod
+    def _starts_at(path: NominalPath, q: np.ndarray, opening: float) -> bool:
+        return bool(
+            np.max(np.abs(path.start - q)) <= _POSITION_TOLERANCE_RAD
+            and abs(path.gripper_opening(0.0) - opening) <= _OPENING_TOLERANCE_M
+        )
+
+    def _tau_sigma_path(self, context: Context) -> tuple[float, float, NominalPath]:
+        x = context.get_discrete_state(self._path_speed_index).value()
+        return float(x[_TAU]), float(x[_SIGMA]), self.get_path_state(context).active
 
     def _position_velocity(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        tau, sigma = self._tau_sigma(context)
-        i, dt = self._locate(tau)
-        a = self._a[i]
-        q = self._q0[i] + (self._v0[i] + 0.5 * a * dt) * dt
-        return q, (self._v0[i] + a * dt) * sigma
+        tau, sigma, path = self._tau_sigma_path(context)
+        q, qd = path.position_velocity(tau)
+        return q, qd * sigma
 
     def _CalcPosition(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._position_velocity(context)[0])
@@ -524,23 +343,25 @@ class SpeedScaledTrajectorySource(LeafSystem):
         output.SetFromVector(np.concatenate([q, qd]))
 
     def _CalcGripperOpening(self, context: Context, output: BasicVector) -> None:
-        i, dt = self._locate(self._tau_sigma(context)[0])
-        f = min(max(dt / self._durations[i], 0.0), 1.0)
-        blend = f * f * f * (10.0 + f * (-15.0 + 6.0 * f))  # minimum jerk, 0 -> 1
-        output.SetAtIndex(
-            0, self._width_from[i] + (self._width_to[i] - self._width_from[i]) * blend
-        )
+        tau, _, path = self._tau_sigma_path(context)
+        output.SetAtIndex(0, path.gripper_opening(tau))
 
     def _CalcGripperClosed(self, context: Context, output: BasicVector) -> None:
-        i, _ = self._locate(self._tau_sigma(context)[0])
-        output.SetAtIndex(0, self._piece_closed[i])
+        tau, _, path = self._tau_sigma_path(context)
+        output.SetAtIndex(0, path.gripper_closed(tau))
 
     def _CalcPathTime(self, context: Context, output: BasicVector) -> None:
-        output.SetAtIndex(0, self._tau_sigma(context)[0])
+        output.SetAtIndex(0, self._tau_sigma_path(context)[0])
 
     def _CalcPathSpeed(self, context: Context, output: BasicVector) -> None:
-        output.SetAtIndex(0, self._tau_sigma(context)[1])
+        output.SetAtIndex(0, self._tau_sigma_path(context)[1])
 
     def _CalcWaypointIndex(self, context: Context, output: BasicVector) -> None:
-        i, _ = self._locate(self._tau_sigma(context)[0])
-        output.SetAtIndex(0, self._waypoint[i])
+        tau, _, path = self._tau_sigma_path(context)
+        output.SetAtIndex(0, path.waypoint_index(tau))
+
+    def _CalcPathSwitches(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, float(self.get_path_state(context).switches))
+
+    def _CalcRejectedPaths(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, float(self.get_path_state(context).rejected))

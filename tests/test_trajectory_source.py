@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from barrierless.systems.nominal_path import NominalPath, plan_nominal_path
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
 
 # A synthetic pick-and-place loop: home, above pick, pick (close), above pick, above place,
@@ -32,7 +33,7 @@ PERIOD_S = 0.008  # UR controller, 125 Hz
 DWELL_S = 0.3
 
 
-def make_source(**overrides) -> SpeedScaledTrajectorySource:
+def make_path(**overrides) -> NominalPath:
     kwargs = dict(
         q_waypoints=Q_WAYPOINTS,
         gripper_closed=GRIPPER_CLOSED,
@@ -43,12 +44,28 @@ def make_source(**overrides) -> SpeedScaledTrajectorySource:
         update_period_s=PERIOD_S,
     )
     kwargs.update(overrides)
-    return SpeedScaledTrajectorySource(**kwargs)
+    return plan_nominal_path(**kwargs)
+
+
+def make_source(**overrides) -> SpeedScaledTrajectorySource:
+    """Plans the test loop and builds a source on it; the path input stays unconnected."""
+    source_kwargs = {
+        name: overrides.pop(name) for name in ("initial_speed_scale",) if name in overrides
+    }
+    path = make_path(**overrides)
+    return SpeedScaledTrajectorySource(
+        default_path=path, update_period_s=path.update_period_s, **source_kwargs
+    )
 
 
 @pytest.fixture(scope="module")
 def source() -> SpeedScaledTrajectorySource:
     return make_source()
+
+
+@pytest.fixture(scope="module")
+def path(source) -> NominalPath:
+    return source.default_path()
 
 
 def simulate(
@@ -101,12 +118,16 @@ def test_ports_and_feedthrough(source):
         "path_time": 1,
         "path_speed": 1,
         "waypoint_index": 1,
+        "path_switches": 1,
+        "rejected_paths": 1,
     }
     assert source.get_input_port(0).get_name() == "speed_scale"
     assert source.get_input_port(0).size() == 1
-    # Outputs come from the discrete state only: no algebraic loop through speed_scale.
+    assert source.get_input_port(1).get_name() == "path"
+    # Outputs come from the state only: no algebraic loop through speed_scale or path.
     for i in range(source.num_output_ports()):
         assert not source.HasDirectFeedthrough(0, i)
+        assert not source.HasDirectFeedthrough(1, i)
     context = source.CreateDefaultContext()
     context.SetDiscreteState([1.234, 0.5, 0.0, 0.0])
     q = source.GetOutputPort("position").Eval(context)
@@ -117,7 +138,7 @@ def test_ports_and_feedthrough(source):
     np.testing.assert_allclose(qd, 0.5 * qd_nom, rtol=0, atol=1e-12)
 
 
-def test_half_speed_after_transition(source):
+def test_half_speed_after_transition(source, path):
     switch_s = 1.0
     out = simulate(source, lambda t: 1.0 if t < switch_s else 0.5, 3.0)
     sigma, tau, qd = out["path_speed"], out["path_time"], out["velocity"]
@@ -129,7 +150,7 @@ def test_half_speed_after_transition(source):
     assert settled.size > 0
     first = settled[0]
     # The ruckig transition ends well within the stop bound and stays at 0.5 afterwards.
-    assert out["t"][first] - switch_s <= source.stopping_time_bound()
+    assert out["t"][first] - switch_s <= path.limits.stopping_time_bound_s
     assert np.all(sigma[first:] == 0.5)
     np.testing.assert_allclose(np.diff(tau[first:]) / PERIOD_S, 0.5, rtol=0, atol=1e-6)
     _, qd_nom, _ = nominal(source, tau[first:])
@@ -168,7 +189,7 @@ def test_stop_holds_and_resumes_on_path(source):
     assert sigma[-1] == 1.0 and tau[-1] > tau[first] + 0.5
 
 
-def test_joint_limits_hold_with_random_scale_switches(source):
+def test_joint_limits_hold_with_random_scale_switches(source, path):
     rng = np.random.default_rng(20240611)
     switch_times = np.cumsum(rng.uniform(0.05, 0.6, size=60))
     choices = [0.0, 0.1, 0.25, 0.5, 1.0, 1.7, -0.3, np.nan]
@@ -178,7 +199,7 @@ def test_joint_limits_hold_with_random_scale_switches(source):
         i = np.searchsorted(switch_times, t, side="right")
         return 1.0 if i == 0 else values[i - 1]
 
-    duration_s = 3.0 * source.nominal_loop_time()
+    duration_s = 3.0 * path.duration
     out = simulate(source, scale_at, duration_s)
     q, qd, tau, sigma = out["position"], out["velocity"], out["path_time"], out["path_speed"]
     assert np.any(np.diff(tau) < 0.0)  # a full loop went by
@@ -193,7 +214,7 @@ def test_joint_limits_hold_with_random_scale_switches(source):
     rate = np.diff(tau) / PERIOD_S
     trapezoid = 0.5 * (sigma[1:] + sigma[:-1])
     no_wrap = rate >= 0.0
-    tolerance = source.path_speed_limits().acceleration * PERIOD_S**2 / 12.0 + 1e-9
+    tolerance = path.limits.acceleration * PERIOD_S**2 / 12.0 + 1e-9
     assert np.all(np.abs(rate - trapezoid)[no_wrap] <= tolerance)
     low, high = Q_WAYPOINTS.min(axis=0), Q_WAYPOINTS.max(axis=0)
     assert np.all((q >= low - 1e-12) & (q <= high + 1e-12))
@@ -211,9 +232,9 @@ def test_joint_limits_hold_with_random_scale_switches(source):
     assert checked >= 3
 
 
-def test_loop_repeats_and_gripper_follows_pick_and_place(source):
-    loop_s = source.nominal_loop_time()
-    arrivals = source.waypoint_arrival_times()
+def test_loop_repeats_and_gripper_follows_pick_and_place(source, path):
+    loop_s = path.duration
+    arrivals = path.arrivals
     out = simulate(source, lambda t: 1.0, 1.5 * loop_s)
     t, tau, q, closed = out["t"], out["path_time"], out["position"], out["gripper_closed"]
     wraps = np.flatnonzero(np.diff(tau) < 0.0)
@@ -242,14 +263,14 @@ def test_loop_repeats_and_gripper_follows_pick_and_place(source):
     np.testing.assert_array_equal(index, np.searchsorted(arrivals, tau, side="right") - 1)
 
 
-def test_nominal_path_passes_waypoints_and_leaves_headroom(source):
-    arrivals = source.waypoint_arrival_times()
+def test_nominal_path_passes_waypoints_and_leaves_headroom(source, path):
+    arrivals = path.arrivals
     for k, tau in enumerate(arrivals[:-1]):
         q, qd, _ = source.eval_nominal(tau)
         np.testing.assert_allclose(q, Q_WAYPOINTS[k], rtol=0, atol=1e-12)
         np.testing.assert_allclose(qd, 0.0, rtol=0, atol=1e-9)
-    limits = source.path_speed_limits()
-    taus = np.linspace(0.0, source.nominal_loop_time(), 4001)
+    limits = path.limits
+    taus = np.linspace(0.0, path.duration, 4001)
     _, qd, qdd = nominal(source, taus)
     assert np.all(np.abs(qd) <= V_MAX)
     assert np.all(np.abs(qdd) <= limits.nominal_acceleration_fraction * A_MAX * (1 + 1e-9))
@@ -258,8 +279,8 @@ def test_nominal_path_passes_waypoints_and_leaves_headroom(source):
     assert limits.stopping_time_bound_s <= STOP_TIME_S
 
 
-def test_stop_from_full_speed_within_stop_time(source):
-    limits = source.path_speed_limits()
+def test_stop_from_full_speed_within_stop_time(source, path):
+    limits = path.limits
     assert limits.full_speed_stop_s + PERIOD_S <= limits.stopping_time_bound_s <= STOP_TIME_S
     stop_s = 0.8
     out = simulate(source, lambda t: 1.0 if t < stop_s else 0.0, stop_s + 0.6)
