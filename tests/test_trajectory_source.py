@@ -321,3 +321,12 @@ def test_nan_scale_stops(source):
 def test_bad_arguments_raise(overrides, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         make_source(**overrides)
+
+
+def test_source_checks_its_path(path):
+    with pytest.raises(
+        ValueError, match=re.escape("update_period_s=0.008, not update_period_s=0.004")
+    ):
+        SpeedScaledTrajectorySource(default_path=path, update_period_s=0.004)
+    with pytest.raises(ValueError, match=re.escape("default_path=[[0.0]] must be a NominalPath")):
+        SpeedScaledTrajectorySource(default_path=[[0.0]], update_period_s=PERIOD_S)
