@@ -84,7 +84,7 @@ class SpeedScaledTrajectorySource(LeafSystem):
       1e-9 m) and the commanded velocity is exactly 0 (sigma = 0, or q_nom' = 0 at a rest
       point): it becomes active at once, tau := 0 on it.
     - Else, it starts at the position (and gripper opening) of a rest point of the active path
-      ahead of tau, before the active path's end T: the first such rest point is scheduled, and
+      ahead of tau, up to its end T (where a loop wraps): the first such one is scheduled, and
       when tau reaches it the new path continues from its tau 0 (the overshoot of that update
       carried over). Both ends are at rest, so q and qdot are continuous; the sigma state carries
       over and the ruckig limits become the new path's. A stop before the rest point delays the
@@ -95,9 +95,9 @@ class SpeedScaledTrajectorySource(LeafSystem):
     The active path sent again cancels a scheduled switch. ``path_switches`` counts the paths
     that became active at run time. At Initialize the source adopts the path on its input, from
     tau = 0, if it is not the active one (nothing has moved yet; counted neither way). The input
-    may stay unconnected: the source then runs ``default_path``. A path with ``loop=False``
-    holds at its end (q_end, zero velocity; sigma keeps following the input) until it is
-    replaced; a looping path wraps tau at T.
+    may stay unconnected: the source then runs ``default_path``; anything but a NominalPath on
+    it raises ValueError. A path with ``loop=False`` holds at its end (q_end, zero velocity;
+    sigma keeps following the input) until it is replaced; a looping path wraps tau at T.
 
     **State**: discrete [tau, sigma, sigma_dot, sigma_ddot] and an abstract `PathState` (the
     active and scheduled paths, the counts), both advanced by one unrestricted update every
@@ -105,7 +105,9 @@ class SpeedScaledTrajectorySource(LeafSystem):
     state (no hidden solver state), advances sigma by one period and tau by the integral of
     sigma over it (Simpson's rule on the ruckig profile); the outputs show the new state from
     t_k on (a zero-order hold). They depend on the state only, so they are computed once per
-    update however often a 1 kHz plant asks.
+    update however often a 1 kHz plant asks. One update costs ~15-20 us with a RoutinePlanner
+    connected, ~7 us of it the copies of the abstract state and the read of the path input;
+    one output evaluation ~10 us.
 
     Outputs: ``position`` / ``velocity`` (n), ``state`` (2n, position then velocity, e.g. for an
     InverseDynamicsController), ``gripper_opening`` (m, blended across a dwell),
@@ -210,12 +212,19 @@ class SpeedScaledTrajectorySource(LeafSystem):
 
     # ---------------------------------------------------------------- runtime
 
-    def _AdoptInputPath(self, context: Context, state: State) -> None:
+    def _read_path(self, context: Context) -> NominalPath | None:
+        """Returns the path on the input, None if it is not connected."""
         if not self._path_port.HasValue(context):
-            return
+            return None
         path = self._path_port.Eval(context)
+        if not isinstance(path, NominalPath):
+            raise ValueError(f"the path input holds {path!r}, not a NominalPath")
+        return path
+
+    def _AdoptInputPath(self, context: Context, state: State) -> None:
+        path = self._read_path(context)
         record = self.get_path_state(context)
-        if path.uid == record.active.uid or not self._compatible(path):
+        if path is None or path.uid == record.active.uid or not self._compatible(path):
             return
         state.get_mutable_abstract_state(self._path_state_index).set_value(
             dataclasses.replace(
@@ -229,12 +238,9 @@ class SpeedScaledTrajectorySource(LeafSystem):
         tau, sigma, sigma_dot, sigma_ddot = x.tolist()
         old_record = self.get_path_state(context)
         record = old_record
-        if self._path_port.HasValue(context):
-            requested = self._path_port.Eval(context)
-            if not isinstance(requested, NominalPath):
-                raise ValueError(f"the path input holds {requested!r}, not a NominalPath")
-            if requested.uid != record.seen_uid:
-                record, tau = self._judge(record, requested, tau, sigma)
+        requested = self._read_path(context)
+        if requested is not None and requested.uid != record.seen_uid:
+            record, tau = self._judge(record, requested, tau, sigma)
         path = record.active
 
         scale = float(self._speed_scale_port.Eval(context)[0])

@@ -129,9 +129,14 @@ def test_replace_path_mid_run_at_rest_point_ahead(routine, alt_loop, speed_scale
     assert np.min(np.linalg.norm(Q_WAYPOINTS - np.array(ALT_PICK), axis=1)) > 0.1
 
 
-def routine_run(routine: NominalPath, duration_s: float) -> dict[str, np.ndarray]:
+REFERENCE_S = 5.0
+
+
+@pytest.fixture(scope="module")
+def reference(routine) -> dict[str, np.ndarray]:
+    """The routine run for REFERENCE_S with nothing on the path input but the routine."""
     harness = Harness(routine)
-    harness.advance(duration_s)
+    harness.advance(REFERENCE_S)
     return harness.logs()
 
 
@@ -139,7 +144,7 @@ def routine_run(routine: NominalPath, duration_s: float) -> dict[str, np.ndarray
     "case",
     ["starts_elsewhere", "rest_point_behind", "gripper_would_jump", "other_update_period"],
 )
-def test_path_that_would_jump_is_rejected(routine, case):
+def test_path_that_would_jump_is_rejected(routine, reference, case):
     if case == "starts_elsewhere":
         path = make_path(
             q_waypoints=[ALT_PICK_ABOVE, ALT_PICK, ALT_PICK_ABOVE],
@@ -154,12 +159,10 @@ def test_path_that_would_jump_is_rejected(routine, case):
         path = make_path(q_waypoints=[HOME, PICK_ABOVE, HOME], gripper_closed=[True] * 3)
     else:
         path = make_path(update_period_s=PERIOD_S / 2)
-    duration_s = 5.0
-    reference = routine_run(routine, duration_s)
     harness = Harness(routine)
     harness.advance(2.4)
     harness.set_path(path)
-    harness.advance(duration_s - 2.4)
+    harness.advance(REFERENCE_S - 2.4)
     log = harness.logs()
     assert log["rejected_paths"][-1] == 1 and log["path_switches"][-1] == 0
     for name in ("position", "velocity", "path_time"):

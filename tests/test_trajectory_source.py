@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
 from barrierless.systems.nominal_path import NominalPath, plan_nominal_path
@@ -330,3 +331,10 @@ def test_source_checks_its_path(path):
         SpeedScaledTrajectorySource(default_path=path, update_period_s=0.004)
     with pytest.raises(ValueError, match=re.escape("default_path=[[0.0]] must be a NominalPath")):
         SpeedScaledTrajectorySource(default_path=[[0.0]], update_period_s=PERIOD_S)
+    source = SpeedScaledTrajectorySource(default_path=path, update_period_s=PERIOD_S)
+    simulator = Simulator(source)
+    context = simulator.get_mutable_context()
+    source.get_speed_scale_input_port().FixValue(context, [1.0])
+    source.get_path_input_port().FixValue(context, AbstractValue.Make([1.0, 2.0]))
+    with pytest.raises(ValueError, match=re.escape("holds [1.0, 2.0], not a NominalPath")):
+        simulator.AdvanceTo(0.1)
