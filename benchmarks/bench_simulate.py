@@ -24,6 +24,7 @@ from barrierless.diagrams.safety_controller import robot_model
 from barrierless.diagrams.simulate import simulate
 from barrierless.diagrams.station import make_station
 from barrierless.scenario import load_scenario
+from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
 
 
@@ -33,16 +34,17 @@ def bare_station_rtf(scenario, duration: float) -> float:
     robot = robot_model(empty)
     builder = DiagramBuilder()
     station = builder.AddSystem(make_station(empty))
+    path = plan_nominal_path(
+        q_waypoints=robot.q_waypoints,
+        gripper_closed=robot.gripper_closed,
+        dwell_s=empty.routine.dwell,
+        velocity_limits=robot.arm_velocity_limits,
+        acceleration_limits=np.asarray(empty.robot_limits.acceleration),
+        stop_time_s=empty.ssm.stop_time,
+        update_period_s=empty.rates.control_period,
+    )
     trajectory = builder.AddSystem(
-        SpeedScaledTrajectorySource(
-            q_waypoints=robot.q_waypoints,
-            gripper_closed=robot.gripper_closed,
-            dwell_s=empty.routine.dwell,
-            velocity_limits=robot.arm_velocity_limits,
-            acceleration_limits=np.asarray(empty.robot_limits.acceleration),
-            stop_time_s=empty.ssm.stop_time,
-            update_period_s=empty.rates.control_period,
-        )
+        SpeedScaledTrajectorySource(default_path=path, update_period_s=empty.rates.control_period)
     )
     full_speed = builder.AddSystem(ConstantVectorSource([1.0]))
     builder.Connect(full_speed.get_output_port(), trajectory.GetInputPort("speed_scale"))

@@ -37,7 +37,9 @@ from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME
 from barrierless.scenario import Operator, Scenario, scenario_ssm, validate_scenario
 from barrierless.ssm import SsmResult
 from barrierless.systems.camera import low_poly_shape
+from barrierless.systems.nominal_path import NominalPath
 from barrierless.systems.operators import OperatorMotion
+from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.separation import SeparationMonitor
 from barrierless.systems.supervisor import ModeSupervisor
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
@@ -100,6 +102,7 @@ class CellDiagram:
         operators: the station's OperatorMotion system.
         classifier: the ZoneClassifier.
         supervisor: the ModeSupervisor.
+        planner: the RoutinePlanner feeding the trajectory source its path.
         trajectory: the SpeedScaledTrajectorySource.
         monitor: the SeparationMonitor (the judge).
         loggers: LOGGED_SIGNALS name -> VectorLogSink.
@@ -119,6 +122,7 @@ class CellDiagram:
     operators: OperatorMotion
     classifier: ZoneClassifier
     supervisor: ModeSupervisor
+    planner: RoutinePlanner
     trajectory: SpeedScaledTrajectorySource
     monitor: SeparationMonitor
     loggers: dict[str, VectorLogSink]
@@ -133,6 +137,7 @@ class CellDiagram:
         *,
         operators: Sequence[Operator] | None = None,
         seed: int | None = None,
+        path: NominalPath | None = None,
     ) -> None:
         """Resets ``context`` (a Context of :attr:`diagram`) to the start of a new trial.
 
@@ -145,6 +150,8 @@ class CellDiagram:
             operators: who walks in this trial (scenario Operator entries, validated as a
                 scenario's); None keeps the scenario's. At most the cell's operator slots.
             seed: the depth-noise seed; None keeps the scenario's ``random_seed``.
+            path: the robot's routine for this trial (see ``plan_nominal_path``); None keeps
+                the planned routine. The arm starts at its first point.
 
         Raises:
             ValueError: an operator entry is invalid, or there are more operators than slots.
@@ -163,15 +170,15 @@ class CellDiagram:
         if seed is not None:
             for camera in station_parts(self.station, self.scenario).camera_models.values():
                 camera.set_seed(camera.GetMyMutableContextFromRoot(context), int(seed))
+        planner_context = self.planner.GetMyMutableContextFromRoot(context)
+        if path is not None:
+            self.planner.set_path(planner_context, path)
+        path = self.planner.get_path(planner_context)
         plant_context = self.plant.GetMyMutableContextFromRoot(context)
         self.plant.SetPositions(
-            plant_context,
-            self.plant.GetModelInstanceByName(UR3_MODEL_NAME),
-            self.trajectory.eval_nominal(0.0)[0],
+            plant_context, self.plant.GetModelInstanceByName(UR3_MODEL_NAME), path.start
         )
-        opening = self.trajectory.GetOutputPort("gripper_opening").Eval(
-            self.trajectory.GetMyContextFromRoot(context)
-        )[0]
+        opening = path.gripper_opening(0.0)
         self.plant.SetPositions(
             plant_context,
             self.plant.GetModelInstanceByName(GRIPPER_MODEL_NAME),
@@ -367,6 +374,7 @@ def build_cell(
         operators=parts.operators,
         classifier=controller.GetSubsystemByName("zone_classifier"),
         supervisor=controller.GetSubsystemByName("mode_supervisor"),
+        planner=controller.GetSubsystemByName("routine_planner"),
         trajectory=controller.GetSubsystemByName("trajectory"),
         monitor=monitor,
         loggers=loggers,

@@ -20,7 +20,8 @@ Ports:
   ``gripper.opening_commanded``;
 - monitoring outputs (:data:`MONITOR_OUTPUTS`): ``ssm.seen_states``, ``ssm.zones``,
   ``ssm.distances``, ``ssm.closest``, ``ssm.speed_scale``, ``ssm.protective_stop``,
-  ``ssm.stop_count``, ``trajectory.path_speed``, ``trajectory.path_time``, and with rendered
+  ``ssm.stop_count``, ``trajectory.path_speed``, ``trajectory.path_time``,
+  ``trajectory.path_switches``, ``trajectory.rejected_paths``, and with rendered
   perception ``perception.detections``, ``perception.tracks``, ``perception.estimates``.
 """
 
@@ -44,8 +45,10 @@ from barrierless.systems.camera import (
     resolve_camera_pose,
 )
 from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
+from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import PositionEstimator
+from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.supervisor import ModeSupervisor
 from barrierless.systems.tracker import SortTracker
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
@@ -63,6 +66,8 @@ MONITOR_OUTPUTS = (
     "ssm.stop_count",
     "trajectory.path_speed",
     "trajectory.path_time",
+    "trajectory.path_switches",
+    "trajectory.rejected_paths",
 )
 PERCEPTION_OUTPUTS = ("perception.detections", "perception.tracks", "perception.estimates")
 
@@ -232,20 +237,25 @@ def make_safety_controller(
             yellow_scale=scenario.static_mode.yellow,
         ),
     )
-    routine = scenario.routine
+    path = plan_nominal_path(
+        q_waypoints=model.q_waypoints,
+        gripper_closed=model.gripper_closed,
+        dwell_s=scenario.routine.dwell,
+        velocity_limits=model.arm_velocity_limits,
+        acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
+        stop_time_s=scenario.ssm.stop_time,
+        update_period_s=rates.control_period,
+    )
+    planner = builder.AddNamedSystem("routine_planner", RoutinePlanner(path=path))
     trajectory = builder.AddNamedSystem(
         "trajectory",
         SpeedScaledTrajectorySource(
-            q_waypoints=model.q_waypoints,
-            gripper_closed=model.gripper_closed,
-            dwell_s=routine.dwell,
-            velocity_limits=model.arm_velocity_limits,
-            acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
-            stop_time_s=scenario.ssm.stop_time,
+            default_path=path,
             update_period_s=rates.control_period,
             initial_speed_scale=scenario.static_mode.green,
         ),
     )
+    builder.Connect(planner.GetOutputPort("path"), trajectory.GetInputPort("path"))
     builder.Connect(seen_states, classifier.GetInputPort("operator_states"))
     builder.Connect(classifier.GetOutputPort("closest"), supervisor.GetInputPort("closest"))
     builder.Connect(supervisor.GetOutputPort("speed_scale"), trajectory.GetInputPort("speed_scale"))
@@ -263,6 +273,8 @@ def make_safety_controller(
         ("ssm.stop_count", supervisor.GetOutputPort("stop_count")),
         ("trajectory.path_speed", trajectory.GetOutputPort("path_speed")),
         ("trajectory.path_time", trajectory.GetOutputPort("path_time")),
+        ("trajectory.path_switches", trajectory.GetOutputPort("path_switches")),
+        ("trajectory.rejected_paths", trajectory.GetOutputPort("rejected_paths")),
     ):
         builder.ExportOutput(port, name)
     controller = builder.Build()
