@@ -5,7 +5,6 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from barrierless.ssm import compute_ssm
-from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.supervisor import ModeSupervisor, static_mode_speed_scale
 from barrierless.systems.zones import Zone, ZoneClassifier, classify_distances
 
@@ -65,7 +64,20 @@ def test_classifier_measures_from_the_base_horizontally():
     np.testing.assert_allclose(distances[:3], [S_a + 1e-6, S_b, S_a - 1e-6], atol=1e-12)
     assert np.isinf(distances[3])
     assert closest.tolist() == pytest.approx([S_a - 1e-6, Zone.RED, 2])
-    assert STATE_SIZE == 4
+
+
+def test_classifier_reads_x_y_and_present_only():
+    """The slot layout (x, y, height, present): the height never moves the zone, and the present
+    flag alone empties a slot, even one standing at the base."""
+    base = np.array([0.1, -0.2])
+    at_base = [*base, 1.75, 0.0]
+    red = [*(base + [0.0, 0.5]), 0.0, 1.0]
+    red_tall = [*(base + [0.0, 0.5]), 2.5, 1.0]
+    states = np.array([at_base, red, red_tall])
+    zones, distances, closest = _classifier_outputs(states, base)
+    assert zones.tolist() == [Zone.NONE, Zone.RED, Zone.RED]
+    np.testing.assert_allclose(distances, [np.inf, 0.5, 0.5], atol=1e-12)
+    assert closest.tolist() == pytest.approx([0.5, Zone.RED, 1])
 
 
 def test_classifier_empty_cell_is_green():
@@ -111,6 +123,89 @@ def test_supervisor_follows_zone_and_counts_stops():
         (0.0, 1.0, 2.0),
         (1.0, 0.0, 2.0),
     ]
+
+
+def _expected_supervisor(zones, *, green, yellow):
+    """The static table and the stop latch, tick by tick, written out as the reference."""
+    scale_of = {Zone.NONE: green, Zone.GREEN: green, Zone.YELLOW: yellow, Zone.RED: 0.0}
+    expected, count, was_red = [], 0, False
+    for zone in zones:
+        is_red = zone == Zone.RED
+        count += is_red and not was_red
+        was_red = is_red
+        expected.append((scale_of[zone], float(is_red), float(count)))
+    return expected
+
+
+def _run_supervisor(closest_per_tick, *, period=0.008, green=0.8, yellow=0.3):
+    """Feeds one `closest` value per update tick; returns the outputs half a tick later."""
+    supervisor = ModeSupervisor(update_period=period, green_scale=green, yellow_scale=yellow)
+    simulator = Simulator(supervisor)
+    context = simulator.get_mutable_context()
+    port = supervisor.GetInputPort("closest")
+    outputs = []
+    for k, closest in enumerate(closest_per_tick):
+        port.FixValue(context, np.asarray(closest, dtype=float))
+        simulator.AdvanceTo((k + 0.5) * period)
+        outputs.append(
+            tuple(
+                float(supervisor.GetOutputPort(name).Eval(context)[0])
+                for name in ("speed_scale", "protective_stop", "stop_count")
+            )
+        )
+    return outputs
+
+
+def test_supervisor_tick_by_tick_against_the_table():
+    """A seeded zone sequence with long and one-tick stays in every zone (NONE included):
+    each tick's scale, latch and count equal the table's, from the tick the zone arrives."""
+    rng = np.random.default_rng(7)
+    zones = []
+    for zone in rng.choice([Zone.NONE, Zone.GREEN, Zone.YELLOW, Zone.RED], size=60):
+        zones += [Zone(int(zone))] * int(rng.choice([1, 1, 2, 5]))
+    # Edge cases the draw may miss: red left for one tick of yellow / of an empty cell, and a
+    # one-tick red entry.
+    zones += [Zone.RED, Zone.YELLOW, Zone.RED, Zone.NONE, Zone.RED, Zone.RED, Zone.GREEN]
+    # The distance and slot index are not read: give them values unrelated to the zone.
+    closest = [[rng.uniform(0.0, 3.0), float(z), rng.integers(-1, 3)] for z in zones]
+    outputs = _run_supervisor(closest)
+    expected = _expected_supervisor(zones, green=0.8, yellow=0.3)
+    assert outputs == expected
+    entries = [
+        b == Zone.RED and a != Zone.RED for a, b in zip([None, *zones[:-1]], zones, strict=True)
+    ]
+    assert outputs[-1][2] == sum(entries) > 5
+
+
+def test_supervisor_empty_cell_runs_green_and_nan_distance_keeps_the_zone():
+    # What the classifier sends for an empty cell: [inf, GREEN, -1]; a NONE zone runs green too.
+    # A NaN distance with a valid zone: the zone decides (red stops, yellow slows).
+    closest = [
+        [np.inf, Zone.GREEN, -1],
+        [np.inf, Zone.NONE, -1],
+        [np.nan, Zone.RED, 0],
+        [np.nan, Zone.RED, np.nan],
+        [np.nan, Zone.YELLOW, 0],
+        [np.inf, Zone.NONE, -1],
+    ]
+    assert _run_supervisor(closest, green=0.8, yellow=0.3) == [
+        (0.8, 0.0, 0.0),
+        (0.8, 0.0, 0.0),
+        (0.0, 1.0, 1.0),
+        (0.0, 1.0, 1.0),
+        (0.3, 0.0, 1.0),
+        (0.8, 0.0, 1.0),
+    ]
+
+
+def test_supervisor_never_runs_on_a_nan_zone():
+    """A NaN zone must not move the robot: today the update raises (fail-stop); a change that
+    maps NaN to a running speed fails here."""
+    try:
+        outputs = _run_supervisor([[1.0, Zone.GREEN, 0], [1.0, np.nan, 0]])
+    except (ValueError, RuntimeError):
+        return
+    assert outputs[-1][0] == 0.0 and outputs[-1][1] == 1.0
 
 
 def test_supervisor_rejects_bad_table():
