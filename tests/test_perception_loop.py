@@ -36,19 +36,36 @@ def test_operator_walking_into_red_stops_the_robot_through_the_camera():
     assert np.linalg.norm(seen[:, 0:2] - truth[:, 0:2], axis=1).max() < 0.05
 
 
+# The walker of `recorded_frames`, in the world frame (= the robot base frame in x, y: the base
+# stands at the world origin): from START at WALK_SPEED straight to END, then standing there.
+START, END, WALK_SPEED = np.array([0.40, -1.90]), np.array([0.25, -0.68]), 1.0
+NUM_KEPT = 12
+
+
+def _true_head_xy(t: float) -> np.ndarray:
+    """The walker's head centre at time t, worked out from the path (not from the simulator)."""
+    length = np.linalg.norm(END - START)
+    return START + min(WALK_SPEED * t, length) * (END - START) / length
+
+
 @pytest.fixture(scope="module")
 def recorded_frames(tmp_path_factory):
     from barrierless.verification.perception_eval import record_depth_frames
 
-    # One operator walking in view (arrives at 1.23 s): the last 12 frames are a real sequence.
+    # One operator walking in view; arrives at END at 1.23 s and stands there (red) until 1.3 s.
+    # The last 12 frames (0.90-1.27 s) are a real sequence through yellow into red.
     scenario = load_scenario(
         "one_operator",
-        scenario_text="{perception: rendered, duration: 1.2, operators: [{name: alice, "
-        "start_time: 0.0, path: [{xy: [0.40, -1.90], speed: 1.0}, {xy: [0.25, -0.68]}]}]}",
+        scenario_text="{perception: rendered, duration: 1.3, operators: [{name: alice, "
+        f"start_time: 0.0, path: [{{xy: {START.tolist()}, speed: {WALK_SPEED}}}, "
+        f"{{xy: {END.tolist()}}}]}}]}}",
     )
     recording = record_depth_frames(scenario)
     folder = tmp_path_factory.mktemp("frames")
-    frames = recording.depth_mm[-12:]
+    frames = recording.depth_mm[-NUM_KEPT:]
+    # Frame k of the recording was captured at k / fps (capture_offset 0).
+    first = len(recording.depth_mm) - NUM_KEPT
+    capture_times = [(first + k) / scenario.camera.fps for k in range(NUM_KEPT)]
     for k, depth in enumerate(frames):
         cv2.imwrite(str(folder / f"frame_{k:04d}.png"), depth)
     (folder / "frame_0012.png").write_bytes(b"not a png")
@@ -60,11 +77,12 @@ def recorded_frames(tmp_path_factory):
     camera.X_PB.base_frame = "ur3::base_link"
     camera_file = folder / "camera.yaml"
     camera_file.write_text(yaml_dump_typed(camera))
-    return folder, camera_file, len(frames)
+    return folder, camera_file, capture_times
 
 
 def test_perceive_command(recorded_frames, tmp_path):
-    folder, camera_file, num_frames = recorded_frames
+    folder, camera_file, capture_times = recorded_frames
+    num_frames = len(capture_times)
     out = tmp_path / "perceived"
     run = subprocess.run(
         [
@@ -95,13 +113,34 @@ def test_perceive_command(recorded_frames, tmp_path):
     # min_hits = 2: the walker is reported from the second frame on, as one track.
     assert [int(r["frame"]) for r in rows] == list(range(1, num_frames))
     assert len({r["track_id"] for r in rows}) == 1
-    # Positions in the robot base frame: walking toward the base from -y at x 0.25-0.40 m;
-    # standing heights (a 1.75 m person).
-    xs, ys = np.array([float(r["x_m"]) for r in rows]), np.array([float(r["y_m"]) for r in rows])
-    assert np.all((0.2 < xs) & (xs < 0.45)) and np.all((-1.95 < ys) & (ys < -0.6))
-    assert np.all(np.diff(ys) > 0)
-    assert all(abs(float(r["height_m"]) - 1.75) < 0.06 for r in rows)
-    assert {r["zone"] for r in rows} <= {"red", "yellow", "green"}
+    # Each reported head matches the walker's true head at its frame's capture time, in the
+    # robot base frame: within 2 cm (observed <= 8 mm: the operator's pose is refreshed every
+    # 8 ms, 8 mm at 1 m/s, plus the estimator's error); standing height 1.75 m within 2 cm.
+    frames = np.array([int(r["frame"]) for r in rows])
+    xy = np.array([[float(r["x_m"]), float(r["y_m"])] for r in rows])
+    truth = np.array([_true_head_xy(capture_times[k]) for k in frames])
+    error = np.linalg.norm(xy - truth, axis=1)
+    assert error.max() < 0.02, dict(zip(frames.tolist(), error.round(4).tolist(), strict=True))
+    assert all(abs(float(r["height_m"]) - 1.75) < 0.02 for r in rows)
+    # The printed zone is the zone of the true head's distance from the base, worked out here
+    # from the paper's boundaries (S_a = 799.43 mm, S_b = S_a + 750 mm), on every frame whose
+    # true distance lies farther than the position tolerance from a boundary.
+    S_a, S_b = 0.79943, 1.54943
+    d_true = np.linalg.norm(truth, axis=1)
+    clear = (np.abs(d_true - S_a) > 0.02) & (np.abs(d_true - S_b) > 0.02)
+    expected = np.where(d_true <= S_a, "red", np.where(d_true <= S_b, "yellow", "green"))
+    printed = np.array([r["zone"] for r in rows])
+    assert printed[clear].tolist() == expected[clear].tolist()
+    # The check covers both sides of S_a: yellow frames walking in, red frames at the table.
+    assert {"yellow", "red"} <= set(expected[clear].tolist())
+    # And on every row the printed zone is the zone of the printed position (x, y printed to
+    # 0.1 mm: rows within 1 mm of a boundary are left out), so a misplaced base or boundary
+    # shows on the frames near S_a too.
+    d_printed = np.linalg.norm(xy, axis=1)
+    sure = (np.abs(d_printed - S_a) > 1e-3) & (np.abs(d_printed - S_b) > 1e-3)
+    of_printed = np.where(d_printed <= S_a, "red", np.where(d_printed <= S_b, "yellow", "green"))
+    assert sure.sum() >= num_frames - 2
+    assert printed[sure].tolist() == of_printed[sure].tolist()
 
 
 def test_perceive_bad_camera_file(tmp_path):
