@@ -176,11 +176,18 @@ def test_short_training_run_writes_loadable_weights_and_report(tmp_path, monkeyp
         train_detector(out=tmp_path / "c.pt", checkpoint=checkpoint, **{**kwargs, "seed": 4})
 
 
-def test_leaf_system_outputs_the_detections_of_detect_once_per_image(shipped_model):
+def test_leaf_system_outputs_the_detections_of_detect_once_per_image(
+    shipped_model, rendered_frames
+):
     system = HeadDetector(model=shipped_model, score_threshold=0.5)
     assert system.get_input_port(0).get_name() == "depth_image_16u"
     assert system.get_output_port(0).get_name() == "detections"
-    depth = _disk_frame([(200.0, 150.0, 30.0), (450.0, 300.0, 28.0)])
+    # Two rendered frames the shipped weights find heads in (the synthetic _disk_frame bumps
+    # give no detections, so comparing on them compared empty with empty).
+    depth, other = rendered_frames.depth_mm[2], rendered_frames.depth_mm[6]
+    expected, expected_other = shipped_model.detect(depth, 0.5), shipped_model.detect(other, 0.5)
+    assert len(expected) >= 2 and len(expected_other) >= 2
+    assert expected.shape != expected_other.shape or not np.allclose(expected, expected_other)
     image = ImageDepth16U(640, 480)
     image.mutable_data[:, :, 0] = depth
     context = system.CreateDefaultContext()
@@ -196,14 +203,14 @@ def test_leaf_system_outputs_the_detections_of_detect_once_per_image(shipped_mod
     try:
         first = system.get_output_port(0).Eval(context)
         second = system.get_output_port(0).Eval(context)
-        np.testing.assert_array_equal(first, original(depth, 0.5))
+        np.testing.assert_array_equal(first, expected)
         np.testing.assert_array_equal(second, first)
         assert calls == [0.5]
-        image.mutable_data[:, :, 0] = _disk_frame([(300.0, 240.0, 30.0)])
+        image.mutable_data[:, :, 0] = other
         system.get_input_port(0).FixValue(context, image)
         third = system.get_output_port(0).Eval(context)
         assert calls == [0.5, 0.5]
-        np.testing.assert_array_equal(third, original(image.data[:, :, 0].copy(), 0.5))
+        np.testing.assert_array_equal(third, expected_other)
     finally:
         del shipped_model.detect
     assert first.dtype == np.float64 and first.shape[1] == 3
@@ -358,13 +365,14 @@ def test_headnet_is_fully_convolutional_and_small():
         HeadNet(net_stride=3)
 
 
-def test_weights_resolve_and_torch_settings_are_restored(shipped_model):
+def test_weights_resolve_and_torch_settings_are_restored(shipped_model, rendered_frames):
     threads = torch.get_num_threads()
     model = HeadDetectorModel.load(pathlib.Path(SHIPPED_WEIGHTS), num_threads=1)
-    depth = _disk_frame([(320.0, 240.0, 30.0)])
-    np.testing.assert_allclose(
-        model.detect(depth, 0.5), shipped_model.detect(depth, 0.5), rtol=1e-4, atol=1e-3
-    )
+    # A rendered frame with heads in it (on a _disk_frame both models find nothing).
+    depth = rendered_frames.depth_mm[2]
+    expected = shipped_model.detect(depth, 0.5)
+    assert len(expected) >= 2
+    np.testing.assert_allclose(model.detect(depth, 0.5), expected, rtol=1e-4, atol=1e-3)
     assert torch.get_num_threads() == threads
     assert not torch.is_inference_mode_enabled()
 
