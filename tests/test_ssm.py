@@ -99,11 +99,28 @@ def test_bad_inputs(field, value):
         compute_ssm(**{**PAPER, field: value})
 
 
+# ISO 13849-1 (2006 / 2015) Annex A, Figure A.1, transcribed from the standard: the branches
+# S1/S2, F1/F2, P1/P2 end in PL_r a .. e.
+ISO_13849_RISK_GRAPH = {
+    "S1 F1 P1": "a",
+    "S1 F1 P2": "b",
+    "S1 F2 P1": "b",
+    "S1 F2 P2": "c",
+    "S2 F1 P1": "c",
+    "S2 F1 P2": "d",
+    "S2 F2 P1": "d",
+    "S2 F2 P2": "e",
+}
+
+
+@pytest.mark.parametrize("branch", sorted(ISO_13849_RISK_GRAPH))
+def test_risk_graph_every_branch(branch):
+    assert required_performance_level(*branch.split()) == ISO_13849_RISK_GRAPH[branch]
+
+
 def test_risk_graph():
+    # The paper (its ISO 13849 risk graph figure) finds PLc for the UR3 cell.
     assert required_performance_level(*PAPER_RISK_ASSESSMENT) == "c"
-    assert required_performance_level("S1", "F1", "P1") == "a"
-    assert required_performance_level("S2", "F2", "P2") == "e"
-    assert required_performance_level("S2", "F1", "P2") == "d"
     # Monotone: a worse parameter never lowers the level.
     levels = "abcde"
     for s in ("S1", "S2"):
@@ -113,6 +130,8 @@ def test_risk_graph():
             )
     with pytest.raises(ValueError, match="severity"):
         required_performance_level("S3", "F1", "P1")
+    with pytest.raises(ValueError, match="avoidance"):
+        required_performance_level("S1", "F1", "p1")
 
 
 def test_zones_command_json():
