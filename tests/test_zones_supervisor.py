@@ -85,6 +85,18 @@ def test_classifier_empty_cell_is_green():
     assert np.isinf(closest[0]) and closest[1] == Zone.GREEN and closest[2] == -1
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="known bug (not fixed here): ZoneClassifier._distances marks absent slots with NaN, "
+    "so a present operator with a NaN position is taken for an empty slot and the cell runs "
+    "green; a present operator the classifier cannot place should count as red",
+)
+def test_classifier_present_operator_with_nan_position_is_not_an_empty_cell():
+    zones, _, closest = _classifier_outputs([[np.nan, np.nan, 1.75, 1.0]])
+    assert zones.tolist() == [Zone.RED]
+    assert closest[1] == Zone.RED
+
+
 def test_classifier_rejects_bad_boundaries():
     with pytest.raises(ValueError, match="S_a"):
         ZoneClassifier(num_slots=1, p_WBase_xy=[0, 0], S_a=1.0, S_b=1.0)
