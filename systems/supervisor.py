@@ -7,6 +7,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from barrierless.systems.zones import Zone
 
+_KNOWN_ZONES = {float(z) for z in Zone}
 # Layout of the supervisor's discrete state.
 _SCALE, _STOP, _STOP_COUNT = 0, 1, 2
 
@@ -41,7 +42,8 @@ class ModeSupervisor(LeafSystem):
         - protective_stop
         - stop_count
 
-    ``closest`` is the ZoneClassifier's [distance, zone, index] of the closest operator.
+    ``closest`` is the ZoneClassifier's [distance, zone, index] of the closest operator. A zone
+    value that is no Zone (NaN, out of range) is taken as red: a broken input stops the arm.
     """
 
     def __init__(
@@ -70,7 +72,9 @@ class ModeSupervisor(LeafSystem):
         )
 
     def _Update(self, context, discrete_state):
-        zone = int(round(self._closest_port.Eval(context)[1]))
+        value = float(self._closest_port.Eval(context)[1])
+        # A zone that is not one (NaN, out of range) comes from a broken upstream: stop.
+        zone = int(value) if value in _KNOWN_ZONES else int(Zone.RED)
         old = context.get_discrete_state(self._state_index).value()
         scale = static_mode_speed_scale(zone, green=self._green, yellow=self._yellow)
         stop = 1.0 if zone == Zone.RED else 0.0

@@ -68,7 +68,8 @@ class ZoneClassifier(LeafSystem):
     ``operator_states``: STATE_SIZE values per slot (x, y, height, present). ``zones``: a Zone
     per slot. ``distances``: metres per slot (inf for empty slots). ``closest``: [distance, zone,
     slot index] of the closest present operator, or [inf, GREEN, -1] when nobody is present (an
-    empty cell runs at the green speed).
+    empty cell runs at the green speed). A present operator whose position is not finite is
+    put at the base (distance 0, red): "seen but not placed" must never read as "nobody there".
     """
 
     def __init__(self, *, num_slots: int, p_WBase_xy: Sequence[float], S_a: float, S_b: float):
@@ -102,6 +103,8 @@ class ZoneClassifier(LeafSystem):
     def _distances(self, context) -> np.ndarray:
         states = self._states_port.Eval(context).reshape(self._n, STATE_SIZE)
         d = np.linalg.norm(states[:, 0:2] - self._p_WBase_xy, axis=1)
+        # A present operator whose position is unknown could be anywhere: at the base, red.
+        d[~np.isfinite(d)] = 0.0
         d[states[:, 3] < 0.5] = np.nan
         return d
 

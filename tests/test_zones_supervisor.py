@@ -85,12 +85,6 @@ def test_classifier_empty_cell_is_green():
     assert np.isinf(closest[0]) and closest[1] == Zone.GREEN and closest[2] == -1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known bug (not fixed here): ZoneClassifier._distances marks absent slots with NaN, "
-    "so a present operator with a NaN position is taken for an empty slot and the cell runs "
-    "green; a present operator the classifier cannot place should count as red",
-)
 def test_classifier_present_operator_with_nan_position_is_not_an_empty_cell():
     zones, _, closest = _classifier_outputs([[np.nan, np.nan, 1.75, 1.0]])
     assert zones.tolist() == [Zone.RED]
@@ -210,14 +204,11 @@ def test_supervisor_empty_cell_runs_green_and_nan_distance_keeps_the_zone():
     ]
 
 
-def test_supervisor_never_runs_on_a_nan_zone():
-    """A NaN zone must not move the robot: today the update raises (fail-stop); a change that
-    maps NaN to a running speed fails here."""
-    try:
-        outputs = _run_supervisor([[1.0, Zone.GREEN, 0], [1.0, np.nan, 0]])
-    except (ValueError, RuntimeError):
-        return
-    assert outputs[-1][0] == 0.0 and outputs[-1][1] == 1.0
+def test_supervisor_stops_on_a_zone_value_that_is_no_zone():
+    """NaN or out-of-range zones come from a broken upstream: the arm must stop, not run."""
+    for bad in (np.nan, 7.0, -3.0, 1.5):
+        outputs = _run_supervisor([[1.0, Zone.GREEN, 0], [1.0, bad, 0]])
+        assert outputs[-1][0] == 0.0 and outputs[-1][1] == 1.0, bad
 
 
 def test_supervisor_rejects_bad_table():
