@@ -25,13 +25,9 @@ import numpy as np
 from pydrake.math import RigidTransform
 
 from barrierless.scenario import DepthNoise, default_camera
-from barrierless.systems.camera import apply_kinect_noise
-from barrierless.systems.position_estimator import (
-    PositionEstimator,
-    fit_head_centre,
-    head_centre_range,
-    project,
-)
+from barrierless.systems.depth_noise import apply_kinect_noise
+from barrierless.systems.head_geometry import fit_head_centre, head_centre_range, project
+from barrierless.systems.position_estimator import PositionEstimator
 
 ASSUMED_RADIUS = 0.11
 FLOOR_M = 3.45

@@ -15,6 +15,7 @@ import numpy as np
 
 from barrierless.scenario import PerceptionConfig, ScenarioError
 from barrierless.ssm import SsmResult
+from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
 from barrierless.systems.zones import classify_distances
 from barrierless.verification.metrics import ZONE_NAMES
 
@@ -42,23 +43,6 @@ def load_camera_file(path: pathlib.Path):
         ) from None
 
 
-def camera_intrinsics(camera) -> np.ndarray:
-    """The 3x3 intrinsic matrix of a CameraConfig's depth camera (as configured)."""
-    from barrierless.systems import camera as camera_module
-
-    return np.asarray(camera_module.camera_intrinsics(camera).intrinsic_matrix(), dtype=float)
-
-
-def camera_pose(camera):
-    """X_RC: the depth sensor's pose in the frame that ``camera.X_PB`` is given in (its
-    base_frame is ignored): camera body X_PB times the sensor's pose in the body (X_BD)."""
-    from pydrake.math import RigidTransform
-
-    _, depth_camera = camera.MakeCameras()
-    X_PB = RigidTransform(camera.X_PB.GetDeterministicValue())
-    return X_PB @ depth_camera.core().sensor_pose_in_camera_body()
-
-
 @dataclasses.dataclass
 class ChainOutput:
     """One frame's result: estimates (M, 7) [track_id, x, y, height, predicted, u, v] in the
@@ -79,7 +63,7 @@ class OfflineChain:
         from barrierless.systems.tracker import TrackerState
 
         self._camera = camera
-        self._K = camera_intrinsics(camera)
+        self._K = intrinsic_matrix(camera)
         self._X_RC = X_RC
         self._p_RBase_xy = np.asarray(p_RBase_xy, dtype=float)
         self._ssm = ssm

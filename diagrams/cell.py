@@ -378,7 +378,7 @@ def build_cell(
     # SSM: seen operator positions -> zones -> supervisor -> speed scale.
     num_operators = len(shapes)
     if scenario.perception == "rendered":
-        from barrierless.systems.camera import simplify_perception_geometry
+        from barrierless.systems.low_poly import simplify_perception_geometry
 
         # Render curved shapes as low-poly meshes (as the detector's training frames are).
         simplify_perception_geometry(scene_graph, [plant.get_source_id(), operators.source_id])

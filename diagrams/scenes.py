@@ -61,16 +61,10 @@ from barrierless.models import (
     load_cell,
 )
 from barrierless.scenario import DepthNoise, RobotRoutine, default_camera
-from barrierless.systems.camera import (
-    add_vtk_renderer,
-    apply_kinect_noise,
-    camera_intrinsics,
-    low_poly_shape,
-    make_render_cameras,
-    project_points,
-    resolve_camera_pose,
-    simplify_perception_geometry,
-)
+from barrierless.systems.camera import add_vtk_renderer, make_render_cameras, resolve_camera_pose
+from barrierless.systems.depth_noise import apply_kinect_noise
+from barrierless.systems.low_poly import low_poly_shape, simplify_perception_geometry
+from barrierless.systems.pinhole import camera_intrinsics, project_points
 
 FIRST_BODY_LABEL = 100
 FIRST_HEAD_LABEL = 200

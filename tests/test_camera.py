@@ -16,18 +16,13 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.sensors import CameraConfig
+from pydrake.systems.sensors import CameraConfig, ImageDepth32F, ImageLabel16I
 
 from barrierless.scenario import DepthNoise, default_camera
-from barrierless.systems.camera import (
-    KinectDepthModel,
-    add_depth_camera,
-    apply_kinect_noise,
-    deproject_pixels,
-    low_poly_shape,
-    project_points,
-    simplify_perception_geometry,
-)
+from barrierless.systems.camera import KinectDepthModel, add_depth_camera
+from barrierless.systems.depth_noise import apply_kinect_noise
+from barrierless.systems.low_poly import low_poly_shape, simplify_perception_geometry
+from barrierless.systems.pinhole import deproject_pixels, project_points
 
 FOCAL = 525.0
 
@@ -247,6 +242,35 @@ def test_model_ports_and_arguments():
         arguments.update(bad)
         with pytest.raises(ValueError, match=next(iter(bad))):
             KinectDepthModel(**arguments)
+
+
+def test_seed_is_a_context_parameter():
+    """One built model runs trial after trial: the seed set in a Context picks the noise, the
+    same seed replays it, the constructor's seed is the default."""
+    model = KinectDepthModel(
+        width=64, height=48, focal_px=50.0, fps=30.0, noise=DepthNoise(), seed=3
+    )
+
+    def first_frame(seed: int | None) -> np.ndarray:
+        context = model.CreateDefaultContext()
+        model.GetInputPort("depth_image_32f").FixValue(context, ImageDepth32F(64, 48, 2.0))
+        model.GetInputPort("label_image").FixValue(context, ImageLabel16I(64, 48))
+        if seed is not None:
+            model.set_seed(context, seed)
+            assert model.get_seed(context) == seed
+        simulator = Simulator(model, context)
+        simulator.AdvanceTo(0.0)
+        return model.GetOutputPort("depth_image_16u").Eval(context).data[:, :, 0].copy()
+
+    default = first_frame(None)
+    assert model.get_seed(model.CreateDefaultContext()) == model.seed == 3
+    assert default.any()
+    np.testing.assert_array_equal(first_frame(3), default)
+    np.testing.assert_array_equal(first_frame(7), first_frame(7))
+    assert not np.array_equal(first_frame(7), first_frame(8))
+    assert not np.array_equal(first_frame(7), default)
+    with pytest.raises(ValueError, match="seed"):
+        model.set_seed(model.CreateDefaultContext(), -1)
 
 
 HEAD_LABEL = 100

@@ -8,18 +8,20 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.scenario import DepthNoise, PerceptionConfig, default_camera
-from barrierless.systems.camera import apply_kinect_noise
+from barrierless.systems.depth_noise import apply_kinect_noise
+from barrierless.systems.head_geometry import (
+    deproject,
+    fit_head_centre,
+    head_centre_range,
+    head_silhouette_radius,
+    project,
+)
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import (
     EMPTY_SLOT,
     NOMINAL_HEIGHT,
     PositionEstimator,
     assign_slots,
-    deproject,
-    fit_head_centre,
-    head_centre_range,
-    head_silhouette_radius,
-    project,
 )
 
 PERIOD = 1.0 / 32.0

@@ -15,7 +15,7 @@ from barrierless.diagrams.scenes import (
 )
 from barrierless.models import make_cell_plant
 from barrierless.scenario import DepthNoise, default_camera
-from barrierless.systems.camera import deproject_pixels
+from barrierless.systems.pinhole import deproject_pixels
 
 WIDTH, HEIGHT = 640, 480
 

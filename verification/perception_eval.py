@@ -12,7 +12,13 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 
 from barrierless.scenario import Operator, PathPoint, Scenario, load_scenario, scenario_ssm
-from barrierless.systems.operators import STATE_SIZE, WalkingPath
+from barrierless.systems.operators import FIRST_OPERATOR_LABEL, STATE_SIZE, WalkingPath
+from barrierless.systems.pinhole import (
+    camera_pose,
+    deproject_pixels,
+    intrinsic_matrix,
+    project_points,
+)
 from barrierless.systems.zones import classify_distances
 from barrierless.verification.metrics import ZONE_NAMES
 from barrierless.verification.zone_metrics import (
@@ -48,11 +54,8 @@ def _zone_names(d: np.ndarray, S_a: float, S_b: float) -> list[str]:
 def visible_region_xy(scenario: Scenario, head_height: float, *, margin_px: int = 40) -> np.ndarray:
     """Corners (4, 2) of the floor-plane region whose points, at `head_height`, the camera sees
     (the image shrunk by `margin_px`)."""
-    from barrierless.perceive import camera_intrinsics, camera_pose
-    from barrierless.systems.camera import deproject_pixels
-
     camera = scenario.camera
-    K = camera_intrinsics(camera)
+    K = intrinsic_matrix(camera)
     X_WC = camera_pose(camera)  # the default camera hangs on the world frame
     corners = np.array(
         [
@@ -223,9 +226,6 @@ class PerceptionProbe(LeafSystem):
         self.DeclarePeriodicPublishEvent(period, offset, self._Record)
 
     def _Record(self, context):
-        from barrierless.systems.camera import project_points
-        from barrierless.systems.operators import FIRST_OPERATOR_LABEL
-
         states = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
         labels = np.asarray(self._label_port.Eval(context).data)[:, :, 0]
         height, width = labels.shape
