@@ -15,7 +15,8 @@ import dataclasses
 import numpy as np
 
 from barrierless.perceive import STAGES, OfflineChain
-from barrierless.scenario import Operator, PathPoint, load_scenario, scenario_ssm
+from barrierless.scenario import Operator, PathPoint, scenario_ssm
+from barrierless.scenario_loading import load_scenario
 from barrierless.verification.perception_eval import record_depth_frames
 
 # Standing spots in view of the default camera, bodies clear of each other and of the table.

@@ -16,7 +16,7 @@ from pydrake.systems.analysis import Simulator
 
 from barrierless.diagrams.cell import build_cell
 from barrierless.diagrams.simulate import simulate
-from barrierless.scenario import load_scenario
+from barrierless.scenario_loading import load_scenario
 
 
 def bare_plant_rtf(scenario, duration: float) -> float:

@@ -39,7 +39,7 @@ def _add_scenario_args(parser: argparse.ArgumentParser, *, default: str | None) 
 
 
 def _load(args):
-    from barrierless.scenario import load_scenario
+    from barrierless.scenario_loading import load_scenario
 
     return load_scenario(args.scenario, scenario_text=args.scenario_text)
 
@@ -107,7 +107,7 @@ def _cmd_risk(args) -> int:
 def _cmd_simulate(args) -> int:
     import dataclasses
 
-    from barrierless.scenario import resolve_scenario_path, validate_scenario
+    from barrierless.scenario_loading import resolve_scenario_path, validate_scenario
 
     scenario = _load(args)
     overrides = {}

@@ -72,6 +72,23 @@ def add_package_paths(package_map: PackageMap) -> None:
         package_map.AddPackageXml(str(MODELS_DIR / "package.xml"))
 
 
+def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
+    """Maps ``package://barrierless/<file>`` to the models folder; other strings are paths.
+
+    Raises:
+        ValueError: A ``package://`` URL of another package.
+    """
+    text = str(path_or_url)
+    if text.startswith("package://"):
+        package, _, relative = text[len("package://") :].partition("/")
+        if package != PACKAGE_NAME or not relative:
+            raise ValueError(
+                f"weights={text!r}: only package://{PACKAGE_NAME}/<file> URLs are known"
+            )
+        return MODELS_DIR / relative
+    return pathlib.Path(text)
+
+
 def make_parser(plant: MultibodyPlant) -> Parser:
     """Returns a Parser for ``plant`` that resolves ``package://barrierless``.
 

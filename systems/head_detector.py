@@ -48,6 +48,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth16U
 
+from barrierless.models import resolve_weights_path
+
 WEIGHTS_FORMAT = "barrierless.head_detector/1"
 """The ``format`` entry of a weights file this module reads and writes."""
 
@@ -295,25 +297,6 @@ def _check_score_threshold(score_threshold: float) -> float:
     if not (isinstance(score_threshold, numbers.Real) and 0.0 <= score_threshold <= 1.0):
         raise ValueError(f"score_threshold={score_threshold!r} must be in [0, 1]")
     return float(score_threshold)
-
-
-def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
-    """Maps ``package://barrierless/<file>`` to the models folder; other strings are paths.
-
-    Raises:
-        ValueError: A ``package://`` URL of another package.
-    """
-    text = str(path_or_url)
-    if text.startswith("package://"):
-        from barrierless.models import MODELS_DIR, PACKAGE_NAME
-
-        package, _, relative = text[len("package://") :].partition("/")
-        if package != PACKAGE_NAME or not relative:
-            raise ValueError(
-                f"weights={text!r}: only package://{PACKAGE_NAME}/<file> URLs are known"
-            )
-        return MODELS_DIR / relative
-    return pathlib.Path(text)
 
 
 class HeadDetectorModel:

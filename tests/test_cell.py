@@ -11,7 +11,7 @@ import pytest
 
 from barrierless.diagrams.cell import build_cell
 from barrierless.diagrams.simulate import simulate
-from barrierless.scenario import load_scenario
+from barrierless.scenario_loading import load_scenario
 from barrierless.systems.zones import Zone
 from barrierless.verification.metrics import ground_truth_zones, summarize
 

@@ -81,7 +81,7 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
     # Other detector weights (the same file name, other bytes) make every recording stale.
     import shutil
 
-    from barrierless.systems.head_detector import resolve_weights_path
+    from barrierless.models import resolve_weights_path
 
     weights = tmp_path / "copy.pt"
     shutil.copyfile(resolve_weights_path("package://barrierless/head_detector.pt"), weights)

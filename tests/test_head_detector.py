@@ -78,7 +78,7 @@ def test_shipped_weights_load_with_weights_only():
 def test_shipped_detector_finds_every_head_in_the_cell():
     """Three people standing under the cell's camera (red, yellow, green; one crouching-tall
     mix of heights), rendered with the cell's own camera model and depth noise."""
-    from barrierless.scenario import load_scenario
+    from barrierless.scenario_loading import load_scenario
     from barrierless.verification.perception_eval import record_perception
     from barrierless.verification.zone_metrics import detection_metrics
 

@@ -10,7 +10,8 @@ import pytest
 from pydrake.common.yaml import yaml_dump_typed
 
 from barrierless.diagrams.simulate import simulate
-from barrierless.scenario import default_camera, load_scenario
+from barrierless.scenario import default_camera
+from barrierless.scenario_loading import load_scenario
 from barrierless.systems.zones import Zone
 from barrierless.verification.metrics import summarize
 

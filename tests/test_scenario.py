@@ -6,14 +6,8 @@ import sys
 
 import pytest
 
-from barrierless.scenario import (
-    SCENARIOS_DIR,
-    Scenario,
-    ScenarioError,
-    load_scenario,
-    scenario_ssm,
-    scenario_to_yaml,
-)
+from barrierless.scenario import Scenario, ScenarioError, scenario_ssm
+from barrierless.scenario_loading import SCENARIOS_DIR, load_scenario, scenario_to_yaml
 
 SHIPPED = ("one_operator", "two_operators", "worst_case_approach")
 

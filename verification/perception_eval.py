@@ -2,6 +2,7 @@
 scene's ground truth (see `verification.zone_metrics` for how frame-operator pairs count)."""
 
 import dataclasses
+import hashlib
 import json
 import os
 import pathlib
@@ -11,7 +12,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 
-from barrierless.scenario import Operator, PathPoint, Scenario, load_scenario, scenario_ssm
+from barrierless.models import resolve_weights_path
+from barrierless.scenario import Operator, PathPoint, Scenario, scenario_ssm
+from barrierless.scenario_loading import load_scenario, scenario_to_yaml
 from barrierless.systems.operators import FIRST_OPERATOR_LABEL, STATE_SIZE, WalkingPath
 from barrierless.systems.pinhole import (
     camera_pose,
@@ -371,10 +374,6 @@ def recording_cached(
     the same scenario and detector weights (their SHA-256) is read instead of simulating again
     (an interrupted multi-recording evaluation resumes where it stopped). The file is written
     atomically. A change of code is not seen: delete the folder after one."""
-    import hashlib
-
-    from barrierless.scenario import scenario_to_yaml
-    from barrierless.systems.head_detector import resolve_weights_path
 
     weights = resolve_weights_path(scenario.perception_config.detector.weights)
     digest = hashlib.sha256(weights.read_bytes()).hexdigest()
@@ -449,8 +448,6 @@ def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
 def write_zone_report(metrics: dict, out: pathlib.Path, *, scenario: Scenario) -> None:
     """zone_metrics.json (the per-zone fractions), perception_metrics.json (everything),
     zone_table.md, confusion_matrix.png and the scenario (of the first recording)."""
-    from barrierless.scenario import scenario_to_yaml
-
     out.mkdir(parents=True, exist_ok=True)
     zone_only = {
         zone: {k: metrics["zones"][zone][k] for k in ("accuracy", "precision", "recall", "f1")}

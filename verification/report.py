@@ -8,7 +8,7 @@ import pathlib
 
 import numpy as np
 
-from barrierless.scenario import scenario_to_yaml
+from barrierless.scenario_loading import scenario_to_yaml
 from barrierless.verification.metrics import summarize
 
 

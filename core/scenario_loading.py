@@ -1,0 +1,444 @@
+"""Loading, checking and writing a Scenario (the schema is in `barrierless.scenario`).
+
+A scenario is a YAML file loaded with Drake's ``yaml_load_typed`` into
+:class:`barrierless.scenario.Scenario`, then optionally overridden by YAML text
+(``--scenario_text``). Before Drake sees the data, the raw YAML is walked against the dataclass
+schema so that an unknown field or a wrong type is reported with its file, its field path
+(``operators[0].path[2].speed``) and its value; after loading, :func:`validate_scenario` checks
+the values (speeds >= 0, S_b > S_a, paths on the floor ...).
+"""
+
+import dataclasses as dc
+import functools
+import math
+import pathlib
+import types
+import typing
+
+import yaml
+
+from barrierless.scenario import (
+    MODES,
+    PERCEPTIONS,
+    Scenario,
+    ScenarioError,
+    SsmParameters,
+    scenario_ssm,
+)
+
+MODELS_DIR = pathlib.Path(__file__).resolve().parent.parent / "models"
+SCENARIOS_DIR = MODELS_DIR / "scenarios"
+
+
+def resolve_scenario_path(name_or_file: str) -> pathlib.Path:
+    """Maps a scenario name (``one_operator``) or a file path to an existing YAML file.
+
+    Raises:
+        ScenarioError: neither a shipped scenario name nor a readable file.
+    """
+    path = pathlib.Path(name_or_file)
+    if path.suffix not in (".yaml", ".yml"):
+        shipped = SCENARIOS_DIR / f"{name_or_file}.yaml"
+        if shipped.is_file():
+            return shipped
+    if path.is_file():
+        return path
+    known = ", ".join(sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml")))
+    raise ScenarioError(
+        str(name_or_file),
+        "scenario",
+        name_or_file,
+        f"no such file, and not a shipped scenario (shipped: {known})",
+    )
+
+
+def _type_name(tp: object) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _check_yaml_against_schema(data: object, tp: object, field: str, source: str) -> None:
+    """Walks raw YAML data against a schema type; raises ScenarioError on the first mismatch."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(tp) if a is not type(None)]
+        if data is None:
+            return
+        tp = options[0]
+        origin = typing.get_origin(tp)
+    if dc.is_dataclass(tp):
+        if not isinstance(data, dict):
+            raise ScenarioError(
+                source, field or "<top>", data, f"expected a mapping ({tp.__name__})"
+            )
+        hints = typing.get_type_hints(tp)
+        for key, value in data.items():
+            path = f"{field}.{key}" if field else str(key)
+            if key not in hints:
+                known = ", ".join(hints)
+                raise ScenarioError(source, path, value, f"unknown field (known: {known})")
+            _check_yaml_against_schema(value, hints[key], path, source)
+        return
+    if hasattr(tp, "__fields__") and isinstance(tp, type):  # a Drake struct (CameraConfig, ...)
+        if not isinstance(data, dict):
+            raise ScenarioError(source, field, data, f"expected a mapping ({tp.__name__})")
+        hints = {f.name: f.type for f in tp.__fields__}
+        for key, value in data.items():
+            path = f"{field}.{key}" if field else str(key)
+            if key not in hints:
+                known = ", ".join(hints)
+                raise ScenarioError(source, path, value, f"unknown field (known: {known})")
+            # Nested Drake types (transforms, focal-length variants) are left to Drake's loader.
+            if hints[key] in (bool, int, float, str):
+                _check_yaml_against_schema(value, hints[key], path, source)
+        return
+    if origin is list:
+        if not isinstance(data, list):
+            raise ScenarioError(source, field, data, "expected a list")
+        (item_type,) = typing.get_args(tp)
+        for i, item in enumerate(data):
+            _check_yaml_against_schema(item, item_type, f"{field}[{i}]", source)
+        return
+    if tp is bool:
+        if not isinstance(data, bool):
+            raise ScenarioError(source, field, data, "expected true or false")
+        return
+    if tp is int:
+        if isinstance(data, bool) or not isinstance(data, int):
+            raise ScenarioError(source, field, data, "expected an integer")
+        return
+    if tp is float:
+        if isinstance(data, bool) or not isinstance(data, int | float):
+            raise ScenarioError(source, field, data, "expected a number")
+        return
+    if tp is str:
+        if not isinstance(data, str):
+            raise ScenarioError(source, field, data, "expected a string")
+        return
+    raise TypeError(f"schema type {_type_name(tp)} at {field} is not handled")  # a schema bug
+
+
+class _TagTolerantLoader(yaml.SafeLoader):
+    """A safe loader that reads Drake's type tags (!Rpy, !FocalLength, ...) as plain nodes."""
+
+
+def _construct_tagged(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> object:
+    if isinstance(node, yaml.MappingNode):
+        return loader.construct_mapping(node, deep=True)
+    if isinstance(node, yaml.SequenceNode):
+        return loader.construct_sequence(node, deep=True)
+    return loader.construct_scalar(node)
+
+
+_TagTolerantLoader.add_multi_constructor("!", _construct_tagged)
+
+
+def _parse_yaml(text: str, source: str) -> object:
+    try:
+        return yaml.load(text, Loader=_TagTolerantLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else "YAML"
+        raise ScenarioError(source, where, text.strip()[:60], f"not valid YAML ({e})") from None
+
+
+def _drake_load(text: str, defaults: Scenario, source: str) -> Scenario:
+    from pydrake.common.yaml import yaml_load_typed
+
+    try:
+        return yaml_load_typed(schema=Scenario, data=text, defaults=defaults)
+    except (RuntimeError, ValueError, TypeError) as e:  # what the pre-check did not catch
+        message = " ".join(str(e).split())  # one line
+        if len(message) > 300:
+            message = message[:297] + "..."
+        raise ScenarioError(source, "scenario", text.strip()[:60], message) from None
+
+
+def load_scenario(
+    name_or_file: str | None = None, *, scenario_text: str = "", check: bool = True
+) -> Scenario:
+    """Loads a scenario file (or the defaults), then applies YAML override text.
+
+    Args:
+        name_or_file: a shipped scenario name (see ``models/scenarios``) or a YAML file; None
+            starts from the defaults of :class:`Scenario`.
+        scenario_text: YAML text whose fields replace those of the file (lists are replaced
+            whole), e.g. ``"{duration: 5, mode: static}"``.
+        check: also run :func:`validate_scenario`.
+
+    Returns:
+        The loaded scenario.
+
+    Raises:
+        ScenarioError: a missing file, invalid YAML, an unknown field, a wrong type or an
+            invalid value; the message names the source, field and value.
+    """
+    scenario = Scenario()
+    source = "<defaults>"
+    if name_or_file is not None:
+        path = resolve_scenario_path(name_or_file)
+        source = str(path)
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise ScenarioError(
+                source, "scenario", str(path), f"cannot read ({e.strerror})"
+            ) from None
+        data = _parse_yaml(text, source)
+        if data is None:
+            data = {}
+        _check_yaml_against_schema(data, Scenario, "", source)
+        scenario = _drake_load(text, scenario, source)
+    if scenario_text.strip():
+        text_source = f"{source} + --scenario_text"
+        data = _parse_yaml(scenario_text, text_source)
+        if data is not None:
+            _check_yaml_against_schema(data, Scenario, "", text_source)
+            scenario = _drake_load(scenario_text, scenario, text_source)
+        source = text_source
+    if check:
+        validate_scenario(scenario, source=source)
+    return scenario
+
+
+def _require(ok: bool, source: str, field: str, value: object, problem: str) -> None:
+    if not ok:
+        raise ScenarioError(source, field, value, problem)
+
+
+def _finite(x: float) -> bool:
+    return isinstance(x, int | float) and math.isfinite(x)
+
+
+@functools.cache
+def read_floor_bounds(
+    floor_urdf: pathlib.Path = MODELS_DIR / "floor.urdf",
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """((x_min, x_max), (y_min, y_max)) of the floor model's collision box, world frame.
+
+    The floor is welded to the world at the identity (models/cell.dmd.yaml).
+    """
+    import xml.etree.ElementTree as ET
+
+    collision = ET.parse(floor_urdf).getroot().find("link/collision")
+    size = [float(v) for v in collision.find("geometry/box").get("size").split()]
+    origin = collision.find("origin")
+    xyz = [float(v) for v in origin.get("xyz").split()] if origin is not None else [0.0, 0.0, 0.0]
+    return (
+        (xyz[0] - size[0] / 2, xyz[0] + size[0] / 2),
+        (xyz[1] - size[1] / 2, xyz[1] + size[1] / 2),
+    )
+
+
+def validate_scenario(
+    scenario: Scenario,
+    *,
+    source: str = "<scenario>",
+    floor_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None,
+) -> None:
+    """Checks the values of a loaded scenario.
+
+    Args:
+        scenario: the scenario.
+        source: the file (and override) it came from, for the messages.
+        floor_bounds: ((x_min, x_max), (y_min, y_max)) of the floor; None reads them from the
+            floor model of the cell.
+
+    Raises:
+        ScenarioError: the first invalid value found.
+    """
+    s = scenario
+    _require(s.mode in MODES, source, "mode", s.mode, f"must be one of {MODES}")
+    _require(
+        s.perception in PERCEPTIONS,
+        source,
+        "perception",
+        s.perception,
+        f"must be one of {PERCEPTIONS}",
+    )
+    _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
+    _require(
+        _finite(s.camera.fps) and s.camera.fps > 0,
+        source,
+        "camera.fps",
+        s.camera.fps,
+        "must be > 0",
+    )
+    for name in ("control_period", "log_period", "visualization_period"):
+        value = getattr(s.rates, name)
+        _require(_finite(value) and value > 0, source, f"rates.{name}", value, "must be > 0")
+    step = s.plant_config.time_step
+    _require(
+        _finite(step) and step > 0,
+        source,
+        "plant_config.time_step",
+        step,
+        "must be > 0 (the cell needs a discrete plant)",
+    )
+    _require(
+        s.rates.control_period >= step,
+        source,
+        "rates.control_period",
+        s.rates.control_period,
+        f"must be >= plant_config.time_step={step!r}",
+    )
+    for name in ("green", "yellow"):
+        value = getattr(s.static_mode, name)
+        _require(
+            _finite(value) and 0 <= value <= 1,
+            source,
+            f"static_mode.{name}",
+            value,
+            "must be in [0, 1]",
+        )
+    for f in dc.fields(SsmParameters):
+        value = getattr(s.ssm, f.name)
+        _require(_finite(value) and value >= 0, source, f"ssm.{f.name}", value, "must be >= 0")
+    _require(s.ssm.human_speed > 0, source, "ssm.human_speed", s.ssm.human_speed, "must be > 0")
+    _require(
+        s.ssm.clearance > 0,
+        source,
+        "ssm.clearance",
+        s.ssm.clearance,
+        "must be > 0, or S_b = S_a + clearance is not beyond S_a",
+    )
+    _require(
+        len(s.robot_limits.acceleration) == 6
+        and all(_finite(a) and a > 0 for a in s.robot_limits.acceleration),
+        source,
+        "robot_limits.acceleration",
+        s.robot_limits.acceleration,
+        "must be 6 numbers > 0",
+    )
+    r = s.routine
+    _require(len(r.home_q) == 6, source, "routine.home_q", r.home_q, "must have 6 joint positions")
+    for name in ("pick_xyz", "place_xyz"):
+        value = getattr(r, name)
+        _require(
+            len(value) == 3 and all(_finite(v) for v in value),
+            source,
+            f"routine.{name}",
+            value,
+            "must be 3 numbers [x, y, z]",
+        )
+    _require(
+        r.approach_height >= 0, source, "routine.approach_height", r.approach_height, "must be >= 0"
+    )
+    _require(r.dwell >= 0, source, "routine.dwell", r.dwell, "must be >= 0")
+    if r.joint_waypoints:
+        for i, q in enumerate(r.joint_waypoints):
+            _require(
+                len(q) == 6,
+                source,
+                f"routine.joint_waypoints[{i}]",
+                q,
+                "must have 6 joint positions",
+            )
+        _require(
+            len(r.joint_waypoints) >= 2 and r.joint_waypoints[0] == r.joint_waypoints[-1],
+            source,
+            "routine.joint_waypoints",
+            r.joint_waypoints,
+            "must be a closed loop of >= 2 waypoints (first == last)",
+        )
+        _require(
+            len(r.joint_gripper_closed) in (0, len(r.joint_waypoints)),
+            source,
+            "routine.joint_gripper_closed",
+            r.joint_gripper_closed,
+            f"must be empty or have one entry per joint waypoint ({len(r.joint_waypoints)})",
+        )
+    if floor_bounds is None:
+        floor_bounds = read_floor_bounds()
+    (x_min, x_max), (y_min, y_max) = floor_bounds
+    names = set()
+    for i, op in enumerate(s.operators):
+        where = f"operators[{i}]"
+        _require(op.name not in names, source, f"{where}.name", op.name, "is used twice")
+        names.add(op.name)
+        _require(
+            _finite(op.height) and 0.5 <= op.height <= 2.5,
+            source,
+            f"{where}.height",
+            op.height,
+            "must be in [0.5, 2.5] m",
+        )
+        _require(
+            _finite(op.body_radius) and op.body_radius > 0,
+            source,
+            f"{where}.body_radius",
+            op.body_radius,
+            "must be > 0",
+        )
+        _require(
+            _finite(op.head_radius) and 0 < op.head_radius < op.height / 2,
+            source,
+            f"{where}.head_radius",
+            op.head_radius,
+            "must be > 0 and < height / 2",
+        )
+        _require(
+            _finite(op.start_time) and op.start_time >= 0,
+            source,
+            f"{where}.start_time",
+            op.start_time,
+            "must be >= 0",
+        )
+        _require(len(op.path) >= 1, source, f"{where}.path", op.path, "needs at least one waypoint")
+        for j, point in enumerate(op.path):
+            pw = f"{where}.path[{j}]"
+            _require(
+                len(point.xy) == 2 and all(_finite(v) for v in point.xy),
+                source,
+                f"{pw}.xy",
+                point.xy,
+                "must be 2 numbers [x, y]",
+            )
+            x, y = point.xy
+            _require(
+                x_min <= x <= x_max and y_min <= y <= y_max,
+                source,
+                f"{pw}.xy",
+                point.xy,
+                f"is off the floor (x in [{x_min:g}, {x_max:g}], y in [{y_min:g}, {y_max:g}])",
+            )
+            _require(
+                _finite(point.speed) and point.speed >= 0,
+                source,
+                f"{pw}.speed",
+                point.speed,
+                "must be >= 0",
+            )
+            if j < len(op.path) - 1:
+                _require(
+                    point.speed > 0,
+                    source,
+                    f"{pw}.speed",
+                    point.speed,
+                    "must be > 0 to reach the next waypoint",
+                )
+                _require(
+                    point.speed <= 3.0,
+                    source,
+                    f"{pw}.speed",
+                    point.speed,
+                    "must be <= 3.0 m/s (a running person; ISO 13855 uses 1.6-2.0 m/s)",
+                )
+            _require(
+                _finite(point.pause) and point.pause >= 0,
+                source,
+                f"{pw}.pause",
+                point.pause,
+                "must be >= 0",
+            )
+    # The zone boundaries must be computable (S_b > S_a is guaranteed by clearance > 0 above).
+    try:
+        scenario_ssm(s)
+    except ValueError as e:
+        raise ScenarioError(source, "ssm", dc.asdict(s.ssm), str(e)) from None
+
+
+def scenario_to_yaml(scenario: Scenario) -> str:
+    """The scenario as YAML text (what a run actually used), loadable again with load_scenario."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return yaml_dump_typed(scenario)
