@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from barrierless.perceive import STAGES, OfflineChain
+from barrierless.apps.perceive import STAGES, OfflineChain
 from barrierless.scenario import Operator, PathPoint, scenario_ssm
 from barrierless.scenario_loading import load_scenario
 from barrierless.verification.perception_eval import record_depth_frames

@@ -14,8 +14,10 @@ import math
 import pathlib
 import types
 import typing
+import xml.etree.ElementTree as ET
 
 import yaml
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from barrierless.scenario import (
     MODES,
@@ -142,8 +144,6 @@ def _parse_yaml(text: str, source: str) -> object:
 
 
 def _drake_load(text: str, defaults: Scenario, source: str) -> Scenario:
-    from pydrake.common.yaml import yaml_load_typed
-
     try:
         return yaml_load_typed(schema=Scenario, data=text, defaults=defaults)
     except (RuntimeError, ValueError, TypeError) as e:  # what the pre-check did not catch
@@ -217,8 +217,6 @@ def read_floor_bounds(
 
     The floor is welded to the world at the identity (models/cell.dmd.yaml).
     """
-    import xml.etree.ElementTree as ET
-
     collision = ET.parse(floor_urdf).getroot().find("link/collision")
     size = [float(v) for v in collision.find("geometry/box").get("size").split()]
     origin = collision.find("origin")
@@ -439,6 +437,4 @@ def validate_scenario(
 
 def scenario_to_yaml(scenario: Scenario) -> str:
     """The scenario as YAML text (what a run actually used), loadable again with load_scenario."""
-    from pydrake.common.yaml import yaml_dump_typed
-
     return yaml_dump_typed(scenario)

@@ -30,19 +30,24 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from barrierless.diagrams.routine import plan_routine_waypoints
+from barrierless.models import GRIPPER_MODEL_NAME as GRIPPER_MODEL
 from barrierless.models import GRIPPER_STROKE_M, add_package_paths
+from barrierless.models import ROBOT_BASE_BODY_NAME as ROBOT_BASE_BODY
+from barrierless.models import UR3_MODEL_NAME as ARM_MODEL
 from barrierless.scenario import Scenario, scenario_ssm
 from barrierless.ssm import SsmResult
+from barrierless.systems.camera import add_depth_camera
+from barrierless.systems.low_poly import simplify_perception_geometry
 from barrierless.systems.operators import OperatorMotion, OperatorShape, WalkingPath
+from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.separation import SeparationMonitor
 from barrierless.systems.supervisor import ModeSupervisor
+from barrierless.systems.tracker import SortTracker
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
 from barrierless.systems.visualization import ZoneMeshcatVisualizer
 from barrierless.systems.zones import ZoneClassifier
 
-ARM_MODEL = "ur3"
-GRIPPER_MODEL = "gripper"
-ROBOT_BASE_BODY = "base_link"
 # Joint-space tracking gains of the simulated UR controller (per joint, 1/s^2 and 1/s).
 _KP, _KD = 400.0, 40.0
 
@@ -86,10 +91,8 @@ def _add_rendered_perception(builder, scene_graph, plant, scenario: Scenario) ->
     the estimator update ``perception_config.processing_latency`` later, standing in for the
     chain's compute time.
     """
-    from barrierless.systems.camera import add_depth_camera
+    # Deferred: torch (seconds), needed by rendered perception only.
     from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
-    from barrierless.systems.position_estimator import PositionEstimator
-    from barrierless.systems.tracker import SortTracker
 
     config = scenario.perception_config
     camera = add_depth_camera(
@@ -262,9 +265,6 @@ def build_cell(
     Returns:
         The built cell.
     """
-    # Imported here: routine planning needs the models package and IK only at build time.
-    from barrierless.diagrams.routine import plan_routine_waypoints
-
     builder = DiagramBuilder()
     ssm = scenario_ssm(scenario)
     rates = scenario.rates
@@ -378,8 +378,6 @@ def build_cell(
     # SSM: seen operator positions -> zones -> supervisor -> speed scale.
     num_operators = len(shapes)
     if scenario.perception == "rendered":
-        from barrierless.systems.low_poly import simplify_perception_geometry
-
         # Render curved shapes as low-poly meshes (as the detector's training frames are).
         simplify_perception_geometry(scene_graph, [plant.get_source_id(), operators.source_id])
         perception = _add_rendered_perception(builder, scene_graph, plant, scenario)

@@ -23,6 +23,7 @@ from pydrake.systems.framework import Context
 from barrierless.models import (
     GRIPPER_JOINT_NAMES,
     GRIPPER_MODEL_NAME,
+    ROBOT_BASE_BODY_NAME,
     TCP_FRAME_NAME,
     UR3_JOINT_NAMES,
     UR3_MODEL_NAME,
@@ -106,7 +107,7 @@ class _TcpDownIk:
         ur3 = plant.GetModelInstanceByName(UR3_MODEL_NAME)
         gripper = plant.GetModelInstanceByName(GRIPPER_MODEL_NAME)
         self._tcp: Frame = plant.GetFrameByName(TCP_FRAME_NAME, gripper)
-        self._base: Frame = plant.GetBodyByName("base_link", ur3).body_frame()
+        self._base: Frame = plant.GetBodyByName(ROBOT_BASE_BODY_NAME, ur3).body_frame()
         self._arm = np.array(
             [plant.GetJointByName(name, ur3).position_start() for name in UR3_JOINT_NAMES]
         )
@@ -268,7 +269,7 @@ def arm_horizontal_reach(
     saved_positions = plant.GetPositions(context)
     try:
         plant.SetPositions(context, ur3, q_arm)
-        X_WB: RigidTransform = plant.GetBodyByName("base_link", ur3).EvalPoseInWorld(context)
+        X_WB: RigidTransform = plant.GetBodyByName(ROBOT_BASE_BODY_NAME, ur3).EvalPoseInWorld(context)
         reach = 0.0
         for model_instance in (ur3, gripper):
             for frame_index in plant.GetFrameIndices(model_instance):

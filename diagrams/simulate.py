@@ -8,6 +8,7 @@ import time
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
+from tqdm import tqdm
 
 from barrierless.diagrams.cell import CellDiagram, build_cell, finger_positions_from_opening
 from barrierless.scenario import Scenario
@@ -181,8 +182,6 @@ def simulate(
         )
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(
             total=duration,
             unit="sim-s",

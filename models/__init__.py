@@ -34,6 +34,7 @@ GRIPPER_URDF_URL = "package://barrierless/gripper_2f85.urdf"
 # Model instance and frame names that cell.dmd.yaml creates.
 UR3_MODEL_NAME = "ur3"
 GRIPPER_MODEL_NAME = "gripper"
+ROBOT_BASE_BODY_NAME = "base_link"  # the UR3's base body (ur3.urdf)
 TOOL_FRAME_NAME = "tool0"
 TCP_FRAME_NAME = "tcp"
 CAMERA_FRAME_NAME = "camera"

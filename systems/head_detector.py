@@ -24,7 +24,7 @@ A heatmap cell ``(row i, column j)`` with offset ``(o_u, o_v)`` stands for the h
 
 Weights files (``head_detector.pt``) are dicts readable with ``torch.load(...,
 weights_only=True)``: ``format``, ``state_dict``, ``architecture``, ``preprocessing`` and
-the ``training`` record of :func:`barrierless.training.train_detector`.
+the ``training`` record of :func:`barrierless.learning.training.train_detector`.
 
 Threads: :class:`HeadDetectorModel` runs with ``torch.get_num_threads()`` unless it is given
 ``num_threads``; then it sets that many intra-op threads around each call and restores the
@@ -36,6 +36,7 @@ threads than torch's default (one per core) can be much faster: pass ``num_threa
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import math
 import numbers
@@ -246,8 +247,6 @@ class HeadNet(torch.nn.Module):
 
 def fuse_batchnorm(net: HeadNet) -> torch.nn.Module:
     """An inference-only copy of ``net`` (eval mode) with every BatchNorm folded into its conv."""
-    import copy
-
     fused = copy.deepcopy(net).eval()
 
     def fold(module: torch.nn.Module):
@@ -344,7 +343,7 @@ class HeadDetectorModel:
 
     @staticmethod
     def load(path_or_url: str | pathlib.Path, *, num_threads: int | None = None):
-        """Loads a weights file written by :func:`barrierless.training.train_detector`.
+        """Loads a weights file written by :func:`barrierless.learning.training.train_detector`.
 
         Args:
             path_or_url: A path or ``package://barrierless/<file>``.

@@ -163,7 +163,7 @@ def test_simulate_command_writes_the_report(tmp_path):
         [
             sys.executable,
             "-m",
-            "barrierless",
+            "barrierless.apps",
             "simulate",
             "--scenario",
             "one_operator",

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from barrierless import cli
+from barrierless.apps import cli
 from barrierless.verification import perception_eval
 from barrierless.verification.zone_metrics import FrameRecord
 

@@ -10,6 +10,14 @@ import pytest
 import torch
 from pydrake.systems.sensors import ImageDepth16U
 
+from barrierless.learning.dataset import (
+    PreparedFrames,
+    augment,
+    data_seeds,
+    make_targets,
+    prepare_frames,
+)
+from barrierless.learning.training import train_detector
 from barrierless.models import MODELS_DIR
 from barrierless.systems.head_detector import (
     WEIGHTS_FORMAT,
@@ -20,15 +28,7 @@ from barrierless.systems.head_detector import (
     decode_heatmap,
     preprocess_depth,
 )
-from barrierless.training import (
-    PreparedFrames,
-    augment,
-    data_seeds,
-    make_targets,
-    match_detections,
-    prepare_frames,
-    train_detector,
-)
+from barrierless.verification.detection_metrics import match_detections
 
 SHIPPED_WEIGHTS = MODELS_DIR / "head_detector.pt"
 # Never a training seed of the shipped weights (those are data_seeds(0): 1 and 2).
@@ -58,7 +58,7 @@ def shipped_model() -> HeadDetectorModel:
 
 @pytest.fixture(scope="module")
 def rendered_frames():
-    from barrierless.diagrams.scenes import generate_frames
+    from barrierless.learning.frames import generate_frames
 
     return generate_frames(num_frames=60, seed=TEST_SEED)
 
@@ -154,7 +154,7 @@ def test_short_training_run_writes_loadable_weights_and_report(tmp_path, monkeyp
 
     # Reproducible, also across an interruption: a run stopped after its first epoch and
     # resumed from its checkpoint (and the cached data) gives the same weights.
-    import barrierless.training as training
+    import barrierless.learning.training as training
 
     save = training._save_checkpoint
 
@@ -370,8 +370,8 @@ def test_weights_resolve_and_torch_settings_are_restored(shipped_model):
 
 
 def test_train_detector_command_passes_threads_and_checkpoint(tmp_path, monkeypatch, capsys):
-    import barrierless.training as training
-    from barrierless import cli
+    import barrierless.learning.training as training
+    from barrierless.apps import cli
 
     seen = {}
     monkeypatch.setattr(training, "train_detector", lambda **kwargs: seen.update(kwargs) or {})

@@ -71,7 +71,7 @@ def test_perceive_command(recorded_frames, tmp_path):
         [
             sys.executable,
             "-m",
-            "barrierless",
+            "barrierless.apps",
             "perceive",
             "--frames",
             str(folder),
@@ -113,7 +113,7 @@ def test_perceive_bad_camera_file(tmp_path):
         [
             sys.executable,
             "-m",
-            "barrierless",
+            "barrierless.apps",
             "perceive",
             "--frames",
             str(tmp_path / "frames"),

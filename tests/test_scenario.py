@@ -100,7 +100,7 @@ def test_cli_bad_input_one_line_no_traceback(tmp_path, case):
         [
             sys.executable,
             "-m",
-            "barrierless",
+            "barrierless.apps",
             "simulate",
             "--scenario",
             path,
@@ -119,7 +119,7 @@ def test_cli_bad_input_one_line_no_traceback(tmp_path, case):
 
 def test_cli_missing_file(tmp_path):
     run = subprocess.run(
-        [sys.executable, "-m", "barrierless", "zones", "--scenario", str(tmp_path / "x.yaml")],
+        [sys.executable, "-m", "barrierless.apps", "zones", "--scenario", str(tmp_path / "x.yaml")],
         capture_output=True,
         text=True,
     )

@@ -5,14 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from barrierless.diagrams.scenes import (
-    ACCESSORY_LABEL,
-    FIRST_BODY_LABEL,
-    FIRST_HEAD_LABEL,
-    FrameSet,
-    generate_frames,
-    load_npz,
-)
+from barrierless.learning.frames import FrameSet, generate_frames, load_npz
+from barrierless.learning.people import ACCESSORY_LABEL, FIRST_BODY_LABEL, FIRST_HEAD_LABEL
 from barrierless.models import make_cell_plant
 from barrierless.scenario import DepthNoise, default_camera
 from barrierless.systems.pinhole import deproject_pixels

@@ -80,7 +80,7 @@ def test_risk_graph():
 
 def test_zones_command_json():
     out = subprocess.run(
-        [sys.executable, "-m", "barrierless", "zones", "--json"],
+        [sys.executable, "-m", "barrierless.apps", "zones", "--json"],
         capture_output=True,
         text=True,
         check=True,
@@ -96,7 +96,7 @@ def test_zones_command_override():
         [
             sys.executable,
             "-m",
-            "barrierless",
+            "barrierless.apps",
             "zones",
             "--json",
             "--scenario_text",

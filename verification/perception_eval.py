@@ -11,7 +11,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
+from pydrake.systems.sensors import ImageDepth16U, ImageLabel16I
 
+from barrierless.diagrams.simulate import simulate
 from barrierless.models import resolve_weights_path
 from barrierless.scenario import Operator, PathPoint, Scenario, scenario_ssm
 from barrierless.scenario_loading import load_scenario, scenario_to_yaml
@@ -23,10 +25,10 @@ from barrierless.systems.pinhole import (
     project_points,
 )
 from barrierless.systems.zones import classify_distances
+from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
 from barrierless.verification.metrics import ZONE_NAMES
 from barrierless.verification.zone_metrics import (
     LABELS,
-    MIN_VISIBLE_FRACTION,
     PAPER_TABLE_IV,
     ZONES,
     FrameRecord,
@@ -206,8 +208,6 @@ class PerceptionProbe(LeafSystem):
         self, *, scenario: Scenario, K: np.ndarray, X_WC, p_WBase_xy, period: float, offset: float
     ):
         super().__init__()
-        from pydrake.systems.sensors import ImageLabel16I
-
         self._n = len(scenario.operators)
         self._head_radius = np.array([op.head_radius for op in scenario.operators])
         self._K = np.asarray(K)
@@ -256,7 +256,7 @@ class PerceptionProbe(LeafSystem):
                 time=context.get_time(),
                 true_xy=states[:, 0:2].copy(),
                 true_zone=_zone_names(d_true, self._S_a, self._S_b),
-                in_view=visible >= MIN_VISIBLE_FRACTION,
+                in_view=visible >= IN_VIEW_VISIBLE_FRACTION,
                 true_uv=uv,
                 visible_fraction=np.minimum(visible, 1.0),
                 radius_px=radius_px,
@@ -271,8 +271,6 @@ class PerceptionProbe(LeafSystem):
 
 def record_perception(scenario: Scenario, *, progress: bool = False) -> list[FrameRecord]:
     """Simulates the cell of a rendered-perception scenario and records every camera frame."""
-    from barrierless.diagrams.simulate import simulate
-
     holder = {}
 
     def add_probe(builder, cell):
@@ -419,6 +417,7 @@ def markdown_table(metrics: dict) -> str:
 
 def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
     """The zone confusion matrix as a PNG."""
+    # Imported and set here, not at import time: importing a module selects no backend.
     import matplotlib
 
     matplotlib.use("Agg")
@@ -472,8 +471,6 @@ class DepthRecording:
 class _DepthGrabber(LeafSystem):
     def __init__(self, *, period: float, offset: float):
         super().__init__()
-        from pydrake.systems.sensors import ImageDepth16U
-
         self._port = self.DeclareAbstractInputPort(
             "depth_image_16u", AbstractValue.Make(ImageDepth16U())
         )
@@ -486,8 +483,6 @@ class _DepthGrabber(LeafSystem):
 
 def record_depth_frames(scenario: Scenario) -> DepthRecording:
     """Simulates a rendered-perception scenario and keeps every noisy depth frame (uint16 mm)."""
-    from barrierless.diagrams.simulate import simulate
-
     holder = {}
 
     def add_grabber(builder, cell):

@@ -63,7 +63,7 @@ def plot_speed_scale(log, path: pathlib.Path) -> None:
     """Commanded and actual speed scale vs time, stops shaded."""
     import matplotlib
 
-    matplotlib.use("Agg")
+    matplotlib.use("Agg")  # only inside the function: no import-time side effect
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 3.5))

@@ -5,9 +5,10 @@ frames); `verification.perception_eval` produces the records from a simulated re
 How a frame-operator pair is counted (the unit of the zone table):
 
 1. A *frame* is one camera frame, evaluated when the tracker has processed it.
-2. A ground-truth operator is *in view* in a frame when its head-sphere centre projects inside
-   the image and at least ``MIN_VISIBLE_FRACTION`` of its head disc is visible in the label
-   image (what a person labelling the frames would mark).
+2. A ground-truth operator is *in view* in a frame when at least ``IN_VIEW_VISIBLE_FRACTION``
+   (`verification.detection_metrics`, 0.5) of its head disc is visible in the label image (what
+   a person labelling the frames would mark; a head centred outside the image shows at most
+   about half its disc).
 3. Reported tracks (coasting ones included) are matched one-to-one to the ground-truth
    operators of the frame (all of them, in view or not) by the Hungarian algorithm on the
    horizontal distance between estimated and true head positions, pairs farther than
@@ -26,13 +27,14 @@ import dataclasses
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.stats import beta
+
+from barrierless.verification.detection_metrics import match_detections
 
 ZONES = ("green", "yellow", "red")
 NONE = "none"
 LABELS = (*ZONES, NONE)
-MIN_VISIBLE_FRACTION = 0.5
 MATCH_RADIUS_M = 0.5
-DETECTION_MATCH_PX = 10.0
 
 # The paper's Table IV (green / yellow / red), fractions.
 PAPER_TABLE_IV = {
@@ -138,33 +140,26 @@ def per_zone_metrics(matrix: np.ndarray) -> dict[str, dict[str, float]]:
 
 
 def detection_metrics(records: list[FrameRecord]) -> dict[str, float]:
-    """Detector precision and recall against in-view heads.
+    """Detector precision and recall against in-view heads, pooled over the frames.
 
-    A detection within max(DETECTION_MATCH_PX, radius_px / 2) of an in-view head's projected
-    centre is a true positive (one per head, Hungarian); one that matches a partly visible head
-    (0 < visible share < MIN_VISIBLE_FRACTION) is ignored; any other detection is a false
-    positive; an in-view head without a detection is a false negative.
+    Per frame, :func:`barrierless.verification.detection_metrics.match_detections` with the
+    in-view heads as the positives: a detection within max(8 px, radius_px / 2) of an in-view
+    head's projected centre is a true positive (one per head, by decreasing score); one within
+    radius_px + 8 px of a partly visible head (0 < visible share, not in view) is ignored; any
+    other detection is a false positive; an in-view head without a detection is a false
+    negative.
     """
     tp = fp = fn = 0
     for r in records:
-        det = np.asarray(r.detections, dtype=float).reshape(-1, 3)
-        heads = np.asarray(r.true_uv, dtype=float).reshape(-1, 2)
-        matched: dict[int, int] = {}  # head -> detection
-        if len(det) and len(heads):
-            cost = np.linalg.norm(heads[:, None, :] - det[None, :, 0:2], axis=2)
-            gate = np.maximum(DETECTION_MATCH_PX, 0.5 * np.asarray(r.radius_px, dtype=float))
-            cost = np.where(cost <= gate[:, None], cost, np.inf)
-            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
-            matched = {
-                int(i): int(j) for i, j in zip(rows, cols, strict=True) if np.isfinite(cost[i, j])
-            }
-        for i in range(len(heads)):
-            if r.in_view[i]:
-                if i in matched:
-                    tp += 1
-                else:
-                    fn += 1
-        fp += len(det) - len(matched)  # detections of partly visible heads are matched, ignored
+        heads = np.column_stack(
+            [
+                np.asarray(r.true_uv, dtype=float).reshape(-1, 2),
+                np.asarray(r.radius_px, dtype=float).reshape(-1),
+                np.asarray(r.visible_fraction, dtype=float).reshape(-1),
+            ]
+        )
+        match = match_detections(r.detections, heads, positive=r.in_view)
+        tp, fp, fn = tp + match.tp, fp + match.fp, fn + match.fn
     return {
         "precision": _ratio(tp, tp + fp),
         "recall": _ratio(tp, tp + fn),
@@ -193,7 +188,7 @@ def tracking_metrics(records: list[FrameRecord]) -> dict[str, float]:
 def tracking_metrics_many(recordings: list[list[FrameRecord]]) -> dict[str, float]:
     """:func:`tracking_metrics` over several recordings at once: one motmetrics accumulator
     per recording (identities are a recording's own), the overall figures pooled over all."""
-    import motmetrics
+    import motmetrics  # deferred: it imports pandas (about a second)
 
     accumulators = []
     for records in recordings:
@@ -231,8 +226,6 @@ def tracking_metrics_many(recordings: list[list[FrameRecord]]) -> dict[str, floa
 def lower_confidence_bound(successes: int, trials: int, confidence: float = 0.95) -> float:
     """One-sided Clopper-Pearson lower bound on a proportion: the true rate is at least this
     with the given confidence (nan without trials)."""
-    from scipy.stats import beta
-
     if trials <= 0:
         return float("nan")
     if successes <= 0:

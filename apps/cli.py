@@ -3,9 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
+
+from pydrake.geometry import Meshcat
+
+from barrierless.scenario import ScenarioError, scenario_ssm
+from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
+from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
 
 DEFAULT_SCENARIO = "two_operators"
 
@@ -17,7 +24,7 @@ examples:
   barrierless zones --scenario_text "{ssm: {stop_time: 0.25}}"
   barrierless risk --severity S1 --frequency F2 --avoidance P2
 
-Scenarios are YAML files of the Scenario schema (barrierless/core/scenario.py); the shipped
+Scenarios are YAML files of the Scenario schema (core/scenario.py); the shipped
 ones live in models/scenarios/ and can be named without their path.
 """
 
@@ -39,15 +46,10 @@ def _add_scenario_args(parser: argparse.ArgumentParser, *, default: str | None) 
 
 
 def _load(args):
-    from barrierless.scenario_loading import load_scenario
-
     return load_scenario(args.scenario, scenario_text=args.scenario_text)
 
 
 def _cmd_zones(args) -> int:
-    from barrierless.scenario import scenario_ssm
-    from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
-
     scenario = _load(args)
     result = scenario_ssm(scenario).as_dict()
     if args.json:
@@ -85,8 +87,6 @@ def _cmd_zones(args) -> int:
 
 
 def _cmd_risk(args) -> int:
-    from barrierless.ssm import required_performance_level
-
     level = required_performance_level(args.severity, args.frequency, args.avoidance)
     if args.json:
         print(
@@ -105,10 +105,6 @@ def _cmd_risk(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    import dataclasses
-
-    from barrierless.scenario_loading import resolve_scenario_path, validate_scenario
-
     scenario = _load(args)
     overrides = {}
     if args.mode is not None:
@@ -121,13 +117,13 @@ def _cmd_simulate(args) -> int:
     name = resolve_scenario_path(args.scenario).stem if args.scenario else "defaults"
     out = pathlib.Path(args.out) if args.out else pathlib.Path("out") / name
 
+    # Deferred: the cell's modules take seconds to import; `zones`, `risk` and `--help` do
+    # not need them.
     from barrierless.diagrams.simulate import simulate
     from barrierless.verification.report import write_report
 
     meshcat = None
     if not args.no_replay or args.meshcat:
-        from pydrake.geometry import Meshcat
-
         meshcat = Meshcat()
         if args.meshcat:
             print(f"Meshcat live view: {meshcat.web_url()}", file=sys.stderr)
@@ -161,8 +157,7 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_train_detector(args) -> int:
-    from barrierless.scenario import ScenarioError
-    from barrierless.training import train_detector
+    from barrierless.learning.training import train_detector  # deferred: torch
 
     if args.threads is not None and args.threads < 1:
         raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
@@ -183,8 +178,7 @@ def _cmd_train_detector(args) -> int:
 
 
 def _cmd_perceive(args) -> int:
-    from barrierless.perceive import perceive_folder
-    from barrierless.scenario import scenario_ssm
+    from barrierless.apps.perceive import perceive_folder  # deferred: torch
 
     scenario = _load(args)
     summary = perceive_folder(
@@ -211,7 +205,7 @@ def _cmd_perceive(args) -> int:
 
 
 def _cmd_evaluate(args) -> int:
-    from barrierless.scenario import ScenarioError
+    # Deferred: torch and the simulator.
     from barrierless.systems.head_detector import HeadDetectorModel
     from barrierless.verification.perception_eval import (
         evaluate_recordings,
@@ -421,8 +415,6 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
-    from barrierless.scenario import ScenarioError
-
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)

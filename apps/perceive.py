@@ -11,11 +11,19 @@ import dataclasses
 import pathlib
 import time
 
+import cv2
 import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RigidTransform
+from pydrake.systems.sensors import CameraConfig
+from tqdm import tqdm
 
 from barrierless.scenario import PerceptionConfig, ScenarioError
 from barrierless.ssm import SsmResult
+from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
+from barrierless.systems.position_estimator import PositionEstimator
+from barrierless.systems.tracker import TrackerState, reported_tracks, sort_step
 from barrierless.systems.zones import classify_distances
 from barrierless.verification.metrics import ZONE_NAMES
 
@@ -29,9 +37,6 @@ def load_camera_file(path: pathlib.Path):
     Raises:
         ScenarioError: missing or unreadable file, or fields Drake's loader rejects.
     """
-    from pydrake.common.yaml import yaml_load_typed
-    from pydrake.systems.sensors import CameraConfig
-
     path = pathlib.Path(path)
     if not path.is_file():
         raise ScenarioError(str(path), "camera", str(path), "no such file")
@@ -58,10 +63,6 @@ class OfflineChain:
     """Detector -> SORT -> position estimator -> zone classifier, frame by frame."""
 
     def __init__(self, *, camera, X_RC, p_RBase_xy, ssm: SsmResult, config: PerceptionConfig):
-        from barrierless.systems.head_detector import HeadDetectorModel
-        from barrierless.systems.position_estimator import PositionEstimator
-        from barrierless.systems.tracker import TrackerState
-
         self._camera = camera
         self._K = intrinsic_matrix(camera)
         self._X_RC = X_RC
@@ -82,8 +83,6 @@ class OfflineChain:
 
     def process(self, depth_mm: np.ndarray) -> ChainOutput:
         """Runs one frame through every stage."""
-        from barrierless.systems.tracker import reported_tracks, sort_step
-
         seconds = {}
         t0 = time.perf_counter()
         detections = self._model.detect(depth_mm, self._config.detector.score_threshold)
@@ -112,8 +111,6 @@ class OfflineChain:
 
 def read_depth_png(path: pathlib.Path, *, width: int, height: int) -> tuple[np.ndarray | None, str]:
     """(frame, "") or (None, why it was skipped)."""
-    import cv2
-
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         return None, "unreadable"
@@ -154,8 +151,6 @@ def perceive_folder(
     paths = sorted(frames_dir.glob("*.png"))
     if not paths:
         raise ScenarioError(str(frames_dir), "frames", str(frames_dir), "holds no .png frames")
-    from pydrake.math import RigidTransform
-
     if not np.isfinite(base_height):
         raise ScenarioError("command line", "base-height", base_height, "must be a number")
     # Work in the frame F under the base, on the floor: x, y as in the base frame, z from the
@@ -168,8 +163,6 @@ def perceive_folder(
     rows_per_zone = dict.fromkeys(ZONE_NAMES.values(), 0)
     iterator = paths
     if progress:
-        from tqdm import tqdm
-
         iterator = tqdm(paths, desc="perceive", unit="frame")
     with open(out_dir / "tracks.csv", "w", newline="") as f:
         writer = csv.writer(f)

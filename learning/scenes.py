@@ -1,18 +1,20 @@
 """Randomized overhead depth frames of the cell with people in it, for the head detector.
 
-:func:`generate_frames` builds one Drake diagram (the cell plant of ``cell.dmd.yaml``: floor,
-table, UR3 and gripper; a SceneGraph source holding a pool of people parts and a camera mount
+:class:`SceneGenerator` (what :func:`barrierless.learning.frames.generate_frames` renders
+with) builds one Drake diagram (the cell plant of ``cell.dmd.yaml``: floor, table, UR3 and
+gripper; a SceneGraph source holding a pool of people parts and a camera mount
 frame; an RgbdSensor built from the cell's CameraConfig with
 :func:`barrierless.systems.camera.make_render_cameras`) and renders every frame by moving that
 geometry: random robot joint positions, random people, a jittered (and sometimes moved) camera.
 The rendered depth goes through the cell's Kinect error model
-(:func:`barrierless.systems.camera.apply_kinect_noise`).
+(:func:`barrierless.systems.depth_noise.apply_kinect_noise`).
 
-The people are built from a fixed pool of geometries (changing shapes or registering geometry per
-frame is slow): head spheres of 12 radii across 0.085-0.12 m, each with its own helmet and cap,
+The people are built from a fixed pool of geometries (`barrierless.learning.people`;
+changing shapes or registering geometry per frame is slow): head spheres of 12 radii across
+0.085-0.12 m, each with its own helmet and cap,
 body cylinders of 12 radii across 0.17-0.26 m (1.9 m long: a person's height is set by sinking
 the cylinder into the floor, which hides the rest), shoulder ellipsoids, arms, boxes and floor
-crates, all as low-poly meshes (:func:`~barrierless.systems.camera.low_poly_shape`, as are the
+crates, all as low-poly meshes (:func:`~barrierless.systems.low_poly.low_poly_shape`, as are the
 arm's curved shapes). Unused parts are parked high above the camera, out of view. The floor is
 not rendered but composited as the plane z = 0 (a full-image floor costs ~2.5 ms per image on
 this software renderer, and a plane has no edge for a moved camera to see past).
@@ -25,34 +27,30 @@ cap and visor) is ``FIRST_HEAD_LABEL + j`` (200-211), arms and carried boxes are
 
 from __future__ import annotations
 
-import concurrent.futures
-import dataclasses
 import math
-import multiprocessing
-import os
-import pathlib
 
 import numpy as np
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from pydrake.geometry import (
-    Box,
-    Cylinder,
-    Ellipsoid,
     FramePoseVector,
-    GeometryFrame,
-    GeometryInstance,
-    PerceptionProperties,
-    RenderLabel,
-    Rgba,
     Role,
-    Sphere,
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraConfig, RgbdSensor
-from tqdm import tqdm
 
+from barrierless.learning.people import (
+    BODY_LENGTH,
+    BODY_RADIUS,
+    FIRST_HEAD_LABEL,
+    HEAD_RADIUS,
+    NUM_ARMS,
+    NUM_BOXES,
+    NUM_CRATES,
+    NUM_HEADS,
+    PeoplePool,
+    Person,
+)
 from barrierless.models import (
     GRIPPER_MODEL_NAME,
     GRIPPER_STROKE_M,
@@ -60,32 +58,18 @@ from barrierless.models import (
     UR3_MODEL_NAME,
     load_cell,
 )
-from barrierless.scenario import DepthNoise, RobotRoutine, default_camera
+from barrierless.scenario import DepthNoise, RobotRoutine
 from barrierless.systems.camera import add_vtk_renderer, make_render_cameras, resolve_camera_pose
 from barrierless.systems.depth_noise import apply_kinect_noise
-from barrierless.systems.low_poly import low_poly_shape, simplify_perception_geometry
+from barrierless.systems.low_poly import simplify_perception_geometry
 from barrierless.systems.pinhole import camera_intrinsics, project_points
-
-FIRST_BODY_LABEL = 100
-FIRST_HEAD_LABEL = 200
-ACCESSORY_LABEL = 300
-CLUTTER_LABEL = 301
 
 # Ranges of the people (metres).
 STANDING_HEIGHT = (1.50, 1.95)
 CROUCHING_HEIGHT = (1.00, 1.30)
-BODY_RADIUS = (0.17, 0.26)
-HEAD_RADIUS = (0.085, 0.12)
 
-# The pool.
-_NUM_HEADS = 12
-_NUM_BODIES = 12
-_NUM_SHOULDERS = 6
-_NUM_ARMS = 12
-_NUM_BOXES = 4
-_NUM_CRATES = 4
+# The most people in one frame.
 _MAX_PEOPLE = 6
-_BODY_LENGTH = 1.9
 # Where unused parts wait: far above any camera that looks down.
 _X_PARKED = RigidTransform([0.0, 0.0, 500.0])
 # The table top's footprint (models/table.urdf), x and y half-extents, and its height.
@@ -93,196 +77,6 @@ _TABLE_HALF_XY = (0.6, 0.4)
 _TABLE_TOP_Z = 0.75
 # People stay within the cell's 6 m x 6 m floor, centred on the world origin.
 _FLOOR_HALF = 2.8
-
-_SKIN = Rgba(0.8, 0.6, 0.5, 1.0)
-
-
-@dataclasses.dataclass
-class FrameSet:
-    """Depth frames with their ground-truth heads.
-
-    Attributes:
-        depth_mm: Noisy depth images, (N, H, W) uint16 millimetres, 0 = no depth.
-        heads: One (K_i, 4) float array per frame, a row per person in the scene, columns u, v
-            (pixel of the projected head-sphere centre; may lie outside the image), radius_px
-            (radius of the disc with the area of the projected head sphere) and
-            visible_fraction (head pixels in the label image, hat included, over the pixels of
-            the projected head, 0..1; 0 for heads out of view or hidden).
-        labels: Ground-truth label images (N, H, W) int16, or None.
-        head_labels: One (K_i,) int array per frame: the render label of each row's head.
-        K: The 3x3 intrinsic matrix of the depth camera.
-        X_WC: The depth camera pose of each frame, (N, 4, 4).
-    """
-
-    depth_mm: np.ndarray
-    heads: list[np.ndarray]
-    labels: np.ndarray | None = None
-    head_labels: list[np.ndarray] | None = None
-    K: np.ndarray | None = None
-    X_WC: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return int(self.depth_mm.shape[0])
-
-    def save_npz(self, path: str | os.PathLike) -> None:
-        """Writes the frames to a compressed ``.npz`` file (see :meth:`load_npz`).
-
-        Args:
-            path: The file to write.
-        """
-        counts = np.array([len(h) for h in self.heads], dtype=np.int64)
-        arrays = {
-            "depth_mm": self.depth_mm,
-            "head_counts": counts,
-            "heads": _concatenate(self.heads, (0, 4), float),
-        }
-        if self.labels is not None:
-            arrays["labels"] = self.labels
-        if self.head_labels is not None:
-            arrays["head_labels"] = _concatenate(self.head_labels, (0,), np.int64)
-        if self.K is not None:
-            arrays["K"] = self.K
-        if self.X_WC is not None:
-            arrays["X_WC"] = self.X_WC
-        np.savez_compressed(pathlib.Path(path), **arrays)
-
-    @classmethod
-    def load_npz(cls, path: str | os.PathLike) -> FrameSet:
-        """Reads frames written by :meth:`save_npz`.
-
-        Args:
-            path: The file to read.
-
-        Returns:
-            The frames.
-        """
-        with np.load(pathlib.Path(path)) as data:
-            counts = data["head_counts"]
-            splits = np.cumsum(counts)[:-1]
-            head_labels = None
-            if "head_labels" in data:
-                head_labels = list(np.split(data["head_labels"], splits))
-            return cls(
-                depth_mm=data["depth_mm"],
-                heads=list(np.split(data["heads"], splits)),
-                labels=data["labels"] if "labels" in data else None,
-                head_labels=head_labels,
-                K=data["K"] if "K" in data else None,
-                X_WC=data["X_WC"] if "X_WC" in data else None,
-            )
-
-
-def load_npz(path: str | os.PathLike) -> FrameSet:
-    """Reads frames written by :meth:`FrameSet.save_npz`."""
-    return FrameSet.load_npz(path)
-
-
-def _concatenate(parts: list[np.ndarray], empty_shape: tuple[int, ...], dtype) -> np.ndarray:
-    if not parts:
-        return np.zeros(empty_shape, dtype=dtype)
-    return np.concatenate(
-        [np.asarray(p, dtype=dtype).reshape((-1,) + empty_shape[1:]) for p in parts]
-    )
-
-
-@dataclasses.dataclass
-class _Part:
-    """One pool geometry, on its own frame."""
-
-    frame_id: object
-    size: tuple[float, ...]
-
-
-@dataclasses.dataclass
-class _Person:
-    """One sampled person (world frame, metres)."""
-
-    xy: np.ndarray
-    yaw: float
-    height: float
-    head: int
-    body: int
-    shoulders: int | None
-    hat: str | None
-    arms: str
-    lean: np.ndarray
-
-    def head_center(self, pool: _Pool) -> np.ndarray:
-        r = pool.head_radii[self.head]
-        return np.array([*(self.xy + self.lean), self.height - r])
-
-    def half_width(self, pool: _Pool) -> float:
-        width = pool.body_radii[self.body]
-        if self.shoulders is not None:
-            width = max(width, pool.shoulders[self.shoulders].size[0])
-        return width
-
-
-class _Pool:
-    """The people geometries, registered once with the SceneGraph."""
-
-    def __init__(self, scene_graph):
-        self.source_id = scene_graph.RegisterSource("scene_people")
-        self._scene_graph = scene_graph
-        self.head_radii = np.linspace(*HEAD_RADIUS, _NUM_HEADS)
-        self.body_radii = np.linspace(*BODY_RADIUS, _NUM_BODIES)
-        self.heads, self.helmets, self.caps, self.visors = [], [], [], []
-        for j, r in enumerate(self.head_radii):
-            label = FIRST_HEAD_LABEL + j
-            self.heads.append(self._add(f"head_{j}", Sphere(r), (r,), label))
-            helmet = (1.3 * r, 1.2 * r, 0.75 * r)
-            self.helmets.append(self._add(f"helmet_{j}", Ellipsoid(*helmet), helmet, label))
-            cap = (1.03 * r, 0.5 * r)
-            self.caps.append(self._add(f"cap_{j}", Cylinder(*cap), cap, label))
-            visor = (0.10, 1.4 * r, 0.012)
-            self.visors.append(self._add(f"visor_{j}", Box(*visor), visor, label))
-        self.bodies = [
-            self._add(
-                f"body_{j}", Cylinder(r, _BODY_LENGTH), (r, _BODY_LENGTH), FIRST_BODY_LABEL + j
-            )
-            for j, r in enumerate(self.body_radii)
-        ]
-        self.shoulders = []
-        for k, a in enumerate(np.linspace(0.20, 0.27, _NUM_SHOULDERS)):
-            size = (a, 0.55 * a, 0.09)
-            label = FIRST_BODY_LABEL + _NUM_BODIES + k
-            self.shoulders.append(self._add(f"shoulders_{k}", Ellipsoid(*size), size, label))
-        self.arms = []
-        for k in range(_NUM_ARMS):
-            size = (0.045 + 0.01 * (k % 3) / 2, 0.62 + 0.1 * (k % 4) / 3)
-            self.arms.append(self._add(f"arm_{k}", Cylinder(*size), size, ACCESSORY_LABEL))
-        box_sizes = [(0.30, 0.40, 0.25), (0.35, 0.45, 0.30), (0.25, 0.35, 0.20)]
-        self.boxes = [
-            self._add(f"box_{k}", Box(*box_sizes[k % 3]), box_sizes[k % 3], ACCESSORY_LABEL)
-            for k in range(_NUM_BOXES)
-        ]
-        crate_sizes = [(0.6, 0.4, 0.45), (0.5, 0.5, 0.9), (0.4, 0.3, 0.3), (1.0, 0.6, 0.7)]
-        self.crates = [
-            self._add(f"crate_{k}", Box(*crate_sizes[k % 4]), crate_sizes[k % 4], CLUTTER_LABEL)
-            for k in range(_NUM_CRATES)
-        ]
-        self.mount = scene_graph.RegisterFrame(self.source_id, GeometryFrame("camera_mount"))
-        self.all_parts = (
-            self.heads
-            + self.helmets
-            + self.caps
-            + self.visors
-            + self.bodies
-            + self.shoulders
-            + self.arms
-            + self.boxes
-            + self.crates
-        )
-
-    def _add(self, name: str, shape, size: tuple[float, ...], label: int) -> _Part:
-        frame_id = self._scene_graph.RegisterFrame(self.source_id, GeometryFrame(name))
-        instance = GeometryInstance(RigidTransform(), low_poly_shape(shape) or shape, name)
-        perception = PerceptionProperties()
-        perception.AddProperty("label", "id", RenderLabel(int(label)))
-        perception.AddProperty("phong", "diffuse", _SKIN)
-        instance.set_perception_properties(perception)
-        self._scene_graph.RegisterGeometry(self.source_id, frame_id, instance)
-        return _Part(frame_id=frame_id, size=tuple(float(s) for s in size))
 
 
 def _rotation_z(angle: float) -> RotationMatrix:
@@ -294,7 +88,7 @@ def _along(direction: np.ndarray) -> RotationMatrix:
     return RotationMatrix.MakeFromOneVector(direction, 2)
 
 
-class _SceneGenerator:
+class SceneGenerator:
     """The diagram and the samplers; one instance renders any number of frames."""
 
     def __init__(self, camera: CameraConfig, noise: DepthNoise):
@@ -312,7 +106,7 @@ class _SceneGenerator:
         self.wrist = plant.GetFrameByName("wrist_1_link", self.arm)
         # Curved plant shapes (the arm's cylinders and capsules) render 5x faster as meshes.
         simplify_perception_geometry(scene_graph, [plant.get_source_id()])
-        self.pool = _Pool(scene_graph)
+        self.pool = PeoplePool(scene_graph)
         self._take_floor_out_of_renders(scene_graph)
         add_vtk_renderer(scene_graph, camera)
         color_camera, depth_camera = make_render_cameras(camera)
@@ -382,7 +176,7 @@ class _SceneGenerator:
         R = RollPitchYaw(roll, pitch, yaw).ToRotationMatrix() @ X.rotation()
         return RigidTransform(R, X.translation() + dp)
 
-    def _sample_person(self, rng: np.random.Generator, used: dict[str, set]) -> _Person:
+    def _sample_person(self, rng: np.random.Generator, used: dict[str, set]) -> Person:
         crouch = rng.random() < 0.12
         height = rng.uniform(*(CROUCHING_HEIGHT if crouch else STANDING_HEIGHT))
         head = _nearest_unused(self.pool.head_radii, rng.uniform(*HEAD_RADIUS), used["head"])
@@ -407,7 +201,7 @@ class _SceneGenerator:
         if rng.random() < 0.5 or crouch:
             lean_m = rng.uniform(0.0, 0.15 if crouch else 0.07)
             lean = lean_m * np.array([math.cos(yaw), math.sin(yaw)])
-        return _Person(
+        return Person(
             xy=np.zeros(2),
             yaw=yaw,
             height=height,
@@ -442,7 +236,7 @@ class _SceneGenerator:
             return np.array([rng.uniform(0, self.width), v])
         return np.array([rng.uniform(0, self.width), rng.uniform(0, self.height)])
 
-    def _fits(self, person: _Person, others: list[_Person]) -> bool:
+    def _fits(self, person: Person, others: list[Person]) -> bool:
         x, y = person.xy
         if abs(x) > _FLOOR_HALF or abs(y) > _FLOOR_HALF:
             return False
@@ -462,7 +256,7 @@ class _SceneGenerator:
             return [], False
         count = int(rng.choice(np.arange(1, _MAX_PEOPLE + 1), p=[0.3, 0.3, 0.2, 0.12, 0.05, 0.03]))
         used = {"head": set(), "body": set(), "shoulders": set()}
-        people: list[_Person] = []
+        people: list[Person] = []
         at_robot = rng.random() < 0.15
         group_left = 0
         for index in range(count):
@@ -502,7 +296,7 @@ class _SceneGenerator:
                 group_left = int(rng.integers(1, 3))
         return people, at_robot and bool(people)
 
-    def _put_at_table(self, rng: np.random.Generator, person: _Person) -> None:
+    def _put_at_table(self, rng: np.random.Generator, person: Person) -> None:
         """At a table side, facing the robot, often crouching and leaning in under its arm."""
         r = self.pool.body_radii[person.body] + rng.uniform(0.0, 0.08)
         hx, hy = _TABLE_HALF_XY
@@ -566,7 +360,7 @@ class _SceneGenerator:
     # Poses.
 
     def _person_poses(
-        self, rng: np.random.Generator, person: _Person, poses: dict, arms: list, boxes: list
+        self, rng: np.random.Generator, person: Person, poses: dict, arms: list, boxes: list
     ) -> None:
         pool = self.pool
         yaw = person.yaw
@@ -585,7 +379,7 @@ class _SceneGenerator:
             poses[person.head, "visors"] = RigidTransform(R_yaw, p_visor)
         top = person.height - 2 * r
         base = np.array([*person.xy, 0.0])
-        poses[person.body, "bodies"] = RigidTransform(R_yaw, base + (top - _BODY_LENGTH / 2) * up)
+        poses[person.body, "bodies"] = RigidTransform(R_yaw, base + (top - BODY_LENGTH / 2) * up)
         if person.shoulders is not None:
             R_shoulders = _rotation_z(yaw + math.pi / 2)
             p = base + (top - 0.04) * up
@@ -626,7 +420,7 @@ class _SceneGenerator:
     def _crate_poses(self, rng: np.random.Generator, X_WC: RigidTransform, poses: dict) -> None:
         if rng.random() >= 0.3:
             return
-        for k in rng.permutation(_NUM_CRATES)[: int(rng.integers(1, 3))]:
+        for k in rng.permutation(NUM_CRATES)[: int(rng.integers(1, 3))]:
             size = self.pool.crates[k].size
             xy = self._pixel_to_floor_xy(X_WC, self._sample_head_pixel(rng), 0.0)
             if xy is None:
@@ -645,8 +439,8 @@ class _SceneGenerator:
         people, at_robot = self._place_people(rng, X_WC)
         self._sample_robot(rng, people[0].xy if at_robot else None)
         poses: dict = {}
-        arms = list(rng.permutation(_NUM_ARMS))
-        boxes = list(rng.permutation(_NUM_BOXES))
+        arms = list(rng.permutation(NUM_ARMS))
+        boxes = list(rng.permutation(NUM_BOXES))
         for person in people:
             self._person_poses(rng, person, poses, arms, boxes)
         self._crate_poses(rng, X_WC, poses)
@@ -677,7 +471,7 @@ class _SceneGenerator:
         heads, head_labels = self._ground_truth(people, X_WC, labels)
         return depth_mm, heads, head_labels, (labels if keep_labels else None), X_WC
 
-    def _ground_truth(self, people: list[_Person], X_WC: RigidTransform, labels: np.ndarray):
+    def _ground_truth(self, people: list[Person], X_WC: RigidTransform, labels: np.ndarray):
         if not people:
             return np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
         pool = self.pool
@@ -697,8 +491,8 @@ class _SceneGenerator:
         # Hats widen the head seen from above.
         widen = np.array([{"helmet": 1.25, "cap": 1.05}.get(p.hat, 1.0) for p in people])
         lab = labels.reshape(-1)
-        in_range = (lab >= FIRST_HEAD_LABEL) & (lab < FIRST_HEAD_LABEL + _NUM_HEADS)
-        counts = np.bincount(lab[in_range] - FIRST_HEAD_LABEL, minlength=_NUM_HEADS)
+        in_range = (lab >= FIRST_HEAD_LABEL) & (lab < FIRST_HEAD_LABEL + NUM_HEADS)
+        counts = np.bincount(lab[in_range] - FIRST_HEAD_LABEL, minlength=NUM_HEADS)
         visible = counts[head_ids] / (math.pi * (radius_px * widen) ** 2)
         heads = np.column_stack([uv, radius_px, np.clip(visible, 0.0, 1.0)])
         return heads, (FIRST_HEAD_LABEL + head_ids).astype(np.int64)
@@ -710,132 +504,3 @@ def _nearest_unused(values: np.ndarray, target: float, used: set) -> int:
         if int(index) not in used:
             return int(index)
     raise ValueError(f"no unused pool entry left for target={target!r}")
-
-
-# The generator of a worker process (see generate_frames(workers=...)), built by _start_worker.
-_worker_generator: _SceneGenerator | None = None
-# Frames per task handed to a worker.
-_CHUNK = 25
-
-
-def _start_worker(camera_yaml: str, noise: DepthNoise) -> None:
-    global _worker_generator
-    camera = yaml_load_typed(schema=CameraConfig, data=camera_yaml)
-    _worker_generator = _SceneGenerator(camera, noise)
-
-
-def _render_chunk(seed: int, indices: range, keep_labels: bool) -> list:
-    assert _worker_generator is not None
-    return [_render(_worker_generator, seed, i, keep_labels) for i in indices]
-
-
-def _render(generator: _SceneGenerator, seed: int, index: int, keep_labels: bool) -> tuple:
-    depth, heads, head_labels, labels, X_WC = generator.frame(
-        np.random.default_rng([int(seed), int(index)]), keep_labels
-    )
-    return depth, heads, head_labels, labels, X_WC.GetAsMatrix4()
-
-
-def generate_frames(
-    *,
-    num_frames: int,
-    seed: int,
-    camera: CameraConfig | None = None,
-    noise: DepthNoise | None = None,
-    progress: bool = False,
-    keep_labels: bool = False,
-    workers: int = 1,
-) -> FrameSet:
-    """Renders randomized overhead depth frames of the cell with people and their true heads.
-
-    Frame i draws everything (camera pose, robot pose, people, noise) from
-    ``np.random.default_rng([seed, i])``, so a frame does not depend on ``num_frames`` (nor on
-    ``workers``) and the same seed gives the same arrays.
-
-    What varies: 10 % of the frames are empty, the others hold 1-6 people (mostly 1-3), 30 %
-    of the multi-person frames with two or three shoulder to shoulder. A person is standing
-    (1.50-1.95 m) or, 12 %, crouching (1.00-1.30 m), with a body radius of 0.17-0.26 m, a head
-    radius of 0.085-0.12 m, half of them leaning (head off the body axis), a quarter with
-    ellipsoid shoulders; 15 % wear a helmet, 15 % a cap with a visor; arms are down (50 %),
-    one or both raised, one or both reaching, or carrying a box. 15 % of the heads are placed
-    at or beyond the image border (cut or outside, bodies still in view); in 15 % of the
-    frames someone stands at the table, often crouching and leaning in under the arm, which
-    reaches toward them. The robot's joints are random (40 % near the routine's home pose),
-    with the wrist and tool above the table. 30 % of the frames have floor crates. The camera
-    is the given one, jittered by ~3 cm and ~2 degrees, and in 30 % of the frames moved (up
-    to 0.6 m sideways, 3.0-3.8 m high, turned by a multiple of 90 degrees, tilted ~4 degrees).
-
-    Args:
-        num_frames: How many frames (>= 0).
-        seed: The seed (an integer >= 0).
-        camera: The nominal camera (default: the cell's ``default_camera()``).
-        noise: The depth error model (default: ``DepthNoise()``).
-        progress: Show a tqdm progress bar.
-        keep_labels: Also return the ground-truth label images.
-        workers: Processes rendering in parallel (1: this process). More than one starts
-            fresh interpreters (``spawn``): call it from code under ``if __name__ ==
-            "__main__":`` or from an installed command, and only for a few hundred frames or
-            more (each worker takes ~2 s to start).
-
-    Returns:
-        The frames.
-
-    Raises:
-        ValueError: If num_frames, seed or workers is out of range or not an integer.
-    """
-    if int(num_frames) != num_frames or num_frames < 0:
-        raise ValueError(f"num_frames={num_frames!r} must be an integer >= 0")
-    if int(seed) != seed or seed < 0:
-        raise ValueError(f"seed={seed!r} must be an integer >= 0")
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f"workers={workers!r} must be an integer >= 1")
-    num_frames, seed, workers = int(num_frames), int(seed), int(workers)
-    camera = default_camera() if camera is None else camera
-    noise = DepthNoise() if noise is None else noise
-    intrinsics = camera_intrinsics(camera)
-    shape = (num_frames, intrinsics.height(), intrinsics.width())
-    depth_mm = np.zeros(shape, dtype=np.uint16)
-    labels = np.zeros(shape, dtype=np.int16) if keep_labels else None
-    heads, head_labels = [], []
-    X_WC = np.zeros((num_frames, 4, 4))
-
-    def store(i: int, frame: tuple) -> None:
-        depth_mm[i] = frame[0]
-        heads.append(frame[1])
-        head_labels.append(frame[2])
-        if labels is not None:
-            labels[i] = frame[3]
-        X_WC[i] = frame[4]
-
-    with tqdm(total=num_frames, desc="frames", disable=not progress) as bar:
-        if workers == 1 or num_frames <= _CHUNK:
-            generator = _SceneGenerator(camera, noise)
-            for i in range(num_frames):
-                store(i, _render(generator, seed, i, keep_labels))
-                bar.update(1)
-        else:
-            chunks = [range(k, min(k + _CHUNK, num_frames)) for k in range(0, num_frames, _CHUNK)]
-            with concurrent.futures.ProcessPoolExecutor(
-                max_workers=workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_start_worker,
-                initargs=(yaml_dump_typed(camera), noise),
-            ) as pool:
-                results = pool.map(
-                    _render_chunk,
-                    [seed] * len(chunks),
-                    chunks,
-                    [keep_labels] * len(chunks),
-                )
-                for chunk, frames in zip(chunks, results, strict=True):
-                    for i, frame in zip(chunk, frames, strict=True):
-                        store(i, frame)
-                    bar.update(len(chunk))
-    return FrameSet(
-        depth_mm=depth_mm,
-        heads=heads,
-        labels=labels,
-        head_labels=head_labels,
-        K=np.asarray(intrinsics.intrinsic_matrix(), dtype=float),
-        X_WC=X_WC,
-    )

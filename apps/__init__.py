@@ -1,0 +1,1 @@
+"""The application layer: the `barrierless` command and its subcommands (top of the layers)."""

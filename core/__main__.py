@@ -1,5 +1,0 @@
-import sys
-
-from barrierless.cli import main
-
-sys.exit(main())

@@ -1,0 +1,1 @@
+"""Training of the CNN head detector: randomized scenes, datasets, the training loop."""
