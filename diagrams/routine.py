@@ -269,7 +269,9 @@ def arm_horizontal_reach(
     saved_positions = plant.GetPositions(context)
     try:
         plant.SetPositions(context, ur3, q_arm)
-        X_WB: RigidTransform = plant.GetBodyByName(ROBOT_BASE_BODY_NAME, ur3).EvalPoseInWorld(context)
+        X_WB: RigidTransform = plant.GetBodyByName(ROBOT_BASE_BODY_NAME, ur3).EvalPoseInWorld(
+            context
+        )
         reach = 0.0
         for model_instance in (ur3, gripper):
             for frame_index in plant.GetFrameIndices(model_instance):
