@@ -23,7 +23,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from barrierless.diagrams.safety_controller import robot_model
 from barrierless.diagrams.simulate import simulate
 from barrierless.diagrams.station import make_station
-from barrierless.scenario import load_scenario
+from barrierless.scenario_loading import load_scenario
 from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
 

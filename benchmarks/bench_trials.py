@@ -23,7 +23,8 @@ import numpy as np
 
 from barrierless.diagrams.cell import build_cell
 from barrierless.diagrams.simulate import TrialRunner, simulate
-from barrierless.scenario import Operator, PathPoint, load_scenario
+from barrierless.scenario import Operator, PathPoint
+from barrierless.scenario_loading import load_scenario
 
 
 def draw_walkers(count: int, seed: int) -> list[Operator]:

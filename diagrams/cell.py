@@ -34,9 +34,10 @@ from barrierless.diagrams.station import (
     station_parts,
 )
 from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME
-from barrierless.scenario import Operator, Scenario, scenario_ssm, validate_scenario
+from barrierless.scenario import Operator, Scenario, scenario_ssm
+from barrierless.scenario_loading import validate_scenario
 from barrierless.ssm import SsmResult
-from barrierless.systems.camera import low_poly_shape
+from barrierless.systems.low_poly import low_poly_shape
 from barrierless.systems.nominal_path import NominalPath
 from barrierless.systems.operators import OperatorMotion
 from barrierless.systems.routine_planner import RoutinePlanner

@@ -39,14 +39,10 @@ from barrierless.diagrams.routine import plan_routine_waypoints
 from barrierless.diagrams.station import camera_port_name, station_cameras
 from barrierless.models import ROBOT_BASE_BODY_NAME, UR3_MODEL_NAME, add_package_paths
 from barrierless.scenario import Scenario, scenario_ssm
-from barrierless.systems.camera import (
-    camera_intrinsics,
-    make_render_cameras,
-    resolve_camera_pose,
-)
-from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
+from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
 from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.operators import STATE_SIZE
+from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.supervisor import ModeSupervisor
@@ -153,6 +149,10 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
     The tracker and the estimator update ``perception_config.processing_latency`` after each
     capture, standing in for the chain's compute time. Returns the seen-states output port.
     """
+    # Imported here: the detector brings torch (seconds to import), which a ground-truth
+    # controller never needs.
+    from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
+
     config = scenario.perception_config
     (camera,) = station_cameras(scenario)  # one camera until the coverage issue adds more
     K, X_WC = model.camera_poses[camera.name]

@@ -50,7 +50,8 @@ from barrierless.models import (
     add_package_paths,
 )
 from barrierless.scenario import Scenario
-from barrierless.systems.camera import add_depth_camera, simplify_perception_geometry
+from barrierless.systems.camera import add_depth_camera
+from barrierless.systems.low_poly import simplify_perception_geometry
 from barrierless.systems.operators import OperatorMotion, OperatorShape, WalkingPath
 
 STATION_NAME = "station"

@@ -34,6 +34,7 @@ GRIPPER_URDF_URL = "package://barrierless/gripper_2f85.urdf"
 # Model instance and frame names that cell.dmd.yaml creates.
 UR3_MODEL_NAME = "ur3"
 GRIPPER_MODEL_NAME = "gripper"
+ROBOT_BASE_BODY_NAME = "base_link"  # the UR3's base body (ur3.urdf)
 TOOL_FRAME_NAME = "tool0"
 TCP_FRAME_NAME = "tcp"
 ROBOT_BASE_BODY_NAME = "base_link"
@@ -71,6 +72,23 @@ def add_package_paths(package_map: PackageMap) -> None:
     """
     if not package_map.Contains(PACKAGE_NAME):
         package_map.AddPackageXml(str(MODELS_DIR / "package.xml"))
+
+
+def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
+    """Maps ``package://barrierless/<file>`` to the models folder; other strings are paths.
+
+    Raises:
+        ValueError: A ``package://`` URL of another package.
+    """
+    text = str(path_or_url)
+    if text.startswith("package://"):
+        package, _, relative = text[len("package://") :].partition("/")
+        if package != PACKAGE_NAME or not relative:
+            raise ValueError(
+                f"weights={text!r}: only package://{PACKAGE_NAME}/<file> URLs are known"
+            )
+        return MODELS_DIR / relative
+    return pathlib.Path(text)
 
 
 def make_parser(plant: MultibodyPlant) -> Parser:

@@ -24,7 +24,7 @@ A heatmap cell ``(row i, column j)`` with offset ``(o_u, o_v)`` stands for the h
 
 Weights files (``head_detector.pt``) are dicts readable with ``torch.load(...,
 weights_only=True)``: ``format``, ``state_dict``, ``architecture``, ``preprocessing`` and
-the ``training`` record of :func:`barrierless.training.train_detector`.
+the ``training`` record of :func:`barrierless.learning.training.train_detector`.
 
 Threads: :class:`HeadDetectorModel` runs with ``torch.get_num_threads()`` unless it is given
 ``num_threads``; then it sets that many intra-op threads around each call and restores the
@@ -36,6 +36,7 @@ threads than torch's default (one per core) can be much faster: pass ``num_threa
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import math
 import numbers
@@ -47,6 +48,8 @@ import torch.nn.functional as F
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth16U
+
+from barrierless.models import resolve_weights_path
 
 WEIGHTS_FORMAT = "barrierless.head_detector/1"
 """The ``format`` entry of a weights file this module reads and writes."""
@@ -244,8 +247,6 @@ class HeadNet(torch.nn.Module):
 
 def fuse_batchnorm(net: HeadNet) -> torch.nn.Module:
     """An inference-only copy of ``net`` (eval mode) with every BatchNorm folded into its conv."""
-    import copy
-
     fused = copy.deepcopy(net).eval()
 
     def fold(module: torch.nn.Module):
@@ -297,25 +298,6 @@ def _check_score_threshold(score_threshold: float) -> float:
     return float(score_threshold)
 
 
-def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
-    """Maps ``package://barrierless/<file>`` to the models folder; other strings are paths.
-
-    Raises:
-        ValueError: A ``package://`` URL of another package.
-    """
-    text = str(path_or_url)
-    if text.startswith("package://"):
-        from barrierless.models import MODELS_DIR, PACKAGE_NAME
-
-        package, _, relative = text[len("package://") :].partition("/")
-        if package != PACKAGE_NAME or not relative:
-            raise ValueError(
-                f"weights={text!r}: only package://{PACKAGE_NAME}/<file> URLs are known"
-            )
-        return MODELS_DIR / relative
-    return pathlib.Path(text)
-
-
 class HeadDetectorModel:
     """A loaded head detector: preprocess, net and decode of one depth frame.
 
@@ -361,7 +343,7 @@ class HeadDetectorModel:
 
     @staticmethod
     def load(path_or_url: str | pathlib.Path, *, num_threads: int | None = None):
-        """Loads a weights file written by :func:`barrierless.training.train_detector`.
+        """Loads a weights file written by :func:`barrierless.learning.training.train_detector`.
 
         Args:
             path_or_url: A path or ``package://barrierless/<file>``.

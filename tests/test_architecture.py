@@ -4,7 +4,7 @@ import pathlib
 
 from barrierless.diagrams.architecture import architecture_dot
 from barrierless.diagrams.cell import build_cell
-from barrierless.scenario import load_scenario
+from barrierless.scenario_loading import load_scenario
 
 DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
 

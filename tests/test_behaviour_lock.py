@@ -14,7 +14,7 @@ import pathlib
 import pytest
 
 from barrierless.diagrams.simulate import simulate
-from barrierless.scenario import load_scenario
+from barrierless.scenario_loading import load_scenario
 from barrierless.verification.metrics import summarize
 
 REFERENCE = json.loads(

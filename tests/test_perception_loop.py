@@ -10,7 +10,8 @@ import pytest
 from pydrake.common.yaml import yaml_dump_typed
 
 from barrierless.diagrams.simulate import simulate
-from barrierless.scenario import default_camera, load_scenario
+from barrierless.scenario import default_camera
+from barrierless.scenario_loading import load_scenario
 from barrierless.systems.zones import Zone
 from barrierless.verification.metrics import summarize
 
@@ -88,7 +89,7 @@ def test_perceive_command(recorded_frames, tmp_path):
         [
             sys.executable,
             "-m",
-            "barrierless",
+            "barrierless.apps",
             "perceive",
             "--frames",
             str(folder),
@@ -151,7 +152,7 @@ def test_perceive_bad_camera_file(tmp_path):
         [
             sys.executable,
             "-m",
-            "barrierless",
+            "barrierless.apps",
             "perceive",
             "--frames",
             str(tmp_path / "frames"),

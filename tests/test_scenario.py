@@ -6,14 +6,8 @@ import sys
 
 import pytest
 
-from barrierless.scenario import (
-    SCENARIOS_DIR,
-    Scenario,
-    ScenarioError,
-    load_scenario,
-    scenario_ssm,
-    scenario_to_yaml,
-)
+from barrierless.scenario import Scenario, ScenarioError, scenario_ssm
+from barrierless.scenario_loading import SCENARIOS_DIR, load_scenario, scenario_to_yaml
 
 SHIPPED = ("one_operator", "two_operators", "worst_case_approach")
 
@@ -106,7 +100,7 @@ def test_cli_bad_input_one_line_no_traceback(tmp_path, case):
         [
             sys.executable,
             "-m",
-            "barrierless",
+            "barrierless.apps",
             "simulate",
             "--scenario",
             path,
@@ -125,7 +119,7 @@ def test_cli_bad_input_one_line_no_traceback(tmp_path, case):
 
 def test_cli_missing_file(tmp_path):
     run = subprocess.run(
-        [sys.executable, "-m", "barrierless", "zones", "--scenario", str(tmp_path / "x.yaml")],
+        [sys.executable, "-m", "barrierless.apps", "zones", "--scenario", str(tmp_path / "x.yaml")],
         capture_output=True,
         text=True,
     )

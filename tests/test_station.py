@@ -23,7 +23,7 @@ from barrierless.diagrams.station import (
     label_port_name,
     make_station,
 )
-from barrierless.scenario import load_scenario
+from barrierless.scenario_loading import load_scenario
 
 RENDERED = "{perception: rendered}"
 GROUND_TRUTH = "{perception: ground_truth}"

@@ -7,7 +7,8 @@ import pytest
 
 from barrierless.diagrams.cell import build_cell
 from barrierless.diagrams.simulate import TrialRunner, simulate
-from barrierless.scenario import Operator, PathPoint, load_scenario
+from barrierless.scenario import Operator, PathPoint
+from barrierless.scenario_loading import load_scenario
 from barrierless.systems.operators import PARKED_XY, STATE_SIZE
 
 DURATION = "{duration: 3.0}"

@@ -2,6 +2,7 @@
 scene's ground truth (see `verification.zone_metrics` for how frame-operator pairs count)."""
 
 import dataclasses
+import hashlib
 import json
 import os
 import pathlib
@@ -10,14 +11,24 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
+from pydrake.systems.sensors import ImageDepth16U, ImageLabel16I
 
-from barrierless.scenario import Operator, PathPoint, Scenario, load_scenario, scenario_ssm
-from barrierless.systems.operators import STATE_SIZE, WalkingPath
+from barrierless.diagrams.simulate import simulate
+from barrierless.models import resolve_weights_path
+from barrierless.scenario import Operator, PathPoint, Scenario, scenario_ssm
+from barrierless.scenario_loading import load_scenario, scenario_to_yaml
+from barrierless.systems.operators import FIRST_OPERATOR_LABEL, STATE_SIZE, WalkingPath
+from barrierless.systems.pinhole import (
+    camera_pose,
+    deproject_pixels,
+    intrinsic_matrix,
+    project_points,
+)
 from barrierless.systems.zones import classify_distances
+from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
 from barrierless.verification.metrics import ZONE_NAMES
 from barrierless.verification.zone_metrics import (
     LABELS,
-    MIN_VISIBLE_FRACTION,
     PAPER_TABLE_IV,
     ZONES,
     FrameRecord,
@@ -48,11 +59,8 @@ def _zone_names(d: np.ndarray, S_a: float, S_b: float) -> list[str]:
 def visible_region_xy(scenario: Scenario, head_height: float, *, margin_px: int = 40) -> np.ndarray:
     """Corners (4, 2) of the floor-plane region whose points, at `head_height`, the camera sees
     (the image shrunk by `margin_px`)."""
-    from barrierless.perceive import camera_intrinsics, camera_pose
-    from barrierless.systems.camera import deproject_pixels
-
     camera = scenario.camera
-    K = camera_intrinsics(camera)
+    K = intrinsic_matrix(camera)
     X_WC = camera_pose(camera)  # the default camera hangs on the world frame
     corners = np.array(
         [
@@ -200,8 +208,6 @@ class PerceptionProbe(LeafSystem):
         self, *, scenario: Scenario, K: np.ndarray, X_WC, p_WBase_xy, period: float, offset: float
     ):
         super().__init__()
-        from pydrake.systems.sensors import ImageLabel16I
-
         self._n = len(scenario.operators)
         self._head_radius = np.array([op.head_radius for op in scenario.operators])
         self._K = np.asarray(K)
@@ -223,9 +229,6 @@ class PerceptionProbe(LeafSystem):
         self.DeclarePeriodicPublishEvent(period, offset, self._Record)
 
     def _Record(self, context):
-        from barrierless.systems.camera import project_points
-        from barrierless.systems.operators import FIRST_OPERATOR_LABEL
-
         states = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
         labels = np.asarray(self._label_port.Eval(context).data)[:, :, 0]
         height, width = labels.shape
@@ -253,7 +256,7 @@ class PerceptionProbe(LeafSystem):
                 time=context.get_time(),
                 true_xy=states[:, 0:2].copy(),
                 true_zone=_zone_names(d_true, self._S_a, self._S_b),
-                in_view=visible >= MIN_VISIBLE_FRACTION,
+                in_view=visible >= IN_VIEW_VISIBLE_FRACTION,
                 true_uv=uv,
                 visible_fraction=np.minimum(visible, 1.0),
                 radius_px=radius_px,
@@ -268,8 +271,6 @@ class PerceptionProbe(LeafSystem):
 
 def record_perception(scenario: Scenario, *, progress: bool = False) -> list[FrameRecord]:
     """Simulates the cell of a rendered-perception scenario and records every camera frame."""
-    from barrierless.diagrams.simulate import simulate
-
     holder = {}
 
     def add_probe(builder, cell):
@@ -367,10 +368,6 @@ def recording_cached(
     the same scenario and detector weights (their SHA-256) is read instead of simulating again
     (an interrupted multi-recording evaluation resumes where it stopped). The file is written
     atomically. A change of code is not seen: delete the folder after one."""
-    import hashlib
-
-    from barrierless.scenario import scenario_to_yaml
-    from barrierless.systems.head_detector import resolve_weights_path
 
     weights = resolve_weights_path(scenario.perception_config.detector.weights)
     digest = hashlib.sha256(weights.read_bytes()).hexdigest()
@@ -416,6 +413,7 @@ def markdown_table(metrics: dict) -> str:
 
 def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
     """The zone confusion matrix as a PNG."""
+    # Imported and set here, not at import time: importing a module selects no backend.
     import matplotlib
 
     matplotlib.use("Agg")
@@ -445,8 +443,6 @@ def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
 def write_zone_report(metrics: dict, out: pathlib.Path, *, scenario: Scenario) -> None:
     """zone_metrics.json (the per-zone fractions), perception_metrics.json (everything),
     zone_table.md, confusion_matrix.png and the scenario (of the first recording)."""
-    from barrierless.scenario import scenario_to_yaml
-
     out.mkdir(parents=True, exist_ok=True)
     zone_only = {
         zone: {k: metrics["zones"][zone][k] for k in ("accuracy", "precision", "recall", "f1")}
@@ -471,8 +467,6 @@ class DepthRecording:
 class _DepthGrabber(LeafSystem):
     def __init__(self, *, period: float, offset: float):
         super().__init__()
-        from pydrake.systems.sensors import ImageDepth16U
-
         self._port = self.DeclareAbstractInputPort(
             "depth_image_16u", AbstractValue.Make(ImageDepth16U())
         )
@@ -485,8 +479,6 @@ class _DepthGrabber(LeafSystem):
 
 def record_depth_frames(scenario: Scenario) -> DepthRecording:
     """Simulates a rendered-perception scenario and keeps every noisy depth frame (uint16 mm)."""
-    from barrierless.diagrams.simulate import simulate
-
     holder = {}
 
     def add_grabber(builder, cell):
