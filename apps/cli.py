@@ -6,6 +6,8 @@ import argparse
 import dataclasses
 import json
 import pathlib
+import shutil
+import subprocess
 import sys
 
 from pydrake.geometry import Meshcat
@@ -156,6 +158,31 @@ def _cmd_simulate(args) -> int:
     return 130 if log.interrupted else 0
 
 
+def _cmd_architecture(args) -> int:
+    # Deferred: building the cell imports the cell's modules (seconds).
+    from barrierless.diagrams.architecture import architecture_dot
+    from barrierless.diagrams.cell import build_cell
+
+    scenario = load_scenario(None, scenario_text="{perception: rendered}")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dot_file = out / "architecture.dot"
+    dot_file.write_text(architecture_dot(build_cell(scenario)))
+    print(f"wrote {dot_file}")
+    dot = shutil.which("dot")
+    if dot is None:
+        print(
+            "barrierless: error: Graphviz's `dot` is not installed, so architecture.png was not "
+            "drawn (Debian: apt-get install graphviz)",
+            file=sys.stderr,
+        )
+        return 1
+    png = out / "architecture.png"
+    subprocess.run([dot, "-Tpng", "-Gdpi=110", str(dot_file), "-o", str(png)], check=True)
+    print(f"wrote {png}")
+    return 0
+
+
 def _cmd_train_detector(args) -> int:
     from barrierless.learning.training import train_detector  # deferred: torch
 
@@ -289,6 +316,17 @@ def make_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-replay", action="store_true", help="skip replay.html (faster)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=_cmd_simulate)
+
+    architecture = sub.add_parser(
+        "architecture",
+        help="draw the cell's station / safety controller / judge split from the built Diagram",
+        description="Build the default cell with the rendered camera chain, read the ports of "
+        "its station and safety controller and the connections between them, and write "
+        "DIR/architecture.dot and DIR/architecture.png (needs Graphviz's dot). The README's "
+        "figure is docs/architecture.png; a test keeps docs/architecture.dot in sync.",
+    )
+    architecture.add_argument("--out", default="docs", metavar="DIR", help="folder (default docs)")
+    architecture.set_defaults(func=_cmd_architecture)
 
     zones = sub.add_parser(
         "zones",

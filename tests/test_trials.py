@@ -7,6 +7,7 @@ import pytest
 
 from barrierless.diagrams.cell import build_cell
 from barrierless.diagrams.simulate import TrialRunner, simulate
+from barrierless.diagrams.station import station_parts
 from barrierless.scenario import Operator, PathPoint
 from barrierless.scenario_loading import load_scenario
 from barrierless.systems.operators import PARKED_XY, STATE_SIZE
@@ -79,3 +80,15 @@ def test_a_trial_operator_is_validated_as_a_scenario_operator():
     bad = dataclasses.replace(TALL_FAST, height=-1.0)
     with pytest.raises(ValueError, match=r"operators\[0\]\.height"):
         runner.run(operators=[bad], duration=0.1)
+
+
+def test_a_trial_seed_reaches_the_camera_noise_and_a_reset_restores_the_scenario_seed():
+    scenario = load_scenario("one_operator", scenario_text="{perception: rendered}")
+    cell = build_cell(scenario)
+    (camera,) = station_parts(cell.station, scenario).camera_models.values()
+    context = cell.diagram.CreateDefaultContext()
+    camera_context = camera.GetMyContextFromRoot(context)
+    cell.set_trial(context, seed=12345)
+    assert camera.get_seed(camera_context) == 12345
+    cell.set_trial(context)
+    assert camera.get_seed(camera_context) == scenario.random_seed
