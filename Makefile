@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_simulate.py
 	$(VENV)/bin/python benchmarks/bench_perception.py
 	$(VENV)/bin/python benchmarks/bench_estimator.py
+	$(VENV)/bin/python benchmarks/bench_trials.py
 
 clean:
 	rm -rf $(VENV) out *.egg-info
