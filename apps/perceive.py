@@ -24,8 +24,7 @@ from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
 from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.tracker import TrackerState, reported_tracks, sort_step
-from barrierless.systems.zones import classify_distances
-from barrierless.verification.metrics import ZONE_NAMES
+from barrierless.zone_names import ZONE_NAMES, classify_distances
 
 STAGES = ("detector", "tracker", "estimator", "classifier")
 

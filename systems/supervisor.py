@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from barrierless.systems.zones import Zone
+from barrierless.zone_names import Zone
 
 _KNOWN_ZONES = {float(z) for z in Zone}
 # Layout of the supervisor's discrete state.

@@ -2,23 +2,13 @@
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Sequence
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from barrierless.systems.operators import STATE_SIZE
-
-
-class Zone(enum.IntEnum):
-    """Safety zones of the static SSM layout; NONE marks an empty operator slot."""
-
-    NONE = -1
-    GREEN = 0
-    YELLOW = 1
-    RED = 2
-
+from barrierless.zone_names import Zone, classify_distances
 
 ZONE_COLORS_RGBA: dict[Zone, tuple[float, float, float, float]] = {
     Zone.GREEN: (0.1, 0.7, 0.2, 1.0),
@@ -28,25 +18,6 @@ ZONE_COLORS_RGBA: dict[Zone, tuple[float, float, float, float]] = {
 
 # Distance reported for an empty slot and for "nobody in the cell".
 NO_OPERATOR_DISTANCE = np.inf
-
-
-def classify_distances(distances: np.ndarray, *, S_a: float, S_b: float) -> np.ndarray:
-    """Zones of horizontal distances: red d <= S_a, yellow S_a < d <= S_b, green d > S_b.
-
-    Args:
-        distances: horizontal distances from the robot base, metres (NaN = empty slot).
-        S_a: red-zone radius, metres.
-        S_b: outer radius of the yellow zone, metres.
-
-    Returns:
-        Integer zones (Zone values), NONE for NaN distances.
-    """
-    d = np.asarray(distances, dtype=float)
-    zones = np.full(d.shape, int(Zone.GREEN))
-    zones[d <= S_b] = int(Zone.YELLOW)
-    zones[d <= S_a] = int(Zone.RED)
-    zones[np.isnan(d)] = int(Zone.NONE)
-    return zones
 
 
 class ZoneClassifier(LeafSystem):

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from barrierless.systems.zones import Zone, classify_distances
-
-ZONE_NAMES = {int(Zone.GREEN): "green", int(Zone.YELLOW): "yellow", int(Zone.RED): "red"}
+from barrierless.zone_names import ZONE_NAMES, Zone, classify_distances
 
 # A joint speed below this counts as standstill, rad/s.
 STANDSTILL_SPEED = 1e-2

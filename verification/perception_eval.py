@@ -24,9 +24,7 @@ from barrierless.systems.pinhole import (
     intrinsic_matrix,
     project_points,
 )
-from barrierless.systems.zones import classify_distances
 from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
-from barrierless.verification.metrics import ZONE_NAMES
 from barrierless.verification.zone_metrics import (
     LABELS,
     PAPER_TABLE_IV,
@@ -42,6 +40,7 @@ from barrierless.verification.zone_metrics import (
     zone_confidence_bounds,
     zone_pairs,
 )
+from barrierless.zone_names import ZONE_NAMES, classify_distances
 
 # Least gap between two operators' bodies in a generated recording, m.
 MIN_OPERATOR_GAP_M = 0.05

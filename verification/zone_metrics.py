@@ -30,8 +30,9 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import beta
 
 from barrierless.verification.detection_metrics import match_detections
+from barrierless.zone_names import ZONE_ORDER
 
-ZONES = ("green", "yellow", "red")
+ZONES = ZONE_ORDER
 NONE = "none"
 LABELS = (*ZONES, NONE)
 MATCH_RADIUS_M = 0.5
