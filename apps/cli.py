@@ -12,6 +12,7 @@ import sys
 
 from pydrake.geometry import Meshcat
 
+from barrierless.models import MODELS_DIR
 from barrierless.scenario import ScenarioError, scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
@@ -183,6 +184,35 @@ def _cmd_architecture(args) -> int:
     return 0
 
 
+def _cmd_fit_surrogate(args) -> int:
+    from barrierless.apps.fit_surrogate import fit_surrogate_command
+
+    try:
+        result = fit_surrogate_command(
+            folders=args.recordings, out=pathlib.Path(args.out), scenario=_load(args)
+        )
+    except ValueError as error:
+        print(f"barrierless: error: {error}", file=sys.stderr)
+        return 2
+    stats = result["statistics"]
+    print(
+        f"fitted on {result['recordings']} recordings, {result['frames']} frames, "
+        f"{result['heads']} frame-head pairs; wrote {args.out}"
+    )
+    print("detection probability (rows: visible share bins, columns: px from the depth edge):")
+    print(f"  visible share edges {list(stats.visibility_edges)}")
+    print(f"  border edges px     {list(stats.border_edges_px)}")
+    for row in stats.detection_probability:
+        print("  " + " ".join(f"{p:.3f}" for p in row))
+    bias = stats.horizontal_bias_m
+    sigma = [stats.horizontal_covariance_m2[k][k] ** 0.5 for k in range(2)]
+    print(
+        f"horizontal error: bias ({bias[0] * 1000:.1f}, {bias[1] * 1000:.1f}) mm, "
+        f"sigma ({sigma[0] * 1000:.1f}, {sigma[1] * 1000:.1f}) mm"
+    )
+    return 0
+
+
 def _cmd_train_detector(args) -> int:
     from barrierless.learning.training import train_detector  # deferred: torch
 
@@ -327,6 +357,27 @@ def make_parser() -> argparse.ArgumentParser:
     )
     architecture.add_argument("--out", default="docs", metavar="DIR", help="folder (default docs)")
     architecture.set_defaults(func=_cmd_architecture)
+
+    fit = sub.add_parser(
+        "fit-surrogate",
+        help="fit the perception surrogate's statistics on evaluate-zones recordings",
+        description="Fit the perception surrogate (perception: surrogate) on recordings of the "
+        "rendered chain kept by `barrierless evaluate zones --out DIR` (DIR/recordings/*.json): "
+        "the detection probability by the head disc's visible share and its distance from the "
+        "image's depth edge, and the horizontal position error of reported heads. Writes the "
+        "statistics as JSON (default models/perception_surrogate.json, what scenarios load).",
+    )
+    fit.add_argument(
+        "--recordings", nargs="+", required=True, metavar="DIR", help="evaluate-zones folders"
+    )
+    fit.add_argument(
+        "--out",
+        default=str(MODELS_DIR / "perception_surrogate.json"),
+        metavar="FILE",
+        help="statistics file to write (default: the shipped models/perception_surrogate.json)",
+    )
+    _add_scenario_args(fit, default=None)
+    fit.set_defaults(func=_cmd_fit_surrogate)
 
     zones = sub.add_parser(
         "zones",

@@ -19,7 +19,7 @@ from pydrake.systems.sensors import CameraConfig
 from barrierless.ssm import SsmResult, compute_ssm
 
 MODES = ("static",)  # "dynamic" and "avoidance" arrive with their own issue.
-PERCEPTIONS = ("ground_truth", "rendered")
+PERCEPTIONS = ("ground_truth", "rendered", "surrogate")
 
 
 @dc.dataclass
@@ -246,6 +246,9 @@ class PerceptionConfig:
     processing_latency: float = 0.015625
     detector: DetectorConfig = dc.field(default_factory=DetectorConfig)
     tracker: TrackerConfig = dc.field(default_factory=TrackerConfig)
+    # With perception "surrogate": the rendered chain's error statistics (package:// or a path),
+    # fitted by `barrierless fit-surrogate` on evaluate-zones recordings.
+    surrogate: str = "package://barrierless/perception_surrogate.json"
 
 
 @dc.dataclass
@@ -267,7 +270,9 @@ class Scenario:
     # SSM inputs; the zone boundaries are computed from them.
     ssm: SsmParameters = dc.field(default_factory=SsmParameters)
     # Where the operator positions come from: "ground_truth" (the scene itself, sampled at the
-    # camera's fps) or "rendered" (depth camera -> head detector -> tracker -> estimator).
+    # camera's fps), "rendered" (depth camera -> head detector -> tracker -> estimator) or
+    # "surrogate" (the rendered chain's output drawn from the truth with the error statistics of
+    # perception_config.surrogate: for Monte Carlo, tens of times cheaper than rendering).
     perception: str = "ground_truth"
     # The overhead depth camera (Drake's CameraConfig schema).
     camera: CameraConfig = dc.field(default_factory=default_camera)

@@ -150,7 +150,8 @@ class CellDiagram:
             context: the cell's root Context (e.g. ``simulator.get_mutable_context()``).
             operators: who walks in this trial (scenario Operator entries, validated as a
                 scenario's); None keeps the scenario's. At most the cell's operator slots.
-            seed: the depth-noise seed; None keeps the scenario's ``random_seed``.
+            seed: the seed of the depth noise (rendered perception) or of the perception
+                surrogate; None keeps the scenario's ``random_seed``.
             path: the robot's routine for this trial (see ``plan_nominal_path``); None keeps
                 the planned routine. The arm starts at its first point.
 
@@ -169,8 +170,11 @@ class CellDiagram:
                 perception_shape=low_poly_shape if self.perception is not None else None,
             )
         if seed is not None:
-            for camera in station_parts(self.station, self.scenario).camera_models.values():
-                camera.set_seed(camera.GetMyMutableContextFromRoot(context), int(seed))
+            seeded = list(station_parts(self.station, self.scenario).camera_models.values())
+            if self.scenario.perception == "surrogate":
+                seeded.append(self.controller.GetSubsystemByName("perception_surrogate"))
+            for system in seeded:
+                system.set_seed(system.GetMyMutableContextFromRoot(context), int(seed))
         planner_context = self.planner.GetMyMutableContextFromRoot(context)
         if path is not None:
             self.planner.set_path(planner_context, path)

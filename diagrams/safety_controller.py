@@ -14,8 +14,9 @@ station's plant.
 Ports:
 
 - inputs: ``camera_<name>.depth_image_16u`` per camera of a rendered-perception scenario; in a
-  ground-truth scenario ``perception.ground_truth`` instead (the cell feeds it the station's
-  simulation-only ``operators.true_states``: a stand-in for perception, named as one);
+  ground-truth or surrogate scenario ``perception.ground_truth`` instead (the cell feeds it the
+  station's simulation-only ``operators.true_states``: a stand-in for perception, named as one;
+  the surrogate turns it into what the rendered chain would report);
 - outputs to the station: ``ur3.position_commanded``, ``ur3.velocity_commanded``,
   ``gripper.opening_commanded``;
 - monitoring outputs (:data:`MONITOR_OUTPUTS`): ``ssm.seen_states``, ``ssm.zones``,
@@ -36,12 +37,18 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ZeroOrderHold
 
 from barrierless.diagrams.routine import plan_routine_waypoints
-from barrierless.diagrams.station import camera_port_name, station_cameras
-from barrierless.models import ROBOT_BASE_BODY_NAME, UR3_MODEL_NAME, add_package_paths
+from barrierless.diagrams.station import camera_port_name, scenario_cameras, station_cameras
+from barrierless.models import (
+    ROBOT_BASE_BODY_NAME,
+    UR3_MODEL_NAME,
+    add_package_paths,
+    resolve_weights_path,
+)
 from barrierless.scenario import Scenario, scenario_ssm
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
 from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.operators import STATE_SIZE
+from barrierless.systems.perception_surrogate import PerceptionSurrogate, SurrogateStatistics
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.routine_planner import RoutinePlanner
@@ -129,7 +136,7 @@ def robot_model(scenario: Scenario) -> RobotModel:
         )
         q_waypoints, gripper_closed = plan.q_waypoints, plan.gripper_closed
     camera_poses = {}
-    for camera in station_cameras(scenario):
+    for camera in scenario_cameras(scenario):
         _, depth_camera = make_render_cameras(camera)
         _, _, X_WB = resolve_camera_pose(camera, scene_graph, plant)
         K = np.asarray(camera_intrinsics(camera).intrinsic_matrix(), dtype=float)
@@ -190,6 +197,46 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
     return estimator.GetOutputPort("operator_states"), config.max_operators
 
 
+def _add_perception_surrogate(
+    builder: DiagramBuilder, scenario: Scenario, model: RobotModel, num_operators: int
+):
+    """The rendered chain's stand-in: true states sampled at each capture -> PerceptionSurrogate.
+
+    Returns the seen-states output port and its slot count.
+    """
+    config = scenario.perception_config
+    camera = scenario_cameras(scenario)[0]
+    K, X_WC = model.camera_poses[camera.name]
+    intrinsics = camera_intrinsics(camera)
+    period = 1.0 / camera.fps
+    at_capture = builder.AddNamedSystem(
+        "truth_at_capture",
+        ZeroOrderHold(period, STATE_SIZE * num_operators, camera.capture_offset),
+    )
+    surrogate = builder.AddNamedSystem(
+        "perception_surrogate",
+        PerceptionSurrogate(
+            statistics=SurrogateStatistics.load(resolve_weights_path(config.surrogate)),
+            num_operators=num_operators,
+            max_operators=config.max_operators,
+            K=K,
+            X_WC=X_WC,
+            width=intrinsics.width(),
+            height=intrinsics.height(),
+            border_px=scenario.depth_noise.border_px,
+            head_radius=config.head_radius,
+            min_hits=config.tracker.min_hits,
+            max_age=config.tracker.max_age,
+            period=period,
+            offset=camera.capture_offset + config.processing_latency,
+            seed=scenario.random_seed,
+        ),
+    )
+    builder.ExportInput(at_capture.get_input_port(), GROUND_TRUTH_INPUT)
+    builder.Connect(at_capture.get_output_port(), surrogate.GetInputPort("true_states"))
+    return surrogate.GetOutputPort("operator_states"), config.max_operators
+
+
 def make_safety_controller(
     scenario: Scenario,
     *,
@@ -214,6 +261,9 @@ def make_safety_controller(
 
     if scenario.perception == "rendered":
         seen_states, num_slots = _add_rendered_perception(builder, scenario, model)
+    elif scenario.perception == "surrogate":
+        num_operators = len(scenario.operators) if num_operators is None else int(num_operators)
+        seen_states, num_slots = _add_perception_surrogate(builder, scenario, model, num_operators)
     else:
         # Ground truth, sampled at the camera rate.
         num_slots = len(scenario.operators) if num_operators is None else int(num_operators)

@@ -83,9 +83,14 @@ def is_simulation_only(port_name: str) -> bool:
     return port_name in SIMULATION_ONLY_OUTPUTS or port_name.endswith(LABEL_IMAGE_SUFFIX)
 
 
+def scenario_cameras(scenario: Scenario) -> list:
+    """The cameras the scenario declares (whether or not the station renders them)."""
+    return [scenario.camera]
+
+
 def station_cameras(scenario: Scenario) -> list:
     """The cameras whose depth images the station outputs (none without rendered perception)."""
-    return [scenario.camera] if scenario.perception == "rendered" else []
+    return scenario_cameras(scenario) if scenario.perception == "rendered" else []
 
 
 @dataclasses.dataclass

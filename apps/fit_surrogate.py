@@ -1,0 +1,39 @@
+"""`barrierless fit-surrogate`: the perception surrogate's statistics from evaluate-zones runs."""
+
+from __future__ import annotations
+
+import pathlib
+
+from barrierless.scenario import Scenario
+from barrierless.systems.pinhole import camera_intrinsics
+from barrierless.verification.surrogate_fit import fit_surrogate, load_recordings
+
+
+def fit_surrogate_command(*, folders: list[str], out: pathlib.Path, scenario: Scenario) -> dict:
+    """Fits the statistics on the recordings kept in ``folders`` and writes them to ``out``.
+
+    Args:
+        folders: ``evaluate zones --out`` folders (their ``recordings/*.json``).
+        out: the statistics file to write (JSON).
+        scenario: gives the camera's image size and the depth noise's border band.
+
+    Returns:
+        A summary: frames, heads, the detection probability table, the position error.
+    """
+    recordings = [r for folder in folders for r in load_recordings(folder)]
+    intrinsics = camera_intrinsics(scenario.camera)
+    statistics = fit_surrogate(
+        recordings,
+        width=intrinsics.width(),
+        height=intrinsics.height(),
+        border_px=scenario.depth_noise.border_px,
+        source=f"{len(recordings)} evaluate-zones recordings in {', '.join(folders)}",
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(statistics.to_json())
+    return {
+        "frames": statistics.frames,
+        "heads": statistics.heads,
+        "recordings": len(recordings),
+        "statistics": statistics,
+    }

@@ -1,0 +1,311 @@
+"""A perception surrogate: the rendered chain's output, from the truth and measured statistics.
+
+Rendering a 640 x 480 depth frame, running the CNN, SORT and the estimator costs tens of
+milliseconds a frame; a Monte-Carlo trial of thousands needs less. The surrogate gives the same
+output as the rendered chain (the estimator's ``operator_states``: x, y, height, present per
+slot, at the camera rate, ``processing_latency`` after each capture) from the true operator
+states, with error statistics fitted on recordings of the rendered chain
+(``barrierless fit-surrogate``, stored in ``models/perception_surrogate.json``):
+
+- **Detection** of a head in a frame with a probability that depends on its visibility: the
+  share of its disc inside the image's valid depth area (the band without depth at the border
+  excluded), binned, and on its distance from that band. A head outside the image is never
+  detected. Occlusion (by the arm, by other people) is not modelled.
+- **Tracks** as SORT makes them: reported once detected ``min_hits`` times, coasting on a
+  constant-velocity prediction through up to ``max_age`` missed frames, then dropped (the
+  tracker's own settings, from the scenario).
+- **Errors**: a detected head is reported at its true position plus a Gaussian horizontal error
+  (fitted bias and covariance) and a Gaussian height error (fitted bias and sigma).
+
+Randomness: frame k draws from ``np.random.default_rng([seed, k])``, the seed a numeric
+parameter in the Context (:meth:`PerceptionSurrogate.set_seed`), so any trial replays.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from barrierless.systems.operators import STATE_SIZE
+from barrierless.systems.pinhole import project_points
+
+# Points of the unit disc used to measure the visible share of a head disc (a 9 x 9 grid).
+_GRID = np.stack(np.meshgrid(np.linspace(-1, 1, 9), np.linspace(-1, 1, 9)), axis=-1).reshape(-1, 2)
+_DISC = _GRID[np.linalg.norm(_GRID, axis=1) <= 1.0]
+
+
+@dataclasses.dataclass(frozen=True)
+class SurrogateStatistics:
+    """Error statistics of the rendered perception chain (what ``fit-surrogate`` measures).
+
+    Attributes:
+        visibility_edges: bin edges of the visible share of the head disc (ascending, 0 .. 1).
+        border_edges_px: bin edges of the head centre's distance from the valid-depth area's
+            edge, px (ascending, from 0).
+        detection_probability: (len(visibility_edges) - 1, len(border_edges_px) - 1)
+            probabilities that the detector finds a head in a frame.
+        horizontal_bias_m: mean [x, y] error of a reported head, m.
+        horizontal_covariance_m2: 2 x 2 covariance of that error, m^2.
+        height_bias_m: mean height error, m.
+        height_sigma_m: standard deviation of the height error, m.
+        source: what the statistics were fitted on.
+        frames: camera frames in the fit.
+        heads: frame-head pairs in the fit.
+    """
+
+    visibility_edges: tuple[float, ...]
+    border_edges_px: tuple[float, ...]
+    detection_probability: tuple[tuple[float, ...], ...]
+    horizontal_bias_m: tuple[float, float]
+    horizontal_covariance_m2: tuple[tuple[float, float], tuple[float, float]]
+    height_bias_m: float
+    height_sigma_m: float
+    source: str = ""
+    frames: int = 0
+    heads: int = 0
+
+    def __post_init__(self):
+        p = np.asarray(self.detection_probability, dtype=float)
+        shape = (len(self.visibility_edges) - 1, len(self.border_edges_px) - 1)
+        if p.shape != shape:
+            raise ValueError(f"detection_probability has shape {p.shape}, the bins give {shape}")
+        if not np.all((p >= 0.0) & (p <= 1.0)):
+            raise ValueError(f"detection_probability={p.tolist()!r} must lie in [0, 1]")
+        cov = np.asarray(self.horizontal_covariance_m2, dtype=float)
+        if cov.shape != (2, 2) or np.any(np.linalg.eigvalsh((cov + cov.T) / 2) < -1e-15):
+            raise ValueError(f"horizontal_covariance_m2={cov.tolist()!r} must be a 2x2 covariance")
+        if not self.height_sigma_m >= 0.0:
+            raise ValueError(f"height_sigma_m={self.height_sigma_m!r} must be >= 0")
+
+    def probability(self, visibility: np.ndarray, border_px: np.ndarray) -> np.ndarray:
+        """Detection probability of heads with these visible shares and border distances."""
+        visibility = np.asarray(visibility, dtype=float)
+        i = np.clip(
+            np.searchsorted(self.visibility_edges, visibility, side="right") - 1,
+            0,
+            len(self.visibility_edges) - 2,
+        )
+        j = np.clip(
+            np.searchsorted(self.border_edges_px, border_px, side="right") - 1,
+            0,
+            len(self.border_edges_px) - 2,
+        )
+        p = np.asarray(self.detection_probability)[i, j]
+        return np.where(visibility > 0.0, p, 0.0)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=1)
+
+    @staticmethod
+    def from_json(text: str, *, source: str = "") -> SurrogateStatistics:
+        """Parses :meth:`to_json` output.
+
+        Raises:
+            ValueError: malformed content, naming ``source`` and the field.
+        """
+        try:
+            data = json.loads(text)
+            fields = {f.name for f in dataclasses.fields(SurrogateStatistics)}
+            unknown = set(data) - fields
+            if unknown:
+                raise ValueError(f"unknown fields {sorted(unknown)}")
+            data["visibility_edges"] = tuple(data["visibility_edges"])
+            data["border_edges_px"] = tuple(data["border_edges_px"])
+            data["detection_probability"] = tuple(map(tuple, data["detection_probability"]))
+            data["horizontal_bias_m"] = tuple(data["horizontal_bias_m"])
+            data["horizontal_covariance_m2"] = tuple(map(tuple, data["horizontal_covariance_m2"]))
+            return SurrogateStatistics(**data)
+        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as error:
+            raise ValueError(f"{source or 'surrogate statistics'}: {error}") from error
+
+    @staticmethod
+    def load(path: str | pathlib.Path) -> SurrogateStatistics:
+        path = pathlib.Path(path)
+        if not path.is_file():
+            raise ValueError(f"perception surrogate statistics {str(path)!r} do not exist")
+        return SurrogateStatistics.from_json(path.read_text(), source=str(path))
+
+
+def head_visibility(
+    uv: np.ndarray, radius_px: np.ndarray, *, width: int, height: int, border_px
+) -> tuple[np.ndarray, np.ndarray]:
+    """Visible share of each head disc and its centre's distance from the valid-depth edge.
+
+    Args:
+        uv: (N, 2) projected head centres, px.
+        radius_px: (N,) projected head radii, px.
+        width, height: image size, px.
+        border_px: [left, right, top, bottom] band without depth, px.
+
+    Returns:
+        (visible share in [0, 1], distance of the centre from the valid area's edge, px; 0
+        outside it).
+    """
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    r = np.asarray(radius_px, dtype=float).reshape(-1)
+    left, right, top, bottom = (float(b) for b in border_px)
+    lo = np.array([left, top])
+    hi = np.array([width - 1 - right, height - 1 - bottom])
+    points = uv[:, None, :] + r[:, None, None] * _DISC[None, :, :]
+    inside = np.all((points >= lo) & (points <= hi), axis=2)
+    visible = inside.mean(axis=1) if len(uv) else np.zeros(0)
+    border = np.minimum(uv - lo, hi - uv).min(axis=1) if len(uv) else np.zeros(0)
+    return visible, np.maximum(border, 0.0)
+
+
+@dataclasses.dataclass
+class _Track:
+    hits: int = 0
+    misses: int = 0
+    xy: np.ndarray | None = None
+    velocity: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
+    height: float = 0.0
+    slot: int = -1
+
+
+class PerceptionSurrogate(LeafSystem):
+    """The rendered chain's ``operator_states`` from the true ones (see the module docstring).
+
+    .. pydrake_system::
+        name: PerceptionSurrogate
+        input_ports:
+        - true_states
+        output_ports:
+        - operator_states
+
+    ``true_states``: STATE_SIZE per true operator (x, y, head-top height, present), sampled at
+    the capture time. ``operator_states``: STATE_SIZE per output slot, as the estimator gives
+    them. Each true operator has its own track (no identity switches, no ghosts: the rendered
+    chain measured none).
+    """
+
+    def __init__(
+        self,
+        *,
+        statistics: SurrogateStatistics,
+        num_operators: int,
+        max_operators: int,
+        K: np.ndarray,
+        X_WC,
+        width: int,
+        height: int,
+        border_px,
+        head_radius: float,
+        min_hits: int,
+        max_age: int,
+        period: float,
+        offset: float,
+        seed: int = 0,
+    ):
+        super().__init__()
+        if not period > 0:
+            raise ValueError(f"period={period!r} must be > 0")
+        if max_operators < 1:
+            raise ValueError(f"max_operators={max_operators!r} must be >= 1")
+        if min_hits < 1 or max_age < 0:
+            raise ValueError(f"min_hits={min_hits!r} must be >= 1 and max_age={max_age!r} >= 0")
+        self._stats = statistics
+        self._n = int(num_operators)
+        self._slots = int(max_operators)
+        self._K = np.asarray(K, dtype=float)
+        self._X_WC = X_WC
+        self._size = (int(width), int(height))
+        self._border = list(border_px)
+        self._head_radius = float(head_radius)
+        self._min_hits = int(min_hits)
+        self._max_age = int(max_age)
+        self._period = float(period)
+        self._offset = float(offset)
+        self._cov_chol = np.linalg.cholesky(
+            np.asarray(statistics.horizontal_covariance_m2) + 1e-18 * np.eye(2)
+        )
+        self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
+        self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self._tracks_index = self.DeclareAbstractState(
+            AbstractValue.Make(tuple(_Track() for _ in range(self._n)))
+        )
+        self._states_index = self.DeclareDiscreteState(np.zeros(STATE_SIZE * self._slots))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, self._offset, self._Update)
+        self.DeclareVectorOutputPort(
+            "operator_states",
+            STATE_SIZE * self._slots,
+            lambda context, output: output.SetFromVector(
+                context.get_discrete_state(self._states_index).value()
+            ),
+            prerequisites_of_calc={self.xd_ticket()},
+        )
+
+    def set_seed(self, context: Context, seed: int) -> None:
+        """Sets the seed of the per-frame generators in this system's Context."""
+        if int(seed) != seed or seed < 0:
+            raise ValueError(f"seed={seed!r} must be an integer >= 0")
+        context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
+
+    def get_seed(self, context: Context) -> int:
+        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
+
+    def _Update(self, context, state):
+        seed = self.get_seed(context)
+        frame = int(round((context.get_time() - self._offset) / self._period))
+        rng = np.random.default_rng([seed, max(frame, 0)])
+        truth = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
+        old = context.get_abstract_state(self._tracks_index).get_value()
+        tracks = [dataclasses.replace(t) for t in old]
+        detected = self._detected(truth, rng)
+        noise = rng.standard_normal((self._n, 3))
+        used = {t.slot for t in tracks if t.slot >= 0}
+        out = np.zeros(STATE_SIZE * self._slots)
+        for i, track in enumerate(tracks):
+            if detected[i]:
+                xy = (
+                    truth[i, :2]
+                    + np.asarray(self._stats.horizontal_bias_m)
+                    + self._cov_chol @ noise[i, :2]
+                )
+                if track.xy is not None and track.misses == 0:
+                    track.velocity = (xy - track.xy) / self._period
+                track.xy, track.misses, track.hits = xy, 0, track.hits + 1
+                track.height = float(
+                    truth[i, 2]
+                    + self._stats.height_bias_m
+                    + self._stats.height_sigma_m * noise[i, 2]
+                )
+            elif track.xy is not None:
+                track.misses += 1
+                track.xy = track.xy + track.velocity * self._period
+                if track.misses > self._max_age:
+                    tracks[i] = track = _Track()
+            reported = track.xy is not None and track.hits >= self._min_hits
+            if reported and track.slot < 0:
+                free = [s for s in range(self._slots) if s not in used]
+                if free:
+                    track.slot = free[0]
+                    used.add(track.slot)
+            if not reported and track.slot >= 0:
+                used.discard(track.slot)
+                track.slot = -1
+            if reported and track.slot >= 0:
+                k = STATE_SIZE * track.slot
+                out[k : k + STATE_SIZE] = [track.xy[0], track.xy[1], track.height, 1.0]
+        state.get_mutable_abstract_state(self._tracks_index).set_value(tuple(tracks))
+        state.get_mutable_discrete_state(self._states_index).SetFromVector(out)
+
+    def _detected(self, truth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        draws = rng.random(self._n)
+        present = truth[:, 3] > 0.5
+        if not present.any():
+            return np.zeros(self._n, dtype=bool)
+        centres = np.column_stack([truth[:, 0], truth[:, 1], truth[:, 2] - self._head_radius])
+        uv = project_points(self._K, self._X_WC, centres)
+        depth = (self._X_WC.inverse().multiply(centres.T))[2]
+        radius_px = self._K[0, 0] * self._head_radius / np.maximum(depth, 1e-6)
+        visible, border = head_visibility(
+            uv, radius_px, width=self._size[0], height=self._size[1], border_px=self._border
+        )
+        visible = np.where(depth > 0, visible, 0.0)
+        return present & (draws < self._stats.probability(visible, border))

@@ -1,0 +1,210 @@
+"""The perception surrogate: visibility, track logic, seeds, the fit, and the cell with it."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from barrierless.diagrams.safety_controller import robot_model
+from barrierless.diagrams.simulate import simulate
+from barrierless.scenario_loading import load_scenario
+from barrierless.systems.perception_surrogate import (
+    PerceptionSurrogate,
+    SurrogateStatistics,
+    head_visibility,
+)
+from barrierless.systems.pinhole import project_points
+from barrierless.verification.surrogate_fit import fit_surrogate
+from barrierless.verification.zone_metrics import FrameRecord
+
+PERIOD = 1.0 / 30.0
+
+
+def _stats(p: float, *, sigma: float = 0.0, bias=(0.0, 0.0)) -> SurrogateStatistics:
+    return SurrogateStatistics(
+        visibility_edges=(0.0, 0.5, 1.0 + 1e-9),
+        border_edges_px=(0.0, 1e9),
+        detection_probability=((p,), (p,)),
+        horizontal_bias_m=tuple(bias),
+        horizontal_covariance_m2=((sigma**2, 0.0), (0.0, sigma**2)),
+        height_bias_m=0.0,
+        height_sigma_m=0.0,
+    )
+
+
+def test_head_visibility_counts_the_disc_inside_the_valid_depth_area():
+    visible, border = head_visibility(
+        np.array([[320.0, 240.0], [8.0, 240.0], [-50.0, 240.0]]),
+        np.array([20.0, 20.0, 20.0]),
+        width=640,
+        height=480,
+        border_px=[8, 8, 4, 4],
+    )
+    # The valid area spans v in [4, 475]: the centre is 235 px from its bottom edge.
+    assert visible[0] == 1.0 and border[0] == pytest.approx(235.0)
+    assert 0.4 < visible[1] < 0.6 and border[1] == 0.0  # centred on the edge: about half
+    assert visible[2] == 0.0
+
+
+def test_statistics_check_their_shape_and_round_trip_through_json(tmp_path):
+    stats = _stats(0.9, sigma=0.01)
+    assert SurrogateStatistics.from_json(stats.to_json()) == stats
+    with pytest.raises(ValueError, match="shape"):
+        dataclasses.replace(stats, detection_probability=((0.5,),))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        dataclasses.replace(stats, detection_probability=((1.5,), (0.5,)))
+    bad = tmp_path / "s.json"
+    bad.write_text(stats.to_json().replace('"source"', '"sauce"'))
+    with pytest.raises(ValueError, match=r"s\.json.*sauce"):
+        SurrogateStatistics.load(bad)
+    with pytest.raises(ValueError, match="do not exist"):
+        SurrogateStatistics.load(tmp_path / "missing.json")
+
+
+def _run(stats, walker_xy, *, duration=1.0, seed=0, min_hits=2, max_age=3, velocity=(0, 0)):
+    """One operator (head top 1.75 m) standing at / moving from walker_xy, seen by the surrogate."""
+    scenario = load_scenario(None)
+    K, X_WC = robot_model(scenario).camera_poses[scenario.camera.name]
+    builder = DiagramBuilder()
+    surrogate = builder.AddSystem(
+        PerceptionSurrogate(
+            statistics=stats,
+            num_operators=1,
+            max_operators=3,
+            K=K,
+            X_WC=X_WC,
+            width=640,
+            height=480,
+            border_px=[8, 8, 4, 4],
+            head_radius=0.11,
+            min_hits=min_hits,
+            max_age=max_age,
+            period=PERIOD,
+            offset=0.0,
+            seed=seed,
+        )
+    )
+
+    times = np.array([0.0, duration])
+    start = np.array([walker_xy[0], walker_xy[1], 1.75, 1.0])
+    end = start + np.array([velocity[0], velocity[1], 0.0, 0.0]) * duration
+    truth = builder.AddSystem(
+        TrajectorySource(PiecewisePolynomial.FirstOrderHold(times, np.column_stack([start, end])))
+    )
+    builder.Connect(truth.get_output_port(), surrogate.GetInputPort("true_states"))
+    logger = LogVectorOutput(surrogate.GetOutputPort("operator_states"), builder, PERIOD)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(duration)
+    log = logger.FindLog(simulator.get_context())
+    return log.sample_times(), log.data().T.reshape(-1, 3, 4)
+
+
+IN_VIEW = (0.25, -0.68)  # the table's edge on the camera's side: red, in view
+
+
+def test_a_sure_detector_reports_after_min_hits_at_the_true_position():
+    t, states = _run(_stats(1.0), IN_VIEW, min_hits=3)
+    present = states[:, 0, 3] > 0.5
+    # Captures at 0, 1/30, 2/30: reported from the third one on.
+    assert not present[t < 2 * PERIOD - 1e-9].any()
+    assert present[t > 2 * PERIOD + 1e-9].all()
+    np.testing.assert_allclose(states[present, 0, :2], np.tile(IN_VIEW, (present.sum(), 1)))
+    assert not (states[:, 1:, 3] > 0.5).any()  # one operator, one slot
+
+
+def test_out_of_view_or_never_detected_is_never_reported():
+    _, states = _run(_stats(1.0), (0.0, 2.0))  # the +y side: outside the image
+    assert not (states[:, :, 3] > 0.5).any()
+    _, states = _run(_stats(0.0), IN_VIEW)
+    assert not (states[:, :, 3] > 0.5).any()
+
+
+def test_a_track_coasts_for_max_age_frames_after_its_head_leaves_the_view():
+    # Walks towards +y at 1 m/s from the table's edge on the seen side and leaves the image.
+    t, states = _run(_stats(1.0), (0.0, -0.4), duration=1.5, velocity=(0.0, 1.0), max_age=3)
+    scenario = load_scenario(None)
+    K, X_WC = robot_model(scenario).camera_poses[scenario.camera.name]
+    head = np.column_stack([np.zeros_like(t), -0.4 + t, np.full_like(t, 1.75 - 0.11)])
+    depth = X_WC.inverse().multiply(head.T)[2]
+    visible, _ = head_visibility(
+        project_points(K, X_WC, head),
+        525.0 * 0.11 / depth,
+        width=640,
+        height=480,
+        border_px=[8, 8, 4, 4],
+    )
+    last_seen = t[visible > 0].max()
+    # A log sample at t shows the state after the update of the previous capture, t - PERIOD.
+    updated = t - PERIOD
+    present = states[:, 0, 3] > 0.5
+    # Reported (coasting) for exactly 3 more frames after the last frame the head was visible,
+    # on a constant-velocity prediction that keeps up with the walker.
+    assert updated[present].max() == pytest.approx(last_seen + 3 * PERIOD)
+    coasting = present & (updated > last_seen + 1e-9)
+    assert coasting.sum() == 3
+    np.testing.assert_allclose(states[coasting, 0, 1], -0.4 + updated[coasting], atol=1e-9)
+
+
+def test_errors_follow_the_statistics_and_the_seed_replays_them():
+    stats = _stats(1.0, sigma=0.02, bias=(0.01, -0.005))
+    _, a = _run(stats, IN_VIEW, duration=3.0, seed=1)
+    _, b = _run(stats, IN_VIEW, duration=3.0, seed=1)
+    _, c = _run(stats, IN_VIEW, duration=3.0, seed=2)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    err = a[a[:, 0, 3] > 0.5, 0, :2] - np.array(IN_VIEW)
+    assert err.mean(axis=0) == pytest.approx([0.01, -0.005], abs=0.006)
+    assert err.std(axis=0) == pytest.approx([0.02, 0.02], rel=0.3)
+
+
+def _record(true_uv, detected, track_xy=None, true_xy=(0.0, 0.0)):
+    true_uv = np.array([true_uv], dtype=float)
+    detections = np.array([[*true_uv[0], 0.9]]) if detected else np.zeros((0, 3))
+    tracks = np.zeros((0, 2)) if track_xy is None else np.array([track_xy], dtype=float)
+    return FrameRecord(
+        time=0.0,
+        true_xy=np.array([true_xy], dtype=float),
+        true_zone=["red"],
+        in_view=np.array([True]),
+        true_uv=true_uv,
+        visible_fraction=np.array([1.0]),
+        radius_px=np.array([20.0]),
+        detections=detections,
+        track_ids=np.arange(len(tracks)),
+        track_xy=tracks,
+        track_zone=["red"] * len(tracks),
+        track_predicted=np.zeros(len(tracks), dtype=bool),
+    )
+
+
+def test_the_fit_counts_detections_per_bin_and_measures_the_error():
+    centre, edge = (320.0, 240.0), (15.0, 240.0)  # fully visible, deep / 7 px from the edge
+    records = [_record(centre, k % 10 != 0, track_xy=(0.01, 0.0)) for k in range(100)]
+    records += [_record(edge, k % 2 == 0) for k in range(40)]
+    stats = fit_surrogate([records], width=640, height=480, border_px=[8, 8, 4, 4])
+    visible, border = head_visibility(
+        np.array([centre, edge]),
+        np.array([20.0, 20.0]),
+        width=640,
+        height=480,
+        border_px=[8, 8, 4, 4],
+    )
+    p_centre, p_edge = stats.probability(visible, border)
+    assert p_centre == pytest.approx((90 + 0.5) / 101)
+    assert p_edge == pytest.approx((20 + 0.5) / 41)
+    assert stats.horizontal_bias_m == pytest.approx((0.01, 0.0))
+    assert stats.frames == 140 and stats.heads == 140
+
+
+def test_the_cell_runs_with_the_shipped_surrogate_and_stops_in_red():
+    scenario = load_scenario("one_operator", scenario_text="{perception: surrogate, duration: 8}")
+    log = simulate(scenario=scenario)
+    assert (log.seen_states[:, :, 3] > 0.5).any()
+    assert log.stop_count >= 1
+    red = log.closest[:, 1] == 2
+    assert red.any() and np.all(log.protective_stop[red] == 1.0)
