@@ -184,6 +184,38 @@ def _cmd_architecture(args) -> int:
     return 0
 
 
+def _cmd_coverage(args) -> int:
+    import numpy as np
+
+    # Deferred: the cell's modules take seconds to import.
+    from barrierless.verification.coverage import compute_coverage, write_coverage
+
+    scenario = _load(args)
+    low, high, step = args.heights
+    if not 0 < low <= high or not step > 0:
+        print(
+            f"barrierless: error: --heights {low} {high} {step}: need 0 < LOW <= HIGH, STEP > 0",
+            file=sys.stderr,
+        )
+        return 2
+    heights = np.round(np.arange(low, high + 1e-9, step), 4)
+    result = compute_coverage(scenario, heights_m=heights, grid_step_m=args.grid)
+    out = pathlib.Path(args.out)
+    summary = write_coverage(result, out)
+    print(
+        f"protective area: radius {summary['protective_radius_m']:.3f} m around the base; "
+        f"cameras: {', '.join(summary['cameras'])}"
+    )
+    for entry in summary["heights"]:
+        print(
+            f"  head height {entry['head_height_m']:.2f} m: {entry['covered_fraction']:6.1%} "
+            f"covered, {entry['blind_area_m2']:.2f} m^2 blind"
+        )
+    verdict = "covered" if summary["fully_covered"] else "NOT fully covered"
+    print(f"the protective area is {verdict}; wrote {out}/coverage.json, coverage.png")
+    return 0
+
+
 def _cmd_fit_surrogate(args) -> int:
     from barrierless.apps.fit_surrogate import fit_surrogate_command
 
@@ -357,6 +389,32 @@ def make_parser() -> argparse.ArgumentParser:
     )
     architecture.add_argument("--out", default="docs", metavar="DIR", help="folder (default docs)")
     architecture.set_defaults(func=_cmd_architecture)
+
+    coverage = sub.add_parser(
+        "coverage",
+        help="which part of the protective area the cameras see, per head height",
+        description="For head-top heights from LOW to HIGH, compute which part of the "
+        "protective area (where a person walking at v_h reaches the robot's reach within the "
+        "response time; at least the S_b disc) some camera sees with the whole head disc: inside "
+        "the valid depth area, in range, not hidden by the static cell (table, robot at rest, "
+        "rendered by the camera itself). Writes DIR/coverage.json (covered share and blind "
+        "region polygons per height) and DIR/coverage.png (map with camera footprints and zone "
+        "rings).",
+    )
+    _add_scenario_args(coverage, default=None)
+    coverage.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    coverage.add_argument(
+        "--heights",
+        nargs=3,
+        type=float,
+        default=(1.0, 1.95, 0.05),
+        metavar=("LOW", "HIGH", "STEP"),
+        help="head-top heights, m (default 1.0 1.95 0.05: crouching to tall)",
+    )
+    coverage.add_argument(
+        "--grid", type=float, default=0.02, metavar="M", help="floor grid step, m (default 0.02)"
+    )
+    coverage.set_defaults(func=_cmd_coverage)
 
     fit = sub.add_parser(
         "fit-surrogate",
