@@ -13,7 +13,7 @@ import sys
 from pydrake.geometry import Meshcat
 
 from barrierless.models import MODELS_DIR
-from barrierless.scenario import ScenarioError, scenario_ssm
+from barrierless.scenario import MODES, ScenarioError, scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
 
@@ -369,7 +369,13 @@ def make_parser() -> argparse.ArgumentParser:
         "of the time simulated so far.",
     )
     _add_scenario_args(sim, default=DEFAULT_SCENARIO)
-    sim.add_argument("--mode", choices=["static"], help="operation mode (overrides the scenario)")
+    sim.add_argument(
+        "--mode",
+        choices=list(MODES),
+        help="operation mode (overrides the scenario): static (the paper's first: red stops), "
+        "dynamic (the paper's dynamic zones: red slows to 25 %%, a stop within 200 mm of the "
+        "elbow or wrist) or dynamic_iso (a stop inside each link's ISO/TS 15066 distance)",
+    )
     sim.add_argument(
         "--duration", type=float, metavar="S", help="simulated seconds (overrides the scenario)"
     )

@@ -18,7 +18,7 @@ from pydrake.systems.sensors import CameraConfig
 
 from barrierless.ssm import SsmResult, compute_ssm
 
-MODES = ("static",)  # "dynamic" and "avoidance" arrive with their own issue.
+MODES = ("static", "dynamic", "dynamic_iso")  # "avoidance" arrives with its replanner.
 PERCEPTIONS = ("ground_truth", "rendered", "surrogate")
 
 
@@ -116,6 +116,44 @@ class StaticModeTable:
     green: float = 1.0
     # Speed scale while the closest operator is in the yellow zone.
     yellow: float = 0.5
+
+
+@dc.dataclass
+class DynamicModeTable:
+    """The dynamic modes: zones only slow the robot; a stop comes from link clearance.
+
+    "dynamic" is the paper's: a category-2 stop while a seen operator is within
+    ``stop_distance`` of a monitored link. "dynamic_iso" stops when the distance to a monitored
+    link falls below the ISO/TS 15066 protective separation distance S_p computed every cycle
+    from that link's actual speed toward the operator (ssm block's speeds and times, C, Z_d,
+    Z_r).
+    """
+
+    # Speed scales (share of nominal path speed) per zone of the closest operator.
+    green: float = 1.0
+    yellow: float = 0.5
+    red: float = 0.25
+    # "dynamic": stop while a seen operator is this close to a monitored link, m (the paper's).
+    stop_distance: float = 0.2
+    # The monitored robot bodies (model body names): the paper's elbow and wrist.
+    monitored_links: list[str] = dc.field(
+        default_factory=lambda: ["forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link"]
+    )
+    # Monitor every body of the arm and the gripper instead.
+    all_links: bool = False
+    # Radius of the cylinder that stands for a seen operator, m.
+    operator_radius: float = 0.25
+
+
+@dc.dataclass
+class StopRules:
+    """Category-2 stops and restarts, in every mode."""
+
+    # A stop is released once its cause has been gone this long, s (hysteresis against chatter
+    # at a zone boundary). 0 releases at the first cycle without a cause (the paper's rule).
+    restart_delay: float = 0.0
+    # A stop that begins within this time of the last restart counts as chatter, s.
+    chatter_window: float = 1.0
 
 
 @dc.dataclass
@@ -263,10 +301,17 @@ class Scenario:
     robot_limits: RobotLimits = dc.field(default_factory=RobotLimits)
     # People in the cell.
     operators: list[Operator] = dc.field(default_factory=list)
-    # Operation mode: "static" (green 100 %, yellow 50 %, red category-2 stop).
+    # Operation mode: "static" (green 100 %, yellow 50 %, red category-2 stop), "dynamic" (the
+    # paper's dynamic zones: 100 / 50 / 25 %, a stop while a seen operator is within 200 mm of
+    # the elbow or wrist) or "dynamic_iso" (the same speeds, a stop inside each link's ISO/TS
+    # 15066 protective distance from its actual speed); see DynamicModeTable.
     mode: str = "static"
     # Speed scales of the static mode.
     static_mode: StaticModeTable = dc.field(default_factory=StaticModeTable)
+    # Speed scales and stop rule of the dynamic modes.
+    dynamic_mode: DynamicModeTable = dc.field(default_factory=DynamicModeTable)
+    # Stops and restarts.
+    stops: StopRules = dc.field(default_factory=StopRules)
     # SSM inputs; the zone boundaries are computed from them.
     ssm: SsmParameters = dc.field(default_factory=SsmParameters)
     # Where the operator positions come from: "ground_truth" (the scene itself, sampled at the

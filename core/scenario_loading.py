@@ -288,6 +288,37 @@ def validate_scenario(
             value,
             "must be in [0, 1]",
         )
+    for name in ("green", "yellow", "red"):
+        value = getattr(s.dynamic_mode, name)
+        _require(
+            _finite(value) and 0 <= value <= 1,
+            source,
+            f"dynamic_mode.{name}",
+            value,
+            "must be in [0, 1]",
+        )
+    for name in ("stop_distance", "operator_radius"):
+        value = getattr(s.dynamic_mode, name)
+        _require(
+            _finite(value) and value >= 0, source, f"dynamic_mode.{name}", value, "must be >= 0"
+        )
+    _require(
+        s.dynamic_mode.operator_radius > 0,
+        source,
+        "dynamic_mode.operator_radius",
+        s.dynamic_mode.operator_radius,
+        "must be > 0",
+    )
+    _require(
+        s.dynamic_mode.all_links or len(s.dynamic_mode.monitored_links) > 0,
+        source,
+        "dynamic_mode.monitored_links",
+        s.dynamic_mode.monitored_links,
+        "must name at least one body (or set all_links: true)",
+    )
+    for name in ("restart_delay", "chatter_window"):
+        value = getattr(s.stops, name)
+        _require(_finite(value) and value >= 0, source, f"stops.{name}", value, "must be >= 0")
     for f in dc.fields(SsmParameters):
         value = getattr(s.ssm, f.name)
         _require(_finite(value) and value >= 0, source, f"ssm.{f.name}", value, "must be >= 0")

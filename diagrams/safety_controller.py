@@ -36,6 +36,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ZeroOrderHold
 
+from barrierless.diagrams.dynamic_zones import add_link_clearance
 from barrierless.diagrams.routine import plan_routine_waypoints
 from barrierless.diagrams.station import camera_port_name, scenario_cameras, station_cameras
 from barrierless.models import (
@@ -67,6 +68,8 @@ MONITOR_OUTPUTS = (
     "ssm.speed_scale",
     "ssm.protective_stop",
     "ssm.stop_count",
+    "ssm.restart_count",
+    "ssm.chatter_count",
     "trajectory.path_speed",
     "trajectory.path_time",
     "trajectory.path_switches",
@@ -279,14 +282,32 @@ def make_safety_controller(
             num_slots=num_slots, p_WBase_xy=model.p_WBase[:2], S_a=ssm.S_a_m, S_b=ssm.S_b_m
         ),
     )
-    supervisor = builder.AddNamedSystem(
-        "mode_supervisor",
-        ModeSupervisor(
+    stops = scenario.stops
+    if scenario.mode == "static":
+        table = scenario.static_mode
+        supervisor = ModeSupervisor(
             update_period=rates.control_period,
-            green_scale=scenario.static_mode.green,
-            yellow_scale=scenario.static_mode.yellow,
-        ),
-    )
+            green_scale=table.green,
+            yellow_scale=table.yellow,
+            restart_delay=stops.restart_delay,
+            chatter_window=stops.chatter_window,
+        )
+    else:
+        table = scenario.dynamic_mode
+        supervisor = ModeSupervisor(
+            update_period=rates.control_period,
+            green_scale=table.green,
+            yellow_scale=table.yellow,
+            red_scale=table.red,
+            stop_in_red=False,
+            use_clearance=True,
+            restart_delay=stops.restart_delay,
+            chatter_window=stops.chatter_window,
+        )
+    supervisor = builder.AddNamedSystem("mode_supervisor", supervisor)
+    if scenario.mode != "static":
+        clearance = add_link_clearance(builder, scenario, seen_states, num_slots)
+        builder.Connect(clearance, supervisor.GetInputPort("clearance"))
     path = plan_nominal_path(
         q_waypoints=model.q_waypoints,
         gripper_closed=model.gripper_closed,
@@ -302,7 +323,7 @@ def make_safety_controller(
         SpeedScaledTrajectorySource(
             default_path=path,
             update_period_s=rates.control_period,
-            initial_speed_scale=scenario.static_mode.green,
+            initial_speed_scale=table.green,
         ),
     )
     builder.Connect(planner.GetOutputPort("path"), trajectory.GetInputPort("path"))
@@ -321,6 +342,8 @@ def make_safety_controller(
         ("ssm.speed_scale", supervisor.GetOutputPort("speed_scale")),
         ("ssm.protective_stop", supervisor.GetOutputPort("protective_stop")),
         ("ssm.stop_count", supervisor.GetOutputPort("stop_count")),
+        ("ssm.restart_count", supervisor.GetOutputPort("restart_count")),
+        ("ssm.chatter_count", supervisor.GetOutputPort("chatter_count")),
         ("trajectory.path_speed", trajectory.GetOutputPort("path_speed")),
         ("trajectory.path_time", trajectory.GetOutputPort("path_time")),
         ("trajectory.path_switches", trajectory.GetOutputPort("path_switches")),

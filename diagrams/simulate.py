@@ -39,6 +39,8 @@ class SimulationLog:
         separation: least operator-robot signed distance at each sample (T,), m.
         min_separation: least separation over the run at the controller rate, m.
         stop_count: number of category-2 stops requested.
+        restart_count: number of stops released (see ``scenario.stops``).
+        chatter_count: stops that began within ``stops.chatter_window`` of a restart.
         operator_names: names of the operators.
         arm_velocity_limits: UR3 joint velocity limits, rad/s.
         p_WBase_xy: horizontal position of the robot base in the world, m.
@@ -72,6 +74,8 @@ class SimulationLog:
     wall_s: float
     interrupted: bool = False
     scenario_name: str = ""
+    restart_count: int = 0
+    chatter_count: int = 0
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The sampled arrays by name (for saving with numpy.savez)."""
@@ -106,6 +110,7 @@ def _collect(
     monitor_context = cell.monitor.GetMyContextFromRoot(context)
     final_separation = monitor_context.get_discrete_state(0).value()
     supervisor_context = cell.supervisor.GetMyContextFromRoot(context)
+    supervisor_state = supervisor_context.get_discrete_state(0).value()
     return SimulationLog(
         scenario=scenario,
         ssm=cell.ssm,
@@ -123,7 +128,9 @@ def _collect(
         arm_q_commanded=data("arm_position_commanded"),
         separation=data("separation")[:, 0],
         min_separation=float(final_separation[1]),
-        stop_count=int(round(supervisor_context.get_discrete_state(0).value()[2])),
+        stop_count=int(round(supervisor_state[2])),
+        restart_count=int(round(supervisor_state[4])),
+        chatter_count=int(round(supervisor_state[5])),
         operator_names=[op.name for op in scenario.operators],
         arm_velocity_limits=cell.arm_velocity_limits,
         p_WBase_xy=cell.p_WBase[:2].copy(),

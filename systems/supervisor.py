@@ -1,6 +1,8 @@
-"""The mode supervisor: turns the closest operator's zone into the robot's speed scale."""
+"""The mode supervisor: turns the zones (and, in the dynamic modes, link clearance) into speed."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -9,7 +11,7 @@ from barrierless.zone_names import Zone
 
 _KNOWN_ZONES = {float(z) for z in Zone}
 # Layout of the supervisor's discrete state.
-_SCALE, _STOP, _STOP_COUNT = 0, 1, 2
+_SCALE, _STOP, _STOP_COUNT, _CLEAR_TIME, _RESTARTS, _CHATTER, _LAST_RESTART = range(7)
 
 
 def static_mode_speed_scale(zone: int, *, green: float, yellow: float) -> float:
@@ -25,70 +27,120 @@ def static_mode_speed_scale(zone: int, *, green: float, yellow: float) -> float:
 
 
 class ModeSupervisor(LeafSystem):
-    """Static SSM mode: the closest operator's zone selects the speed scale.
+    """The speed table of a mode, a category-2 stop on its causes, and the restart rule.
 
-    Green 100 %, yellow 50 % (configurable), red: a category-2 protective stop (speed scale 0:
-    the trajectory source decelerates along its path and holds position, powered), released as
-    soon as the closest operator has left the red zone. The supervisor samples its input every
-    ``update_period`` (the controller cycle); its state (scale, stop latch, number of stops) lives
-    in the Context.
+    The closest operator's zone selects the speed scale (green, yellow, red; an empty cell runs
+    green). A stop is caused by the red zone (``stop_in_red``: the static mode) and/or by a
+    negative link clearance (``use_clearance``: the dynamic modes, see
+    :class:`~barrierless.systems.link_clearance.LinkClearanceMonitor`). While stopped the speed
+    scale is 0: the trajectory source decelerates along its path and holds position, powered. The
+    stop is released once its cause has been gone for ``restart_delay`` (hysteresis against
+    chatter at a boundary; 0 releases at the first cycle without a cause, the paper's rule). A
+    stop that begins within ``chatter_window`` of the last restart counts as chatter.
+
+    The supervisor samples its inputs every ``update_period`` (the controller cycle); its state
+    (scale, stop latch, counts, timers) lives in the Context. A zone value that is no Zone (NaN,
+    out of range) and a NaN clearance are taken as causes to stop: a broken input stops the arm.
 
     .. pydrake_system::
         name: ModeSupervisor
         input_ports:
         - closest
+        - clearance (use_clearance only)
         output_ports:
         - speed_scale
         - protective_stop
         - stop_count
+        - restart_count
+        - chatter_count
 
-    ``closest`` is the ZoneClassifier's [distance, zone, index] of the closest operator. A zone
-    value that is no Zone (NaN, out of range) is taken as red: a broken input stops the arm.
+    ``closest`` is the ZoneClassifier's [distance, zone, index] of the closest operator;
+    ``clearance`` the LinkClearanceMonitor's output (its first entry, the margin, is read).
     """
 
     def __init__(
-        self, *, update_period: float, green_scale: float = 1.0, yellow_scale: float = 0.5
+        self,
+        *,
+        update_period: float,
+        green_scale: float = 1.0,
+        yellow_scale: float = 0.5,
+        red_scale: float = 0.0,
+        stop_in_red: bool = True,
+        use_clearance: bool = False,
+        restart_delay: float = 0.0,
+        chatter_window: float = 1.0,
     ):
         super().__init__()
         if not update_period > 0:
             raise ValueError(f"update_period={update_period!r} must be > 0")
-        for name, value in (("green_scale", green_scale), ("yellow_scale", yellow_scale)):
+        for name, value in (
+            ("green_scale", green_scale),
+            ("yellow_scale", yellow_scale),
+            ("red_scale", red_scale),
+        ):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name}={value!r} must be in [0, 1]")
-        self._green = float(green_scale)
-        self._yellow = float(yellow_scale)
+        for name, value in (("restart_delay", restart_delay), ("chatter_window", chatter_window)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name}={value!r} must be finite and >= 0")
+        if not (stop_in_red or use_clearance):
+            raise ValueError("a mode must stop on something: stop_in_red or use_clearance")
+        self._period = float(update_period)
+        self._scales = {
+            int(Zone.GREEN): float(green_scale),
+            int(Zone.YELLOW): float(yellow_scale),
+            int(Zone.RED): float(red_scale),
+            int(Zone.NONE): float(green_scale),
+        }
+        self._stop_in_red = bool(stop_in_red)
+        self._restart_delay = float(restart_delay)
+        self._chatter_window = float(chatter_window)
         self._closest_port = self.DeclareVectorInputPort("closest", 3)
-        self._state_index = self.DeclareDiscreteState(np.array([self._green, 0.0, 0.0]))
+        self._clearance_port = (
+            self.DeclareVectorInputPort("clearance", 5) if use_clearance else None
+        )
+        initial = np.array([green_scale, 0.0, 0.0, 0.0, 0.0, 0.0, -np.inf])
+        self._state_index = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._Update)
         ticket = {self.xd_ticket()}
-        self.DeclareVectorOutputPort(
-            "speed_scale", BasicVector(1), self._CalcScale, prerequisites_of_calc=ticket
-        )
-        self.DeclareVectorOutputPort(
-            "protective_stop", BasicVector(1), self._CalcStop, prerequisites_of_calc=ticket
-        )
-        self.DeclareVectorOutputPort(
-            "stop_count", BasicVector(1), self._CalcStopCount, prerequisites_of_calc=ticket
-        )
+        for name, k in (
+            ("speed_scale", _SCALE),
+            ("protective_stop", _STOP),
+            ("stop_count", _STOP_COUNT),
+            ("restart_count", _RESTARTS),
+            ("chatter_count", _CHATTER),
+        ):
+            self.DeclareVectorOutputPort(
+                name,
+                BasicVector(1),
+                lambda context, output, k=k: output.SetAtIndex(0, self._value(context, k)),
+                prerequisites_of_calc=ticket,
+            )
 
     def _Update(self, context, discrete_state):
         value = float(self._closest_port.Eval(context)[1])
         # A zone that is not one (NaN, out of range) comes from a broken upstream: stop.
-        zone = int(value) if value in _KNOWN_ZONES else int(Zone.RED)
-        old = context.get_discrete_state(self._state_index).value()
-        scale = static_mode_speed_scale(zone, green=self._green, yellow=self._yellow)
-        stop = 1.0 if zone == Zone.RED else 0.0
-        count = old[_STOP_COUNT] + (1.0 if stop and not old[_STOP] else 0.0)
-        discrete_state.set_value(self._state_index, [scale, stop, count])
+        zone = int(value) if value in _KNOWN_ZONES else None
+        cause = zone is None or (self._stop_in_red and zone == Zone.RED)
+        if self._clearance_port is not None:
+            margin = float(self._clearance_port.Eval(context)[0])
+            cause = cause or not (margin >= 0.0)  # NaN is a cause too
+        x = context.get_discrete_state(self._state_index).value().copy()
+        t = context.get_time()
+        if cause:
+            if not x[_STOP]:
+                x[_STOP_COUNT] += 1
+                if t - x[_LAST_RESTART] < self._chatter_window:
+                    x[_CHATTER] += 1
+            x[_STOP], x[_CLEAR_TIME] = 1.0, 0.0
+        elif x[_STOP]:
+            x[_CLEAR_TIME] += self._period
+            if x[_CLEAR_TIME] >= self._restart_delay - 1e-9:
+                x[_STOP], x[_CLEAR_TIME] = 0.0, 0.0
+                x[_RESTARTS] += 1
+                x[_LAST_RESTART] = t
+        x[_SCALE] = 0.0 if x[_STOP] else self._scales[int(Zone.RED) if zone is None else zone]
+        discrete_state.set_value(self._state_index, x)
 
     def _value(self, context, k: int) -> float:
         return context.get_discrete_state(self._state_index).value()[k]
-
-    def _CalcScale(self, context, output):
-        output.SetAtIndex(0, self._value(context, _SCALE))
-
-    def _CalcStop(self, context, output):
-        output.SetAtIndex(0, self._value(context, _STOP))
-
-    def _CalcStopCount(self, context, output):
-        output.SetAtIndex(0, self._value(context, _STOP_COUNT))

@@ -159,6 +159,8 @@ def summarize(log) -> dict:
         "min_separation_while_moving_m": moving_separation,
         "time_in_zone_s": time_in_zone(log.times, closest_zone, period),
         "stops": int(log.stop_count),
+        "restarts": int(getattr(log, "restart_count", 0)),
+        "chatter": int(getattr(log, "chatter_count", 0)),
         "mean_speed_scale": time_weighted_mean(log.times, log.path_speed, period),
         "mean_commanded_speed_scale": time_weighted_mean(log.times, log.speed_scale, period),
         "max_joint_speed_while_stopped_rad_s": max_speed_while_stopped(

@@ -1,0 +1,183 @@
+"""Clearance between the seen operators and the robot's monitored links, for the dynamic modes.
+
+Every cycle the monitor asks the safety controller's own SceneGraph for the signed distance
+between each seen-operator cylinder (:class:`~barrierless.systems.seen_operators.SeenOperatorGeometry`)
+and each monitored robot geometry, and compares it with the distance the mode requires:
+
+- ``fixed`` (the paper's dynamic zones): a constant stop distance, 200 mm by default;
+- ``iso`` (ISO/TS 15066 SSM, per link): S_p = v_h (T_r + T_s) + v_r T_r + v_r T_s / 2 + C + Z_d
+  + Z_r with v_r the closest robot point's actual speed toward that operator (from the measured
+  joint positions and velocities), so the stop distance grows with the link's speed.
+
+Output ``clearance``: [least margin (distance - required) over all pairs, that pair's distance,
+its required distance, its slot, its robot speed toward the operator]. A margin < 0 is a reason
+to stop. A present slot whose position is not finite gives margin -inf (position unknown).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import QueryObject
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import BodyIndex
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from barrierless.systems.operators import STATE_SIZE
+
+CLEARANCE_SIZE = 5
+# Reported when no operator is seen.
+NO_CLEARANCE = (np.inf, np.inf, 0.0, -1.0, 0.0)
+
+
+def protective_distance(speed_toward: float, *, ssm_inputs: dict) -> float:
+    """ISO/TS 15066 S_p for a robot point moving toward the operator at ``speed_toward`` m/s."""
+    p = ssm_inputs
+    v_r = max(float(speed_toward), 0.0)
+    return (
+        p["human_speed"] * (p["reaction_time"] + p["stop_time"])
+        + v_r * p["reaction_time"]
+        + v_r * p["stop_time"] / 2.0
+        + p["intrusion_distance"]
+        + p["operator_position_uncertainty"]
+        + p["robot_position_uncertainty"]
+    )
+
+
+class LinkClearanceMonitor(LeafSystem):
+    """Least margin between seen operators and monitored robot links (see the module docstring).
+
+    .. pydrake_system::
+        name: LinkClearanceMonitor
+        input_ports:
+        - query_object
+        - seen_states
+        - arm_state
+        output_ports:
+        - clearance
+    """
+
+    def __init__(
+        self,
+        *,
+        plant: MultibodyPlant,
+        arm_position_indices: Sequence[int],
+        cylinder_ids: Sequence,
+        robot_geometry_ids: Sequence,
+        rule: str,
+        stop_distance: float,
+        ssm_inputs: dict,
+        update_period: float,
+    ):
+        """
+        Args:
+            plant: the safety controller's finalized model of the robot (kinematics only).
+            arm_position_indices: where the 6 arm joints sit in the plant's positions (and,
+                for these one-dof joints, velocities).
+            cylinder_ids: the seen-operator cylinder of each slot.
+            robot_geometry_ids: the monitored robot geometries.
+            rule: "fixed" (constant stop distance) or "iso" (S_p from the link speed).
+            stop_distance: the fixed rule's distance, m.
+            ssm_inputs: human_speed, reaction_time, stop_time, intrusion_distance,
+                operator_position_uncertainty, robot_position_uncertainty (for "iso").
+            update_period: seconds between evaluations.
+        """
+        super().__init__()
+        if rule not in ("fixed", "iso"):
+            raise ValueError(f"rule={rule!r} must be 'fixed' or 'iso'")
+        if not stop_distance >= 0:
+            raise ValueError(f"stop_distance={stop_distance!r} must be >= 0")
+        if not update_period > 0:
+            raise ValueError(f"update_period={update_period!r} must be > 0")
+        self._plant = plant
+        # A scratch Context for the velocity kinematics; nothing in it outlives one update.
+        self._scratch = plant.CreateDefaultContext()
+        self._arm = np.asarray(arm_position_indices, dtype=int)
+        self._cylinders = list(cylinder_ids)
+        self._robot_ids = list(robot_geometry_ids)
+        self._rule = rule
+        self._stop_distance = float(stop_distance)
+        self._ssm = dict(ssm_inputs)
+        body_of = {}
+        for body_index in range(plant.num_bodies()):
+            body = plant.get_body(BodyIndex(body_index))
+            for geometry_id in plant.GetCollisionGeometriesForBody(body):
+                body_of[geometry_id] = body
+        self._body_of = {geometry_id: body_of[geometry_id] for geometry_id in self._robot_ids}
+        n = len(self._cylinders)
+        self._query_port = self.DeclareAbstractInputPort(
+            "query_object", AbstractValue.Make(QueryObject())
+        )
+        self._seen_port = self.DeclareVectorInputPort("seen_states", STATE_SIZE * n)
+        self._arm_port = self.DeclareVectorInputPort("arm_state", 2 * len(self._arm))
+        self._state_index = self.DeclareDiscreteState(np.array(NO_CLEARANCE))
+        self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._Update)
+        self.DeclareVectorOutputPort(
+            "clearance",
+            BasicVector(CLEARANCE_SIZE),
+            lambda context, output: output.SetFromVector(
+                context.get_discrete_state(self._state_index).value()
+            ),
+            prerequisites_of_calc={self.xd_ticket()},
+        )
+
+    def clearance(self, query_object: QueryObject, seen: np.ndarray, arm_state: np.ndarray):
+        """[margin, distance, required, slot, speed toward] for one instant (see the class)."""
+        states = np.asarray(seen).reshape(len(self._cylinders), STATE_SIZE)
+        present = states[:, 3] > 0.5
+        if not present.any():
+            return np.array(NO_CLEARANCE)
+        for slot in np.flatnonzero(present):
+            if not np.all(np.isfinite(states[slot, :3])):
+                return np.array([-np.inf, -np.inf, 0.0, float(slot), 0.0])
+        if self._rule == "iso":
+            q = self._plant.GetPositions(self._scratch)
+            v = np.zeros(self._plant.num_velocities())
+            k = len(self._arm)
+            q[self._arm] = arm_state[:k]
+            v[self._arm] = arm_state[k:]
+            self._plant.SetPositions(self._scratch, q)
+            self._plant.SetVelocities(self._scratch, v)
+        best = np.array(NO_CLEARANCE)
+        for slot in np.flatnonzero(present):
+            cylinder = self._cylinders[slot]
+            for robot_id in self._robot_ids:
+                result = query_object.ComputeSignedDistancePairClosestPoints(cylinder, robot_id)
+                speed, required = 0.0, self._stop_distance
+                if self._rule == "iso":
+                    speed = self._speed_toward(query_object, result, cylinder, robot_id)
+                    required = protective_distance(speed, ssm_inputs=self._ssm)
+                margin = result.distance - required
+                if margin < best[0]:
+                    best = np.array([margin, result.distance, required, float(slot), speed])
+        return best
+
+    def _speed_toward(self, query_object, result, cylinder, robot_id) -> float:
+        """Speed of the robot's closest point toward the operator's closest point, m/s."""
+        if result.id_A == cylinder:
+            p_ACa, p_BCb = result.p_ACa, result.p_BCb
+        else:
+            p_ACa, p_BCb = result.p_BCb, result.p_ACa
+        X_WO = query_object.GetPoseInWorld(cylinder)
+        X_WR = query_object.GetPoseInWorld(robot_id)
+        p_W_operator = X_WO @ p_ACa
+        p_W_robot = X_WR @ p_BCb
+        body = self._body_of[robot_id]
+        X_WB = self._plant.EvalBodyPoseInWorld(self._scratch, body)
+        V_WB = self._plant.EvalBodySpatialVelocityInWorld(self._scratch, body)
+        v_W = V_WB.translational() + np.cross(V_WB.rotational(), p_W_robot - X_WB.translation())
+        gap = p_W_operator - p_W_robot
+        norm = np.linalg.norm(gap)
+        if result.distance <= 0.0 or norm < 1e-9:
+            return float(np.linalg.norm(v_W))  # touching: any motion counts as toward
+        return float(v_W @ gap / norm)
+
+    def _Update(self, context, discrete_state):
+        value = self.clearance(
+            self._query_port.Eval(context),
+            self._seen_port.Eval(context),
+            self._arm_port.Eval(context),
+        )
+        discrete_state.set_value(self._state_index, value)
