@@ -41,6 +41,7 @@ class SimulationLog:
         stop_count: number of category-2 stops requested.
         restart_count: number of stops released (see ``scenario.stops``).
         chatter_count: stops that began within ``stops.chatter_window`` of a restart.
+        loop_duration_s: the routine's loop at full speed (one pick-and-place cycle), s.
         operator_names: names of the operators.
         arm_velocity_limits: UR3 joint velocity limits, rad/s.
         p_WBase_xy: horizontal position of the robot base in the world, m.
@@ -76,6 +77,7 @@ class SimulationLog:
     scenario_name: str = ""
     restart_count: int = 0
     chatter_count: int = 0
+    loop_duration_s: float = float("nan")
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The sampled arrays by name (for saving with numpy.savez)."""
@@ -111,6 +113,7 @@ def _collect(
     final_separation = monitor_context.get_discrete_state(0).value()
     supervisor_context = cell.supervisor.GetMyContextFromRoot(context)
     supervisor_state = supervisor_context.get_discrete_state(0).value()
+    planner_context = cell.planner.GetMyContextFromRoot(context)
     return SimulationLog(
         scenario=scenario,
         ssm=cell.ssm,
@@ -130,6 +133,7 @@ def _collect(
         min_separation=float(final_separation[1]),
         stop_count=int(round(supervisor_state[2])),
         restart_count=int(round(supervisor_state[4])),
+        loop_duration_s=float(cell.planner.get_path(planner_context).duration),
         chatter_count=int(round(supervisor_state[5])),
         operator_names=[op.name for op in scenario.operators],
         arm_velocity_limits=cell.arm_velocity_limits,

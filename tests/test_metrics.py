@@ -1,5 +1,7 @@
 """Run metrics on hand-built logs."""
 
+import types
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from barrierless.verification.metrics import (
     count_rising_edges,
     ground_truth_zones,
     max_speed_while_stopped,
+    routine_cycles,
     stop_events,
     time_in_zone,
     time_weighted_mean,
@@ -68,3 +71,18 @@ def test_contact_while_moving_tells_a_stopped_robot_apart():
     arm_v[2, 3] = -0.5  # still moving at the first touch
     assert contact_while_moving(separation, arm_v) == (True, -0.02)
     assert contact_while_moving(separation, np.zeros((5, 6))) == (False, float("inf"))
+
+
+def test_routine_cycles_integrate_the_path_speed_over_the_loop():
+    times = np.arange(0.0, 60.0, 1.0 / 128)
+    speed = np.where(times < 30.0, 1.0, 0.5)  # 30 s at full speed, 30 s at half
+    log = types.SimpleNamespace(
+        times=times,
+        path_speed=speed,
+        loop_duration_s=9.0,
+        simulated_s=60.0,
+        scenario=types.SimpleNamespace(rates=types.SimpleNamespace(log_period=1.0 / 128)),
+    )
+    cycles = routine_cycles(log)
+    assert cycles["cycles_completed"] == 5  # 45 s of path time / 9 s
+    assert cycles["cycles_per_minute"] == pytest.approx(5.0)

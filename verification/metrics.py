@@ -162,6 +162,7 @@ def summarize(log) -> dict:
         "restarts": int(getattr(log, "restart_count", 0)),
         "chatter": int(getattr(log, "chatter_count", 0)),
         "mean_speed_scale": time_weighted_mean(log.times, log.path_speed, period),
+        **routine_cycles(log),
         "mean_commanded_speed_scale": time_weighted_mean(log.times, log.speed_scale, period),
         "max_joint_speed_while_stopped_rad_s": max_speed_while_stopped(
             log.times, log.protective_stop, log.arm_v, settle_s=scenario.ssm.stop_time
@@ -175,6 +176,21 @@ def summarize(log) -> dict:
             name: _operator_summary(log, truth, i) for i, name in enumerate(log.operator_names)
         },
         "real_time_factor": float(log.simulated_s / log.wall_s) if log.wall_s > 0 else float("nan"),
+    }
+
+
+def routine_cycles(log) -> dict:
+    """Pick-and-place cycles done: the path time travelled (the integral of the path speed)
+    over the loop's duration; ``cycles_completed`` counts whole loops."""
+    loop = float(getattr(log, "loop_duration_s", float("nan")))
+    if not (np.isfinite(loop) and loop > 0 and len(log.times)):
+        return {"cycles_completed": 0, "cycles_per_minute": float("nan")}
+    period = log.scenario.rates.log_period
+    travelled = float(np.sum(sample_durations(log.times, period) * log.path_speed))
+    minutes = float(log.simulated_s) / 60.0
+    return {
+        "cycles_completed": int(np.floor(travelled / loop + 1e-9)),
+        "cycles_per_minute": travelled / loop / minutes if minutes > 0 else float("nan"),
     }
 
 
