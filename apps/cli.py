@@ -37,7 +37,7 @@ def _add_scenario_args(parser: argparse.ArgumentParser, *, default: str | None) 
         "--scenario",
         default=default,
         metavar="NAME_OR_FILE",
-        help="a shipped scenario name (one_operator, two_operators, worst_case_approach) or a "
+        help="a shipped scenario name (one_operator, two_operators, worst_case_approach, fenced_cell) or a "
         f"YAML file (default: {default or 'the built-in defaults'})",
     )
     parser.add_argument(
@@ -123,7 +123,20 @@ def _cmd_simulate(args) -> int:
     # Deferred: the cell's modules take seconds to import; `zones`, `risk` and `--help` do
     # not need them.
     from barrierless.diagrams.simulate import simulate
+
+    # Safe by construction: a cell with blind regions people can reach is refused, unless the
+    # scenario says it is an experiment; then every report says so first.
+    from barrierless.verification.coverage import coverage_verdict
     from barrierless.verification.report import write_report
+
+    verdict = coverage_verdict(scenario, source=name)
+    warning = ""
+    if verdict and not scenario.coverage.allow_blind_regions:
+        print(f"barrierless: error: {verdict}", file=sys.stderr)
+        return 2
+    if verdict:
+        warning = f"RUN WITH BLIND REGIONS (coverage.allow_blind_regions): {verdict}"
+        print(warning)
 
     meshcat = None
     if not args.no_replay or args.meshcat:
@@ -132,7 +145,7 @@ def _cmd_simulate(args) -> int:
             print(f"Meshcat live view: {meshcat.web_url()}", file=sys.stderr)
     log = simulate(scenario=scenario, meshcat=meshcat, progress=not args.quiet)
     log.scenario_name = name
-    summary = write_report(log, out, meshcat=None if args.no_replay else meshcat)
+    summary = write_report(log, out, meshcat=None if args.no_replay else meshcat, warning=warning)
     state = "INTERRUPTED after" if log.interrupted else "simulated"
     print(
         f"{name}: {state} {summary['duration_s']:.2f} s in {log.wall_s:.1f} s "
@@ -211,7 +224,12 @@ def _cmd_coverage(args) -> int:
             f"  head height {entry['head_height_m']:.2f} m: {entry['covered_fraction']:6.1%} "
             f"covered, {entry['blind_area_m2']:.2f} m^2 blind"
         )
-    verdict = "covered" if summary["fully_covered"] else "NOT fully covered"
+    if summary["fully_covered"]:
+        verdict = "fully covered"
+    elif not summary["has_holes"]:
+        verdict = "covered wherever people can reach (its blind regions lie behind guards)"
+    else:
+        verdict = "NOT covered: people can reach blind regions (holes)"
     print(f"the protective area is {verdict}; wrote {out}/coverage.json, coverage.png")
     return 0
 

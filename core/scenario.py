@@ -157,6 +157,36 @@ class StopRules:
 
 
 @dc.dataclass
+class Guard:
+    """A fence or wall: cell geometry that operators' paths may not cross."""
+
+    # A name for messages and plots.
+    name: str = "fence"
+    # The guard's foot on the floor as a polyline [[x, y], ...], world frame, m (>= 2 points).
+    points: list[list[float]] = dc.field(default_factory=list)
+    # Height of the guard, m.
+    height: float = 1.1
+    # Thickness of the guard, m.
+    thickness: float = 0.05
+
+
+@dc.dataclass
+class CoverageConfig:
+    """What the cameras must see: the protective area at every head height in this range."""
+
+    # Lowest and highest head-top height to cover, m (crouching to tall).
+    head_heights: list[float] = dc.field(default_factory=lambda: [1.0, 1.95])
+    # Step between the heights checked, m.
+    height_step: float = 0.05
+    # Floor grid of the check, m.
+    grid_step: float = 0.02
+    # Run a cell whose protective area has blind regions that operators can reach (an
+    # experiment): every report then says so in its first line. Without it, commands that run a
+    # cell refuse such a scenario.
+    allow_blind_regions: bool = False
+
+
+@dc.dataclass
 class RobotLimits:
     """Joint acceleration limits used to time-parameterize the routine (velocity limits come
     from the robot model)."""
@@ -306,6 +336,10 @@ class Scenario:
     # the elbow or wrist) or "dynamic_iso" (the same speeds, a stop inside each link's ISO/TS
     # 15066 protective distance from its actual speed); see DynamicModeTable.
     mode: str = "static"
+    # Fences and walls (operators' paths may not cross them).
+    guards: list[Guard] = dc.field(default_factory=list)
+    # The camera coverage the cell must have.
+    coverage: CoverageConfig = dc.field(default_factory=CoverageConfig)
     # Speed scales of the static mode.
     static_mode: StaticModeTable = dc.field(default_factory=StaticModeTable)
     # Speed scales and stop rule of the dynamic modes.

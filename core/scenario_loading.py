@@ -19,6 +19,7 @@ import xml.etree.ElementTree as ET
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
+from barrierless.guards import first_crossing
 from barrierless.scenario import (
     MODES,
     PERCEPTIONS,
@@ -380,6 +381,30 @@ def validate_scenario(
         floor_bounds = read_floor_bounds()
     (x_min, x_max), (y_min, y_max) = floor_bounds
     names = set()
+    for k, guard in enumerate(s.guards):
+        where = f"guards[{k}]"
+        _require(
+            len(guard.points) >= 2
+            and all(len(p) == 2 and all(_finite(v) for v in p) for p in guard.points),
+            source,
+            f"{where}.points",
+            guard.points,
+            "must be a polyline of at least 2 points [x, y]",
+        )
+        for name in ("height", "thickness"):
+            value = getattr(guard, name)
+            _require(_finite(value) and value > 0, source, f"{where}.{name}", value, "must be > 0")
+    heights = s.coverage.head_heights
+    _require(
+        len(heights) == 2 and all(_finite(h) for h in heights) and 0 < heights[0] <= heights[1],
+        source,
+        "coverage.head_heights",
+        heights,
+        "must be [lowest, highest] with 0 < lowest <= highest",
+    )
+    for name in ("height_step", "grid_step"):
+        value = getattr(s.coverage, name)
+        _require(_finite(value) and value > 0, source, f"coverage.{name}", value, "must be > 0")
     for i, op in enumerate(s.operators):
         where = f"operators[{i}]"
         _require(op.name not in names, source, f"{where}.name", op.name, "is used twice")
@@ -458,6 +483,18 @@ def validate_scenario(
                 f"{pw}.pause",
                 point.pause,
                 "must be >= 0",
+            )
+    for i, op in enumerate(s.operators):
+        crossing = first_crossing([p.xy for p in op.path], s.guards) if s.guards else None
+        if crossing is not None:
+            j, k = crossing
+            _require(
+                False,
+                source,
+                f"operators[{i}].path[{j}]",
+                op.path[j].xy,
+                f"walks from here to {op.path[j + 1].xy!r} through guards[{k}] "
+                f"({s.guards[k].name!r}): nobody walks through a fence",
             )
     # The zone boundaries must be computable (S_b > S_a is guaranteed by clearance > 0 above).
     try:

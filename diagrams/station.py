@@ -23,13 +23,18 @@ import dataclasses
 
 import numpy as np
 from pydrake.geometry import (
+    Box,
     CollisionFilterDeclaration,
+    GeometryInstance,
     GeometrySet,
+    MakePhongIllustrationProperties,
     Meshcat,
     MeshcatVisualizer,
     MeshcatVisualizerParams,
+    PerceptionProperties,
     Role,
 )
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
@@ -43,6 +48,7 @@ from pydrake.systems.primitives import (
     Multiplexer,
 )
 
+from barrierless.guards import guard_segments
 from barrierless.models import (
     GRIPPER_MODEL_NAME,
     GRIPPER_STROKE_M,
@@ -258,6 +264,34 @@ def _add_robot_drive(builder: DiagramBuilder, plant: MultibodyPlant) -> None:
     builder.ExportOutput(opening.get_output_port(), "gripper.opening_measured")
 
 
+def _add_guards(scene_graph, scenario: Scenario) -> None:
+    """Registers each guard's pieces as anchored boxes, seen by the cameras and drawn in Meshcat
+    (no proximity role: the plant must not meet geometry it does not own, and the judge measures
+    operator-robot distance only)."""
+    if not scenario.guards:
+        return
+    source_id = scene_graph.RegisterSource("guards")
+    for piece, (start, end, k) in enumerate(guard_segments(scenario.guards)):
+        guard = scenario.guards[k]
+        d = end - start
+        length = float(np.linalg.norm(d))
+        if length == 0.0:
+            continue
+        centre = (start + end) / 2
+        X_WG = RigidTransform(
+            RollPitchYaw(0.0, 0.0, float(np.arctan2(d[1], d[0]))),
+            [centre[0], centre[1], guard.height / 2],
+        )
+        instance = GeometryInstance(
+            X_WG, Box(length, guard.thickness, guard.height), f"guard_{k}_{guard.name}_{piece}"
+        )
+        instance.set_perception_properties(PerceptionProperties())
+        instance.set_illustration_properties(
+            MakePhongIllustrationProperties(np.array([0.9, 0.75, 0.1, 1.0]))
+        )
+        scene_graph.RegisterAnchoredGeometry(source_id, instance)
+
+
 def make_station(
     scenario: Scenario,
     *,
@@ -289,6 +323,7 @@ def make_station(
     builder = DiagramBuilder()
     plant, scene_graph, plant_geometries = _add_plant(builder, scenario)
     _add_robot_drive(builder, plant)
+    _add_guards(scene_graph, scenario)
 
     operators = builder.AddSystem(
         OperatorMotion(

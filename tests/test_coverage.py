@@ -1,5 +1,6 @@
 """Coverage: a hand-checkable camera over flat floor, and the default cell's blind side."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -8,10 +9,12 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
+from barrierless.scenario import ScenarioError
 from barrierless.scenario_loading import load_scenario
 from barrierless.verification.coverage import (
     CameraView,
     compute_coverage,
+    coverage_verdict,
     protective_radius,
     region_polygons,
     sees_whole_head,
@@ -118,4 +121,79 @@ def test_coverage_command_writes_json_and_png(tmp_path):
     assert [h["head_height_m"] for h in summary["heights"]] == [1.5, 1.75]
     assert not summary["fully_covered"] and summary["heights"][1]["blind_region"]
     assert (tmp_path / "coverage.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "NOT fully covered" in run.stdout
+    assert "NOT covered: people can reach blind regions" in run.stdout
+
+
+def test_a_path_through_a_guard_is_refused():
+    fence = "guards: [{name: wall, points: [[-1.0, -1.0], [1.0, -1.0]]}]"
+    walk = "operators: [{name: w, path: [{xy: [0.0, -2.0], speed: 1.0}, {xy: [0.0, -0.7]}]}]"
+    with pytest.raises(ScenarioError, match=r"operators\[0\]\.path\[0\].*through guards\[0\]"):
+        load_scenario(None, scenario_text=f"{{{fence}, {walk}}}")
+    # Around it is fine.
+    around = "operators: [{name: w, path: [{xy: [1.5, -2.0], speed: 1.0}, {xy: [1.5, -0.7]}]}]"
+    load_scenario(None, scenario_text=f"{{{fence}, {around}}}")
+
+
+def test_guards_close_the_blind_regions_of_the_fenced_cell():
+    fenced = load_scenario("fenced_cell", scenario_text="{coverage: {grid_step: 0.04}}")
+    assert coverage_verdict(fenced) == ""
+    # Without its fences the same cell has holes, named in one line with the fix.
+    open_cell = dataclasses.replace(fenced, guards=[], operators=[])
+    verdict = coverage_verdict(open_cell, source="open.yaml")
+    assert verdict.startswith("open.yaml: the protective area") and "\n" not in verdict
+    assert "add cameras, or guards" in verdict
+    # A gap in the outer fence opens a hole again.
+    gapped = dataclasses.replace(
+        fenced,
+        guards=[dataclasses.replace(fenced.guards[0], points=fenced.guards[0].points[:-2])]
+        + fenced.guards[1:],
+    )
+    assert coverage_verdict(gapped) != ""
+
+
+def test_simulate_refuses_a_blind_cell_and_flags_an_allowed_one(tmp_path):
+    blind = tmp_path / "blind.yaml"
+    blind.write_text("duration: 0.5\n")
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "barrierless.apps",
+            "simulate",
+            "--scenario",
+            str(blind),
+            "--out",
+            str(tmp_path / "out"),
+            "--no-replay",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 2
+    assert run.stderr.count("\n") == 1 and "blind regions that people can reach" in run.stderr
+    assert not (tmp_path / "out").exists()
+    allowed = tmp_path / "allowed.yaml"
+    allowed.write_text("duration: 0.5\ncoverage: {allow_blind_regions: true}\n")
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "barrierless.apps",
+            "simulate",
+            "--scenario",
+            str(allowed),
+            "--out",
+            str(tmp_path / "out"),
+            "--no-replay",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines()[0].startswith("RUN WITH BLIND REGIONS")
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert next(iter(summary)) == "warning" and "blind regions" in summary["warning"]

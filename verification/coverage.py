@@ -21,11 +21,16 @@ import math
 import pathlib
 
 import numpy as np
-from pydrake.systems.framework import Context
+from pydrake.geometry import Box
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.tree import BodyIndex
+from pydrake.systems.framework import Context, DiagramBuilder
 
 from barrierless.diagrams.safety_controller import robot_model
 from barrierless.diagrams.station import make_station
-from barrierless.models import UR3_MODEL_NAME
+from barrierless.guards import distance_to_segments, guard_segments
+from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, add_package_paths
 from barrierless.scenario import Scenario, scenario_ssm
 from barrierless.systems.pinhole import project_points
 
@@ -61,6 +66,9 @@ class CoverageResult:
         radius_m: the protective area's radius.
         p_WBase_xy: the robot base, world frame.
         S_a_m, S_b_m: the zone boundaries.
+        reachable: (ny, nx) grid points a person can walk to from outside the protective area
+            without crossing a guard or the cell's furniture.
+        guards: the scenario's guards.
     """
 
     heights_m: np.ndarray
@@ -73,6 +81,8 @@ class CoverageResult:
     p_WBase_xy: np.ndarray
     S_a_m: float
     S_b_m: float
+    reachable: np.ndarray | None = None
+    guards: list = dataclasses.field(default_factory=list)
 
     def covered_fraction(self) -> np.ndarray:
         """(H,) share of the protective area covered at each height."""
@@ -82,6 +92,11 @@ class CoverageResult:
     def blind(self) -> np.ndarray:
         """(H, ny, nx) points of the protective area that no camera covers."""
         return self.inside[None] & ~self.covered
+
+    def holes(self) -> np.ndarray:
+        """(H, ny, nx) blind points a person can reach: holes in the safety function."""
+        reachable = np.ones_like(self.inside) if self.reachable is None else self.reachable
+        return self.blind() & reachable[None]
 
 
 def protective_radius(scenario: Scenario) -> float:
@@ -155,6 +170,67 @@ def sees_whole_head(view: CameraView, centres_W: np.ndarray, head_radius: float)
     return in_range & np.all(inside & unoccluded, axis=1)
 
 
+def furniture_footprints(scenario: Scenario) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Floor rectangles (min xy, max xy) of the cell's fixed bodies (the table), from the model.
+
+    Every collision box below 2 m of a body welded to the world that is neither the floor nor
+    the robot: nobody walks through the table.
+    """
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    parser = Parser(plant)
+    add_package_paths(parser.package_map())
+    parser.AddModels(url=scenario.directives_file)
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    inspector = scene_graph.model_inspector()
+    robot = {plant.GetModelInstanceByName(n) for n in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)}
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    footprints = []
+    for index in range(1, plant.num_bodies()):  # 0 is the world
+        body = plant.get_body(BodyIndex(index))
+        if body.model_instance() in robot or "floor" in body.name():
+            continue
+        if not plant.IsAnchored(body):
+            continue
+        X_WB = plant.EvalBodyPoseInWorld(context, body)
+        for geometry_id in plant.GetCollisionGeometriesForBody(body):
+            shape = inspector.GetShape(geometry_id)
+            if not isinstance(shape, Box):
+                continue
+            half = np.array([shape.width(), shape.depth(), shape.height()]) / 2
+            X_WG = X_WB @ inspector.GetPoseInFrame(geometry_id)
+            p_W = X_WG.multiply((corners * half).T).T
+            if p_W[:, 2].min() > 2.0:  # above every head: no obstacle to walking
+                continue
+            footprints.append((p_W[:, :2].min(axis=0), p_W[:, :2].max(axis=0)))
+    return footprints
+
+
+def reachable_mask(xs: np.ndarray, ys: np.ndarray, *, scenario: Scenario, footprints) -> np.ndarray:
+    """Grid points where a head's centre can be, walking in from the grid's border (the open
+    world) without crossing a guard or the furniture."""
+    from scipy import ndimage  # deferred: only the coverage check labels regions
+
+    X, Y = np.meshgrid(xs, ys)
+    points = np.column_stack([X.ravel(), Y.ravel()])
+    step = float(xs[1] - xs[0])
+    blocked = np.zeros(len(points), dtype=bool)
+    # A head's centre keeps at least its radius from a wall (and the band is wider than one and
+    # a half grid cells, so that no 4-connected path slips through a wall between two cells).
+    clearance = max(scenario.perception_config.head_radius, 0.75 * step)
+    for guard in scenario.guards:
+        blocked |= distance_to_segments(points, [guard]) <= guard.thickness / 2 + clearance
+    for lo, hi in footprints:
+        blocked |= np.all((points >= lo) & (points <= hi), axis=1)
+    passable = ~blocked.reshape(X.shape)
+    labels, _ = ndimage.label(passable)  # 4-connected: a wall 1.5 cells thick is tight
+    border = np.zeros_like(passable)
+    border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
+    seeds = np.unique(labels[border & passable])
+    return np.isin(labels, seeds[seeds > 0])
+
+
 def compute_coverage(
     scenario: Scenario,
     *,
@@ -182,7 +258,11 @@ def compute_coverage(
     model = robot_model(dataclasses.replace(scenario, operators=[]))
     base = model.p_WBase[:2]
     radius = protective_radius(scenario)
-    n = int(math.ceil(radius / grid_step_m))
+    # The grid reaches past the protective area and every guard: its border is the open world.
+    extent = radius
+    for guard in scenario.guards:
+        extent = max(extent, float(np.abs(np.asarray(guard.points) - base).max()))
+    n = int(math.ceil(extent / grid_step_m)) + 3
     offsets = np.arange(-n, n + 1) * grid_step_m
     xs, ys = base[0] + offsets, base[1] + offsets
     X, Y = np.meshgrid(xs, ys)
@@ -194,6 +274,7 @@ def compute_coverage(
         for view in views:
             per_camera[view.name][k] = sees_whole_head(view, centres, r_head).reshape(X.shape)
     covered = np.any(np.stack(list(per_camera.values())), axis=0)
+    reachable = reachable_mask(xs, ys, scenario=scenario, footprints=furniture_footprints(scenario))
     ssm = scenario_ssm(scenario)
     return CoverageResult(
         heights_m=heights_m,
@@ -206,6 +287,8 @@ def compute_coverage(
         p_WBase_xy=np.asarray(base),
         S_a_m=ssm.S_a_m,
         S_b_m=ssm.S_b_m,
+        reachable=reachable,
+        guards=list(scenario.guards),
     )
 
 
@@ -225,6 +308,7 @@ def coverage_summary(result: CoverageResult) -> dict:
     """What ``coverage.json`` holds."""
     fractions = result.covered_fraction()
     blind = result.blind()
+    holes = result.holes()
     return {
         "protective_radius_m": result.radius_m,
         "zone_boundaries_m": {"S_a": result.S_a_m, "S_b": result.S_b_m},
@@ -236,11 +320,16 @@ def coverage_summary(result: CoverageResult) -> dict:
                 "covered_fraction": float(f),
                 "blind_area_m2": float(blind[k].sum() * (result.xs_m[1] - result.xs_m[0]) ** 2),
                 "blind_region": region_polygons(result.xs_m, result.ys_m, blind[k]),
+                "hole_area_m2": float(holes[k].sum() * (result.xs_m[1] - result.xs_m[0]) ** 2),
+                "hole_region": region_polygons(result.xs_m, result.ys_m, holes[k]),
             }
             for k, (h, f) in enumerate(zip(result.heights_m, fractions, strict=True))
         ],
         "covered_fraction_min": float(fractions.min()),
         "fully_covered": bool(np.all(fractions >= 1.0)),
+        # Blind and reachable: a person can stand there unseen.
+        "has_holes": bool(holes.any()),
+        "guards": [guard.name for guard in result.guards],
     }
 
 
@@ -251,14 +340,19 @@ def plot_coverage(result: CoverageResult, path: pathlib.Path, *, footprint_heigh
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    blind_share = result.blind().mean(axis=0).astype(float)
+    blind_share = result.holes().mean(axis=0).astype(float)
     blind_share[~result.inside] = np.nan
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
     extent = [result.xs_m[0], result.xs_m[-1], result.ys_m[0], result.ys_m[-1]]
     image = ax.imshow(
         blind_share, origin="lower", extent=extent, cmap="Reds", vmin=0, vmax=1, alpha=0.85
     )
-    fig.colorbar(image, ax=ax, label="share of head heights 1.0-1.95 m not seen")
+    fig.colorbar(image, ax=ax, label="share of head heights not seen (and reachable)")
+    for start, end, k in guard_segments(result.guards):
+        ax.plot(
+            [start[0], end[0]], [start[1], end[1]], color="#b8860b", lw=3, label="guards (fences)"
+        )
+        del k
     k = int(np.argmin(np.abs(result.heights_m - footprint_height_m)))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (name, seen) in enumerate(result.per_camera.items()):
@@ -313,3 +407,30 @@ def write_coverage(result: CoverageResult, out: pathlib.Path) -> dict:
     (out / "coverage.json").write_text(json.dumps(summary, indent=1))
     plot_coverage(result, out / "coverage.png")
     return summary
+
+
+def coverage_verdict(scenario: Scenario, *, source: str = "scenario") -> str:
+    """One line on the scenario's holes (blind and reachable), or "" when it has none.
+
+    Checks the head heights of ``scenario.coverage`` on its grid.
+    """
+    config = scenario.coverage
+    low, high = config.head_heights
+    heights = np.round(np.arange(low, high + 1e-9, config.height_step), 4)
+    result = compute_coverage(scenario, heights_m=heights, grid_step_m=config.grid_step)
+    holes = result.holes()
+    if not holes.any():
+        return ""
+    step = float(result.xs_m[1] - result.xs_m[0])
+    areas = holes.sum(axis=(1, 2)) * step**2
+    worst = int(np.argmax(areas))
+    rows, cols = np.nonzero(holes[worst])
+    centre = (result.xs_m[cols].mean(), result.ys_m[rows].mean())
+    with_holes = result.heights_m[areas > 0]
+    return (
+        f"{source}: the protective area (radius {result.radius_m:.2f} m) has blind regions "
+        f"that people can reach, at head heights {with_holes.min():.2f}-{with_holes.max():.2f} m "
+        f"(up to {areas[worst]:.2f} m^2 at {result.heights_m[worst]:.2f} m, centred near "
+        f"({centre[0]:.2f}, {centre[1]:.2f})); add cameras, or guards (fences) that close them "
+        "(see `barrierless coverage`), or set coverage.allow_blind_regions: true for an experiment"
+    )

@@ -91,9 +91,11 @@ def plot_speed_scale(log, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def write_report(log, out_dir: pathlib.Path, *, meshcat=None) -> dict:
+def write_report(log, out_dir: pathlib.Path, *, meshcat=None, warning: str = "") -> dict:
     """Writes summary.json, separation.png, speed_scale.png, log.npz, scenario.yaml and, with a
     Meshcat that recorded the run, replay.html into out_dir.
+
+    A ``warning`` (e.g. that the cell ran with blind regions) becomes the summary's first entry.
 
     Returns:
         The summary dict.
@@ -101,6 +103,8 @@ def write_report(log, out_dir: pathlib.Path, *, meshcat=None) -> dict:
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = summarize(log)
+    if warning:
+        summary = {"warning": warning, **summary}
     (out_dir / "scenario.yaml").write_text(scenario_to_yaml(log.scenario))
     np.savez_compressed(out_dir / "log.npz", **log.arrays())
     plot_separation(log, out_dir / "separation.png")

@@ -3,6 +3,10 @@
 # The path stays inside the default camera's view at head height (y in [-2.0, 0], |x| < 0.75).
 # Fields not given here take the defaults of barrierless.scenario.Scenario.
 mode: static
+# The one-camera cell is blind on the +y side and beside the table (see `barrierless coverage`):
+# this scenario runs anyway, as an experiment, and its report says so first. fenced_cell.yaml
+# closes the blind sides with fences.
+coverage: {allow_blind_regions: true}
 duration: 12.0
 random_seed: 1
 operators:

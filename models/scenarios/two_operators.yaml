@@ -4,6 +4,10 @@
 # Each operator crosses green -> yellow -> red and back out; the paths stay inside the
 # default camera's view at head height (y in [-2.0, 0], |x| < 0.75) except where they start.
 mode: static
+# The one-camera cell is blind on the +y side and beside the table (see `barrierless coverage`):
+# this scenario runs anyway, as an experiment, and its report says so first. fenced_cell.yaml
+# closes the blind sides with fences.
+coverage: {allow_blind_regions: true}
 # Seen through the overhead depth camera, the CNN head detector, SORT and the estimator.
 perception: rendered
 duration: 20.0
