@@ -311,7 +311,35 @@ def _cmd_perceive(args) -> int:
     return 0
 
 
+def _cmd_evaluate_timing(args) -> int:
+    from barrierless.apps.timing import run_timing, timing_table  # deferred: the simulator
+
+    try:
+        people = [int(p) for p in args.people.split(",")]
+    except ValueError:
+        raise ScenarioError("command line", "people", args.people, "must be e.g. 1,2") from None
+    for count in people:
+        if count not in (1, 2):
+            raise ScenarioError("command line", "people", args.people, "each must be 1 or 2")
+    if args.changes < 2 or args.changes % 2:
+        raise ScenarioError("command line", "changes", args.changes, "must be even and >= 2")
+    base = _load(args)
+    report = run_timing(
+        base,
+        people=people,
+        changes=args.changes,
+        perception=args.perception or base.perception,
+        out=pathlib.Path(args.out),
+    )
+    print(f"perception: {report['perception']}")
+    print(timing_table(report), end="")
+    print(f"report: {args.out}/timing.json")
+    return 0
+
+
 def _cmd_evaluate(args) -> int:
+    if args.experiment == "timing":
+        return _cmd_evaluate_timing(args)
     # Deferred: torch and the simulator.
     from barrierless.systems.head_detector import HeadDetectorModel
     from barrierless.verification.perception_eval import (
@@ -555,8 +583,13 @@ def make_parser() -> argparse.ArgumentParser:
 
     evaluate = sub.add_parser(
         "evaluate",
-        help="the paper's experiments on synthetic recordings (evaluate zones)",
-        description="evaluate zones: simulate a synthetic recording (1 to 3 operators walking "
+        help="the paper's experiments: zone classification (zones), reaction and stop times "
+        "(timing)",
+        description="evaluate timing: the paper's reaction time (zone change between green and "
+        "yellow -> speed command -> joint speed) and stop time (red signal -> standstill), with "
+        "--people 1,2 and --changes N, stage by stage from the person's true boundary crossing "
+        "(capture wait, processing, supervisor cycle, robot); writes DIR/timing.json and prints "
+        "the table beside the paper's 35.6 / 53.5 ms and 63.7 / 76.2 ms. evaluate zones: simulate a synthetic recording (1 to 3 operators walking "
         "through all zones under the camera, drawn from SEED) with the rendered perception "
         "chain and score it against the scene's ground truth: per-zone accuracy, precision, "
         "recall and F-score beside the paper's Table IV, detector precision/recall, MOTA, IDF1 "
@@ -565,7 +598,23 @@ def make_parser() -> argparse.ArgumentParser:
         "interrupted run resumes, and a second process given the same DIR and a later SEED "
         "shares the work.",
     )
-    evaluate.add_argument("experiment", choices=["zones"])
+    evaluate.add_argument("experiment", choices=["zones", "timing"])
+    evaluate.add_argument(
+        "--people",
+        default="1,2",
+        help="timing: head counts to run, e.g. 1,2 (the second person stands in green, in view)",
+    )
+    evaluate.add_argument(
+        "--changes",
+        type=int,
+        default=20,
+        help="timing: zone changes between green and yellow, and red entries (default 20)",
+    )
+    evaluate.add_argument(
+        "--perception",
+        choices=["ground_truth", "rendered", "surrogate"],
+        help="timing: perception to run with (default: the scenario's)",
+    )
     evaluate.add_argument("--frames", type=int, default=900, help="camera frames (default 900)")
     evaluate.add_argument(
         "--seed", type=int, default=100, help="recording seed, the first one (default 100)"
