@@ -47,7 +47,8 @@ def test_each_stage_is_within_what_the_design_allows(measured):
     control = scenario.rates.control_period
     for rows in results.values():
         for row in rows:
-            assert -log_period <= row["capture_wait_s"] <= period + log_period
+            # A frame early at most (position noise at the boundary), a frame late at most.
+            assert -period <= row["capture_wait_s"] <= period + log_period
             # The surrogate reports processing_latency after each capture (log resolution).
             assert row["processing_s"] == pytest.approx(latency, abs=2 * log_period)
             assert 0 <= row["supervisor_s"] <= control + 2 * log_period

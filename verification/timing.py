@@ -39,8 +39,12 @@ STANDSTILL_RAD_S = 1e-2
 _EPS = 1e-6
 
 
-def timing_scenario(base: Scenario, *, people: int, changes: int) -> Scenario:
-    """The walk of the experiment on the base scenario's cell (see the module docstring)."""
+def timing_scenario(base: Scenario, *, people: int, changes: int, seed: int = 0) -> Scenario:
+    """The walk of the experiment on the base scenario's cell (see the module docstring).
+
+    Each pause lasts 1.2 s plus a seeded random share of a camera period, so that the true
+    crossings fall at every phase of the camera's capture cycle.
+    """
     if people not in (1, 2):
         raise ValueError(f"people={people!r} must be 1 or 2")
     if changes < 2 or changes % 2:
@@ -48,17 +52,22 @@ def timing_scenario(base: Scenario, *, people: int, changes: int) -> Scenario:
     ssm = scenario_ssm(base)
     # Straight in and out along -y, under the default camera.
     green, yellow, red = ssm.S_b_m + 0.35, ssm.S_b_m - 0.35, max(ssm.S_a_m - 0.15, 0.62)
-    speed, pause = 1.0, 1.2
-    path = [PathPoint(xy=[0.0, -green], speed=speed, pause=pause)]
+    speed = 1.0
+    rng = np.random.default_rng(seed)
+
+    def pause() -> float:
+        return 1.2 + float(rng.uniform(0.0, 1.0 / base.camera.fps))
+
+    path = [PathPoint(xy=[0.0, -green], speed=speed, pause=pause())]
     for _ in range(changes // 2):  # green -> yellow -> green: two reaction changes
         path += [
-            PathPoint(xy=[0.0, -yellow], speed=speed, pause=pause),
-            PathPoint(xy=[0.0, -green], speed=speed, pause=pause),
+            PathPoint(xy=[0.0, -yellow], speed=speed, pause=pause()),
+            PathPoint(xy=[0.0, -green], speed=speed, pause=pause()),
         ]
     for _ in range(changes):  # yellow -> red -> yellow: one stop each
         path += [
-            PathPoint(xy=[0.0, -yellow], speed=speed, pause=pause),
-            PathPoint(xy=[0.0, -red], speed=speed, pause=pause),
+            PathPoint(xy=[0.0, -yellow], speed=speed, pause=pause()),
+            PathPoint(xy=[0.0, -red], speed=speed, pause=pause()),
         ]
     path.append(PathPoint(xy=[0.0, -green]))
     walker = Operator(name="walker", height=1.75, body_radius=0.22, start_time=0.5, path=path)
@@ -112,10 +121,6 @@ def measure_timing(log, *, capture_period: float, capture_offset: float) -> dict
         for t_true, direction in _crossings(t, d_true, boundary):
             if kind == "stop" and direction < 0:
                 continue  # a stop is timed on red entry
-            t_capture = (
-                capture_offset
-                + math.ceil((t_true - capture_offset) / capture_period - 1e-9) * capture_period
-            )
             if kind == "reaction":
                 target = Zone.YELLOW if direction > 0 else Zone.GREEN
                 t_zone = _first(
@@ -134,6 +139,14 @@ def measure_timing(log, *, capture_period: float, capture_offset: float) -> dict
                 t_zone = _first(t, zone_seen == Zone.RED, t_true)
                 t_cmd = _first(t, scale <= _EPS, t_zone)
                 t_robot = _first(t, joint_speed < STANDSTILL_RAD_S, t_cmd)
+            # The frame that produced the zone signal: the last capture at or before it. Near a
+            # boundary the position noise can flip the zone a frame early (a negative wait).
+            t_capture = (
+                capture_offset
+                + math.floor((t_zone - capture_offset) / capture_period + 1e-9) * capture_period
+                if math.isfinite(t_zone)
+                else math.nan
+            )
             record = {
                 "direction": "in" if direction > 0 else "out",
                 "t_true_crossing": t_true,
