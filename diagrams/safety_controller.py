@@ -31,8 +31,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ZeroOrderHold
 
@@ -42,7 +41,7 @@ from barrierless.diagrams.station import camera_port_name, scenario_cameras, sta
 from barrierless.models import (
     ROBOT_BASE_BODY_NAME,
     UR3_MODEL_NAME,
-    add_package_paths,
+    make_cell_plant,
     resolve_weights_path,
 )
 from barrierless.scenario import Scenario, scenario_ssm
@@ -111,13 +110,7 @@ def robot_model(scenario: Scenario) -> RobotModel:
 
     Plans the routine's joint waypoints by inverse kinematics unless the scenario gives them.
     """
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
-    parser = Parser(plant)
-    add_package_paths(parser.package_map())
-    parser.AddModels(url=scenario.directives_file)
-    plant.Finalize()
-    diagram = builder.Build()
+    diagram, plant, scene_graph = make_cell_plant(directives_url=scenario.directives_file)
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
     arm = plant.GetModelInstanceByName(UR3_MODEL_NAME)

@@ -105,16 +105,20 @@ def make_parser(plant: MultibodyPlant) -> Parser:
     return parser
 
 
-def load_cell(plant: MultibodyPlant) -> list[ModelInstanceIndex]:
+def load_cell(
+    plant: MultibodyPlant, directives_url: str = CELL_DIRECTIVES_URL
+) -> list[ModelInstanceIndex]:
     """Adds the cell of ``cell.dmd.yaml`` (floor, table, ur3, gripper, camera frame).
 
     Args:
         plant: An unfinalized plant, registered with a SceneGraph if geometry is wanted.
+        directives_url: the model directives to load instead (a scenario's
+            ``directives_file``).
 
     Returns:
         The model instances added, in directive order (floor, table, ur3, gripper).
     """
-    return make_parser(plant).AddModels(url=CELL_DIRECTIVES_URL)
+    return make_parser(plant).AddModels(url=directives_url)
 
 
 class CellPlant(NamedTuple):
@@ -125,7 +129,9 @@ class CellPlant(NamedTuple):
     scene_graph: SceneGraph
 
 
-def make_cell_plant(time_step: float = 0.0) -> CellPlant:
+def make_cell_plant(
+    time_step: float = 0.0, *, directives_url: str = CELL_DIRECTIVES_URL
+) -> CellPlant:
     """Builds a finalized cell plant and scene graph in a fresh diagram.
 
     Meant for kinematics, inverse kinematics and distance queries (and tests); a
@@ -133,6 +139,7 @@ def make_cell_plant(time_step: float = 0.0) -> CellPlant:
 
     Args:
         time_step: The plant's discrete time step in seconds; 0 for a continuous plant.
+        directives_url: the cell's model directives (default ``cell.dmd.yaml``).
 
     Returns:
         The diagram, the plant and the scene graph.
@@ -144,7 +151,7 @@ def make_cell_plant(time_step: float = 0.0) -> CellPlant:
         raise ValueError(f"time_step={time_step!r} must be >= 0")
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step)
-    load_cell(plant)
+    load_cell(plant, directives_url)
     plant.Finalize()
     diagram = builder.Build()
     diagram.set_name("cell_plant")

@@ -22,15 +22,13 @@ import pathlib
 
 import numpy as np
 from pydrake.geometry import Box
-from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import Context, DiagramBuilder
+from pydrake.systems.framework import Context
 
 from barrierless.diagrams.safety_controller import robot_model
 from barrierless.diagrams.station import make_station
 from barrierless.guards import distance_to_segments, guard_segments
-from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, add_package_paths
+from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, make_cell_plant
 from barrierless.scenario import Scenario, scenario_ssm
 from barrierless.systems.pinhole import project_points
 
@@ -176,12 +174,7 @@ def furniture_footprints(scenario: Scenario) -> list[tuple[np.ndarray, np.ndarra
     Every collision box below 2 m of a body welded to the world that is neither the floor nor
     the robot: nobody walks through the table.
     """
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
-    parser = Parser(plant)
-    add_package_paths(parser.package_map())
-    parser.AddModels(url=scenario.directives_file)
-    plant.Finalize()
+    _, plant, scene_graph = make_cell_plant(directives_url=scenario.directives_file)
     context = plant.CreateDefaultContext()
     inspector = scene_graph.model_inspector()
     robot = {plant.GetModelInstanceByName(n) for n in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)}
