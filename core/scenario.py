@@ -20,6 +20,7 @@ from barrierless.ssm import SsmResult, compute_ssm
 
 MODES = ("static",)  # "dynamic" and "avoidance" arrive with their own issue.
 PERCEPTIONS = ("ground_truth", "rendered")
+ARMS = ("dynamic", "kinematic")  # Scenario.station.arm
 
 
 @dc.dataclass
@@ -139,6 +140,16 @@ class Rates:
     log_period: float = 0.0078125
     # How often Meshcat draws the cell (and the frame rate of replay.html), s.
     visualization_period: float = 0.03125
+
+
+@dc.dataclass
+class StationConfig:
+    """The simulated hardware (diagrams/station.py)."""
+
+    # The arm model: "dynamic" (the plant integrates the UR-like inverse-dynamics joint
+    # controller's torques) or "kinematic" (the arm is exactly where it is commanded: measured
+    # position and velocity = commanded; no dynamics, for fast Monte-Carlo trials). Same ports.
+    arm: str = "dynamic"
 
 
 def default_camera() -> CameraConfig:
@@ -277,6 +288,8 @@ class Scenario:
     perception_config: PerceptionConfig = dc.field(default_factory=PerceptionConfig)
     # Periods.
     rates: Rates = dc.field(default_factory=Rates)
+    # The simulated hardware's models.
+    station: StationConfig = dc.field(default_factory=StationConfig)
     # The MultibodyPlant (Drake's schema). A 4 ms step (two per controller cycle): the cell
     # has no contact (the robot's own pairs are filtered, see diagrams/cell.py), and the
     # position-tracking error matches the 1 ms step's (benchmarks/bench_simulate.py).

@@ -20,6 +20,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from barrierless.scenario import (
+    ARMS,
     MODES,
     PERCEPTIONS,
     Scenario,
@@ -253,6 +254,7 @@ def validate_scenario(
         s.perception,
         f"must be one of {PERCEPTIONS}",
     )
+    _require(s.station.arm in ARMS, source, "station.arm", s.station.arm, f"must be one of {ARMS}")
     _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
     _require(
         _finite(s.camera.fps) and s.camera.fps > 0,

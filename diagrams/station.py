@@ -15,6 +15,13 @@ Ports (see :data:`STATION_INPUTS`, :data:`STATION_OUTPUTS`, :func:`camera_port_n
 - simulation-only outputs, for the judge and the evaluation alone, never for the safety
   function (:data:`SIMULATION_ONLY_OUTPUTS`): ``query_object``, ``operators.true_states`` and
   ``camera_<name>.label_image``.
+
+The arm is either dynamic (``scenario.station.arm == "dynamic"``, the default: the plant
+integrates the UR-like inverse-dynamics joint controller's torques) or kinematic
+(``"kinematic"``: the arm is where it is commanded, measured position = commanded position and
+measured velocity = commanded velocity, and the geometry is posed from the command by a
+MultibodyPositionToGeometryPose; no dynamics, for fast Monte-Carlo trials). Both offer the same
+ports.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from pydrake.geometry import (
     MeshcatVisualizer,
     MeshcatVisualizerParams,
     Role,
+    SceneGraph,
 )
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
@@ -41,7 +49,9 @@ from pydrake.systems.primitives import (
     Demultiplexer,
     MatrixGain,
     Multiplexer,
+    PassThrough,
 )
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from barrierless.models import (
     GRIPPER_MODEL_NAME,
@@ -49,7 +59,7 @@ from barrierless.models import (
     UR3_MODEL_NAME,
     add_package_paths,
 )
-from barrierless.scenario import Scenario
+from barrierless.scenario import ARMS, Scenario
 from barrierless.systems.camera import add_depth_camera
 from barrierless.systems.low_poly import simplify_perception_geometry
 from barrierless.systems.operators import OperatorMotion, OperatorShape, WalkingPath
@@ -66,6 +76,12 @@ SIMULATION_ONLY_OUTPUTS = ("query_object", "operators.true_states")
 LABEL_IMAGE_SUFFIX = ".label_image"
 # Joint-space tracking gains of the simulated UR controller (per joint, 1/s^2 and 1/s).
 _KP, _KD = 400.0, 40.0
+# The arm models a station offers (Scenario.station.arm).
+ARM_MODELS = ARMS
+# The kinematic arm's plant only holds the geometry and the Context the cell sets the start
+# pose in; it steps once (at t = 0, at rest, without gravity or actuation: nothing moves) and
+# then not again within any trial.
+_KINEMATIC_PLANT_STEP_S = 1.0e9
 
 
 def camera_port_name(camera_name: str) -> str:
@@ -141,9 +157,16 @@ def operator_paths(operators) -> list[WalkingPath]:
     ]
 
 
-def _add_plant(builder: DiagramBuilder, scenario: Scenario):
-    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    plant.set_name("plant")
+def _add_plant(builder: DiagramBuilder, scenario: Scenario, *, kinematic: bool = False):
+    if kinematic:
+        # Posed by the command (see _add_kinematic_drive), not by the plant's own state.
+        plant = builder.AddNamedSystem("plant", MultibodyPlant(time_step=_KINEMATIC_PLANT_STEP_S))
+        scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+        builder.Connect(scene_graph.get_query_output_port(), plant.get_geometry_query_input_port())
+    else:
+        plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+        plant.set_name("plant")
     parser = Parser(plant)
     add_package_paths(parser.package_map())
     parser.AddModels(url=scenario.directives_file)
@@ -154,6 +177,8 @@ def _add_plant(builder: DiagramBuilder, scenario: Scenario):
     for body_index in range(plant.num_bodies()):
         body = plant.get_body(BodyIndex(body_index))
         plant_geometries.Add(plant.GetCollisionGeometriesForBody(body))
+    if kinematic:
+        plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
     plant.Finalize()
     scene_graph.collision_filter_manager().Apply(
         CollisionFilterDeclaration().ExcludeWithin(plant_geometries)
@@ -253,6 +278,41 @@ def _add_robot_drive(builder: DiagramBuilder, plant: MultibodyPlant) -> None:
     builder.ExportOutput(opening.get_output_port(), "gripper.opening_measured")
 
 
+def _add_kinematic_drive(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph) -> None:
+    """The kinematic arm: the station's robot ports with the arm exactly where it is commanded.
+
+    ``ur3.position_measured`` is ``ur3.position_commanded``, ``ur3.velocity_estimated`` is
+    ``ur3.velocity_commanded`` and ``gripper.opening_measured`` is
+    ``gripper.opening_commanded``; the plant's geometry is posed from the commanded joint
+    positions. (The pass-through is direct feedthrough; the safety controller's commands do not
+    depend on the measured ports, so no algebraic loop forms.)
+    """
+    position = builder.AddNamedSystem("ur3_position", PassThrough(6))
+    velocity = builder.AddNamedSystem("ur3_velocity", PassThrough(6))
+    opening = builder.AddNamedSystem("gripper_opening", PassThrough(1))
+    builder.ExportInput(position.get_input_port(), "ur3.position_commanded")
+    builder.ExportInput(velocity.get_input_port(), "ur3.velocity_commanded")
+    builder.ExportInput(opening.get_input_port(), "gripper.opening_commanded")
+    builder.ExportOutput(position.get_output_port(), "ur3.position_measured")
+    builder.ExportOutput(velocity.get_output_port(), "ur3.velocity_estimated")
+    builder.ExportOutput(opening.get_output_port(), "gripper.opening_measured")
+    finger_split = builder.AddNamedSystem("finger_split", _finger_positions_from_opening_system())
+    builder.Connect(opening.get_output_port(), finger_split.get_input_port())
+    mux = builder.AddNamedSystem("commanded_positions", Multiplexer([6, 2]))
+    builder.Connect(position.get_output_port(), mux.get_input_port(0))
+    builder.Connect(finger_split.get_output_port(), mux.get_input_port(1))
+    nq = plant.num_positions()
+    reorder = builder.AddNamedSystem(
+        "plant_positions", MatrixGain(_desired_state_permutation(plant)[:nq, :nq])
+    )
+    to_pose = builder.AddNamedSystem("arm_pose", MultibodyPositionToGeometryPose(plant))
+    builder.Connect(mux.get_output_port(), reorder.get_input_port())
+    builder.Connect(reorder.get_output_port(), to_pose.get_input_port())
+    builder.Connect(
+        to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
+    )
+
+
 def make_station(
     scenario: Scenario,
     *,
@@ -281,9 +341,16 @@ def make_station(
             "hardware=True: the real-hardware station is not available yet (no UR3 RTDE or "
             "depth-camera driver exists in barrierless); run the simulated station instead"
         )
+    arm = scenario.station.arm
+    if arm not in ARM_MODELS:
+        raise ValueError(f"scenario.station.arm={arm!r} must be one of {ARM_MODELS}")
+    kinematic = arm == "kinematic"
     builder = DiagramBuilder()
-    plant, scene_graph, plant_geometries = _add_plant(builder, scenario)
-    _add_robot_drive(builder, plant)
+    plant, scene_graph, plant_geometries = _add_plant(builder, scenario, kinematic=kinematic)
+    if kinematic:
+        _add_kinematic_drive(builder, plant, scene_graph)
+    else:
+        _add_robot_drive(builder, plant)
 
     operators = builder.AddSystem(
         OperatorMotion(
