@@ -1,0 +1,132 @@
+"""The Monte-Carlo sampler: trials from (seed, index) alone, nobody walks through the table."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from barrierless.scenario_loading import load_scenario
+from barrierless.verification.sampler import (
+    APPROACH,
+    RANDOM_WALK,
+    distance_to_rectangle,
+    draw_bearing_deg,
+    keep_out_footprint,
+    sample_trial,
+    table_footprint,
+    trial_seed_sequence,
+    walk_until_contact,
+)
+
+BASE = np.zeros(2)
+
+
+def _scenario(text=""):
+    return load_scenario("one_operator", scenario_text=text)
+
+
+def test_the_table_footprint_comes_from_the_model_and_a_scenario_field_replaces_it():
+    assert table_footprint() == pytest.approx((-0.6, 0.6, -0.4, 0.4))
+    assert keep_out_footprint(_scenario()) == pytest.approx((-0.6, 0.6, -0.4, 0.4))
+    custom = _scenario("{verification: {keep_out: [-1, 1, -1, 1]}}")
+    assert keep_out_footprint(custom) == (-1.0, 1.0, -1.0, 1.0)
+
+
+def test_a_body_walking_at_the_table_stops_where_it_meets_it():
+    rect = (-0.6, 0.6, -0.4, 0.4)
+    stop, hit = walk_until_contact(np.array([0.0, -2.0]), BASE, rect, 0.2)
+    assert hit
+    np.testing.assert_allclose(stop, [0.0, -0.6], atol=1e-5)
+    # Toward a corner: the body's surface touches the corner.
+    stop, hit = walk_until_contact(np.array([2.0, -2.0]), BASE, rect, 0.25)
+    assert hit and distance_to_rectangle(stop, rect) == pytest.approx(0.25, abs=1e-5)
+    # A leg that misses the table is walked whole.
+    end, hit = walk_until_contact(np.array([-2.0, -1.0]), np.array([2.0, -1.0]), rect, 0.25)
+    assert not hit
+    np.testing.assert_array_equal(end, [2.0, -1.0])
+
+
+def test_trial_seed_sequences_are_the_spawned_children_of_the_run_seed():
+    children = np.random.SeedSequence(42).spawn(5)
+    for index in (0, 4):
+        np.testing.assert_array_equal(
+            trial_seed_sequence(42, index).generate_state(4), children[index].generate_state(4)
+        )
+
+
+def test_a_trial_is_drawn_from_seed_and_index_alone():
+    scenario = _scenario()
+    a = sample_trial(scenario, seed=7, index=3, routine_period=5.0, p_base_xy=BASE)
+    _ = [
+        sample_trial(scenario, seed=7, index=i, routine_period=5.0, p_base_xy=BASE)
+        for i in range(5)
+    ]
+    b = sample_trial(scenario, seed=7, index=3, routine_period=5.0, p_base_xy=BASE)
+    assert a == b
+    c = sample_trial(scenario, seed=7, index=4, routine_period=5.0, p_base_xy=BASE)
+    d = sample_trial(scenario, seed=8, index=3, routine_period=5.0, p_base_xy=BASE)
+    assert a.operators != c.operators and a.operators != d.operators
+
+
+def test_approaches_come_from_the_allowed_bearings_at_the_iso_speed_and_stop_at_the_table():
+    scenario = _scenario(
+        "{verification: {approach_fraction: 1.0, bearings_deg: [[-120, -60], [30, 40]], "
+        "operators_min: 3, operators_max: 3}}"
+    )
+    rect = keep_out_footprint(scenario)
+    bearings = []
+    for index in range(40):
+        trial = sample_trial(scenario, seed=1, index=index, routine_period=4.0, p_base_xy=BASE)
+        assert len(trial.operators) == 3
+        for op, walker in zip(trial.operators, trial.walkers, strict=True):
+            assert walker["kind"] == APPROACH
+            assert 0.0 <= op.start_time < 4.0
+            assert walker["phase"] == pytest.approx(op.start_time / 4.0)
+            assert op.path[0].speed == 1.6
+            assert 1.5 <= op.height <= 1.95
+            start, stop = np.array(op.path[0].xy), np.array(op.path[1].xy)
+            assert np.linalg.norm(start) == pytest.approx(2.6)
+            assert distance_to_rectangle(stop, rect) == pytest.approx(op.body_radius, abs=1e-5)
+            bearing = np.degrees(np.arctan2(start[1], start[0]))
+            assert bearing == pytest.approx(walker["bearing_deg"])
+            bearings.append(bearing)
+    bearings = np.array(bearings)
+    assert np.all(((-120 <= bearings) & (bearings <= -60)) | ((30 <= bearings) & (bearings <= 40)))
+    assert (bearings > 0).any() and (bearings < 0).any()
+
+
+def test_random_walks_turn_and_pause_but_never_enter_the_table():
+    scenario = _scenario("{verification: {approach_fraction: 0.0, operators_max: 3}}")
+    rect = keep_out_footprint(scenario)
+    legs = 0
+    for index in range(30):
+        trial = sample_trial(scenario, seed=2, index=index, routine_period=4.0, p_base_xy=BASE)
+        for op, walker in zip(trial.operators, trial.walkers, strict=True):
+            assert walker["kind"] == RANDOM_WALK
+            points = np.array([p.xy for p in op.path])
+            for a, b in zip(points[:-1], points[1:], strict=True):
+                s = np.linspace(0, 1, 200)[:, None]
+                clearance = distance_to_rectangle(a + s * (b - a), rect)
+                assert clearance.min() >= op.body_radius - 1e-5
+                legs += 1
+    assert legs > 30
+
+
+def test_bearings_are_uniform_over_the_allowed_intervals():
+    rng = np.random.default_rng(0)
+    draws = np.array([draw_bearing_deg(rng, [[0, 10], [90, 120]]) for _ in range(4000)])
+    inside_first = ((0 <= draws) & (draws <= 10)).mean()
+    assert inside_first == pytest.approx(10 / 40, abs=0.03)
+    assert np.all(((0 <= draws) & (draws <= 10)) | ((90 <= draws) & (draws <= 120)))
+    full = np.array([draw_bearing_deg(rng, []) for _ in range(2000)])
+    assert full.min() < -170 and full.max() > 170
+
+
+def test_bad_verification_fields_are_refused_with_file_field_and_value():
+    with pytest.raises(ValueError, match=r"verification\.operators_max=\[2, 1\]"):
+        _scenario("{verification: {operators_min: 2, operators_max: 1}}")
+    with pytest.raises(ValueError, match=r"verification\.keep_out=\[1\.0, 0\.0, 0\.0, 1\.0\]"):
+        _scenario("{verification: {keep_out: [1, 0, 0, 1]}}")
+    with pytest.raises(ValueError, match=r"verification\.approch_speed=2: unknown field"):
+        _scenario("{verification: {approch_speed: 2}}")
+    assert dataclasses.asdict(_scenario().verification)["approach_speed"] == 1.6
