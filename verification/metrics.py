@@ -200,3 +200,23 @@ def _operator_summary(log, truth: np.ndarray, i: int) -> dict:
 def scenario_name(log) -> str:
     """The scenario's name as recorded in the log (file stem or '<defaults>')."""
     return getattr(log, "scenario_name", "") or "<scenario>"
+
+
+def clopper_pearson_upper(failures: int, trials: int, confidence: float = 0.95) -> float:
+    """One-sided Clopper-Pearson upper bound on a failure probability from ``failures`` in
+    ``trials`` independent trials (0 failures in 2,995 gives 1.0e-3 at 95 %).
+
+    Raises:
+        ValueError: counts out of range or confidence not in (0, 1).
+    """
+    from scipy.stats import beta  # deferred: scipy.stats takes a while to import
+
+    if not (0 <= failures <= trials) or trials < 1:
+        raise ValueError(
+            f"failures={failures!r}, trials={trials!r}: need 0 <= failures <= trials, trials >= 1"
+        )
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence={confidence!r} must be in (0, 1)")
+    if failures == trials:
+        return 1.0
+    return float(beta.ppf(confidence, failures + 1, trials - failures))
