@@ -12,6 +12,7 @@ import sys
 
 from pydrake.geometry import Meshcat
 
+from barrierless.apps.verify import add_verify_parser
 from barrierless.scenario import ScenarioError, scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
@@ -25,6 +26,9 @@ examples:
   barrierless zones --json
   barrierless zones --scenario_text "{ssm: {stop_time: 0.25}}"
   barrierless risk --severity S1 --frequency F2 --avoidance P2
+  barrierless verify --scenario two_operators --perception ground_truth --arm kinematic \
+      --trials 3000 --seed 1 --out out/verify --workers 2
+  barrierless verify --replay out/verify 17
 
 Scenarios are YAML files of the Scenario schema (core/scenario.py); the shipped
 ones live in models/scenarios/ and can be named without their path.
@@ -448,6 +452,8 @@ def make_parser() -> argparse.ArgumentParser:
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     evaluate.set_defaults(func=_cmd_evaluate)
+
+    add_verify_parser(sub)
     return parser
 
 

@@ -1,0 +1,263 @@
+"""`barrierless verify`: Monte-Carlo verification of a cell, and the replay of one trial."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import sys
+
+from barrierless.scenario import ScenarioError
+from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
+
+# Perception values the command takes; "surrogate" is the perception surrogate of issue 9 (a
+# Scenario.perception value of its own), passed through as a scenario override.
+PERCEPTION_CHOICES = ("ground_truth", "rendered", "surrogate")
+
+DESCRIPTION = """\
+Monte-Carlo verification of the cell of a scenario. Trial INDEX of a run seeded SEED is drawn
+from numpy.random.SeedSequence(SEED, spawn_key=(INDEX,)) alone (the scenario's verification
+block says how: 1-3 operators, each walking the ISO 13855 worst case, a straight approach at
+1.6 m/s toward the robot from a bearing over 360 deg, starting at a time uniform over the
+routine's loop, stopping where the body meets the table; or a random walk with turns and
+pauses), so every trial can be replayed, whatever the worker count. Each worker builds the
+cell once and runs trial after trial on it.
+
+Each trial is judged on its log: least 3-D operator-robot distance, contact, contact while the
+arm moved, the ISO/TS 15066 property "separation < S_p(t) only at standstill" and the time from
+red entry to standstill. Results go to DIR/trials.jsonl as trials finish; a run stopped by
+Ctrl-C (or killed) goes on with --resume, losing and repeating nothing. At the end
+DIR/verification.json holds the violations per property, the violation rate with its one-sided
+95 % Clopper-Pearson upper bound, min-separation quantiles and the worst trials, each with the
+command that replays it; plots: min_separation.png, violations_by_bearing.png,
+violations_by_phase.png.
+
+--replay DIR INDEX writes the simulate report of trial INDEX of the run in DIR (summary.json,
+separation.png, speed_scale.png, log.npz, scenario.yaml, replay.html) to DIR/replay_INDEX/.
+"""
+
+EPILOG = """\
+examples:
+  barrierless verify --scenario two_operators --perception ground_truth --arm kinematic \\
+      --trials 3000 --seed 1 --out out/verify --workers 2
+  barrierless verify --scenario two_operators --trials 3000 --seed 1 --out out/verify --resume
+  barrierless verify --scenario two_operators --trials 200 --seed 1 --out out/verify_dask \\
+      --scheduler tcp://127.0.0.1:8786
+  barrierless verify --replay out/verify 17
+"""
+
+
+def add_verify_parser(sub) -> None:
+    """Registers `barrierless verify` on the CLI's subparsers."""
+    p = sub.add_parser(
+        "verify",
+        help="Monte-Carlo verification: trials from (seed, index), violations and their bound",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--scenario",
+        default="two_operators",
+        metavar="NAME_OR_FILE",
+        help="a shipped scenario name or a YAML file (default two_operators); its operators are "
+        "replaced by the drawn ones",
+    )
+    p.add_argument(
+        "--scenario_text",
+        default="",
+        metavar="YAML",
+        help='YAML overriding fields, e.g. "{ssm: {intrusion_distance: 0.85}, verification: '
+        '{bearings_deg: [[-180, 0]]}}"',
+    )
+    p.add_argument("--mode", choices=["static"], help="operation mode (overrides the scenario)")
+    p.add_argument(
+        "--perception",
+        choices=PERCEPTION_CHOICES,
+        help="where the safety function's operator positions come from (overrides the "
+        "scenario): ground_truth, rendered (depth camera -> detector -> tracker -> estimator), "
+        "surrogate (the perception surrogate, where the scenario schema has it)",
+    )
+    p.add_argument(
+        "--arm",
+        choices=["dynamic", "kinematic"],
+        help="station arm model (overrides station.arm): dynamic (plant + joint controller) or "
+        "kinematic (the arm exactly where commanded; about 2-3x faster)",
+    )
+    p.add_argument("--trials", type=int, default=100, help="trials in the run (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="simulated seconds per trial (default verification.trial_duration, 10 s)",
+    )
+    p.add_argument("--out", metavar="DIR", help="run folder (required unless --replay)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="W",
+        help="local worker processes (default 1: in this process)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the trials on the dask.distributed cluster of this scheduler "
+        "(e.g. tcp://10.0.0.5:8786) instead of local processes",
+    )
+    p.add_argument("--chunk", type=int, default=1, metavar="K", help="trials per task (default 1)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on with the run in DIR (same scenario, seed and duration): only the trials "
+        "not yet in DIR/trials.jsonl run",
+    )
+    p.add_argument(
+        "--replay",
+        nargs=2,
+        metavar=("DIR", "INDEX"),
+        help="write the simulate report (replay.html included) of trial INDEX of the run in DIR",
+    )
+    p.add_argument("--no-replay-html", action="store_true", help="with --replay: skip replay.html")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_verify)
+
+
+def _scenario(args):
+    scenario = load_scenario(args.scenario, scenario_text=args.scenario_text)
+    overrides = {}
+    if args.mode is not None:
+        overrides["mode"] = args.mode
+    if args.perception is not None:
+        overrides["perception"] = args.perception
+    if args.arm is not None:
+        overrides["station"] = dataclasses.replace(scenario.station, arm=args.arm)
+    if overrides:
+        scenario = dataclasses.replace(scenario, **overrides)
+        validate_scenario(scenario, source="command line")
+    return scenario
+
+
+def _replay(args) -> int:
+    from pydrake.geometry import Meshcat
+
+    from barrierless.diagrams.simulate import simulate
+    from barrierless.verification.engine import RESULTS_FILE, load_run, read_results, trial_scenario
+    from barrierless.verification.report import write_report
+
+    folder, index_text = args.replay
+    try:
+        index = int(index_text)
+    except ValueError:
+        raise ScenarioError(
+            "command line", "replay INDEX", index_text, "must be an integer"
+        ) from None
+    if index < 0:
+        raise ScenarioError("command line", "replay INDEX", index, "must be >= 0")
+    folder = pathlib.Path(folder)
+    spec = load_run(folder)
+    scenario, trial = trial_scenario(spec, index)
+    meshcat = None if args.no_replay_html else Meshcat()
+    log = simulate(scenario=scenario, meshcat=meshcat, progress=not args.quiet)
+    log.scenario_name = f"{spec.scenario_name or 'verify'}_trial_{index}"
+    out = folder / f"replay_{index}"
+    summary = write_report(log, out, meshcat=meshcat)
+    (out / "trial.json").write_text(
+        json.dumps({"seed": spec.seed, "index": index, "walkers": trial.walkers}, indent=2) + "\n"
+    )
+    print(
+        f"trial {index} of {folder}: min separation {summary['min_separation_m']:.3f} m, "
+        f"contact while moving: {summary['contact_while_moving']}, stops: {summary['stops']}"
+    )
+    recorded = read_results(folder / RESULTS_FILE).get(index)
+    if recorded is not None:
+        print(f"  as recorded by the run: {recorded['verdict']['min_separation_m']:.3f} m")
+    print(
+        f"  report: {out}/summary.json, separation.png, speed_scale.png, trial.json"
+        + ("" if meshcat is None else ", replay.html")
+    )
+    return 0
+
+
+def cmd_verify(args) -> int:
+    """`barrierless verify` (see DESCRIPTION)."""
+    if args.replay is not None:
+        return _replay(args)
+    if args.out is None:
+        raise ScenarioError("command line", "out", None, "is required (the run folder)")
+    from barrierless.verification.engine import PRIMARY_PROPERTY, RunSpec, run_verification
+    from barrierless.verification.verify_report import write_verification
+
+    scenario = _scenario(args)
+    name = resolve_scenario_path(args.scenario).stem
+    spec = RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration, name=name)
+    out = pathlib.Path(args.out)
+    client = None
+    if args.scheduler:
+        from distributed import Client  # deferred: only with a cluster
+
+        try:
+            client = Client(args.scheduler, timeout="10s")
+        except OSError as e:
+            raise ScenarioError(
+                "command line", "scheduler", args.scheduler, f"cannot connect ({e})"
+            ) from None
+    try:
+        results = run_verification(
+            spec,
+            out,
+            trials=args.trials,
+            workers=args.workers,
+            client=client,
+            resume=args.resume,
+            chunk_size=args.chunk,
+            progress=not args.quiet,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"barrierless: interrupted; every finished trial is in {out}/trials.jsonl: go on "
+            "with the same command and --resume",
+            file=sys.stderr,
+        )
+        return 130
+    finally:
+        if client is not None:
+            client.close()
+    header = {
+        "scenario": name,
+        "mode": scenario.mode,
+        "perception": scenario.perception,
+        "arm": scenario.station.arm,
+        "seed": spec.seed,
+        "trial_duration_s": spec.duration,
+        "zone_boundaries_m": {"S_a": _ssm(scenario).S_a_m, "S_b": _ssm(scenario).S_b_m},
+        "intrusion_distance_m": scenario.ssm.intrusion_distance,
+        "key": spec.key(),
+    }
+    summary = write_verification(results, out, header=header)
+    bound_key = next(k for k in summary if k.startswith("violation_rate_upper_"))
+    print(
+        f"{summary['trials']} trials of {name} ({scenario.mode}, {scenario.perception}, {scenario.station.arm} arm), seed {spec.seed}:"
+    )
+    for p, count in summary["violations"].items():
+        marker = "  <- headline" if p == PRIMARY_PROPERTY else ""
+        print(
+            f"  {p:22s} {count:6d}  rate {summary['violation_rate'][p]:.4f}  "
+            f"95 % upper bound {summary[bound_key][p]:.4f}{marker}"
+        )
+    q = summary["min_separation_quantiles_m"]
+    print(f"  least separation: min {q['0']:.3f} m, 1 % {q['0.01']:.3f} m, median {q['0.5']:.3f} m")
+    if summary["worst_trials"]:
+        print(f"  worst trial: {summary['worst_trials'][0]['replay']}")
+    print(
+        f"  report: {out}/verification.json, min_separation.png, violations_by_bearing.png, violations_by_phase.png"
+    )
+    return 0
+
+
+def _ssm(scenario):
+    from barrierless.scenario import scenario_ssm
+
+    return scenario_ssm(scenario)

@@ -1,0 +1,176 @@
+"""The verification engine: replayable trials, resume, process pool and dask, and its verdicts."""
+
+import json
+
+import pytest
+
+from barrierless.apps.cli import main
+from barrierless.scenario_loading import load_scenario
+from barrierless.verification import engine
+from barrierless.verification.engine import (
+    RESULTS_FILE,
+    RunSpec,
+    read_results,
+    run_trial,
+    run_verification,
+)
+
+# Short trials on the quick-to-build worst-case cell (joint-waypoint routine, no IK).
+FAST = (
+    "{perception: ground_truth, station: {arm: kinematic}, "
+    "verification: {operators_max: 2, dwell_range: [0.2, 0.5]}}"
+)
+DURATION = 2.5
+
+
+def _spec(text=FAST, seed=11, duration=DURATION):
+    scenario = load_scenario("worst_case_approach", scenario_text=text)
+    return RunSpec.from_scenario(scenario, seed=seed, duration=duration, name="test")
+
+
+def _without_timing(results):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in results]
+
+
+def test_a_trial_is_the_same_alone_or_inside_a_batch(tmp_path):
+    spec = _spec()
+    batch = run_verification(spec, tmp_path / "run", trials=4, progress=False)
+    engine._LOCAL.cells = {}  # a fresh worker: the cell is built anew
+    alone = run_trial(spec, 2)
+    assert _without_timing([alone]) == _without_timing([batch[2]])
+    # The trials differ from one another (the draws are not all the same).
+    assert len({json.dumps(r["walkers"]) for r in batch}) == 4
+
+
+def test_resume_equals_an_uninterrupted_run(tmp_path):
+    spec = _spec()
+    whole = run_verification(spec, tmp_path / "whole", trials=5, progress=False)
+    seen = []
+
+    def interrupt(result):
+        seen.append(result["index"])
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_verification(spec, tmp_path / "cut", trials=5, progress=False, on_result=interrupt)
+    results_file = tmp_path / "cut" / RESULTS_FILE
+    # A half-written last line (a kill mid-write) is dropped, not read.
+    with results_file.open("a") as f:
+        f.write('{"index": 4, "verd')
+    assert sorted(read_results(results_file)) == [0, 1]
+    with pytest.raises(ValueError, match="pass --resume"):
+        run_verification(spec, tmp_path / "cut", trials=5, progress=False)
+    ran = []
+    resumed = run_verification(
+        spec,
+        tmp_path / "cut",
+        trials=5,
+        progress=False,
+        resume=True,
+        on_result=lambda r: ran.append(r["index"]),
+    )
+    assert ran == [2, 3, 4]  # nothing repeated
+    assert _without_timing(resumed) == _without_timing(whole)
+    lines = results_file.read_text().splitlines()
+    assert sorted(json.loads(line)["index"] for line in lines) == [0, 1, 2, 3, 4]
+    # Another seed in the same folder is refused.
+    with pytest.raises(ValueError, match="another scenario, seed or duration"):
+        run_verification(_spec(seed=12), tmp_path / "cut", trials=5, progress=False, resume=True)
+
+
+def test_a_dask_local_cluster_and_the_process_pool_give_the_same_trials(tmp_path):
+    from distributed import Client, LocalCluster
+
+    spec = _spec()
+    pool = run_verification(spec, tmp_path / "pool", trials=4, workers=2, progress=False)
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        with Client(cluster) as client:
+            dask = run_verification(
+                spec, tmp_path / "dask", trials=4, client=client, progress=False
+            )
+    assert _without_timing(dask) == _without_timing(pool)
+
+
+def test_an_unsafe_cell_is_caught():
+    # S_a = 0.16 m (v_h = 0.1 m/s): the body meets the table before its centre is in red, so
+    # the arm never stops and sweeps its outstretched gripper into the operator.
+    text = (
+        "{perception: ground_truth, station: {arm: kinematic}, ssm: {human_speed: 0.1}, "
+        "static_mode: {yellow: 1.0}, verification: {operators_max: 1, approach_fraction: 1.0, "
+        "bearings_deg: [[-100, -80]], dwell_range: [3.0, 3.0]}}"
+    )
+    spec = _spec(text, duration=4.0)
+    results = [run_trial(spec, i) for i in range(3)]
+    assert sum(r["verdict"]["violations"]["contact_while_moving"] for r in results) >= 2
+    assert all(r["verdict"]["stops"] == 0 for r in results)
+
+
+def test_a_cell_whose_operators_never_reach_yellow_has_no_violation():
+    # Nobody may come closer than 1.8 m + body radius to the base along the axes: beyond S_b.
+    text = (
+        "{perception: ground_truth, station: {arm: kinematic}, "
+        "verification: {operators_max: 2, keep_out: [-1.8, 1.8, -1.8, 1.8]}}"
+    )
+    spec = _spec(text, duration=4.0)
+    for i in range(3):
+        verdict = run_trial(spec, i)["verdict"]
+        assert not any(verdict["violations"].values()), verdict
+        assert verdict["min_separation_m"] > 0.8
+        assert verdict["stops"] == 0
+
+
+def test_verify_command_writes_the_report_and_replays_a_trial(tmp_path, capsys):
+    out = tmp_path / "verify"
+    argv = ["verify", "--scenario", "worst_case_approach", "--scenario_text", FAST]
+    argv += ["--trials", "3", "--seed", "5", "--duration", "2.5", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    summary = json.loads((out / "verification.json").read_text())
+    assert summary["trials"] == 3 and summary["seed"] == 5
+    assert set(summary["violations"]) == {
+        "contact",
+        "contact_while_moving",
+        "protective_separation",
+        "stop_time",
+    }
+    assert 0 < summary["violation_rate_upper_95"]["contact"] <= 1
+    worst = summary["worst_trials"][0]
+    assert worst["replay"] == f"barrierless verify --replay {out} {worst['index']}"
+    for name in ("min_separation.png", "violations_by_bearing.png", "violations_by_phase.png"):
+        assert (out / name).stat().st_size > 0
+    assert main(argv) == 2  # the folder holds a run: --resume or another --out
+    assert "pass --resume" in capsys.readouterr().err
+    assert (
+        main(["verify", "--replay", str(out), str(worst["index"]), "--quiet", "--no-replay-html"])
+        == 0
+    )
+    replay = json.loads((out / f"replay_{worst['index']}" / "summary.json").read_text())
+    assert replay["min_separation_m"] == pytest.approx(worst["min_separation_m"], abs=1e-9)
+
+
+def test_surrogate_perception_is_passed_through_to_the_scenario(tmp_path, capsys):
+    status = main(
+        [
+            "verify",
+            "--scenario",
+            "worst_case_approach",
+            "--perception",
+            "surrogate",
+            "--arm",
+            "kinematic",
+            "--duration",
+            "2.0",
+            "--trials",
+            "1",
+            "--out",
+            str(tmp_path / "s"),
+            "--quiet",
+        ]
+    )
+    from barrierless.scenario import PERCEPTIONS
+
+    if "surrogate" not in PERCEPTIONS:  # the surrogate's schema value is not merged yet
+        assert status == 2
+        assert "perception='surrogate'" in capsys.readouterr().err

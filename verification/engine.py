@@ -1,0 +1,390 @@
+"""The Monte-Carlo engine: trials drawn from (seed, index), run on built-once cells, streamed.
+
+A run is a :class:`RunSpec` (the scenario as YAML, the seed, the trial duration). Trial
+``index`` is drawn by :func:`barrierless.verification.sampler.sample_trial` from (seed, index)
+alone and judged by :func:`barrierless.verification.judgement.judge_trial`; its result is one
+JSON line of ``trials.jsonl``, written as soon as the trial finishes, whichever worker ran it.
+Each worker process (or thread) builds the cell once and runs trial after trial on it
+(:class:`TrialRunner`). Workers are a local process pool, or a dask.distributed cluster.
+
+A run folder holds ``run.json`` (the spec; a resumed run must match it), ``scenario.yaml`` and
+``trials.jsonl``. Resuming reads the indices already there and runs the others only.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import pathlib
+import threading
+import time
+from collections.abc import Callable, Iterable
+
+import numpy as np
+
+from barrierless.scenario import Scenario, ScenarioError
+from barrierless.scenario_loading import load_scenario, scenario_to_yaml
+from barrierless.verification.judgement import PROPERTIES, judge_trial
+from barrierless.verification.sampler import Trial, sample_trial
+
+RUN_FILE = "run.json"
+RESULTS_FILE = "trials.jsonl"
+SCENARIO_FILE = "scenario.yaml"
+# The property whose violation is the run's headline (SSM exists to prevent it).
+PRIMARY_PROPERTY = "contact_while_moving"
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """What identifies a verification run: every trial follows from it and its index.
+
+    Attributes:
+        scenario_yaml: the scenario as run (``scenario_to_yaml``), operators replaced per trial.
+        seed: the run's seed.
+        duration: simulated time of each trial, s.
+        scenario_name: a label for reports.
+    """
+
+    scenario_yaml: str
+    seed: int
+    duration: float
+    scenario_name: str = ""
+
+    @staticmethod
+    def from_scenario(
+        scenario: Scenario, *, seed: int, duration: float | None = None, name: str = ""
+    ) -> RunSpec:
+        """The spec of a run of ``scenario`` (duration: ``verification.trial_duration``)."""
+        if duration is None:
+            duration = scenario.verification.trial_duration
+        if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
+            raise ScenarioError("command line", "duration", duration, "must be > 0")
+        return RunSpec(
+            scenario_yaml=scenario_to_yaml(scenario),
+            seed=int(seed),
+            duration=float(duration),
+            scenario_name=name,
+        )
+
+    def key(self) -> str:
+        """A digest of what decides the trials (the name is only a label)."""
+        text = json.dumps([self.scenario_yaml, self.seed, self.duration])
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def scenario(self) -> Scenario:
+        """The scenario, loaded back from its YAML (cached: do not modify it)."""
+        return _scenario_from_yaml(self.scenario_yaml)
+
+
+@functools.lru_cache(maxsize=4)
+def _scenario_from_yaml(scenario_yaml: str) -> Scenario:
+    return load_scenario(None, scenario_text=scenario_yaml)
+
+
+@dataclasses.dataclass
+class _Worker:
+    runner: object
+    routine_period: float
+    p_WBase: np.ndarray
+
+
+# Built cells, per thread of each worker process (a Drake Context is not shared by threads).
+_LOCAL = threading.local()
+
+
+def _worker(scenario_yaml: str) -> _Worker:
+    cache = getattr(_LOCAL, "cells", None)
+    if cache is None:
+        cache = _LOCAL.cells = {}
+    if scenario_yaml not in cache:
+        # Deferred: the cell's modules take seconds to import (not needed to read results).
+        from barrierless.diagrams.cell import build_cell
+        from barrierless.diagrams.simulate import TrialRunner
+
+        scenario = _scenario_from_yaml(scenario_yaml)
+        cell = build_cell(scenario, max_operators=scenario.verification.operators_max)
+        runner = TrialRunner(cell)
+        planner_context = cell.planner.GetMyContextFromRoot(runner.simulator.get_context())
+        period = float(cell.planner.get_path(planner_context).duration)
+        cache.clear()  # one cell per thread: a worker serves one run at a time
+        cache[scenario_yaml] = _Worker(runner=runner, routine_period=period, p_WBase=cell.p_WBase)
+    return cache[scenario_yaml]
+
+
+def draw_trial(spec: RunSpec, index: int, *, routine_period: float, p_base_xy) -> Trial:
+    """Trial ``index`` of ``spec`` (the sampler, given the cell's routine period and base)."""
+    return sample_trial(
+        spec.scenario(),
+        seed=spec.seed,
+        index=index,
+        routine_period=routine_period,
+        p_base_xy=p_base_xy,
+    )
+
+
+def trial_scenario(spec: RunSpec, index: int) -> tuple[Scenario, Trial]:
+    """The scenario that replays trial ``index`` alone (operators, noise seed and duration set)."""
+    worker = _worker(spec.scenario_yaml)
+    trial = draw_trial(
+        spec, index, routine_period=worker.routine_period, p_base_xy=worker.p_WBase[:2]
+    )
+    scenario = dataclasses.replace(
+        spec.scenario(),
+        operators=trial.operators,
+        random_seed=trial.noise_seed,
+        duration=spec.duration,
+    )
+    return scenario, trial
+
+
+def run_trial(spec: RunSpec, index: int) -> dict:
+    """Draws, runs and judges trial ``index`` of ``spec`` on this thread's built cell.
+
+    Returns:
+        The JSON-ready result: ``index``, ``noise_seed``, ``walkers`` (what was drawn),
+        ``verdict`` (see :func:`judge_trial`), ``wall_s``.
+    """
+    worker = _worker(spec.scenario_yaml)
+    trial = draw_trial(
+        spec, index, routine_period=worker.routine_period, p_base_xy=worker.p_WBase[:2]
+    )
+    start = time.perf_counter()
+    log = worker.runner.run(
+        operators=trial.operators, seed=trial.noise_seed, duration=spec.duration
+    )
+    verdict = judge_trial(log, p_WBase=worker.p_WBase)
+    return _json_ready(
+        {
+            "index": int(index),
+            "noise_seed": trial.noise_seed,
+            "routine_period_s": worker.routine_period,
+            "walkers": trial.walkers,
+            "verdict": verdict,
+            "wall_s": time.perf_counter() - start,
+        }
+    )
+
+
+def _run_trials(spec: RunSpec, indices: list[int]) -> list[dict]:
+    """A chunk of trials on one worker."""
+    return [run_trial(spec, i) for i in indices]
+
+
+def _json_ready(value):
+    if isinstance(value, dict):
+        return {str(k): _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
+def read_results(path: pathlib.Path, *, repair: bool = False) -> dict[int, dict]:
+    """The results of a results file by index. A last line cut by an interruption is skipped
+    (and, with ``repair``, cut from the file so that appending goes on cleanly)."""
+    results: dict[int, dict] = {}
+    if not path.exists():
+        return results
+    data = path.read_bytes()
+    good_end = 0
+    for line in data.splitlines(keepends=True):
+        if not line.endswith(b"\n"):
+            break
+        try:
+            result = json.loads(line)
+        except json.JSONDecodeError:
+            break
+        results[int(result["index"])] = result
+        good_end += len(line)
+    if repair and good_end < len(data):
+        with path.open("r+b") as f:
+            f.truncate(good_end)
+    return results
+
+
+def _open_run(spec: RunSpec, out: pathlib.Path, *, resume: bool) -> dict[int, dict]:
+    out.mkdir(parents=True, exist_ok=True)
+    run_file, results_file = out / RUN_FILE, out / RESULTS_FILE
+    if run_file.exists():
+        if not resume:
+            raise ScenarioError(
+                str(run_file),
+                "out",
+                str(out),
+                "holds a verification run already: pass --resume to go on with it, or choose "
+                "another --out",
+            )
+        recorded = json.loads(run_file.read_text())
+        if recorded.get("key") != spec.key():
+            raise ScenarioError(
+                str(run_file),
+                "key",
+                recorded.get("key"),
+                f"was run with another scenario, seed or duration (this one: {spec.key()}); "
+                "--resume needs the same ones",
+            )
+        return read_results(results_file, repair=True)
+    run_file.write_text(
+        json.dumps(
+            {
+                "key": spec.key(),
+                "scenario_name": spec.scenario_name,
+                "seed": spec.seed,
+                "duration_s": spec.duration,
+                "scenario_yaml": spec.scenario_yaml,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    (out / SCENARIO_FILE).write_text(spec.scenario_yaml)
+    return {}
+
+
+def load_run(out: pathlib.Path) -> RunSpec:
+    """The spec of the run in folder ``out``."""
+    run_file = pathlib.Path(out) / RUN_FILE
+    if not run_file.is_file():
+        raise ScenarioError(str(run_file), "replay", str(out), "is not a verification run folder")
+    recorded = json.loads(run_file.read_text())
+    return RunSpec(
+        scenario_yaml=recorded["scenario_yaml"],
+        seed=int(recorded["seed"]),
+        duration=float(recorded["duration_s"]),
+        scenario_name=recorded.get("scenario_name", ""),
+    )
+
+
+def _chunks(indices: list[int], size: int) -> list[list[int]]:
+    return [indices[i : i + size] for i in range(0, len(indices), size)]
+
+
+def _single_thread_environment() -> dict:
+    """Environment for worker processes: one BLAS / OpenMP / torch thread each."""
+    return {k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+
+
+def _process_pool_results(spec, chunks, workers) -> Iterable[list[dict]]:
+    saved = {k: os.environ.get(k) for k in _single_thread_environment()}
+    os.environ.update(_single_thread_environment())
+    try:
+        pool = concurrent.futures.ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn")
+        )
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    futures = [pool.submit(_run_trials, spec, chunk) for chunk in chunks]
+    try:
+        for future in concurrent.futures.as_completed(futures):
+            yield future.result()
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _dask_results(spec, chunks, client) -> Iterable[list[dict]]:
+    from distributed import as_completed  # deferred: dask is only needed with a scheduler
+
+    futures = [client.submit(_run_trials, spec, chunk, pure=False) for chunk in chunks]
+    try:
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        client.cancel(futures)
+
+
+def run_verification(
+    spec: RunSpec,
+    out: pathlib.Path,
+    *,
+    trials: int,
+    workers: int = 1,
+    client=None,
+    resume: bool = False,
+    chunk_size: int = 1,
+    progress: bool = True,
+    on_result: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """Runs trials 0 .. trials-1 of ``spec`` into folder ``out`` (see the module docstring).
+
+    Args:
+        spec: the run.
+        out: the run folder.
+        trials: how many trials the run has (a resumed run may ask for more).
+        workers: local worker processes (1: in this process); ignored with ``client``.
+        client: a ``distributed.Client``: the trials run on its cluster.
+        resume: go on with the run already in ``out`` (same spec), running only the trials
+            not in its results file.
+        chunk_size: trials per task sent to a worker.
+        progress: a progress bar on stderr with the running violation count.
+        on_result: called with each result as it is written.
+
+    Returns:
+        The results of trials 0 .. trials-1, by index.
+
+    Raises:
+        ScenarioError: ``out`` holds another run, or a run without ``resume``.
+        KeyboardInterrupt: after writing every finished trial (resume goes on from there).
+    """
+    if trials < 1:
+        raise ScenarioError("command line", "trials", trials, "must be >= 1")
+    if workers < 1:
+        raise ScenarioError("command line", "workers", workers, "must be >= 1")
+    out = pathlib.Path(out)
+    done = _open_run(spec, out, resume=resume)
+    pending = [i for i in range(trials) if i not in done]
+    chunks = _chunks(pending, max(1, int(chunk_size)))
+    if client is not None:
+        batches = _dask_results(spec, chunks, client)
+    elif workers > 1:
+        batches = _process_pool_results(spec, chunks, workers)
+    else:
+        batches = (_run_trials(spec, chunk) for chunk in chunks)
+
+    bar = None
+    counts = {
+        p: sum(bool(r["verdict"]["violations"][p]) for i, r in done.items() if i < trials)
+        for p in PROPERTIES
+    }
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=trials, initial=trials - len(pending), unit="trial", desc="verify")
+        bar.set_postfix_str(_postfix(counts))
+    with (out / RESULTS_FILE).open("a") as f:
+        try:
+            for batch in batches:
+                for result in batch:
+                    f.write(json.dumps(result) + "\n")
+                    f.flush()
+                    os.fsync(f.fileno())
+                    done[result["index"]] = result
+                    for p in PROPERTIES:
+                        counts[p] += bool(result["verdict"]["violations"][p])
+                    if on_result is not None:
+                        on_result(result)
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix_str(_postfix(counts))
+        finally:
+            if bar is not None:
+                bar.close()
+    return [done[i] for i in range(trials)]
+
+
+def _postfix(counts: dict) -> str:
+    """The running violation counts (the headline property first)."""
+    others = ", ".join(f"{p} {counts[p]}" for p in PROPERTIES if p != PRIMARY_PROPERTY)
+    return f"violations: {PRIMARY_PROPERTY} {counts[PRIMARY_PROPERTY]} ({others})"
