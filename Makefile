@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_perception.py
 	$(VENV)/bin/python benchmarks/bench_estimator.py
 	$(VENV)/bin/python benchmarks/bench_trials.py
+	$(VENV)/bin/python benchmarks/bench_verify.py
 
 clean:
 	rm -rf $(VENV) out *.egg-info
