@@ -12,6 +12,7 @@ import sys
 
 from pydrake.geometry import Meshcat
 
+from barrierless.apps.falsify import add_search_parsers
 from barrierless.apps.verify import add_verify_parser
 from barrierless.scenario import ScenarioError, scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
@@ -454,6 +455,7 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.set_defaults(func=_cmd_evaluate)
 
     add_verify_parser(sub)
+    add_search_parsers(sub)
     return parser
 
 

@@ -161,18 +161,47 @@ def _on_floor(p: np.ndarray, margin: float = 0.01) -> np.ndarray:
     )
 
 
+def approach_path(
+    *,
+    p_base_xy,
+    bearing_deg: float,
+    body_radius: float,
+    speed: float,
+    start_distance: float,
+    dwell: float,
+    rect: tuple,
+) -> tuple[list[PathPoint], np.ndarray]:
+    """The straight approach from ``bearing_deg`` toward the robot base axis: walk in at
+    ``speed`` until the body meets ``rect``, stand there ``dwell`` s, walk back out.
+
+    Returns:
+        The path and the point where the body meets the footprint.
+    """
+    p_base = np.asarray(p_base_xy, dtype=float)[:2]
+    direction = np.array([math.cos(math.radians(bearing_deg)), math.sin(math.radians(bearing_deg))])
+    p_start = _on_floor(p_base + start_distance * direction)
+    p_stop, _ = walk_until_contact(p_start, p_base, rect, body_radius)
+    path = [
+        PathPoint(xy=p_start.tolist(), speed=float(speed)),
+        PathPoint(xy=p_stop.tolist(), speed=RETREAT_SPEED, pause=float(dwell)),
+        PathPoint(xy=p_start.tolist()),
+    ]
+    return path, p_stop
+
+
 def _approach(rng, scenario: Scenario, p_base: np.ndarray, rect, radius: float):
     v = scenario.verification
     bearing = draw_bearing_deg(rng, v.bearings_deg)
     dwell = _uniform(rng, v.dwell_range)
-    direction = np.array([math.cos(math.radians(bearing)), math.sin(math.radians(bearing))])
-    p_start = _on_floor(p_base + v.start_distance * direction)
-    p_stop, _ = walk_until_contact(p_start, p_base, rect, radius)
-    path = [
-        PathPoint(xy=p_start.tolist(), speed=v.approach_speed),
-        PathPoint(xy=p_stop.tolist(), speed=RETREAT_SPEED, pause=dwell),
-        PathPoint(xy=p_start.tolist()),
-    ]
+    path, p_stop = approach_path(
+        p_base_xy=p_base,
+        bearing_deg=bearing,
+        body_radius=radius,
+        speed=v.approach_speed,
+        start_distance=v.start_distance,
+        dwell=dwell,
+        rect=rect,
+    )
     drawn = {
         "bearing_deg": bearing,
         "speed_m_s": v.approach_speed,

@@ -1,0 +1,206 @@
+"""`barrierless falsify` and `barrierless size-zones`: the adversarial search and zone sizing."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+
+from barrierless.apps.verify import _scenario
+from barrierless.scenario import ScenarioError
+from barrierless.scenario_loading import resolve_scenario_path, scenario_to_yaml
+
+FALSIFY_DESCRIPTION = """\
+Search for the worst single-operator approach: the cross-entropy method over the approach's
+bearing, start phase (over the routine's loop), height and body radius, minimizing the least
+operator-robot distance while the arm moves (negative: moving contact). Writes
+DIR/falsify.json (every iteration, the worst case and its verdict), DIR/worst_case.yaml (a
+scenario that replays it: barrierless simulate --scenario DIR/worst_case.yaml) and its simulate
+report in DIR/worst_case/ (replay.html included). The search's samples are chosen, not i.i.d.,
+so they never feed a probability bound: that is `barrierless verify`'s job.
+"""
+
+SIZE_DESCRIPTION = """\
+Find the smallest intrusion distance C (hence S_a and S_b) for which `barrierless verify`
+finds no contact while moving in N trials (same seed at every C): bisection on C in
+[--low, --high] to --tolerance. Each C is a verification run of its own in DIR/C_<value>/
+(resumable: run the same command again to go on) that stops at its first violation. 0
+violations in N trials bound the violation probability by the one-sided 95 % Clopper-Pearson
+bound 1 - 0.05^(1/N) (N = 299 for 1 %, 2995 for 0.1 %).
+"""
+
+
+def _common(p) -> None:
+    p.add_argument("--scenario", default="two_operators", metavar="NAME_OR_FILE")
+    p.add_argument("--scenario_text", default="", metavar="YAML", help="YAML overriding fields")
+    p.add_argument("--mode", choices=["static"], help="operation mode (overrides the scenario)")
+    p.add_argument(
+        "--perception",
+        choices=["ground_truth", "rendered", "surrogate"],
+        help="overrides the scenario's perception",
+    )
+    p.add_argument("--arm", choices=["dynamic", "kinematic"], help="overrides station.arm")
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def add_search_parsers(sub) -> None:
+    """Registers `falsify` and `size-zones` on the CLI's subparsers."""
+    f = sub.add_parser(
+        "falsify",
+        help="search for the worst approach (cross-entropy method); no probability bound",
+        description=FALSIFY_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _common(f)
+    f.add_argument("--iterations", type=int, default=6, help="iterations (default 6)")
+    f.add_argument("--population", type=int, default=16, help="candidates per iteration (16)")
+    f.add_argument("--elite", type=int, default=4, help="candidates kept per iteration (4)")
+    f.add_argument("--duration", type=float, default=6.0, metavar="S", help="s a trial (6)")
+    f.set_defaults(func=cmd_falsify)
+
+    z = sub.add_parser(
+        "size-zones",
+        help="smallest intrusion distance C with no moving contact in N verification trials",
+        description=SIZE_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _common(z)
+    z.add_argument("--trials", type=int, default=299, help="trials per C (default 299: 1 %%)")
+    z.add_argument("--low", type=float, default=0.0, metavar="M", help="least C tried (0)")
+    z.add_argument("--high", type=float, default=1.2, metavar="M", help="largest C tried (1.2)")
+    z.add_argument("--tolerance", type=float, default=0.05, metavar="M", help="(default 0.05)")
+    z.add_argument("--workers", type=int, default=1, metavar="W", help="local processes (1)")
+    z.set_defaults(func=cmd_size_zones)
+
+
+def cmd_falsify(args) -> int:
+    """`barrierless falsify`."""
+    from pydrake.geometry import Meshcat
+
+    from barrierless.diagrams.simulate import simulate
+    from barrierless.verification import engine
+    from barrierless.verification.falsify import (
+        PARAMETERS,
+        approach_operator,
+        cross_entropy_search,
+        parameter_bounds,
+        robustness,
+    )
+    from barrierless.verification.judgement import judge_trial
+    from barrierless.verification.report import write_report
+
+    for name in ("iterations", "population", "elite"):
+        if getattr(args, name) < 1:
+            raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
+    scenario = _scenario(args)
+    if scenario.mode != "static":
+        raise ScenarioError("command line", "mode", scenario.mode, "only static exists yet")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = engine.RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
+    worker = engine._worker(spec.scenario_yaml)
+    p_base = worker.p_WBase[:2]
+
+    def operator(x):
+        return approach_operator(
+            scenario, x, routine_period=worker.routine_period, p_base_xy=p_base
+        )
+
+    def evaluate(x):
+        log = worker.runner.run(operators=[operator(x)], duration=args.duration)
+        return robustness(judge_trial(log, p_WBase=worker.p_WBase))
+
+    def report(entry):
+        if not args.quiet:
+            print(
+                f"iteration {entry['iteration']}: best {entry['best_m']:.3f} m, elite mean "
+                f"{entry['elite_mean_m']:.3f} m",
+                flush=True,
+            )
+
+    lower, upper = parameter_bounds(scenario)
+    result = cross_entropy_search(
+        evaluate,
+        lower=lower,
+        upper=upper,
+        seed=args.seed,
+        population=args.population,
+        elite=args.elite,
+        iterations=args.iterations,
+        on_iteration=report,
+    )
+    worst = dataclasses.replace(
+        scenario, operators=[operator(result.best_x)], duration=args.duration
+    )
+    (out / "worst_case.yaml").write_text(scenario_to_yaml(worst))
+    meshcat = Meshcat()
+    log = simulate(scenario=worst, meshcat=meshcat)
+    log.scenario_name = "worst_case"
+    summary = write_report(log, out / "worst_case", meshcat=meshcat)
+    verdict = judge_trial(log, p_WBase=worker.p_WBase)
+    found = {
+        "scenario": resolve_scenario_path(args.scenario).stem,
+        "note": "chosen samples, not i.i.d.: no probability bound follows from them",
+        "parameters": dict(zip(PARAMETERS, result.best_x.tolist(), strict=True)),
+        "robustness_m": result.best_value,
+        "evaluations": result.evaluations,
+        "history": result.history,
+        "verdict": engine._json_ready(verdict),
+        "replay": f"barrierless simulate --scenario {out / 'worst_case.yaml'}",
+    }
+    (out / "falsify.json").write_text(json.dumps(found, indent=2) + "\n")
+    print(
+        f"worst case after {result.evaluations} trials: least separation while moving "
+        f"{result.best_value:.3f} m ({', '.join(f'{k} {v:.3g}' for k, v in found['parameters'].items())})"
+    )
+    print(
+        f"  contact while moving: {summary['contact_while_moving']}; replay: {out}/worst_case/replay.html"
+    )
+    return 0
+
+
+def cmd_size_zones(args) -> int:
+    """`barrierless size-zones`."""
+    from barrierless.verification.size_zones import size_zones
+
+    if args.trials < 1:
+        raise ScenarioError("command line", "trials", args.trials, "must be >= 1")
+    if not 0 <= args.low < args.high:
+        raise ScenarioError("command line", "low", [args.low, args.high], "need 0 <= low < high")
+    if not args.tolerance > 0:
+        raise ScenarioError("command line", "tolerance", args.tolerance, "must be > 0")
+    scenario = _scenario(args)
+    out = pathlib.Path(args.out)
+
+    def step(s):
+        if not args.quiet:
+            verdict = "safe" if s["safe"] else f"unsafe (trial {s['violating_index']})"
+            print(f"C = {s['C']:.3f} m: {verdict} after {s['trials_run']} trials", flush=True)
+
+    result = size_zones(
+        scenario,
+        seed=args.seed,
+        trials=args.trials,
+        out=out,
+        low=args.low,
+        high=args.high,
+        tolerance=args.tolerance,
+        on_step=step,
+        workers=args.workers,
+        progress=not args.quiet,
+    )
+    result["scenario"] = resolve_scenario_path(args.scenario).stem
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "size_zones.json").write_text(json.dumps(result, indent=2) + "\n")
+    if result["C_m"] is None:
+        print(f"no C up to {args.high} m is free of moving contact in {args.trials} trials")
+        return 1
+    print(
+        f"smallest safe C = {result['C_m']:.3f} m (S_a = {result['S_a_m']:.3f} m, S_b = "
+        f"{result['S_b_m']:.3f} m): 0 moving contacts in {args.trials} trials, violation "
+        f"probability <= {result['violation_rate_upper_95']:.2e} (95 %)"
+    )
+    return 0
