@@ -101,7 +101,7 @@ def cmd_falsify(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spec = engine.RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
-    worker = engine._worker(spec.scenario_yaml)
+    worker = engine._worker(spec.scenario_yaml, slots=1)
     p_base = worker.p_WBase[:2]
 
     def operator(x):

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import pathlib
+import signal
 import sys
 
 from barrierless.scenario import ScenarioError
@@ -204,6 +205,7 @@ def cmd_verify(args) -> int:
             raise ScenarioError(
                 "command line", "scheduler", args.scheduler, f"cannot connect ({e})"
             ) from None
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops it as Ctrl-C does
     try:
         results = run_verification(
             spec,
@@ -223,6 +225,7 @@ def cmd_verify(args) -> int:
         )
         return 130
     finally:
+        signal.signal(signal.SIGTERM, previous)
         if client is not None:
             client.close()
     header = {
@@ -255,6 +258,10 @@ def cmd_verify(args) -> int:
         f"  report: {out}/verification.json, min_separation.png, violations_by_bearing.png, violations_by_phase.png"
     )
     return 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _ssm(scenario):

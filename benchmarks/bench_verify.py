@@ -74,7 +74,9 @@ def main() -> None:
         for i in range(n):
             scenario, _ = trial_scenario(dynamic, i)
             log = simulate(scenario=scenario)
-            rebuilt.append(judge_trial(log, p_WBase=engine._worker(dynamic.scenario_yaml).p_WBase))
+            rebuilt.append(
+                judge_trial(log, p_WBase=engine._worker(dynamic.scenario_yaml, slots=1).p_WBase)
+            )
         rates["rebuild-each, dynamic"] = n / (time.perf_counter() - start)
 
         engine._LOCAL.cells = {}  # the build is part of the build-once figure

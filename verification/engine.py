@@ -98,23 +98,32 @@ class _Worker:
 _LOCAL = threading.local()
 
 
-def _worker(scenario_yaml: str) -> _Worker:
+def _worker(scenario_yaml: str, slots: int | None = None) -> _Worker:
+    """This thread's built cell of a scenario with ``slots`` operator slots (default
+    ``verification.operators_max``). A trial runs on the cell with as many slots as it has
+    operators: unused slots stand parked and change nothing but the separation monitor's
+    work (tests/test_trials.py), which grows with the slots."""
     cache = getattr(_LOCAL, "cells", None)
     if cache is None:
         cache = _LOCAL.cells = {}
-    if scenario_yaml not in cache:
+    if slots is None:
+        slots = _scenario_from_yaml(scenario_yaml).verification.operators_max
+    key = (scenario_yaml, int(slots))
+    if key not in cache:
         # Deferred: the cell's modules take seconds to import (not needed to read results).
         from barrierless.diagrams.cell import build_cell
         from barrierless.diagrams.simulate import TrialRunner
 
-        scenario = _scenario_from_yaml(scenario_yaml)
-        cell = build_cell(scenario, max_operators=scenario.verification.operators_max)
+        # Built without the scenario's own operators: every trial brings its own.
+        scenario = dataclasses.replace(_scenario_from_yaml(scenario_yaml), operators=[])
+        cell = build_cell(scenario, max_operators=int(slots))
         runner = TrialRunner(cell)
         planner_context = cell.planner.GetMyContextFromRoot(runner.simulator.get_context())
         period = float(cell.planner.get_path(planner_context).duration)
-        cache.clear()  # one cell per thread: a worker serves one run at a time
-        cache[scenario_yaml] = _Worker(runner=runner, routine_period=period, p_WBase=cell.p_WBase)
-    return cache[scenario_yaml]
+        for other in [k for k in cache if k[0] != scenario_yaml]:
+            del cache[other]  # a worker serves one run at a time
+        cache[key] = _Worker(runner=runner, routine_period=period, p_WBase=cell.p_WBase)
+    return cache[key]
 
 
 def draw_trial(spec: RunSpec, index: int, *, routine_period: float, p_base_xy) -> Trial:
@@ -130,7 +139,7 @@ def draw_trial(spec: RunSpec, index: int, *, routine_period: float, p_base_xy) -
 
 def trial_scenario(spec: RunSpec, index: int) -> tuple[Scenario, Trial]:
     """The scenario that replays trial ``index`` alone (operators, noise seed and duration set)."""
-    worker = _worker(spec.scenario_yaml)
+    worker = _worker(spec.scenario_yaml, slots=1)
     trial = draw_trial(
         spec, index, routine_period=worker.routine_period, p_base_xy=worker.p_WBase[:2]
     )
@@ -150,11 +159,12 @@ def run_trial(spec: RunSpec, index: int) -> dict:
         The JSON-ready result: ``index``, ``noise_seed``, ``walkers`` (what was drawn),
         ``verdict`` (see :func:`judge_trial`), ``wall_s``.
     """
-    worker = _worker(spec.scenario_yaml)
+    worker = _worker(spec.scenario_yaml, slots=1)
     trial = draw_trial(
         spec, index, routine_period=worker.routine_period, p_base_xy=worker.p_WBase[:2]
     )
     start = time.perf_counter()
+    worker = _worker(spec.scenario_yaml, slots=len(trial.operators))
     log = worker.runner.run(
         operators=trial.operators, seed=trial.noise_seed, duration=spec.duration
     )
