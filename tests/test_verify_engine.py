@@ -174,3 +174,28 @@ def test_surrogate_perception_is_passed_through_to_the_scenario(tmp_path, capsys
     if "surrogate" not in PERCEPTIONS:  # the surrogate's schema value is not merged yet
         assert status == 2
         assert "perception='surrogate'" in capsys.readouterr().err
+
+
+def test_an_interrupted_process_pool_stops_its_workers_and_resumes(tmp_path):
+    import multiprocessing
+    import time
+
+    spec = _spec()
+
+    def interrupt(result):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_verification(
+            spec, tmp_path / "run", trials=6, workers=2, progress=False, on_result=interrupt
+        )
+    deadline = time.monotonic() + 10.0
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not multiprocessing.active_children()
+    assert len(read_results(tmp_path / "run" / RESULTS_FILE)) == 1
+    resumed = run_verification(
+        spec, tmp_path / "run", trials=6, workers=2, progress=False, resume=True
+    )
+    alone = [run_trial(spec, i) for i in (0, 5)]
+    assert _without_timing([resumed[0], resumed[5]]) == _without_timing(alone)

@@ -297,11 +297,18 @@ def _process_pool_results(spec, chunks, workers) -> Iterable[list[dict]]:
             else:
                 os.environ[k] = v
     futures = [pool.submit(_run_trials, spec, chunk) for chunk in chunks]
+    finished = False
     try:
         for future in concurrent.futures.as_completed(futures):
             yield future.result()
+        finished = True
     finally:
-        pool.shutdown(wait=False, cancel_futures=True)
+        if not finished:
+            # Interrupted: the trials in flight are lost anyway (a resume reruns them), so
+            # the workers stop now rather than finish the calls already queued to them.
+            for process in list((pool._processes or {}).values()):
+                process.terminate()
+        pool.shutdown(wait=finished, cancel_futures=True)
 
 
 def _dask_results(spec, chunks, client) -> Iterable[list[dict]]:
@@ -391,6 +398,8 @@ def run_verification(
         finally:
             if bar is not None:
                 bar.close()
+            if hasattr(batches, "close"):
+                batches.close()  # stops the workers at once when interrupted
     return [done[i] for i in range(trials)]
 
 
