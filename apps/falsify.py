@@ -7,7 +7,7 @@ import dataclasses
 import json
 import pathlib
 
-from barrierless.apps.verify import _scenario
+from barrierless.apps.verify import scenario_from_args
 from barrierless.scenario import ScenarioError
 from barrierless.scenario_loading import resolve_scenario_path, scenario_to_yaml
 
@@ -95,13 +95,13 @@ def cmd_falsify(args) -> int:
     for name in ("iterations", "population", "elite"):
         if getattr(args, name) < 1:
             raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
-    scenario = _scenario(args)
+    scenario = scenario_from_args(args)
     if scenario.mode != "static":
         raise ScenarioError("command line", "mode", scenario.mode, "only static exists yet")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spec = engine.RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
-    worker = engine._worker(spec.scenario_yaml, slots=1)
+    worker = engine.worker_cell(spec.scenario_yaml, slots=1)
     p_base = worker.p_WBase[:2]
 
     def operator(x):
@@ -172,7 +172,7 @@ def cmd_size_zones(args) -> int:
         raise ScenarioError("command line", "low", [args.low, args.high], "need 0 <= low < high")
     if not args.tolerance > 0:
         raise ScenarioError("command line", "tolerance", args.tolerance, "must be > 0")
-    scenario = _scenario(args)
+    scenario = scenario_from_args(args)
     out = pathlib.Path(args.out)
 
     def step(s):

@@ -126,7 +126,8 @@ def add_verify_parser(sub) -> None:
     p.set_defaults(func=cmd_verify)
 
 
-def _scenario(args):
+def scenario_from_args(args):
+    """The scenario of --scenario and --scenario_text with --mode, --perception and --arm."""
     scenario = load_scenario(args.scenario, scenario_text=args.scenario_text)
     overrides = {}
     if args.mode is not None:
@@ -191,7 +192,7 @@ def cmd_verify(args) -> int:
     from barrierless.verification.engine import PRIMARY_PROPERTY, RunSpec, run_verification
     from barrierless.verification.verify_report import write_verification
 
-    scenario = _scenario(args)
+    scenario = scenario_from_args(args)
     name = resolve_scenario_path(args.scenario).stem
     spec = RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration, name=name)
     out = pathlib.Path(args.out)

@@ -75,16 +75,16 @@ def main() -> None:
             scenario, _ = trial_scenario(dynamic, i)
             log = simulate(scenario=scenario)
             rebuilt.append(
-                judge_trial(log, p_WBase=engine._worker(dynamic.scenario_yaml, slots=1).p_WBase)
+                judge_trial(log, p_WBase=engine.worker_cell(dynamic.scenario_yaml, slots=1).p_WBase)
             )
         rates["rebuild-each, dynamic"] = n / (time.perf_counter() - start)
 
-        engine._LOCAL.cells = {}  # the build is part of the build-once figure
+        engine.forget_cells()  # the build is part of the build-once figure
         rates["build-once, dynamic"], once = _engine_rate(dynamic, n, folder=f"{work}/dyn")
         agree = max(
             abs(a["min_separation_m"] - b) for a, b in zip(rebuilt, _least(once), strict=True)
         )
-        engine._LOCAL.cells = {}
+        engine.forget_cells()
         rates["build-once, kinematic"], kin = _engine_rate(kinematic, n, folder=f"{work}/kin")
         arm_gap = max(abs(a - b) for a, b in zip(_least(once), _least(kin), strict=True))
 

@@ -35,7 +35,7 @@ def _without_timing(results):
 def test_a_trial_is_the_same_alone_or_inside_a_batch(tmp_path):
     spec = _spec()
     batch = run_verification(spec, tmp_path / "run", trials=4, progress=False)
-    engine._LOCAL.cells = {}  # a fresh worker: the cell is built anew
+    engine.forget_cells()  # a fresh worker: the cell is built anew
     alone = run_trial(spec, 2)
     assert _without_timing([alone]) == _without_timing([batch[2]])
     # The trials differ from one another (the draws are not all the same).

@@ -98,7 +98,12 @@ class _Worker:
 _LOCAL = threading.local()
 
 
-def _worker(scenario_yaml: str, slots: int | None = None) -> _Worker:
+def forget_cells() -> None:
+    """Drops this thread's built cells (the next trial builds its cell anew)."""
+    _LOCAL.cells = {}
+
+
+def worker_cell(scenario_yaml: str, slots: int | None = None) -> _Worker:
     """This thread's built cell of a scenario with ``slots`` operator slots (default
     ``verification.operators_max``). A trial runs on the cell with as many slots as it has
     operators: unused slots stand parked and change nothing but the separation monitor's
@@ -139,7 +144,7 @@ def draw_trial(spec: RunSpec, index: int, *, routine_period: float, p_base_xy) -
 
 def trial_scenario(spec: RunSpec, index: int) -> tuple[Scenario, Trial]:
     """The scenario that replays trial ``index`` alone (operators, noise seed and duration set)."""
-    worker = _worker(spec.scenario_yaml, slots=1)
+    worker = worker_cell(spec.scenario_yaml, slots=1)
     trial = draw_trial(
         spec, index, routine_period=worker.routine_period, p_base_xy=worker.p_WBase[:2]
     )
@@ -159,12 +164,12 @@ def run_trial(spec: RunSpec, index: int) -> dict:
         The JSON-ready result: ``index``, ``noise_seed``, ``walkers`` (what was drawn),
         ``verdict`` (see :func:`judge_trial`), ``wall_s``.
     """
-    worker = _worker(spec.scenario_yaml, slots=1)
+    worker = worker_cell(spec.scenario_yaml, slots=1)
     trial = draw_trial(
         spec, index, routine_period=worker.routine_period, p_base_xy=worker.p_WBase[:2]
     )
     start = time.perf_counter()
-    worker = _worker(spec.scenario_yaml, slots=len(trial.operators))
+    worker = worker_cell(spec.scenario_yaml, slots=len(trial.operators))
     log = worker.runner.run(
         operators=trial.operators, seed=trial.noise_seed, duration=spec.duration
     )
