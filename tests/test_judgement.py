@@ -161,3 +161,16 @@ def test_a_trial_verdict_tells_contact_from_contact_while_moving():
     assert slow["violations"]["stop_time"]
     assert slow["max_red_entry_to_standstill_s"] == pytest.approx(0.6, abs=DT)
     assert slow["closest_bearing_deg"] == pytest.approx(-90.0)
+
+
+def test_a_red_entry_cut_short_by_the_end_of_the_log_is_not_a_late_stop():
+    # In red from 2.9 s of a 3 s log, the arm never stops: too short a stay to judge.
+    late_entry = _walk_in_log(stop_at=None, contact_moving=False, t_red=2.9)
+    verdict = judge_trial(late_entry, p_WBase=P_WBASE)
+    (event,) = verdict["red_entries"]
+    assert event["in_red_s"] == pytest.approx(0.1, abs=2 * DT)
+    assert not verdict["violations"]["stop_time"]
+    # The same arm with a stay longer than T_r + T_s is late.
+    assert judge_trial(
+        _walk_in_log(stop_at=None, contact_moving=False, t_red=2.0), p_WBase=P_WBASE
+    )["violations"]["stop_time"]

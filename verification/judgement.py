@@ -12,7 +12,8 @@ Properties a trial can violate (:data:`PROPERTIES`):
   the logged joint state) and T_r, T_s the larger of the scenario's and the trial's measured
   latencies (red entry -> stop request, stop request -> standstill).
 - ``stop_time``: from an operator's true entry into red to standstill took longer than
-  T_r + T_s (the scenario's), or the arm never stood still while the operator stayed in red.
+  T_r + T_s (the scenario's), or the arm never stood still while the operator stayed in red
+  longer than that (a stay cut short by the end of the log is not judged).
 """
 
 from __future__ import annotations
@@ -208,10 +209,11 @@ def red_entry_to_standstill(
     """Per true red entry: the time to the stop request and to standstill.
 
     Returns:
-        One dict per entry: ``t_entry_s``, ``to_stop_request_s`` (NaN without a request, or
-        when ``protective_stop`` is not given) and ``to_standstill_s`` (the first sample at
-        which every joint is slower than the standstill speed; NaN if the operator left red or
-        the log ended first).
+        One dict per entry: ``t_entry_s``, ``in_red_s`` (how long the stay in red lasted, to
+        the end of the log at most), ``left_red``, ``to_stop_request_s`` (NaN without a
+        request, or when ``protective_stop`` is not given) and ``to_standstill_s`` (the first
+        sample at which every joint is slower than the standstill speed; NaN if the operator
+        left red or the log ended first).
     """
     times = np.asarray(times, dtype=float)
     entries, in_red = red_entries(operator_states, p_base_xy, S_a)
@@ -224,9 +226,15 @@ def red_entry_to_standstill(
             end += 1
         hits = np.flatnonzero(still[k:end])
         request = np.flatnonzero(stop[k:end]) if stop is not None else np.zeros(0, int)
+        stay_end = (
+            times[end]
+            if end < len(times)
+            else times[-1] + (times[-1] - times[-2] if len(times) > 1 else 0.0)
+        )
         events.append(
             {
                 "t_entry_s": float(times[k]),
+                "in_red_s": float(stay_end - times[k]),
                 "to_stop_request_s": float(times[k + request[0]] - times[k])
                 if len(request)
                 else float("nan"),
@@ -297,11 +305,13 @@ def judge_trial(log, *, p_WBase: np.ndarray) -> dict:
     )
     check = protective_separation_check(times, separation, S_p, log.arm_v)
     budget = ssm.reaction_time + ssm.stop_time
+    # Late: standstill came after the budget, or never came while the operator stayed in red
+    # longer than the budget (a stay cut short by the end of the log is not judged).
     late = [
         e
         for e in entries
         if (math.isfinite(e["to_standstill_s"]) and e["to_standstill_s"] > budget)
-        or (not math.isfinite(e["to_standstill_s"]) and not e["left_red"])
+        or (not math.isfinite(e["to_standstill_s"]) and e["in_red_s"] > budget)
     ]
     violations = {
         "contact": least <= 0.0,
