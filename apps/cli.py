@@ -12,6 +12,8 @@ import sys
 
 from pydrake.geometry import Meshcat
 
+from barrierless.apps.falsify import add_search_parsers
+from barrierless.apps.verify import add_verify_parser
 from barrierless.models import MODELS_DIR
 from barrierless.scenario import MODES, ScenarioError, scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
@@ -26,6 +28,9 @@ examples:
   barrierless zones --json
   barrierless zones --scenario_text "{ssm: {stop_time: 0.25}}"
   barrierless risk --severity S1 --frequency F2 --avoidance P2
+  barrierless verify --scenario two_operators --perception ground_truth --arm kinematic \
+      --trials 3000 --seed 1 --out out/verify --workers 2
+  barrierless verify --replay out/verify 17
 
 Scenarios are YAML files of the Scenario schema (core/scenario.py); the shipped
 ones live in models/scenarios/ and can be named without their path.
@@ -630,6 +635,9 @@ def make_parser() -> argparse.ArgumentParser:
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     evaluate.set_defaults(func=_cmd_evaluate)
+
+    add_verify_parser(sub)
+    add_search_parsers(sub)
     return parser
 
 
