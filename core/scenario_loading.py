@@ -9,12 +9,9 @@ the values (speeds >= 0, S_b > S_a, paths on the floor ...).
 """
 
 import dataclasses as dc
-import functools
-import math
 import pathlib
 import types
 import typing
-import xml.etree.ElementTree as ET
 
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
@@ -29,8 +26,14 @@ from barrierless.scenario import (
     SsmParameters,
     scenario_ssm,
 )
+from barrierless.scenario_checks import (
+    MODELS_DIR,
+    _finite,
+    _require,
+    _validate_verification,
+    read_floor_bounds,
+)
 
-MODELS_DIR = pathlib.Path(__file__).resolve().parent.parent / "models"
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 
 
@@ -200,33 +203,6 @@ def load_scenario(
     if check:
         validate_scenario(scenario, source=source)
     return scenario
-
-
-def _require(ok: bool, source: str, field: str, value: object, problem: str) -> None:
-    if not ok:
-        raise ScenarioError(source, field, value, problem)
-
-
-def _finite(x: float) -> bool:
-    return isinstance(x, int | float) and math.isfinite(x)
-
-
-@functools.cache
-def read_floor_bounds(
-    floor_urdf: pathlib.Path = MODELS_DIR / "floor.urdf",
-) -> tuple[tuple[float, float], tuple[float, float]]:
-    """((x_min, x_max), (y_min, y_max)) of the floor model's collision box, world frame.
-
-    The floor is welded to the world at the identity (models/cell.dmd.yaml).
-    """
-    collision = ET.parse(floor_urdf).getroot().find("link/collision")
-    size = [float(v) for v in collision.find("geometry/box").get("size").split()]
-    origin = collision.find("origin")
-    xyz = [float(v) for v in origin.get("xyz").split()] if origin is not None else [0.0, 0.0, 0.0]
-    return (
-        (xyz[0] - size[0] / 2, xyz[0] + size[0] / 2),
-        (xyz[1] - size[1] / 2, xyz[1] + size[1] / 2),
-    )
 
 
 def validate_scenario(
@@ -504,110 +480,6 @@ def validate_scenario(
         scenario_ssm(s)
     except ValueError as e:
         raise ScenarioError(source, "ssm", dc.asdict(s.ssm), str(e)) from None
-
-
-def _validate_verification(s: Scenario, source: str) -> None:
-    v = s.verification
-
-    def field(name: str) -> str:
-        return f"verification.{name}"
-
-    _require(
-        _finite(v.trial_duration) and v.trial_duration > 0,
-        source,
-        field("trial_duration"),
-        v.trial_duration,
-        "must be > 0",
-    )
-    _require(
-        1 <= v.operators_min <= v.operators_max <= 6,
-        source,
-        field("operators_max"),
-        [v.operators_min, v.operators_max],
-        "needs 1 <= operators_min <= operators_max <= 6",
-    )
-    _require(
-        _finite(v.approach_fraction) and 0 <= v.approach_fraction <= 1,
-        source,
-        field("approach_fraction"),
-        v.approach_fraction,
-        "must be in [0, 1]",
-    )
-    _require(
-        _finite(v.approach_speed) and 0 < v.approach_speed <= 3.0,
-        source,
-        field("approach_speed"),
-        v.approach_speed,
-        "must be in (0, 3] m/s",
-    )
-    for i, interval in enumerate(v.bearings_deg):
-        _require(
-            len(interval) == 2
-            and all(_finite(b) for b in interval)
-            and interval[0] < interval[1] <= interval[0] + 360,
-            source,
-            f"{field('bearings_deg')}[{i}]",
-            interval,
-            "must be [from, to] in degrees with from < to <= from + 360",
-        )
-    _require(
-        _finite(v.start_distance) and v.start_distance > 0,
-        source,
-        field("start_distance"),
-        v.start_distance,
-        "must be > 0",
-    )
-    for name, low in (
-        ("dwell_range", 0.0),
-        ("height_range", 0.5),
-        ("body_radius_range", 1e-9),
-        ("walk_speed_range", 1e-9),
-        ("walk_pause_range", 0.0),
-    ):
-        value = getattr(v, name)
-        _require(
-            len(value) == 2 and all(_finite(x) for x in value) and low <= value[0] <= value[1],
-            source,
-            field(name),
-            value,
-            f"must be [low, high] with {low:g} <= low <= high",
-        )
-    _require(
-        v.height_range[1] <= 2.5, source, field("height_range"), v.height_range, "must be <= 2.5 m"
-    )
-    _require(
-        v.walk_speed_range[1] <= 3.0,
-        source,
-        field("walk_speed_range"),
-        v.walk_speed_range,
-        "must be <= 3.0 m/s",
-    )
-    _require(
-        v.walk_turns_max >= 1, source, field("walk_turns_max"), v.walk_turns_max, "must be >= 1"
-    )
-    for name, allow_empty in (("walk_region", False), ("keep_out", True)):
-        value = getattr(v, name)
-        if allow_empty and not value:
-            continue
-        _require(
-            len(value) == 4
-            and all(_finite(x) for x in value)
-            and value[0] < value[1]
-            and value[2] < value[3],
-            source,
-            field(name),
-            value,
-            "must be [x_min, x_max, y_min, y_max] with x_min < x_max and y_min < y_max",
-        )
-    (x_min, x_max), (y_min, y_max) = read_floor_bounds()
-    r = v.walk_region
-    _require(
-        x_min <= r[0] and r[1] <= x_max and y_min <= r[2] and r[3] <= y_max,
-        source,
-        field("walk_region"),
-        r,
-        f"is off the floor (x in [{x_min:g}, {x_max:g}], y in [{y_min:g}, {y_max:g}])",
-    )
 
 
 def scenario_to_yaml(scenario: Scenario) -> str:

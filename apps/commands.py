@@ -1,0 +1,199 @@
+"""The commands that run or draw a cell: simulate, zones, risk, architecture, coverage."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import shutil
+import subprocess
+import sys
+
+from pydrake.geometry import Meshcat
+
+from barrierless.apps.commands_common import load_scenario_args
+from barrierless.scenario import scenario_ssm
+from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
+from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
+
+
+def cmd_zones(args) -> int:
+    scenario = load_scenario_args(args)
+    result = scenario_ssm(scenario).as_dict()
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    p = scenario.ssm
+    print("Speed and Separation Monitoring (ISO/TS 15066, 1-D form)")
+    print(
+        f"  v_h = {p.human_speed * 1000:.1f} mm/s   v_r = {p.robot_speed * 1000:.1f} mm/s   "
+        f"T_r = {p.reaction_time * 1000:.1f} ms   T_s = {p.stop_time * 1000:.1f} ms"
+    )
+    print(
+        f"  C = {p.intrusion_distance * 1000:.1f} mm   Z_d = {p.operator_position_uncertainty * 1000:.1f} mm   "
+        f"Z_r = {p.robot_position_uncertainty * 1000:.1f} mm"
+    )
+    print(
+        f"  S_h = {result['S_h_m'] * 1000:.1f} mm   S_r = {result['S_r_m'] * 1000:.1f} mm   "
+        f"S_s = {result['S_s_m'] * 1000:.1f} mm"
+    )
+    print(f"  red    : S <= S_a = {result['S_a_m'] * 1000:.2f} mm")
+    print(
+        f"  yellow : S_a < S <= S_b = {result['S_b_m'] * 1000:.2f} mm (clearance {p.clearance * 1000:.1f} mm)"
+    )
+    print(f"  green  : S > {result['S_b_m'] * 1000:.2f} mm")
+    print(
+        f"  reach with gripper {p.robot_reach * 1000:.1f} mm -> margin {result['reach_margin_m'] * 1000:.2f} mm, "
+        f"t_collision = {result['t_collision_s'] * 1000:.2f} ms"
+    )
+    s, f, a = PAPER_RISK_ASSESSMENT
+    print(
+        f"  ISO 13849 risk graph for the paper's assessment {s}/{f}/{a}: "
+        f"PL{required_performance_level(s, f, a)}"
+    )
+    return 0
+
+
+def cmd_risk(args) -> int:
+    level = required_performance_level(args.severity, args.frequency, args.avoidance)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "severity": args.severity,
+                    "frequency": args.frequency,
+                    "avoidance": args.avoidance,
+                    "performance_level": level,
+                }
+            )
+        )
+    else:
+        print(f"{args.severity}/{args.frequency}/{args.avoidance} -> PL{level}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    scenario = load_scenario_args(args)
+    overrides = {}
+    if args.mode is not None:
+        overrides["mode"] = args.mode
+    if args.duration is not None:
+        overrides["duration"] = args.duration
+    if overrides:
+        scenario = dataclasses.replace(scenario, **overrides)
+        validate_scenario(scenario, source="command line")
+    name = resolve_scenario_path(args.scenario).stem if args.scenario else "defaults"
+    out = pathlib.Path(args.out) if args.out else pathlib.Path("out") / name
+
+    # Deferred: the cell's modules take seconds to import; `zones`, `risk` and `--help` do
+    # not need them.
+    from barrierless.diagrams.simulate import simulate
+
+    # Safe by construction: a cell with blind regions people can reach is refused, unless the
+    # scenario says it is an experiment; then every report says so first.
+    from barrierless.verification.coverage import coverage_verdict
+    from barrierless.verification.report import write_report
+
+    verdict = coverage_verdict(scenario, source=name)
+    warning = ""
+    if verdict and not scenario.coverage.allow_blind_regions:
+        print(f"barrierless: error: {verdict}", file=sys.stderr)
+        return 2
+    if verdict:
+        warning = f"RUN WITH BLIND REGIONS (coverage.allow_blind_regions): {verdict}"
+        print(warning)
+
+    meshcat = None
+    if not args.no_replay or args.meshcat:
+        meshcat = Meshcat()
+        if args.meshcat:
+            print(f"Meshcat live view: {meshcat.web_url()}", file=sys.stderr)
+    log = simulate(scenario=scenario, meshcat=meshcat, progress=not args.quiet)
+    log.scenario_name = name
+    summary = write_report(log, out, meshcat=None if args.no_replay else meshcat, warning=warning)
+    state = "INTERRUPTED after" if log.interrupted else "simulated"
+    print(
+        f"{name}: {state} {summary['duration_s']:.2f} s in {log.wall_s:.1f} s "
+        f"({summary['real_time_factor']:.1f}x real time)"
+    )
+    print(
+        f"  min separation {summary['min_separation_m']:.3f} m, contact: {summary['contact']}, "
+        f"stops: {summary['stops']}, mean speed scale {summary['mean_speed_scale']:.2f}"
+    )
+    tz = summary["time_in_zone_s"]
+    print(
+        f"  time with the closest operator in green/yellow/red: "
+        f"{tz['green']:.2f} / {tz['yellow']:.2f} / {tz['red']:.2f} s"
+    )
+    print(
+        f"  report: {out}/summary.json, separation.png, speed_scale.png"
+        + ("" if args.no_replay else ", replay.html")
+    )
+    if args.meshcat and sys.stdin.isatty():
+        try:
+            input("Meshcat is still serving; press Enter to quit. ")
+        except (EOFError, KeyboardInterrupt):
+            pass
+    return 130 if log.interrupted else 0
+
+
+def cmd_architecture(args) -> int:
+    # Deferred: building the cell imports the cell's modules (seconds).
+    from barrierless.diagrams.architecture import architecture_dot
+    from barrierless.diagrams.cell import build_cell
+
+    scenario = load_scenario(None, scenario_text="{perception: rendered}")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dot_file = out / "architecture.dot"
+    dot_file.write_text(architecture_dot(build_cell(scenario)))
+    print(f"wrote {dot_file}")
+    dot = shutil.which("dot")
+    if dot is None:
+        print(
+            "barrierless: error: Graphviz's `dot` is not installed, so architecture.png was not "
+            "drawn (Debian: apt-get install graphviz)",
+            file=sys.stderr,
+        )
+        return 1
+    png = out / "architecture.png"
+    subprocess.run([dot, "-Tpng", "-Gdpi=110", str(dot_file), "-o", str(png)], check=True)
+    print(f"wrote {png}")
+    return 0
+
+
+def cmd_coverage(args) -> int:
+    import numpy as np
+
+    # Deferred: the cell's modules take seconds to import.
+    from barrierless.verification.coverage import compute_coverage, write_coverage
+
+    scenario = load_scenario_args(args)
+    low, high, step = args.heights
+    if not 0 < low <= high or not step > 0:
+        print(
+            f"barrierless: error: --heights {low} {high} {step}: need 0 < LOW <= HIGH, STEP > 0",
+            file=sys.stderr,
+        )
+        return 2
+    heights = np.round(np.arange(low, high + 1e-9, step), 4)
+    result = compute_coverage(scenario, heights_m=heights, grid_step_m=args.grid)
+    out = pathlib.Path(args.out)
+    summary = write_coverage(result, out)
+    print(
+        f"protective area: radius {summary['protective_radius_m']:.3f} m around the base; "
+        f"cameras: {', '.join(summary['cameras'])}"
+    )
+    for entry in summary["heights"]:
+        print(
+            f"  head height {entry['head_height_m']:.2f} m: {entry['covered_fraction']:6.1%} "
+            f"covered, {entry['blind_area_m2']:.2f} m^2 blind"
+        )
+    if summary["fully_covered"]:
+        verdict = "fully covered"
+    elif not summary["has_holes"]:
+        verdict = "covered wherever people can reach (its blind regions lie behind guards)"
+    else:
+        verdict = "NOT covered: people can reach blind regions (holes)"
+    print(f"the protective area is {verdict}; wrote {out}/coverage.json, coverage.png")
+    return 0

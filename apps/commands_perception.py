@@ -1,0 +1,171 @@
+"""The perception commands: train-detector, perceive, evaluate, fit-surrogate."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+
+from barrierless.apps.commands_common import load_scenario_args
+from barrierless.scenario import ScenarioError, scenario_ssm
+
+
+def cmd_fit_surrogate(args) -> int:
+    from barrierless.apps.fit_surrogate import fit_surrogate_command
+
+    try:
+        result = fit_surrogate_command(
+            folders=args.recordings, out=pathlib.Path(args.out), scenario=load_scenario_args(args)
+        )
+    except ValueError as error:
+        print(f"barrierless: error: {error}", file=sys.stderr)
+        return 2
+    stats = result["statistics"]
+    print(
+        f"fitted on {result['recordings']} recordings, {result['frames']} frames, "
+        f"{result['heads']} frame-head pairs; wrote {args.out}"
+    )
+    print("detection probability (rows: visible share bins, columns: px from the depth edge):")
+    print(f"  visible share edges {list(stats.visibility_edges)}")
+    print(f"  border edges px     {list(stats.border_edges_px)}")
+    for row in stats.detection_probability:
+        print("  " + " ".join(f"{p:.3f}" for p in row))
+    bias = stats.horizontal_bias_m
+    sigma = [stats.horizontal_covariance_m2[k][k] ** 0.5 for k in range(2)]
+    print(
+        f"horizontal error: bias ({bias[0] * 1000:.1f}, {bias[1] * 1000:.1f}) mm, "
+        f"sigma ({sigma[0] * 1000:.1f}, {sigma[1] * 1000:.1f}) mm"
+    )
+    return 0
+
+
+def cmd_train_detector(args) -> int:
+    from barrierless.learning.training import train_detector  # deferred: torch
+
+    if args.threads is not None and args.threads < 1:
+        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    metrics = train_detector(
+        seed=args.seed,
+        num_train=args.frames,
+        num_val=args.val_frames,
+        epochs=args.epochs,
+        out=pathlib.Path(args.out),
+        report_dir=pathlib.Path(args.report),
+        data_cache=pathlib.Path(args.data_cache) if args.data_cache else None,
+        progress=not args.quiet,
+        num_threads=args.threads,
+        checkpoint=pathlib.Path(args.checkpoint) if args.checkpoint else None,
+    )
+    print(json.dumps(metrics, indent=2, default=str))
+    return 0
+
+
+def cmd_perceive(args) -> int:
+    from barrierless.apps.perceive import perceive_folder  # deferred: torch
+
+    scenario = load_scenario_args(args)
+    summary = perceive_folder(
+        frames_dir=pathlib.Path(args.frames),
+        camera_file=pathlib.Path(args.camera),
+        out_dir=pathlib.Path(args.out),
+        ssm=scenario_ssm(scenario),
+        config=scenario.perception_config,
+        base_height=args.base_height,
+        progress=not args.quiet,
+    )
+    for skip in summary["skipped"]:
+        print(f"skipped frame {skip['frame']} ({skip['file']}): {skip['reason']}", file=sys.stderr)
+    per_zone = ", ".join(f"{zone} {n}" for zone, n in summary["rows_per_zone"].items())
+    stages = ", ".join(f"{stage} {ms:.1f}" for stage, ms in summary["median_ms"].items())
+    print(
+        f"{summary['processed']} of {summary['frames']} frames processed, "
+        f"{len(summary['skipped'])} skipped; {summary['tracks']} tracks"
+    )
+    print(f"  track rows per zone: {per_zone}")
+    print(f"  median ms per frame: {stages}")
+    print(f"  wrote {summary['tracks_csv']}")
+    return 0
+
+
+def cmd_evaluate_timing(args) -> int:
+    from barrierless.apps.timing import run_timing, timing_table  # deferred: the simulator
+
+    try:
+        people = [int(p) for p in args.people.split(",")]
+    except ValueError:
+        raise ScenarioError("command line", "people", args.people, "must be e.g. 1,2") from None
+    for count in people:
+        if count not in (1, 2):
+            raise ScenarioError("command line", "people", args.people, "each must be 1 or 2")
+    if args.changes < 2 or args.changes % 2:
+        raise ScenarioError("command line", "changes", args.changes, "must be even and >= 2")
+    base = load_scenario_args(args)
+    report = run_timing(
+        base,
+        people=people,
+        changes=args.changes,
+        perception=args.perception or base.perception,
+        out=pathlib.Path(args.out),
+    )
+    print(f"perception: {report['perception']}")
+    print(timing_table(report), end="")
+    print(f"report: {args.out}/timing.json")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    if args.experiment == "timing":
+        return cmd_evaluate_timing(args)
+    # Deferred: torch and the simulator.
+    from barrierless.systems.head_detector import HeadDetectorModel
+    from barrierless.verification.perception_eval import (
+        evaluate_recordings,
+        make_evaluation_scenario,
+        markdown_table,
+        recording_cached,
+        write_zone_report,
+    )
+
+    if args.frames < 1:
+        raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
+    if args.recordings < 1:
+        raise ScenarioError("command line", "recordings", args.recordings, "must be >= 1")
+    base = load_scenario_args(args) if args.scenario or args.scenario_text else None
+    seeds = list(range(args.seed, args.seed + args.recordings))
+    scenarios = [make_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds]
+    weights = scenarios[0].perception_config.detector.weights
+    used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
+    for seed in seeds:
+        if seed in set(used.values()):
+            raise ScenarioError(
+                "command line", "seed", seed, f"was used to train the detector {weights} ({used})"
+            )
+    out = pathlib.Path(args.out)
+    recordings = []
+    for k, (seed, scenario) in enumerate(zip(seeds, scenarios, strict=True)):
+        if len(seeds) > 1 and not args.quiet:
+            print(
+                f"recording {k + 1}/{len(seeds)}: seed {seed}, {len(scenario.operators)} operators"
+            )
+        recordings.append(
+            recording_cached(
+                scenario, out / "recordings" / f"seed_{seed}.json", progress=not args.quiet
+            )
+        )
+    metrics = evaluate_recordings(recordings, seeds)
+    write_zone_report(metrics, out, scenario=scenarios[0])
+    print(markdown_table(metrics), end="")
+    d, t, e = metrics["detector"], metrics["tracking"], metrics["head_position_error_m"]
+    print(f"detector: precision {100 * d['precision']:.2f} %, recall {100 * d['recall']:.2f} %")
+    print(
+        f"tracking: MOTA {100 * t['mota']:.2f} %, IDF1 {100 * t['idf1']:.2f} %, "
+        f"{t['id_switches']} identity switches"
+    )
+    print(
+        f"head position error: mean {100 * e['mean']:.2f} cm, 95th percentile {100 * e['p95']:.2f} cm"
+    )
+    print(
+        f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}), {metrics['frames']} frames, "
+        f"{metrics['pairs']} frame-operator pairs; report in {out}/"
+    )
+    return 0
