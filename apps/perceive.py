@@ -59,9 +59,22 @@ class ChainOutput:
 
 
 class OfflineChain:
-    """Detector -> SORT -> position estimator -> zone classifier, frame by frame."""
+    """Detector -> SORT -> position estimator -> zone classifier, frame by frame.
 
-    def __init__(self, *, camera, X_RC, p_RBase_xy, ssm: SsmResult, config: PerceptionConfig):
+    ``head_model`` is the estimator's (:class:`PositionEstimator`): "ellipsoid" (default) or
+    "sphere" (the reference the benchmarks compare against).
+    """
+
+    def __init__(
+        self,
+        *,
+        camera,
+        X_RC,
+        p_RBase_xy,
+        ssm: SsmResult,
+        config: PerceptionConfig,
+        head_model: str = "ellipsoid",
+    ):
         self._camera = camera
         self._K = intrinsic_matrix(camera)
         self._X_RC = X_RC
@@ -77,6 +90,7 @@ class OfflineChain:
             head_radius=config.head_radius,
             max_operators=config.max_operators,
             period=self._dt,
+            head_model=head_model,
         )
         self._memory = self._estimator.initial_memory()
 

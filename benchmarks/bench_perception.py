@@ -3,7 +3,9 @@
 Renders a short recording with 1, 2 and 5 operators in view of the default camera (the cell's
 own camera model and depth noise), then runs the chain frame by frame on this CPU, as
 `barrierless perceive` does, and prints the median and 95th-percentile milliseconds per stage
-and in total. Target (issue "Perception"): median total <= 15 ms with up to 5 operators. The
+and in total, for the estimator's ellipsoid head model (today's) and, in the same run and on the
+same frames, alternating frame by frame, its sphere head model (the per-track estimator it
+replaced), with the ratio of the 5-person to the 1-person median total. Target (issue "Perception"): median total <= 15 ms with up to 5 operators. The
 paper's whole reaction time was 35.6 ms with one person and 53.5 ms with two.
 
     python benchmarks/bench_perception.py [--frames 150]
@@ -17,6 +19,7 @@ import numpy as np
 from barrierless.apps.perceive import STAGES, OfflineChain
 from barrierless.scenario import Operator, PathPoint, scenario_ssm
 from barrierless.scenario_loading import load_scenario
+from barrierless.systems.position_estimator import HEAD_MODELS
 from barrierless.verification.perception_eval import record_depth_frames
 
 # Standing spots in view of the default camera, bodies clear of each other and of the table.
@@ -48,31 +51,51 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=240)
     args = parser.parse_args()
     header = " | ".join(f"{s:>11}" for s in (*STAGES, "total"))
-    print(f"{'operators':>9} | {'tracked':>7} | {header}   (median / p95 ms)")
+    print(f"{'estimator':>9} | {'operators':>9} | {'tracked':>7} | {header}   (median / p95 ms)")
+    totals = {}
     for n in (1, 2, 5):
         scenario = scenario_with(n, args.frames)
         frames = record_depth_frames(scenario)
-        chain = OfflineChain(
-            camera=scenario.camera,
-            X_RC=frames.X_WC,
-            p_RBase_xy=frames.p_WBase_xy,
-            ssm=scenario_ssm(scenario),
-            config=scenario.perception_config,
-        )
-        times = {s: [] for s in (*STAGES, "total")}
-        tracked = []
+        chains = {
+            head_model: OfflineChain(
+                camera=scenario.camera,
+                X_RC=frames.X_WC,
+                p_RBase_xy=frames.p_WBase_xy,
+                ssm=scenario_ssm(scenario),
+                config=scenario.perception_config,
+                head_model=head_model,
+            )
+            for head_model in HEAD_MODELS
+        }
+        times = {m: {s: [] for s in (*STAGES, "total")} for m in HEAD_MODELS}
+        tracked = {m: [] for m in HEAD_MODELS}
         for depth in frames.depth_mm:
-            result = chain.process(depth)
-            seconds = result.seconds
-            tracked.append(len(result.estimates))
-            for s in STAGES:
-                times[s].append(1000 * seconds[s])
-            times["total"].append(1000 * sum(seconds.values()))
-        cells = [
-            f"{np.median(times[s]):4.1f} / {np.percentile(times[s], 95):4.1f}"
-            for s in (*STAGES, "total")
-        ]
-        print(f"{n:>9} | {np.mean(tracked):7.1f} | " + " | ".join(f"{c:>11}" for c in cells))
+            for head_model, chain in chains.items():
+                result = chain.process(depth)
+                seconds = result.seconds
+                tracked[head_model].append(len(result.estimates))
+                for s in STAGES:
+                    times[head_model][s].append(1000 * seconds[s])
+                times[head_model]["total"].append(1000 * sum(seconds.values()))
+        for head_model in HEAD_MODELS:
+            t = times[head_model]
+            totals[head_model, n] = float(np.median(t["total"]))
+            cells = [
+                f"{np.median(t[s]):4.1f} / {np.percentile(t[s], 95):4.1f}"
+                for s in (*STAGES, "total")
+            ]
+            print(
+                f"{head_model:>9} | {n:>9} | {np.mean(tracked[head_model]):7.1f} | "
+                + " | ".join(f"{c:>11}" for c in cells)
+            )
+    for head_model in HEAD_MODELS:
+        ratio = totals[head_model, 5] / totals[head_model, 1]
+        print(f"{head_model}: median total with 5 people / with 1 = {ratio:.2f}")
+    print(
+        "ellipsoid 1-person total / sphere 1-person total = "
+        f"{totals['ellipsoid', 1] / totals['sphere', 1]:.2f}"
+    )
+    print("target: 5 people <= 1.3 x 1 person; 1-person total no slower than the sphere's")
     print("target: median total <= 15 ms with up to 5 operators")
 
 

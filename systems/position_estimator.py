@@ -11,6 +11,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
 from pydrake.systems.sensors import ImageDepth16U
 
+from barrierless.systems.head_ellipsoid import EllipsoidFitParams, fit_head_ellipsoids
 from barrierless.systems.head_geometry import (
     deproject,
     fit_head_centre,
@@ -30,6 +31,9 @@ NOMINAL_HEIGHT = 1.70
 DEFAULT_HEIGHT_RANGE = (1.0, 2.3)
 # Slot value of an empty slot in EstimatorMemory.slot_ids.
 EMPTY_SLOT = -1
+# The head models of PositionEstimator: "ellipsoid" (all heads of a frame fitted at once) and
+# "sphere" (the per-track sphere fit it replaced, kept as the reference).
+HEAD_MODELS = ("ellipsoid", "sphere")
 
 
 def assign_slots(previous_slot_ids: np.ndarray, track_ids: np.ndarray) -> np.ndarray:
@@ -82,8 +86,15 @@ class _Estimate:
 class PositionEstimator(LeafSystem):
     """Turns tracked head pixels and the depth image into operator positions and heights.
 
-    Per track: the head centre's range along its pixel's ray, from every depth pixel of a disc
-    around it (:func:`head_centre_range`); the head's radius from its outline
+    Head model ``"ellipsoid"`` (the default): the heads of every track matched in the frame are
+    fitted at once as upright ellipsoids (:func:`fit_head_ellipsoids`: any yaw, breadth and
+    length from the depth, the vertical semi-axis with a prior of half an adult head's height);
+    the position is the ellipsoid's centre, the height its crown. The cost of a frame barely
+    grows with the number of people.
+
+    Head model ``"sphere"`` (the reference it replaced): per track, the head centre's range
+    along its pixel's ray, from every depth pixel of a disc around it
+    (:func:`head_centre_range`); the head's radius from its outline
     (:func:`head_silhouette_radius`; the assumed head_radius when that is refused); the centre
     fitted to the head's surface with that radius (:func:`fit_head_centre`; when the fit is
     refused, the centre on the ray). The height is the centre's z plus the radius.
@@ -132,6 +143,8 @@ class PositionEstimator(LeafSystem):
         depth_window_px: int | None = None,
         nominal_height: float = NOMINAL_HEIGHT,
         height_range: tuple[float, float] = DEFAULT_HEIGHT_RANGE,
+        head_model: str = "ellipsoid",
+        ellipsoid_params: EllipsoidFitParams | None = None,
     ):
         """Builds the estimator.
 
@@ -147,6 +160,8 @@ class PositionEstimator(LeafSystem):
                 camera (16 px for the default Kinect cell).
             nominal_height: height assumed for a never-measured person, m.
             height_range: (low, high) heights a depth read may give, m.
+            head_model: "ellipsoid" or "sphere" (see the class).
+            ellipsoid_params: settings of the ellipsoid fit (default EllipsoidFitParams()).
 
         Raises:
             ValueError: a bad argument, quoting it.
@@ -166,6 +181,10 @@ class PositionEstimator(LeafSystem):
             raise ValueError(f"height_range={height_range!r} must satisfy 0 < low < high")
         if not low <= nominal_height <= high:
             raise ValueError(f"nominal_height={nominal_height!r} must lie in {height_range!r}")
+        if head_model not in HEAD_MODELS:
+            raise ValueError(f"head_model={head_model!r} must be one of {HEAD_MODELS}")
+        self._head_model = head_model
+        self._ellipsoid_params = ellipsoid_params or EllipsoidFitParams()
         self._X_RC = RigidTransform(X_RC)
         self._p_RC = self._X_RC.translation().copy()
         self._head_radius = float(head_radius)
@@ -223,7 +242,7 @@ class PositionEstimator(LeafSystem):
     def estimate_track(
         self, depth_mm: np.ndarray, u: float, v: float, predicted: bool, last_height: float | None
     ) -> tuple[np.ndarray, float, bool]:
-        """One track's head centre and height.
+        """One track's head centre and height (:meth:`estimate_tracks` of one track).
 
         Args:
             depth_mm: (H, W) depth image, mm.
@@ -235,24 +254,73 @@ class PositionEstimator(LeafSystem):
         Returns:
             (p_R_head (3,), height, measured): measured is True when the depth read succeeded.
         """
-        if not predicted:
-            t = head_centre_range(
-                depth_mm, self._K, u, v, head_radius=self._head_radius, radius_px=self._window
+        points, heights, measured = self.estimate_tracks(
+            depth_mm, np.array([[u, v]]), np.array([predicted]), [last_height]
+        )
+        return points[0], float(heights[0]), bool(measured[0])
+
+    def estimate_tracks(
+        self,
+        depth_mm: np.ndarray,
+        pixels: np.ndarray,
+        predicted: np.ndarray,
+        last_heights: list[float | None],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The head centres and heights of a frame's tracks.
+
+        Args:
+            depth_mm: (H, W) depth image, mm.
+            pixels: (M, 2) head pixels [u, v].
+            predicted: (M,) whether each track coasts (its depth is then not read).
+            last_heights: each track's last measured height, or None.
+
+        Returns:
+            (p_R_head (M, 3), heights (M,), measured (M,)): measured where the depth read
+            succeeded.
+        """
+        pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        m = len(pixels)
+        p_heads, heights = np.zeros((m, 3)), np.zeros(m)
+        measured = np.zeros(m, bool)
+        read = ~np.asarray(predicted, bool).reshape(m)
+        low, high = self._height_range
+        if self._head_model == "ellipsoid" and read.any() and depth_mm.size:
+            fit = fit_head_ellipsoids(
+                depth_mm, self._K, self._X_RC, pixels[read], params=self._ellipsoid_params
             )
-            if t is not None and t > self._head_radius:
-                p_head_C, radius = self._fit_centre(depth_mm, u, v, t)
-                p_head = self._X_RC.multiply(p_head_C)
-                height = float(p_head[2]) + radius
-                if self._height_range[0] <= height <= self._height_range[1]:
-                    return p_head, height, True
-        height = self._nominal_height if last_height is None else last_height
+            ok = fit.measured & (fit.crown_z >= low) & (fit.crown_z <= high)
+            rows = np.flatnonzero(read)[ok]
+            p_heads[rows], heights[rows], measured[rows] = fit.centre_R[ok], fit.crown_z[ok], True
+        elif self._head_model == "sphere":
+            for i in np.flatnonzero(read):
+                p_head, height = self._sphere_track(depth_mm, *pixels[i])
+                if p_head is not None and low <= height <= high:
+                    p_heads[i], heights[i], measured[i] = p_head, height, True
+        for i in np.flatnonzero(~measured):
+            height = self._nominal_height if last_heights[i] is None else last_heights[i]
+            p_heads[i], heights[i] = self._on_ray(*pixels[i], height), height
+        return p_heads, heights, measured
+
+    def _on_ray(self, u: float, v: float, height: float) -> np.ndarray:
+        """The head point on the pixel's ray for a person of the given height."""
         p_head = ray_point_at_height(self._K, self._X_RC, u, v, height - self._head_radius)
         if p_head is None:
             # The ray misses the head plane (a camera that does not look down): keep the person
             # present, at the nominal range along the ray.
             range_z = max(abs(self._p_RC[2] - height), self._head_radius)
             p_head = deproject(self._K, self._X_RC, u, v, range_z)
-        return p_head, height, False
+        return p_head
+
+    def _sphere_track(self, depth_mm: np.ndarray, u: float, v: float):
+        """(p_R_head, height) of the sphere model, or (None, nan) when the depth read fails."""
+        t = head_centre_range(
+            depth_mm, self._K, u, v, head_radius=self._head_radius, radius_px=self._window
+        )
+        if t is None or not t > self._head_radius:
+            return None, float("nan")
+        p_head_C, radius = self._fit_centre(depth_mm, u, v, t)
+        p_head = self._X_RC.multiply(p_head_C)
+        return p_head, float(p_head[2]) + radius
 
     def _fit_centre(self, depth_mm: np.ndarray, u: float, v: float, t: float):
         """The head centre (camera frame) and radius: the centre on the ray at range t (found
@@ -294,18 +362,21 @@ class PositionEstimator(LeafSystem):
         """
         tracks = np.asarray(tracks, dtype=float).reshape(-1, len(TRACK_COLUMNS))
         estimates = np.zeros((len(tracks), len(ESTIMATE_COLUMNS)))
+        ids = tracks[:, 0].astype(np.int64)
+        previous = [memory.last_heights.get(int(i)) for i in ids]
+        p_heads, heights, measured = self.estimate_tracks(
+            depth_mm, tracks[:, 1:3], tracks[:, 5] > 0.5, previous
+        )
         last_heights = {}
-        for row, (track_id, u, v, _, _, predicted) in enumerate(tracks):
-            track_id = int(track_id)
-            previous = memory.last_heights.get(track_id)
-            p_head, height, measured = self.estimate_track(
-                depth_mm, u, v, predicted > 0.5, previous
-            )
-            if measured:
-                last_heights[track_id] = height
-            elif previous is not None:
-                last_heights[track_id] = previous
-            estimates[row] = [track_id, p_head[0], p_head[1], height, predicted, u, v]
+        for track_id, height, ok, before in zip(ids, heights, measured, previous, strict=True):
+            if ok:
+                last_heights[int(track_id)] = float(height)
+            elif before is not None:
+                last_heights[int(track_id)] = before
+        estimates[:, 0] = ids
+        estimates[:, 1:3] = p_heads[:, :2]
+        estimates[:, 3] = heights
+        estimates[:, 4:7] = tracks[:, [5, 1, 2]]
         slot_ids = assign_slots(memory.slot_ids, estimates[:, 0].astype(np.int64))
         operator_states = np.zeros((self._n, STATE_SIZE))
         row_of = {int(i): r for r, i in enumerate(estimates[:, 0])}

@@ -177,12 +177,13 @@ def test_fit_head_centre_recovers_a_pixel_centimetres_off_and_refuses_beyond_its
 
 
 @pytest.mark.parametrize("true_radius", [0.095, 0.11, 0.125])
-def test_estimator_measures_the_head_radius_and_places_heads_of_any_size(true_radius):
-    # Heads smaller and larger than the assumed 0.11 m, Kinect noise, the detector's pixel a
-    # pixel off: the outline gives the radius to a few millimetres, and the estimate stays
-    # within 2.5 mm; the sphere fitted with the assumed radius alone is off by more off-axis.
+def test_sphere_estimator_measures_the_head_radius_and_places_heads_of_any_size(true_radius):
+    # The sphere head model (the reference): heads smaller and larger than the assumed 0.11 m,
+    # Kinect noise, the detector's pixel a pixel off: the outline gives the radius to a few
+    # millimetres, and the estimate stays within 2.5 mm; the sphere fitted with the assumed
+    # radius alone is off by more off-axis.
     rng = np.random.default_rng(int(true_radius * 1000))
-    estimator, K, X_WC, assumed = _estimator(max_operators=1)
+    estimator, K, X_WC, assumed = _estimator(max_operators=1, head_model="sphere")
     worst, worst_assumed = 0.0, 0.0
     for centre_xy in [(0.3, -1.6), (0.7, -2.0), (-0.6, -0.3), (0.0, -1.0)]:
         centre_W = np.array([*centre_xy, 1.75 - true_radius])
@@ -246,7 +247,7 @@ def test_assign_slots_keeps_slots_while_tracks_live():
     assert assign_slots(slots, [5, 7, 8, 9]).tolist() == [7, 5, 8]  # no free slot for 9
 
 
-def _estimator(max_operators=3):
+def _estimator(max_operators=3, head_model="ellipsoid"):
     K, X_WC = _camera()
     perception = PerceptionConfig()
     estimator = PositionEstimator(
@@ -255,6 +256,7 @@ def _estimator(max_operators=3):
         head_radius=perception.head_radius,
         max_operators=max_operators,
         period=PERIOD,
+        head_model=head_model,
     )
     return estimator, K, X_WC, perception.head_radius
 

@@ -1,0 +1,144 @@
+"""The ellipsoid head model: all heads of a frame fitted at once, on analytically rendered
+upright ellipsoids (adult proportions, any yaw) and spheres with the cell's Kinect noise, against
+the sphere model it replaced."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+
+from barrierless.scenario import DepthNoise, default_camera
+from barrierless.systems.depth_noise import apply_kinect_noise
+from barrierless.systems.head_ellipsoid import EllipsoidFitParams, fit_head_ellipsoids
+from barrierless.systems.head_geometry import project
+from barrierless.systems.position_estimator import PositionEstimator
+
+WIDTH, HEIGHT = 640, 480
+FLOOR_M = 3.45
+NOISE = DepthNoise(border_px=[0, 0, 0, 0])
+
+
+def _camera():
+    config = default_camera()
+    cx, cy = config.principal_point()
+    K = np.array([[config.focal_x(), 0.0, cx], [0.0, config.focal_y(), cy], [0.0, 0.0, 1.0]])
+    return K, config.X_PB.GetDeterministicValue()
+
+
+def render_ellipsoids(K, X_WC: RigidTransform, heads) -> np.ndarray:
+    """Depth (m, along the optical axis) of upright ellipsoids over the floor, by exact
+    ray-ellipsoid intersection. heads: (centre_W, (a, b, h) semi-axes, yaw) per head."""
+    u, v = np.meshgrid(np.arange(WIDTH, dtype=float), np.arange(HEIGHT, dtype=float))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    depth = np.full((HEIGHT, WIDTH), FLOOR_M)
+    X_CW = X_WC.inverse()
+    R_CW = X_CW.rotation().matrix()
+    for centre_W, axes, yaw in heads:
+        c, s = np.cos(yaw), np.sin(yaw)
+        R_yaw = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        A = R_CW @ R_yaw @ np.diag(1.0 / np.square(axes)) @ R_yaw.T @ R_CW.T
+        centre_C = X_CW.multiply(np.asarray(centre_W, dtype=float))
+        a = np.einsum("...i,ij,...j->...", rays, A, rays)
+        b = -2.0 * rays @ (A @ centre_C)
+        discriminant = b * b - 4.0 * a * (centre_C @ A @ centre_C - 1.0)
+        hit = discriminant >= 0
+        t = (-b - np.sqrt(np.where(hit, discriminant, 0.0))) / (2.0 * a)
+        depth = np.where(hit & (t < depth), t, depth)
+    return depth
+
+
+def _adult_head(rng, xy):
+    """An adult head (breadth 0.14-0.16 m, length 0.19-0.21 m, height 0.23 m) at any yaw,
+    its crown 1.50-1.95 m above the floor."""
+    axes = np.array([rng.uniform(0.07, 0.08), rng.uniform(0.095, 0.105), 0.115])
+    crown = rng.uniform(1.50, 1.95)
+    return np.array([*xy, crown - axes[2]]), axes, rng.uniform(0.0, np.pi)
+
+
+def _estimator(head_model):
+    K, X_WC = _camera()
+    return PositionEstimator(
+        K=K, X_RC=X_WC, head_radius=0.11, max_operators=5, period=1 / 32, head_model=head_model
+    )
+
+
+def test_ellipsoid_heads_centre_within_a_centimetre_where_the_sphere_model_is_not():
+    rng = np.random.default_rng(8)
+    K, X_WC = _camera()
+    ellipsoid, sphere = _estimator("ellipsoid"), _estimator("sphere")
+    errors = {"ellipsoid": [], "sphere": [], "crown": [], "sphere horizontal": []}
+    for _ in range(24):
+        centre_W, axes, yaw = _adult_head(rng, rng.uniform([-0.7, -2.0], [0.7, -0.1]))
+        exact = render_ellipsoids(K, X_WC, [(centre_W, axes, yaw)])
+        depth_mm = apply_kinect_noise(exact, noise=NOISE, focal_px=K[0, 0], rng=rng)
+        u, v = np.add(project(K, X_WC, centre_W), rng.normal(0.0, 0.7, size=2))
+        p_head, height, measured = ellipsoid.estimate_track(depth_mm, u, v, False, None)
+        assert measured
+        errors["ellipsoid"].append(np.linalg.norm(p_head - centre_W))
+        errors["crown"].append(abs(height - (centre_W[2] + axes[2])))
+        p_sphere, _, _ = sphere.estimate_track(depth_mm, u, v, False, None)
+        errors["sphere horizontal"].append(np.linalg.norm(p_sphere[:2] - centre_W[:2]))
+    assert max(errors["ellipsoid"]) < 0.01
+    assert max(errors["crown"]) < 0.005
+    # The sphere model puts a sphere's centre under a narrower, more curved top: centimetres.
+    assert max(errors["sphere horizontal"]) > 0.01
+
+
+@pytest.mark.parametrize("radius", [0.095, 0.11, 0.125])
+def test_ellipsoid_model_places_spheres_as_well_as_the_sphere_model(radius):
+    # On spheres (what the sphere model assumes) the ellipsoid model's horizontal error is as
+    # small on average; its worst case, 35 degrees off the vertical, is up to ~1 mm larger.
+    rng = np.random.default_rng(int(radius * 1000))
+    K, X_WC = _camera()
+    models = {m: _estimator(m) for m in ("ellipsoid", "sphere")}
+    errors = {m: [] for m in models}
+    for _ in range(30):
+        centre_W = np.array([*rng.uniform([-0.7, -2.0], [0.7, -0.1]), 0.0])
+        centre_W[2] = rng.uniform(1.50, 1.95) - radius
+        exact = render_ellipsoids(K, X_WC, [(centre_W, np.full(3, radius), 0.0)])
+        depth_mm = apply_kinect_noise(exact, noise=NOISE, focal_px=K[0, 0], rng=rng)
+        u, v = np.add(project(K, X_WC, centre_W), rng.normal(0.0, 0.7, size=2))
+        for name, estimator in models.items():
+            p_head, height, measured = estimator.estimate_track(depth_mm, u, v, False, None)
+            assert measured and height == pytest.approx(centre_W[2] + radius, abs=0.005)
+            errors[name].append(np.linalg.norm(p_head[:2] - centre_W[:2]))
+    assert np.mean(errors["ellipsoid"]) <= np.mean(errors["sphere"]) + 0.0002
+    assert max(errors["ellipsoid"]) < 0.0035
+
+
+def test_one_batched_fit_equals_the_fits_one_head_at_a_time():
+    rng = np.random.default_rng(3)
+    K, X_WC = _camera()
+    spots = [(-0.45, -0.75), (0.45, -0.75), (-0.45, -1.30), (0.45, -1.30), (0.0, -1.75)]
+    heads = [_adult_head(rng, xy) for xy in spots]
+    depth_mm = apply_kinect_noise(
+        render_ellipsoids(K, X_WC, heads), noise=NOISE, focal_px=K[0, 0], rng=rng
+    )
+    pixels = np.array([project(K, X_WC, centre) for centre, _, _ in heads])
+    together = fit_head_ellipsoids(depth_mm, K, X_WC, pixels)
+    assert together.fitted.all()
+    for i, (centre_W, axes, _) in enumerate(heads):
+        alone = fit_head_ellipsoids(depth_mm, K, X_WC, pixels[i : i + 1])
+        # The same points, the same steps (the padding of the batch changes nothing) ...
+        np.testing.assert_allclose(together.centre_R[i], alone.centre_R[0], atol=1e-9)
+        # ... and each head found: breadth and length to 5 mm, the centre to 5 mm.
+        np.testing.assert_allclose(np.sort(together.semi_axes[i, :2]), np.sort(axes[:2]), atol=5e-3)
+        assert np.linalg.norm(together.centre_R[i] - centre_W) < 0.005
+
+
+def test_ellipsoid_fit_refuses_what_is_not_a_head():
+    K, X_WC = _camera()
+    no_depth = np.zeros((HEIGHT, WIDTH), np.uint16)
+    fit = fit_head_ellipsoids(no_depth, K, X_WC, np.array([[320.0, 240.0]]))
+    assert not fit.measured[0] and not fit.fitted[0]
+    # A flat table top at 0.75 m: a start (there is depth) but no head-shaped surface.
+    table = np.full((HEIGHT, WIDTH), 2700, np.uint16)
+    fit = fit_head_ellipsoids(table, K, X_WC, np.array([[320.0, 240.0]]))
+    assert fit.measured[0] and not fit.fitted[0]
+    empty = fit_head_ellipsoids(table, K, X_WC, np.zeros((0, 2)))
+    assert empty.centre_R.shape == (0, 3)
+    with pytest.raises(ValueError, match="stride_px"):
+        EllipsoidFitParams(stride_px=0)
+    with pytest.raises(ValueError, match="head_model"):
+        PositionEstimator(
+            K=K, X_RC=X_WC, head_radius=0.1, max_operators=1, period=1.0, head_model="cube"
+        )
