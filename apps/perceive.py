@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from barrierless.scenario import PerceptionConfig, ScenarioError
 from barrierless.ssm import SsmResult
+from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
 from barrierless.systems.position_estimator import PositionEstimator
@@ -81,7 +82,13 @@ class OfflineChain:
         self._p_RBase_xy = np.asarray(p_RBase_xy, dtype=float)
         self._ssm = ssm
         self._config = config
-        self._model = HeadDetectorModel.load(config.detector.weights)
+        if config.detector.kind == "geometric":
+            self._detect = GeometricHeadDetector(
+                K=self._K, X_WC=X_RC, score_threshold=config.detector.score_threshold
+            ).detect
+        else:
+            model = HeadDetectorModel.load(config.detector.weights)
+            self._detect = lambda depth: model.detect(depth, config.detector.score_threshold)
         self._tracker_state = TrackerState()
         self._dt = 1.0 / camera.fps
         self._estimator = PositionEstimator(
@@ -98,7 +105,7 @@ class OfflineChain:
         """Runs one frame through every stage."""
         seconds = {}
         t0 = time.perf_counter()
-        detections = self._model.detect(depth_mm, self._config.detector.score_threshold)
+        detections = self._detect(depth_mm)
         t1 = time.perf_counter()
         self._tracker_state = sort_step(
             self._tracker_state, detections, self._dt, self._config.tracker

@@ -20,6 +20,7 @@ from barrierless.ssm import SsmResult, compute_ssm
 
 MODES = ("static",)  # "dynamic" and "avoidance" arrive with their own issue.
 PERCEPTIONS = ("ground_truth", "rendered")
+DETECTOR_KINDS = ("cnn", "geometric")
 
 
 @dc.dataclass
@@ -207,9 +208,12 @@ class DepthNoise:
 
 @dc.dataclass
 class DetectorConfig:
-    """The CNN head detector."""
+    """The head detector."""
 
-    # Weights file (package:// or a path), loaded with torch.load(..., weights_only=True).
+    # Which detector: "cnn" (the learned CenterNet-style HeadDetector with `weights`) or
+    # "geometric" (the non-learned GeometricHeadDetector on the height map; `weights` unused).
+    kind: str = "cnn"
+    # Weights file of the CNN (package:// or a path), loaded with torch.load(..., weights_only=True).
     weights: str = "package://barrierless/head_detector.pt"
     # Detections scoring below this are dropped.
     score_threshold: float = 0.5

@@ -20,6 +20,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from barrierless.scenario import (
+    DETECTOR_KINDS,
     MODES,
     PERCEPTIONS,
     Scenario,
@@ -252,6 +253,21 @@ def validate_scenario(
         "perception",
         s.perception,
         f"must be one of {PERCEPTIONS}",
+    )
+    detector = s.perception_config.detector
+    _require(
+        detector.kind in DETECTOR_KINDS,
+        source,
+        "perception_config.detector.kind",
+        detector.kind,
+        f"must be one of {DETECTOR_KINDS}",
+    )
+    _require(
+        _finite(detector.score_threshold) and 0 <= detector.score_threshold <= 1,
+        source,
+        "perception_config.detector.score_threshold",
+        detector.score_threshold,
+        "must be in [0, 1]",
     )
     _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
     _require(

@@ -40,6 +40,7 @@ from barrierless.diagrams.station import camera_port_name, station_cameras
 from barrierless.models import ROBOT_BASE_BODY_NAME, UR3_MODEL_NAME, add_package_paths
 from barrierless.scenario import Scenario, scenario_ssm
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
+from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.pinhole import camera_intrinsics
@@ -149,20 +150,23 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
     The tracker and the estimator update ``perception_config.processing_latency`` after each
     capture, standing in for the chain's compute time. Returns the seen-states output port.
     """
-    # Imported here: the detector brings torch (seconds to import), which a ground-truth
-    # controller never needs.
-    from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
-
     config = scenario.perception_config
     (camera,) = station_cameras(scenario)  # one camera until the coverage issue adds more
     K, X_WC = model.camera_poses[camera.name]
-    detector = builder.AddNamedSystem(
-        "head_detector",
-        HeadDetector(
+    if config.detector.kind == "geometric":
+        head_detector = GeometricHeadDetector(
+            K=K, X_WC=X_WC, score_threshold=config.detector.score_threshold
+        )
+    else:
+        # Imported here: the detector brings torch (seconds to import), which a ground-truth
+        # controller never needs.
+        from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
+
+        head_detector = HeadDetector(
             model=HeadDetectorModel.load(config.detector.weights),
             score_threshold=config.detector.score_threshold,
-        ),
-    )
+        )
+    detector = builder.AddNamedSystem("head_detector", head_detector)
     period = 1.0 / camera.fps
     offset = camera.capture_offset + config.processing_latency
     tracker = builder.AddNamedSystem(

@@ -1,0 +1,215 @@
+"""The CNN head detector beside the geometric baseline, on the same frames, and what OR / AND of
+the two would give.
+
+Simulates `evaluate zones` recordings (`make_evaluation_scenario`, seeds SEED.. SEED+N-1: 1-3
+operators walking through all zones, the closed-loop cell with the shipped CNN in the loop) and
+keeps, for every camera frame, the truth (`PerceptionProbe`), the CNN's detections and the depth
+frame; the geometric detector (`detect_heads_geometric`) then runs on the same depth frames.
+Prints per detector: precision, recall, false positives (and how many of them would fall in the
+red zone, i.e. could cause a needless protective stop, read at a 1.70 m standing height), median
+milliseconds per frame; and the diversity of the two: in-view heads seen by both, by the CNN
+only, by the geometric detector only, by neither; then the OR (a geometric detection more than
+the match tolerance from every CNN detection is added) and the AND (a CNN detection kept only
+with a geometric one near it).
+
+    .venv/bin/python benchmarks/bench_detectors.py [--seed 100] [--recordings 2] [--frames 300]
+"""
+
+import argparse
+import time
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.primitives import ZeroOrderHold
+from pydrake.systems.sensors import ImageDepth16U
+
+from barrierless.diagrams.simulate import simulate
+from barrierless.scenario import scenario_ssm
+from barrierless.systems.geometric_head_detector import detect_heads_geometric
+from barrierless.systems.head_geometry import ray_point_at_height
+from barrierless.systems.operators import STATE_SIZE
+from barrierless.verification.detection_metrics import MATCH_MIN_PX, match_detections
+from barrierless.verification.perception_eval import PerceptionProbe, make_evaluation_scenario
+
+# Just after the capture: the frame the probe's detections were computed from.
+GRAB_DELAY = 1.0 / 2048
+PROBE_DELAY = 1.0 / 1024
+
+
+class DepthKeeper(LeafSystem):
+    """Keeps every depth frame it sees at its period."""
+
+    def __init__(self, *, period: float, offset: float):
+        super().__init__()
+        self._port = self.DeclareAbstractInputPort(
+            "depth_image_16u", AbstractValue.Make(ImageDepth16U())
+        )
+        self.frames: list[np.ndarray] = []
+        self.DeclarePeriodicPublishEvent(period, offset, self._Keep)
+
+    def _Keep(self, context):
+        self.frames.append(np.array(self._port.Eval(context).data)[:, :, 0].copy())
+
+
+def record(scenario):
+    """(records, depth frames, K, X_WC, p_WBase_xy) of one closed-loop run."""
+    holder = {}
+    period = 1.0 / scenario.camera.fps
+
+    def add(builder, cell):
+        chain = cell.perception
+        probe = builder.AddSystem(
+            PerceptionProbe(
+                scenario=scenario,
+                K=chain.K,
+                X_WC=chain.X_WC,
+                p_WBase_xy=cell.p_WBase[:2],
+                period=period,
+                offset=scenario.camera.capture_offset
+                + scenario.perception_config.processing_latency
+                + PROBE_DELAY,
+            )
+        )
+        at_capture = builder.AddSystem(
+            ZeroOrderHold(
+                period, STATE_SIZE * len(scenario.operators), scenario.camera.capture_offset
+            )
+        )
+        builder.Connect(
+            cell.station.GetOutputPort("operators.true_states"), at_capture.get_input_port()
+        )
+        builder.Connect(at_capture.get_output_port(), probe.GetInputPort("true_states"))
+        builder.Connect(chain.label_image, probe.GetInputPort("label_image"))
+        builder.Connect(chain.detections, probe.GetInputPort("detections"))
+        builder.Connect(chain.estimates, probe.GetInputPort("estimates"))
+        keeper = builder.AddSystem(
+            DepthKeeper(period=period, offset=scenario.camera.capture_offset + GRAB_DELAY)
+        )
+        builder.Connect(chain.depth_image, keeper.GetInputPort("depth_image_16u"))
+        holder.update(probe=probe, keeper=keeper, K=chain.K, X_WC=chain.X_WC, cell=cell)
+
+    simulate(scenario=scenario, prebuild_callback=add)
+    n = min(len(holder["probe"].records), len(holder["keeper"].frames))
+    return (
+        holder["probe"].records[:n],
+        holder["keeper"].frames[:n],
+        holder["K"],
+        holder["X_WC"],
+        holder["cell"].p_WBase[:2],
+    )
+
+
+def heads_of(record):
+    return np.column_stack(
+        [
+            np.asarray(record.true_uv, dtype=float).reshape(-1, 2),
+            np.asarray(record.radius_px, dtype=float).reshape(-1),
+            np.asarray(record.visible_fraction, dtype=float).reshape(-1),
+        ]
+    )
+
+
+def seen(detections, heads, in_view):
+    """(M,) whether each in-view head has a detection matched to it."""
+    out = np.zeros(len(heads), bool)
+    for i in np.flatnonzero(in_view):
+        only = np.zeros(len(heads), bool)
+        only[i] = True
+        out[i] = match_detections(detections, heads, positive=only).tp == 1
+    return out
+
+
+def merge_or(cnn, geometric, tolerance_px):
+    """The CNN's detections plus the geometric ones not within tolerance_px of any of them."""
+    if len(cnn) == 0:
+        return geometric
+    far = [np.min(np.hypot(cnn[:, 0] - g[0], cnn[:, 1] - g[1])) > tolerance_px for g in geometric]
+    return np.vstack([cnn, geometric[np.asarray(far, bool)]]) if len(geometric) else cnn
+
+
+def merge_and(cnn, geometric, tolerance_px):
+    """The CNN's detections with a geometric one within tolerance_px."""
+    if len(geometric) == 0:
+        return np.zeros((0, 3))
+    near = [
+        np.min(np.hypot(geometric[:, 0] - c[0], geometric[:, 1] - c[1])) <= tolerance_px
+        for c in cnn
+    ]
+    return cnn[np.asarray(near, bool)] if len(cnn) else cnn
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seed", type=int, default=100)
+    parser.add_argument("--recordings", type=int, default=2)
+    parser.add_argument("--frames", type=int, default=300)
+    args = parser.parse_args()
+    names = ("cnn", "geometric", "or", "and")
+    counts = {n: {"tp": 0, "fp": 0, "fn": 0, "fp_red": 0} for n in names}
+    diversity = {"both": 0, "cnn only": 0, "geometric only": 0, "neither": 0}
+    times = {"geometric": []}
+    frames_total = 0
+    for seed in range(args.seed, args.seed + args.recordings):
+        scenario = make_evaluation_scenario(seed=seed, frames=args.frames)
+        S_a = scenario_ssm(scenario).S_a_m
+        records, depths, K, X_WC, p_WBase_xy = record(scenario)
+        frames_total += len(records)
+        # A detection's tolerance: the smallest match tolerance at the typical head size.
+        tolerance = max(MATCH_MIN_PX, 0.5 * K[0, 0] * 0.11 / 1.8)
+        for rec, depth in zip(records, depths, strict=True):
+            t0 = time.perf_counter()
+            geometric = detect_heads_geometric(depth, K, X_WC)
+            times["geometric"].append(time.perf_counter() - t0)
+            cnn = np.asarray(rec.detections).reshape(-1, 3)
+            sets = {
+                "cnn": cnn,
+                "geometric": geometric,
+                "or": merge_or(cnn, geometric, tolerance),
+                "and": merge_and(cnn, geometric, tolerance),
+            }
+            heads = heads_of(rec)
+            in_view = np.asarray(rec.in_view, bool)
+            for name, detections in sets.items():
+                match = match_detections(detections, heads, positive=in_view)
+                c = counts[name]
+                c["tp"] += match.tp
+                c["fn"] += match.fn
+                c["fp"] += match.fp
+                if match.fp:
+                    # Which detections are false: those matched to no in-view head.
+                    for d in detections:
+                        one = match_detections(d[None], heads, positive=in_view)
+                        if one.fp:
+                            p = ray_point_at_height(K, X_WC, d[0], d[1], 1.70 - 0.11)
+                            if p is not None and np.hypot(*(p[:2] - p_WBase_xy)) <= S_a:
+                                c["fp_red"] += 1
+            by_cnn, by_geo = seen(cnn, heads, in_view), seen(geometric, heads, in_view)
+            for i in np.flatnonzero(in_view):
+                key = {
+                    (True, True): "both",
+                    (True, False): "cnn only",
+                    (False, True): "geometric only",
+                    (False, False): "neither",
+                }[bool(by_cnn[i]), bool(by_geo[i])]
+                diversity[key] += 1
+    print(
+        f"seeds {args.seed}..{args.seed + args.recordings - 1}, {frames_total} frames, "
+        f"{sum(diversity.values())} in-view heads"
+    )
+    print("| detector | precision | recall | false positives | of them in the red zone |")
+    print("|---|---|---|---|---|")
+    for name in names:
+        c = counts[name]
+        precision = c["tp"] / max(c["tp"] + c["fp"], 1)
+        recall = c["tp"] / max(c["tp"] + c["fn"], 1)
+        print(
+            f"| {name} | {100 * precision:.2f} % | {100 * recall:.2f} % | {c['fp']} | "
+            f"{c['fp_red']} |"
+        )
+    print("in-view heads seen by: " + ", ".join(f"{k} {v}" for k, v in diversity.items()))
+    print(f"geometric detector: median {1000 * np.median(times['geometric']):.2f} ms per frame")
+
+
+if __name__ == "__main__":
+    main()

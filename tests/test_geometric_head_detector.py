@@ -1,0 +1,167 @@
+"""The geometric head detector (the non-learned baseline): synthetic heads, ridges and boxes; the
+scene generator's frames (the robot in random poses never reported); the cell closed loop with
+the baseline selected; its scenario switch."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+from pydrake.systems.sensors import ImageDepth16U
+
+from barrierless.scenario import DepthNoise, ScenarioError, default_camera
+from barrierless.scenario_loading import load_scenario
+from barrierless.systems.depth_noise import apply_kinect_noise
+from barrierless.systems.geometric_head_detector import (
+    GeometricDetectorParams,
+    GeometricHeadDetector,
+    detect_heads_geometric,
+)
+from barrierless.systems.head_geometry import project
+
+WIDTH, HEIGHT = 640, 480
+FLOOR_M = 3.45
+
+
+def _camera():
+    config = default_camera()
+    cx, cy = config.principal_point()
+    K = np.array([[config.focal_x(), 0.0, cx], [0.0, config.focal_y(), cy], [0.0, 0.0, 1.0]])
+    return K, config.X_PB.GetDeterministicValue()
+
+
+def _rays_W(K, X_WC):
+    u, v = np.meshgrid(np.arange(WIDTH, dtype=float), np.arange(HEIGHT, dtype=float))
+    rays_C = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    return rays_C @ X_WC.rotation().matrix().T  # t along these is the depth z
+
+
+def _quadric(depth, rays, p_WC, centre, A):
+    """Depth of the first hit of the rays with (q - centre)^T A (q - centre) = 1."""
+    o = p_WC - centre
+    a = np.einsum("...i,ij,...j->...", rays, A, rays)
+    b = 2.0 * rays @ (A @ o)
+    c = o @ A @ o - 1.0
+    disc = b * b - 4 * a * c
+    hit = disc >= 0
+    t = (-b - np.sqrt(np.where(hit, disc, 0.0))) / (2 * a)
+    return np.where(hit & (t > 0) & (t < depth), t, depth)
+
+
+def _person(depth, rays, p_WC, xy, crown, yaw=0.3):
+    """An adult head (0.15 x 0.20 x 0.23 m ellipsoid) on shoulders (a 0.45 x 0.2 x 0.24 m
+    ellipsoid centred 0.34 m below the crown) on a torso down to the floor."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    head = R @ np.diag(1 / np.square([0.075, 0.10, 0.115])) @ R.T
+    shoulders = R @ np.diag(1 / np.square([0.10, 0.225, 0.12])) @ R.T
+    depth = _quadric(depth, rays, p_WC, np.array([*xy, crown - 0.115]), head)
+    depth = _quadric(depth, rays, p_WC, np.array([*xy, crown - 0.34]), shoulders)
+    torso_half = 0.5 * (crown - 0.34)
+    torso = R @ np.diag(1 / np.square([0.12, 0.18, torso_half])) @ R.T
+    return _quadric(depth, rays, p_WC, np.array([*xy, torso_half]), torso)
+
+
+def _frame(draw, rng, K, X_WC):
+    rays = _rays_W(K, X_WC)
+    p_WC = X_WC.translation()
+    depth = np.full((HEIGHT, WIDTH), np.inf)
+    depth = draw(depth, rays, p_WC)
+    floor_t = (0.0 - p_WC[2]) / rays[..., 2]
+    depth = np.minimum(depth, floor_t)
+    return apply_kinect_noise(depth, noise=DepthNoise(), focal_px=K[0, 0], rng=rng)
+
+
+def test_finds_adult_heads_alone_and_shoulder_to_shoulder_and_not_ridges_or_boxes():
+    rng = np.random.default_rng(4)
+    K, X_WC = _camera()
+    spots = [((0.0, -1.0), 1.75), ((0.5, -1.8), 1.55), ((-0.55, -0.3), 1.95)]
+    # Two people shoulder to shoulder (heads 0.4 m apart) and a third alone.
+    spots.append(((0.0, -1.4), 1.70))
+    spots[0] = ((0.0, -1.0), 1.75)
+
+    def people(depth, rays, p_WC):
+        for xy, crown in spots:
+            depth = _person(depth, rays, p_WC, xy, crown)
+        return depth
+
+    detections = detect_heads_geometric(_frame(people, rng, K, X_WC), K, X_WC)
+    assert len(detections) == len(spots)
+    for xy, crown in spots:
+        uv = project(K, X_WC, np.array([*xy, crown - 0.115]))
+        assert np.min(np.hypot(*(detections[:, :2] - uv).T)) < 4.0
+    assert np.all((detections[:, 2] >= 0.5) & (detections[:, 2] <= 1.0))
+
+    def clutter(depth, rays, p_WC):
+        # A horizontal bar (an arm link) 1.5 m up and a flat box top 1.7 m up on a post.
+        bar = np.diag(1 / np.square([0.6, 0.05, 0.05]))
+        depth = _quadric(depth, rays, p_WC, np.array([0.0, -1.5, 1.45]), bar)
+        box = np.diag(1 / np.square([0.15, 0.12, 0.01]) ** 0.5) ** 2  # a flat lens, 2 cm thick
+        depth = _quadric(depth, rays, p_WC, np.array([0.3, -0.6, 1.69]), box)
+        post = np.diag(1 / np.square([0.04, 0.04, 0.85]))
+        return _quadric(depth, rays, p_WC, np.array([0.3, -0.6, 0.84]), post)
+
+    assert len(detect_heads_geometric(_frame(clutter, rng, K, X_WC), K, X_WC)) == 0
+    # Nothing on an empty floor, nor on a frame without depth.
+    assert len(detect_heads_geometric(_frame(lambda d, r, p: d, rng, K, X_WC), K, X_WC)) == 0
+    no_depth = np.zeros((HEIGHT, WIDTH), np.uint16)
+    assert detect_heads_geometric(no_depth, K, X_WC).shape == (0, 3)
+
+
+def test_never_reports_the_robot_on_the_scene_generators_frames():
+    from barrierless.learning.frames import generate_frames
+
+    frames = generate_frames(num_frames=30, seed=4242, keep_labels=True)
+    found = wanted = 0
+    for i in range(len(frames)):
+        X_WC = RigidTransform(frames.X_WC[i])
+        detections = detect_heads_geometric(frames.depth_mm[i], frames.K, X_WC)
+        labels = frames.labels[i]
+        for u, v, _ in detections:
+            patch = labels[int(v) - 4 : int(v) + 5, int(u) - 4 : int(u) + 5]
+            # Plant bodies (robot, gripper, table, floor) have labels below 100.
+            assert (patch >= 100).any(), f"frame {i}: detection at ({u:.0f}, {v:.0f}) on {patch}"
+        heads = frames.heads[i]
+        inside = (heads[:, 0] >= 0) & (heads[:, 0] < WIDTH) & (heads[:, 1] >= 0)
+        inside &= heads[:, 1] < HEIGHT
+        for u, v, r, _ in heads[inside & (heads[:, 3] >= 0.5)]:
+            wanted += 1
+            found += bool(len(detections)) and np.min(
+                np.hypot(detections[:, 0] - u, detections[:, 1] - v)
+            ) <= max(8.0, 0.5 * r)
+    # These frames are hard for geometry (crouching below 1.3 m, raised arms and boxes over
+    # heads, heads cut by the border): at least half the in-view heads.
+    assert wanted >= 20 and found / wanted >= 0.5, (found, wanted)
+
+
+def test_the_cell_with_the_geometric_detector_sees_every_head():
+    from barrierless.verification.perception_eval import record_perception
+    from barrierless.verification.zone_metrics import detection_metrics
+
+    scenario = load_scenario(
+        "one_operator",
+        scenario_text="{perception: rendered, duration: 0.5, random_seed: 31337,"
+        " perception_config: {detector: {kind: geometric}}, operators: ["
+        "{name: a, height: 1.55, path: [{xy: [0.30, -0.70]}]},"
+        "{name: b, height: 1.95, path: [{xy: [-0.40, -1.20]}]},"
+        "{name: c, height: 1.75, body_radius: 0.2, path: [{xy: [0.35, -1.70]}]}]}",
+    )
+    records = record_perception(scenario)
+    assert len(records) >= 14
+    d = detection_metrics(records)
+    assert d["false_negatives"] == 0 and d["false_positives"] == 0, d
+
+
+def test_leaf_system_ports_and_scenario_switch():
+    K, X_WC = _camera()
+    system = GeometricHeadDetector(K=K, X_WC=X_WC, score_threshold=0.5)
+    assert system.get_input_port(0).get_name() == "depth_image_16u"
+    assert system.get_output_port(0).get_name() == "detections"
+    context = system.CreateDefaultContext()
+    image = ImageDepth16U(WIDTH, HEIGHT)
+    system.get_input_port(0).FixValue(context, image)
+    assert system.get_output_port(0).Eval(context).shape == (0, 3)
+    with pytest.raises(ScenarioError, match=r"perception_config\.detector\.kind='lidar'.*cnn"):
+        load_scenario(None, scenario_text="{perception_config: {detector: {kind: lidar}}}")
+    with pytest.raises(ValueError, match="block_px"):
+        GeometricDetectorParams(block_px=0)
+    with pytest.raises(ValueError, match="score_threshold"):
+        GeometricHeadDetector(K=K, X_WC=X_WC, score_threshold=2.0)
