@@ -17,6 +17,8 @@ from barrierless.scenario_loading import load_scenario, resolve_scenario_path, v
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
 
 DEFAULT_SCENARIO = "two_operators"
+# torch threads of the CNN detector in simulate, perceive and evaluate (benchmarks/bench_threads.py).
+DEFAULT_TORCH_THREADS = 1
 
 _EPILOG = """\
 examples:
@@ -49,6 +51,53 @@ def _add_scenario_args(parser: argparse.ArgumentParser, *, default: str | None) 
 
 def _load(args):
     return load_scenario(args.scenario, scenario_text=args.scenario_text)
+
+
+def _scenario_source(args) -> str:
+    """Where the scenario of a command came from, as ScenarioError messages name it."""
+    source = str(resolve_scenario_path(args.scenario)) if args.scenario else "<defaults>"
+    return source + (" + --scenario_text" if args.scenario_text.strip() else "")
+
+
+def _add_threads_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=DEFAULT_TORCH_THREADS,
+        metavar="N",
+        help="torch intra-op threads of the CNN detector (default "
+        f"{DEFAULT_TORCH_THREADS}: torch's own default, one per core, slowed the detector 4-5x "
+        "on a 2-core machine shared with other processes; see the README's Performance)",
+    )
+
+
+def _prepare_detector(args, scenario) -> None:
+    """Checks what the scenario's detector needs before anything is built: the CNN's weights
+    file exists (else a ScenarioError naming the file, field and value) and torch runs with
+    ``--threads`` threads. Nothing is done for a ground-truth or a geometric-detector run."""
+    if args.threads < 1:
+        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    detector = scenario.perception_config.detector
+    if detector.kind != "cnn":
+        return
+    from barrierless.models import resolve_weights_path
+
+    try:
+        path = resolve_weights_path(detector.weights)
+    except ValueError as e:
+        raise ScenarioError(
+            _scenario_source(args), "perception_config.detector.weights", detector.weights, str(e)
+        ) from None
+    if not path.is_file():
+        raise ScenarioError(
+            _scenario_source(args),
+            "perception_config.detector.weights",
+            detector.weights,
+            f"no such file ({path})",
+        )
+    import torch  # deferred: seconds to import, and only a CNN run needs it
+
+    torch.set_num_threads(args.threads)
 
 
 def _cmd_zones(args) -> int:
@@ -116,6 +165,8 @@ def _cmd_simulate(args) -> int:
     if overrides:
         scenario = dataclasses.replace(scenario, **overrides)
         validate_scenario(scenario, source="command line")
+    if scenario.perception == "rendered":
+        _prepare_detector(args, scenario)
     name = resolve_scenario_path(args.scenario).stem if args.scenario else "defaults"
     out = pathlib.Path(args.out) if args.out else pathlib.Path("out") / name
 
@@ -188,6 +239,11 @@ def _cmd_train_detector(args) -> int:
 
     if args.threads is not None and args.threads < 1:
         raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    for name, value in (("epochs", args.epochs), ("frames", args.frames)):
+        if value < 1:
+            raise ScenarioError("command line", name, value, "must be >= 1")
+    if args.val_frames < 1:
+        raise ScenarioError("command line", "val-frames", args.val_frames, "must be >= 1")
     metrics = train_detector(
         seed=args.seed,
         num_train=args.frames,
@@ -208,6 +264,7 @@ def _cmd_perceive(args) -> int:
     from barrierless.apps.perceive import perceive_folder  # deferred: torch
 
     scenario = _load(args)
+    _prepare_detector(args, scenario)
     summary = perceive_folder(
         frames_dir=pathlib.Path(args.frames),
         camera_file=pathlib.Path(args.camera),
@@ -249,8 +306,11 @@ def _cmd_evaluate(args) -> int:
     base = _load(args) if args.scenario or args.scenario_text else None
     seeds = list(range(args.seed, args.seed + args.recordings))
     scenarios = [make_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds]
+    _prepare_detector(args, scenarios[0])
     weights = scenarios[0].perception_config.detector.weights
-    used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
+    used = {}
+    if scenarios[0].perception_config.detector.kind == "cnn":
+        used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
     for seed in seeds:
         if seed in set(used.values()):
             raise ScenarioError(
@@ -315,6 +375,7 @@ def make_parser() -> argparse.ArgumentParser:
     sim.add_argument("--meshcat", action="store_true", help="serve the live 3-D view on localhost")
     sim.add_argument("--no-replay", action="store_true", help="skip replay.html (faster)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_threads_arg(sim)
     sim.set_defaults(func=_cmd_simulate)
 
     architecture = sub.add_parser(
@@ -418,6 +479,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     _add_scenario_args(perceive, default=None)
     perceive.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_threads_arg(perceive)
     perceive.set_defaults(func=_cmd_perceive)
 
     evaluate = sub.add_parser(
@@ -447,6 +509,7 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", required=True, metavar="DIR", help="output folder")
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_threads_arg(evaluate)
     evaluate.set_defaults(func=_cmd_evaluate)
     return parser
 

@@ -124,3 +124,44 @@ def test_cli_missing_file(tmp_path):
         text=True,
     )
     assert run.returncode == 2 and "x.yaml" in run.stderr and "Traceback" not in run.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["train-detector", "--epochs", "0"], "epochs=0"),
+        (["train-detector", "--frames", "0"], "frames=0"),
+        (["simulate", "--threads", "0", "--scenario_text", "{perception: rendered}"], "threads=0"),
+        (
+            [
+                "simulate",
+                "--no-replay",
+                "--scenario_text",
+                "{perception: rendered, perception_config: {detector: {weights: nope/w.pt}}}",
+            ],
+            "perception_config.detector.weights='nope/w.pt': no such file",
+        ),
+        (
+            [
+                "evaluate",
+                "zones",
+                "--out",
+                "OUT",
+                "--scenario_text",
+                "{perception_config: {detector: {weights: package://barrierless/none.pt}}}",
+            ],
+            "perception_config.detector.weights='package://barrierless/none.pt': no such file",
+        ),
+    ],
+)
+def test_cli_clean_errors_for_training_threads_and_missing_weights(tmp_path, capsys, argv, field):
+    from barrierless.apps.cli import main
+
+    argv = [str(tmp_path / "o") if a == "OUT" else a for a in argv]
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0], lines
+    if "weights" in field:
+        # The source, the field and the file looked for.
+        assert "--scenario_text" in lines[0] and ".pt" in lines[0].split("no such file")[1]
+    assert not (tmp_path / "o").exists()
