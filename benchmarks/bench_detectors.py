@@ -6,8 +6,9 @@ operators walking through all zones, the closed-loop cell with the shipped CNN i
 keeps, for every camera frame, the truth (`PerceptionProbe`), the CNN's detections and the depth
 frame; the geometric detector (`detect_heads_geometric`) then runs on the same depth frames.
 Prints per detector: precision, recall, false positives (and how many of them would fall in the
-red zone, i.e. could cause a needless protective stop, read at a 1.70 m standing height), median
-milliseconds per frame; and the diversity of the two: in-view heads seen by both, by the CNN
+red zone, i.e. could cause a needless protective stop, read at a 1.70 m standing height); the
+median milliseconds per frame of both, run interleaved on the same frames (the CNN on one torch
+thread, as the commands run it); and the diversity of the two: in-view heads seen by both, by the CNN
 only, by the geometric detector only, by neither; then the OR (a geometric detection more than
 the match tolerance from every CNN detection is added) and the AND (a CNN detection kept only
 with a geometric one near it).
@@ -19,6 +20,7 @@ import argparse
 import time
 
 import numpy as np
+import torch
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
@@ -27,6 +29,7 @@ from pydrake.systems.sensors import ImageDepth16U
 from barrierless.diagrams.simulate import simulate
 from barrierless.scenario import scenario_ssm
 from barrierless.systems.geometric_head_detector import detect_heads_geometric
+from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.head_geometry import ray_point_at_height
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.verification.detection_metrics import MATCH_MIN_PX, match_detections
@@ -148,12 +151,16 @@ def main() -> None:
     names = ("cnn", "geometric", "or", "and")
     counts = {n: {"tp": 0, "fp": 0, "fn": 0, "fp_red": 0} for n in names}
     diversity = {"both": 0, "cnn only": 0, "geometric only": 0, "neither": 0}
-    times = {"geometric": []}
+    times = {"geometric": [], "cnn": []}
+    torch.set_num_threads(1)  # as the commands run it
+    model = None
     frames_total = 0
     for seed in range(args.seed, args.seed + args.recordings):
         scenario = make_evaluation_scenario(seed=seed, frames=args.frames)
         S_a = scenario_ssm(scenario).S_a_m
         records, depths, K, X_WC, p_WBase_xy = record(scenario)
+        if model is None:
+            model = HeadDetectorModel.load(scenario.perception_config.detector.weights)
         frames_total += len(records)
         # A detection's tolerance: the smallest match tolerance at the typical head size.
         tolerance = max(MATCH_MIN_PX, 0.5 * K[0, 0] * 0.11 / 1.8)
@@ -161,6 +168,9 @@ def main() -> None:
             t0 = time.perf_counter()
             geometric = detect_heads_geometric(depth, K, X_WC)
             times["geometric"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            model.detect(depth, scenario.perception_config.detector.score_threshold)
+            times["cnn"].append(time.perf_counter() - t0)
             cnn = np.asarray(rec.detections).reshape(-1, 3)
             sets = {
                 "cnn": cnn,
@@ -208,7 +218,11 @@ def main() -> None:
             f"{c['fp_red']} |"
         )
     print("in-view heads seen by: " + ", ".join(f"{k} {v}" for k, v in diversity.items()))
-    print(f"geometric detector: median {1000 * np.median(times['geometric']):.2f} ms per frame")
+    print(
+        f"median ms per frame, interleaved on the same frames: geometric "
+        f"{1000 * np.median(times['geometric']):.2f}, CNN (1 torch thread) "
+        f"{1000 * np.median(times['cnn']):.2f}"
+    )
 
 
 if __name__ == "__main__":

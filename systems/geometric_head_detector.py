@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -134,11 +135,13 @@ def height_map(
     """
     height, width = depth_mm.shape
     b = int(block_px)
-    blocks = depth_mm.reshape(height // b, b, width // b, b).astype(np.float32)
-    total = blocks.sum(axis=(1, 3))
-    count = (blocks > 0).sum(axis=(1, 3))
-    valid = count > 0
-    z = np.where(valid, total / np.maximum(count, 1), 0.0) * 0.001
+    # Block means by area resampling (OpenCV: a tenth of numpy's strided sums), of the depth
+    # and of the valid mask; their ratio is the mean over the valid pixels.
+    size = (width // b, height // b)
+    total = cv2.resize(depth_mm.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    share = cv2.resize((depth_mm > 0).astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    valid = share > 0
+    z = np.where(valid, total / np.maximum(share, 1e-6), 0.0).astype(np.float64) * 0.001
     # The block's centre pixel (the mean of its pixel centres).
     u = np.arange(width // b) * b + 0.5 * (b - 1)
     v = np.arange(height // b) * b + 0.5 * (b - 1)
