@@ -4,17 +4,18 @@ Renders a short recording with 1, 2 and 5 operators in view of the default camer
 own camera model and depth noise), then runs the chain frame by frame on this CPU, as
 `barrierless perceive` does, and prints the median and 95th-percentile milliseconds per stage
 and in total, for the estimator's ellipsoid head model (today's) and, in the same run and on the
-same frames, alternating frame by frame, its sphere head model (the per-track estimator it
-replaced), with the ratio of the 5-person to the 1-person median total. Target (issue "Perception"): median total <= 15 ms with up to 5 operators. The
+same frames, its sphere head model (the per-track estimator it replaced), with the ratio of the
+5-person to the 1-person median total. All six chains run interleaved, frame by frame. Target (issue "Perception"): median total <= 15 ms with up to 5 operators. The
 paper's whole reaction time was 35.6 ms with one person and 53.5 ms with two.
 
-    python benchmarks/bench_perception.py [--frames 150]
+    python benchmarks/bench_perception.py [--frames 150] [--threads 1]
 """
 
 import argparse
 import dataclasses
 
 import numpy as np
+import torch
 
 from barrierless.apps.perceive import STAGES, OfflineChain
 from barrierless.scenario import Operator, PathPoint, scenario_ssm
@@ -49,43 +50,54 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--frames", type=int, default=240)
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads of the detector (default 1, as the CLI)",
+    )
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     header = " | ".join(f"{s:>11}" for s in (*STAGES, "total"))
     print(f"{'estimator':>9} | {'operators':>9} | {'tracked':>7} | {header}   (median / p95 ms)")
-    totals = {}
-    for n in (1, 2, 5):
+    counts = (1, 2, 5)
+    recordings, chains = {}, {}
+    for n in counts:
         scenario = scenario_with(n, args.frames)
-        frames = record_depth_frames(scenario)
-        chains = {
-            head_model: OfflineChain(
+        recordings[n] = record_depth_frames(scenario)
+        for head_model in HEAD_MODELS:
+            chains[n, head_model] = OfflineChain(
                 camera=scenario.camera,
-                X_RC=frames.X_WC,
-                p_RBase_xy=frames.p_WBase_xy,
+                X_RC=recordings[n].X_WC,
+                p_RBase_xy=recordings[n].p_WBase_xy,
                 ssm=scenario_ssm(scenario),
                 config=scenario.perception_config,
                 head_model=head_model,
             )
-            for head_model in HEAD_MODELS
-        }
-        times = {m: {s: [] for s in (*STAGES, "total")} for m in HEAD_MODELS}
-        tracked = {m: [] for m in HEAD_MODELS}
-        for depth in frames.depth_mm:
-            for head_model, chain in chains.items():
-                result = chain.process(depth)
-                seconds = result.seconds
-                tracked[head_model].append(len(result.estimates))
-                for s in STAGES:
-                    times[head_model][s].append(1000 * seconds[s])
-                times[head_model]["total"].append(1000 * sum(seconds.values()))
+    # Interleaved: frame k of every recording through every chain before frame k + 1, so that
+    # a change in the machine's other load hits all of them alike.
+    times = {key: {s: [] for s in (*STAGES, "total")} for key in chains}
+    tracked = {key: [] for key in chains}
+    frames = min(len(r.depth_mm) for r in recordings.values())
+    for k in range(frames):
+        for (n, head_model), chain in chains.items():
+            result = chain.process(recordings[n].depth_mm[k])
+            seconds = result.seconds
+            tracked[n, head_model].append(len(result.estimates))
+            for s in STAGES:
+                times[n, head_model][s].append(1000 * seconds[s])
+            times[n, head_model]["total"].append(1000 * sum(seconds.values()))
+    totals = {}
+    for n in counts:
         for head_model in HEAD_MODELS:
-            t = times[head_model]
+            t = times[n, head_model]
             totals[head_model, n] = float(np.median(t["total"]))
             cells = [
                 f"{np.median(t[s]):4.1f} / {np.percentile(t[s], 95):4.1f}"
                 for s in (*STAGES, "total")
             ]
             print(
-                f"{head_model:>9} | {n:>9} | {np.mean(tracked[head_model]):7.1f} | "
+                f"{head_model:>9} | {n:>9} | {np.mean(tracked[n, head_model]):7.1f} | "
                 + " | ".join(f"{c:>11}" for c in cells)
             )
     for head_model in HEAD_MODELS:
@@ -95,6 +107,10 @@ def main() -> None:
         "ellipsoid 1-person total / sphere 1-person total = "
         f"{totals['ellipsoid', 1] / totals['sphere', 1]:.2f}"
     )
+    # The two head models share the detector's code; its run-to-run spread is in the totals.
+    for n in counts:
+        e, s_ = (float(np.median(times[n, m]["estimator"])) for m in ("ellipsoid", "sphere"))
+        print(f"estimator stage, {n} people: ellipsoid {e:.1f} ms, sphere {s_:.1f} ms")
     print("target: 5 people <= 1.3 x 1 person; 1-person total no slower than the sphere's")
     print("target: median total <= 15 ms with up to 5 operators")
 
