@@ -77,7 +77,7 @@ class GeometricDetectorParams:
     peak_radius_m: float = 0.12
     cap_radius_m: float = 0.05
     cap_drop_m: float = 0.05
-    cap_fraction: float = 0.8
+    cap_fraction: float = 0.7
     clear_radius_m: tuple[float, float] = (0.14, 0.20)
     clear_drop_m: float = 0.10
     clear_fraction: float = 0.75

@@ -46,14 +46,24 @@ def _quadric(depth, rays, p_WC, centre, A):
     return np.where(hit & (t > 0) & (t < depth), t, depth)
 
 
-def _person(depth, rays, p_WC, xy, crown, yaw=0.3):
-    """An adult head (0.15 x 0.20 x 0.23 m ellipsoid) on shoulders (a 0.45 x 0.2 x 0.24 m
+# Adult head semi-axes (breadth, length, height) / 2: small (about the 5th percentile), typical,
+# large (about the 95th).
+HEADS = {
+    "small": (0.07, 0.09, 0.105),
+    "typical": (0.075, 0.10, 0.115),
+    "large": (0.08, 0.105, 0.125),
+}
+
+
+def _person(depth, rays, p_WC, xy, crown, yaw=0.3, head=HEADS["typical"]):
+    """An adult head (an ellipsoid of semi-axes `head`) on shoulders (a 0.45 x 0.2 x 0.24 m
     ellipsoid centred 0.34 m below the crown) on a torso down to the floor."""
     c, s = np.cos(yaw), np.sin(yaw)
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    head = R @ np.diag(1 / np.square([0.075, 0.10, 0.115])) @ R.T
+    half_height = head[2]
+    head = R @ np.diag(1 / np.square(head)) @ R.T
     shoulders = R @ np.diag(1 / np.square([0.10, 0.225, 0.12])) @ R.T
-    depth = _quadric(depth, rays, p_WC, np.array([*xy, crown - 0.115]), head)
+    depth = _quadric(depth, rays, p_WC, np.array([*xy, crown - half_height]), head)
     depth = _quadric(depth, rays, p_WC, np.array([*xy, crown - 0.34]), shoulders)
     torso_half = 0.5 * (crown - 0.34)
     torso = R @ np.diag(1 / np.square([0.12, 0.18, torso_half])) @ R.T
@@ -70,24 +80,27 @@ def _frame(draw, rng, K, X_WC):
     return apply_kinect_noise(depth, noise=DepthNoise(), focal_px=K[0, 0], rng=rng)
 
 
-def test_finds_adult_heads_alone_and_shoulder_to_shoulder_and_not_ridges_or_boxes():
+@pytest.mark.parametrize("size", sorted(HEADS))
+def test_finds_adult_heads_alone_and_shoulder_to_shoulder_and_not_ridges_or_boxes(size):
     rng = np.random.default_rng(4)
     K, X_WC = _camera()
-    spots = [((0.0, -1.0), 1.75), ((0.5, -1.8), 1.55), ((-0.55, -0.3), 1.95)]
-    # Two people shoulder to shoulder (heads 0.4 m apart) and a third alone.
-    spots.append(((0.0, -1.4), 1.70))
-    spots[0] = ((0.0, -1.0), 1.75)
+    # Two people shoulder to shoulder (heads 0.4 m apart), two alone off-axis, short and tall.
+    spots = [((0.0, -1.0), 1.75), ((0.0, -1.4), 1.70), ((0.5, -1.8), 1.55), ((-0.55, -0.3), 1.95)]
+    head = HEADS[size]
 
     def people(depth, rays, p_WC):
-        for xy, crown in spots:
-            depth = _person(depth, rays, p_WC, xy, crown)
+        for k, (xy, crown) in enumerate(spots):
+            depth = _person(depth, rays, p_WC, xy, crown, yaw=0.7 * k, head=head)
         return depth
 
     detections = detect_heads_geometric(_frame(people, rng, K, X_WC), K, X_WC)
     assert len(detections) == len(spots)
     for xy, crown in spots:
-        uv = project(K, X_WC, np.array([*xy, crown - 0.115]))
-        assert np.min(np.hypot(*(detections[:, :2] - uv).T)) < 4.0
+        # The detector reports the point 0.115 m below the crown (it does not know the head's
+        # height): within 6 px of the true centre's pixel for every size (the evaluation
+        # matches within 8 px or more; the estimator then fits the head itself).
+        uv = project(K, X_WC, np.array([*xy, crown - head[2]]))
+        assert np.min(np.hypot(*(detections[:, :2] - uv).T)) < 6.0
     assert np.all((detections[:, 2] >= 0.5) & (detections[:, 2] <= 1.0))
 
     def clutter(depth, rays, p_WC):
