@@ -178,3 +178,28 @@ def test_leaf_system_ports_and_scenario_switch():
         GeometricDetectorParams(block_px=0)
     with pytest.raises(ValueError, match="score_threshold"):
         GeometricHeadDetector(K=K, X_WC=X_WC, score_threshold=2.0)
+
+
+def test_offline_chain_runs_the_geometric_detector():
+
+    from barrierless.apps.perceive import OfflineChain
+    from barrierless.scenario import scenario_ssm
+
+    rng = np.random.default_rng(9)
+    K, X_WC = _camera()
+    scenario = load_scenario(
+        None, scenario_text="{perception_config: {detector: {kind: geometric}}}"
+    )
+    chain = OfflineChain(
+        camera=scenario.camera,
+        X_RC=X_WC,
+        p_RBase_xy=[0.0, 0.0],
+        ssm=scenario_ssm(scenario),
+        config=scenario.perception_config,
+    )
+    frame = _frame(lambda d, r, p: _person(d, r, p, (0.2, -1.2), 1.80), rng, K, X_WC)
+    for _ in range(3):  # min_hits = 2: reported from the second frame
+        result = chain.process(frame)
+    assert len(result.detections) == 1 and len(result.estimates) == 1
+    x, y, height = result.estimates[0, 1:4]
+    assert np.hypot(x - 0.2, y + 1.2) < 0.01 and abs(height - 1.80) < 0.01
