@@ -101,11 +101,18 @@ class OfflineChain:
         )
         self._memory = self._estimator.initial_memory()
 
-    def process(self, depth_mm: np.ndarray) -> ChainOutput:
-        """Runs one frame through every stage."""
+    def detect(self, depth_mm: np.ndarray) -> np.ndarray:
+        """The detector's (K, 3) ``[u, v, score]`` of one frame."""
+        return self._detect(depth_mm)
+
+    def process(self, depth_mm: np.ndarray, detections: np.ndarray | None = None) -> ChainOutput:
+        """Runs one frame through every stage; with ``detections`` given (this chain's
+        :meth:`detect` of the frame, e.g. shared between chains that differ after the
+        detector) the detector is not run again and its time counts as 0."""
         seconds = {}
         t0 = time.perf_counter()
-        detections = self._detect(depth_mm)
+        if detections is None:
+            detections = self._detect(depth_mm)
         t1 = time.perf_counter()
         self._tracker_state = sort_step(
             self._tracker_state, detections, self._dt, self._config.tracker

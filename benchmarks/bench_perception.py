@@ -5,7 +5,8 @@ own camera model and depth noise), then runs the chain frame by frame on this CP
 `barrierless perceive` does, and prints the median and 95th-percentile milliseconds per stage
 and in total, for the estimator's ellipsoid head model (today's) and, in the same run and on the
 same frames, its sphere head model (the per-track estimator it replaced), with the ratio of the
-5-person to the 1-person median total. All six chains run interleaved, frame by frame. Target (issue "Perception"): median total <= 15 ms with up to 5 operators. The
+5-person to the 1-person median total. All six chains run interleaved, frame by frame; the
+detector runs once per frame and recording, its time counted in both head models' totals. Target (issue "Perception"): median total <= 15 ms with up to 5 operators. The
 paper's whole reaction time was 35.6 ms with one person and 53.5 ms with two.
 
     python benchmarks/bench_perception.py [--frames 150] [--threads 1]
@@ -13,6 +14,7 @@ paper's whole reaction time was 35.6 ms with one person and 53.5 ms with two.
 
 import argparse
 import dataclasses
+import time
 
 import numpy as np
 import torch
@@ -80,13 +82,22 @@ def main() -> None:
     tracked = {key: [] for key in chains}
     frames = min(len(r.depth_mm) for r in recordings.values())
     for k in range(frames):
-        for (n, head_model), chain in chains.items():
-            result = chain.process(recordings[n].depth_mm[k])
-            seconds = result.seconds
-            tracked[n, head_model].append(len(result.estimates))
-            for s in STAGES:
-                times[n, head_model][s].append(1000 * seconds[s])
-            times[n, head_model]["total"].append(1000 * sum(seconds.values()))
+        for n in counts:
+            # The detector (the same code for both head models) runs once per frame and its
+            # time counts in both chains' totals, so that its spread does not enter the
+            # comparison of the estimators.
+            depth = recordings[n].depth_mm[k]
+            t0 = time.perf_counter()
+            detections = chains[n, HEAD_MODELS[0]].detect(depth)
+            detector_s = time.perf_counter() - t0
+            # Which head model runs first after the detector alternates frame by frame.
+            for head_model in HEAD_MODELS[:: 1 if k % 2 == 0 else -1]:
+                result = chains[n, head_model].process(depth, detections)
+                seconds = dict(result.seconds, detector=detector_s)
+                tracked[n, head_model].append(len(result.estimates))
+                for s in STAGES:
+                    times[n, head_model][s].append(1000 * seconds[s])
+                times[n, head_model]["total"].append(1000 * sum(seconds.values()))
     totals = {}
     for n in counts:
         for head_model in HEAD_MODELS:
@@ -107,7 +118,6 @@ def main() -> None:
         "ellipsoid 1-person total / sphere 1-person total = "
         f"{totals['ellipsoid', 1] / totals['sphere', 1]:.2f}"
     )
-    # The two head models share the detector's code; its run-to-run spread is in the totals.
     for n in counts:
         e, s_ = (float(np.median(times[n, m]["estimator"])) for m in ("ellipsoid", "sphere"))
         print(f"estimator stage, {n} people: ellipsoid {e:.1f} ms, sphere {s_:.1f} ms")
