@@ -82,7 +82,7 @@ class EllipsoidFitParams:
     crown_quantile: float = 0.9
     gates_m: tuple[float, ...] = (0.05, 0.03, 0.02, 0.015)
     below_centre_m: float = 0.02
-    iterations: int = 5
+    iterations: int = 4
     min_points: int = 20
     max_points: int = 400
     max_shift_m: float = 0.08
