@@ -24,6 +24,8 @@ from barrierless.models import MODELS_DIR
 from barrierless.scenario import MODES, ScenarioError
 
 DEFAULT_SCENARIO = "two_operators"
+# torch threads of the CNN detector in simulate, perceive and evaluate (benchmarks/bench_threads.py).
+DEFAULT_TORCH_THREADS = 1
 
 _EPILOG = """\
 examples:
@@ -54,6 +56,18 @@ def _add_scenario_args(parser: argparse.ArgumentParser, *, default: str | None) 
         default="",
         metavar="YAML",
         help='YAML that overrides fields of the scenario, e.g. "{duration: 5, ssm: {stop_time: 0.3}}"',
+    )
+
+
+def _add_threads_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=DEFAULT_TORCH_THREADS,
+        metavar="N",
+        help="torch intra-op threads of the CNN detector (default "
+        f"{DEFAULT_TORCH_THREADS}: torch's own default, one per core, slowed the detector 4-5x "
+        "on a 2-core machine shared with other processes; see the README's Performance)",
     )
 
 
@@ -91,6 +105,7 @@ def make_parser() -> argparse.ArgumentParser:
     sim.add_argument("--meshcat", action="store_true", help="serve the live 3-D view on localhost")
     sim.add_argument("--no-replay", action="store_true", help="skip replay.html (faster)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_threads_arg(sim)
     sim.set_defaults(func=cmd_simulate)
 
     architecture = sub.add_parser(
@@ -241,6 +256,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     _add_scenario_args(perceive, default=None)
     perceive.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_threads_arg(perceive)
     perceive.set_defaults(func=cmd_perceive)
 
     evaluate = sub.add_parser(
@@ -291,6 +307,7 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", required=True, metavar="DIR", help="output folder")
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_threads_arg(evaluate)
     evaluate.set_defaults(func=cmd_evaluate)
 
     add_verify_parser(sub)

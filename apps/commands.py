@@ -11,7 +11,7 @@ import sys
 
 from pydrake.geometry import Meshcat
 
-from barrierless.apps.commands_common import load_scenario_args
+from barrierless.apps.commands_common import load_scenario_args, prepare_detector
 from barrierless.scenario import scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
@@ -82,6 +82,8 @@ def cmd_simulate(args) -> int:
     if overrides:
         scenario = dataclasses.replace(scenario, **overrides)
         validate_scenario(scenario, source="command line")
+    if scenario.perception == "rendered":
+        prepare_detector(args, scenario)
     name = resolve_scenario_path(args.scenario).stem if args.scenario else "defaults"
     out = pathlib.Path(args.out) if args.out else pathlib.Path("out") / name
 

@@ -6,7 +6,7 @@ import json
 import pathlib
 import sys
 
-from barrierless.apps.commands_common import load_scenario_args
+from barrierless.apps.commands_common import load_scenario_args, prepare_detector
 from barrierless.scenario import ScenarioError, scenario_ssm
 
 
@@ -44,6 +44,11 @@ def cmd_train_detector(args) -> int:
 
     if args.threads is not None and args.threads < 1:
         raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    for name, value in (("epochs", args.epochs), ("frames", args.frames)):
+        if value < 1:
+            raise ScenarioError("command line", name, value, "must be >= 1")
+    if args.val_frames < 1:
+        raise ScenarioError("command line", "val-frames", args.val_frames, "must be >= 1")
     metrics = train_detector(
         seed=args.seed,
         num_train=args.frames,
@@ -64,6 +69,7 @@ def cmd_perceive(args) -> int:
     from barrierless.apps.perceive import perceive_folder  # deferred: torch
 
     scenario = load_scenario_args(args)
+    prepare_detector(args, scenario)
     summary = perceive_folder(
         frames_dir=pathlib.Path(args.frames),
         camera_file=pathlib.Path(args.camera),
@@ -133,8 +139,11 @@ def cmd_evaluate(args) -> int:
     base = load_scenario_args(args) if args.scenario or args.scenario_text else None
     seeds = list(range(args.seed, args.seed + args.recordings))
     scenarios = [make_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds]
+    prepare_detector(args, scenarios[0])
     weights = scenarios[0].perception_config.detector.weights
-    used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
+    used = {}
+    if scenarios[0].perception_config.detector.kind == "cnn":
+        used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
     for seed in seeds:
         if seed in set(used.values()):
             raise ScenarioError(

@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from barrierless.scenario import PerceptionConfig, ScenarioError
 from barrierless.ssm import SsmResult
+from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
 from barrierless.systems.position_estimator import PositionEstimator
@@ -59,16 +60,35 @@ class ChainOutput:
 
 
 class OfflineChain:
-    """Detector -> SORT -> position estimator -> zone classifier, frame by frame."""
+    """Detector -> SORT -> position estimator -> zone classifier, frame by frame.
 
-    def __init__(self, *, camera, X_RC, p_RBase_xy, ssm: SsmResult, config: PerceptionConfig):
+    ``head_model`` is the estimator's (:class:`PositionEstimator`): "ellipsoid" (default) or
+    "sphere" (the reference the benchmarks compare against).
+    """
+
+    def __init__(
+        self,
+        *,
+        camera,
+        X_RC,
+        p_RBase_xy,
+        ssm: SsmResult,
+        config: PerceptionConfig,
+        head_model: str = "ellipsoid",
+    ):
         self._camera = camera
         self._K = intrinsic_matrix(camera)
         self._X_RC = X_RC
         self._p_RBase_xy = np.asarray(p_RBase_xy, dtype=float)
         self._ssm = ssm
         self._config = config
-        self._model = HeadDetectorModel.load(config.detector.weights)
+        if config.detector.kind == "geometric":
+            self._detect = GeometricHeadDetector(
+                K=self._K, X_WC=X_RC, score_threshold=config.detector.score_threshold
+            ).detect
+        else:
+            model = HeadDetectorModel.load(config.detector.weights)
+            self._detect = lambda depth: model.detect(depth, config.detector.score_threshold)
         self._tracker_state = TrackerState()
         self._dt = 1.0 / camera.fps
         self._estimator = PositionEstimator(
@@ -77,14 +97,22 @@ class OfflineChain:
             head_radius=config.head_radius,
             max_operators=config.max_operators,
             period=self._dt,
+            head_model=head_model,
         )
         self._memory = self._estimator.initial_memory()
 
-    def process(self, depth_mm: np.ndarray) -> ChainOutput:
-        """Runs one frame through every stage."""
+    def detect(self, depth_mm: np.ndarray) -> np.ndarray:
+        """The detector's (K, 3) ``[u, v, score]`` of one frame."""
+        return self._detect(depth_mm)
+
+    def process(self, depth_mm: np.ndarray, detections: np.ndarray | None = None) -> ChainOutput:
+        """Runs one frame through every stage; with ``detections`` given (this chain's
+        :meth:`detect` of the frame, e.g. shared between chains that differ after the
+        detector) the detector is not run again and its time counts as 0."""
         seconds = {}
         t0 = time.perf_counter()
-        detections = self._model.detect(depth_mm, self._config.detector.score_threshold)
+        if detections is None:
+            detections = self._detect(depth_mm)
         t1 = time.perf_counter()
         self._tracker_state = sort_step(
             self._tracker_state, detections, self._dt, self._config.tracker

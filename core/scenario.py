@@ -21,6 +21,7 @@ from barrierless.ssm import SsmResult, compute_ssm
 MODES = ("static", "dynamic", "dynamic_iso")  # "avoidance" arrives with its replanner.
 PERCEPTIONS = ("ground_truth", "rendered", "surrogate")
 ARMS = ("dynamic", "kinematic")  # Scenario.station.arm
+DETECTOR_KINDS = ("cnn", "geometric")
 
 
 @dc.dataclass
@@ -330,9 +331,12 @@ class DepthNoise:
 
 @dc.dataclass
 class DetectorConfig:
-    """The CNN head detector."""
+    """The head detector."""
 
-    # Weights file (package:// or a path), loaded with torch.load(..., weights_only=True).
+    # Which detector: "cnn" (the learned CenterNet-style HeadDetector with `weights`) or
+    # "geometric" (the non-learned GeometricHeadDetector on the height map; `weights` unused).
+    kind: str = "cnn"
+    # Weights file of the CNN (package:// or a path), loaded with torch.load(..., weights_only=True).
     weights: str = "package://barrierless/head_detector.pt"
     # Detections scoring below this are dropped.
     score_threshold: float = 0.5
