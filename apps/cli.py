@@ -201,6 +201,47 @@ def _cmd_train_detector(args) -> int:
         checkpoint=pathlib.Path(args.checkpoint) if args.checkpoint else None,
     )
     print(json.dumps(metrics, indent=2, default=str))
+    if args.heldout_frames > 0:
+        _validate_families(args, weights=pathlib.Path(args.out), write_metadata=True)
+    return 0
+
+
+def _validate_families(args, *, weights: pathlib.Path, write_metadata: bool) -> dict:
+    """Scores `weights` on both scene families into args.report (families.json,
+    families_table.md) and, with write_metadata, into the weights file's metadata."""
+    from barrierless.learning.validation import families_table, validate_families
+
+    families = validate_families(
+        weights,
+        seed=args.seed,
+        num_val=args.val_frames,
+        num_heldout=args.heldout_frames,
+        num_threads=args.threads,
+        progress=not args.quiet,
+    )
+    report = pathlib.Path(args.report)
+    report.mkdir(parents=True, exist_ok=True)
+    (report / "families.json").write_text(json.dumps(families, indent=2) + "\n")
+    (report / "families_table.md").write_text(families_table(families))
+    if write_metadata:
+        import torch  # deferred: torch
+
+        data = torch.load(weights, map_location="cpu", weights_only=True)
+        data["validation_families"] = json.loads(json.dumps(families))
+        torch.save(data, weights)
+    print(families_table(families), end="")
+    return families
+
+
+def _cmd_validate_detector(args) -> int:
+    from barrierless.models import resolve_weights_path
+
+    for name in ("val_frames", "heldout_frames"):
+        if getattr(args, name) < 1:
+            raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
+    _validate_families(
+        args, weights=resolve_weights_path(args.weights), write_metadata=args.write_metadata
+    )
     return 0
 
 
@@ -263,12 +304,16 @@ def _cmd_evaluate(args) -> int:
             print(
                 f"recording {k + 1}/{len(seeds)}: seed {seed}, {len(scenario.operators)} operators"
             )
+        prefix = "" if args.family == "training" else f"{args.family}_"
         recordings.append(
             recording_cached(
-                scenario, out / "recordings" / f"seed_{seed}.json", progress=not args.quiet
+                scenario,
+                out / "recordings" / f"{prefix}seed_{seed}.json",
+                progress=not args.quiet,
+                family=args.family,
             )
         )
-    metrics = evaluate_recordings(recordings, seeds)
+    metrics = {"family": args.family, **evaluate_recordings(recordings, seeds)}
     write_zone_report(metrics, out, scenario=scenarios[0])
     print(markdown_table(metrics), end="")
     d, t, e = metrics["detector"], metrics["tracking"], metrics["head_position_error_m"]
@@ -281,8 +326,8 @@ def _cmd_evaluate(args) -> int:
         f"head position error: mean {100 * e['mean']:.2f} cm, 95th percentile {100 * e['p95']:.2f} cm"
     )
     print(
-        f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}), {metrics['frames']} frames, "
-        f"{metrics['pairs']} frame-operator pairs; report in {out}/"
+        f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}, {args.family} family), "
+        f"{metrics['frames']} frames, {metrics['pairs']} frame-operator pairs; report in {out}/"
     )
     return 0
 
@@ -391,8 +436,47 @@ def make_parser() -> argparse.ArgumentParser:
         help="save the run here after every epoch and resume from it when it exists (an "
         "interrupted run then ends with the same weights)",
     )
+    train.add_argument(
+        "--heldout-frames",
+        type=int,
+        default=500,
+        metavar="N",
+        help="after training, score the weights on the validation frames and on N frames of "
+        "the held-out scene family (never used for training; 0: skip); written to "
+        "families.json in --report and to the weights' metadata (default 500)",
+    )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=_cmd_train_detector)
+
+    validate = sub.add_parser(
+        "validate-detector",
+        help="score detector weights on both scene families (training and held-out)",
+        description="Score head-detector weights on the training family's validation frames "
+        "(data seed SEED * 1000 + 2) and on frames of the held-out family (its own bodies, "
+        "noise and clutter, never used for training): precision, recall and detections on "
+        "the robot, per score threshold, into DIR/families.json and DIR/families_table.md.",
+    )
+    validate.add_argument(
+        "--weights", default="package://barrierless/head_detector.pt", help="weights file"
+    )
+    validate.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    validate.add_argument(
+        "--val-frames", type=int, default=1000, help="training-family frames (default 1000)"
+    )
+    validate.add_argument(
+        "--heldout-frames", type=int, default=500, help="held-out frames (default 500)"
+    )
+    validate.add_argument("--threads", type=int, metavar="N", help="torch threads")
+    validate.add_argument(
+        "--report", default="out/validate_detector", metavar="DIR", help="output folder"
+    )
+    validate.add_argument(
+        "--write-metadata",
+        action="store_true",
+        help="also record the result in the weights file (as train-detector does)",
+    )
+    validate.add_argument("--quiet", action="store_true", help="no progress bar")
+    validate.set_defaults(func=_cmd_validate_detector)
 
     perceive = sub.add_parser(
         "perceive",
@@ -445,6 +529,15 @@ def make_parser() -> argparse.ArgumentParser:
         help="recordings to pool, seeds SEED .. SEED+N-1 (default 1)",
     )
     evaluate.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    evaluate.add_argument(
+        "--family",
+        choices=["training", "heldout"],
+        default="training",
+        help="how the camera sees the operators: 'training' the cell's cylinder-and-sphere "
+        "operators (the kind the detector was trained on), 'heldout' the held-out family's "
+        "anthropometric mesh bodies, never used for training (default training). Use one "
+        "--out per family: the report is written there",
+    )
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     evaluate.set_defaults(func=_cmd_evaluate)

@@ -39,7 +39,7 @@ from barrierless.scenario_loading import validate_scenario
 from barrierless.ssm import SsmResult
 from barrierless.systems.low_poly import low_poly_shape
 from barrierless.systems.nominal_path import NominalPath
-from barrierless.systems.operators import OperatorMotion
+from barrierless.systems.operators import OperatorMotion, PerceptionBodies
 from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.separation import SeparationMonitor
 from barrierless.systems.supervisor import ModeSupervisor
@@ -327,6 +327,7 @@ def build_cell(
     meshcat: Meshcat | None = None,
     max_operators: int | None = None,
     prebuild_callback: Callable[[DiagramBuilder, CellDiagram], None] | None = None,
+    operator_bodies: PerceptionBodies | None = None,
 ) -> CellDiagram:
     """Builds the cell Diagram of a scenario: station, safety controller, judge, loggers.
 
@@ -342,6 +343,8 @@ def build_cell(
             scenario's count).
         prebuild_callback: called with the builder and the (not yet built) CellDiagram handles
             just before the Diagram is built; add or connect systems there.
+        operator_bodies: what the cameras see of the operators (see :func:`make_station`);
+            None: the cylinder and sphere.
 
     Returns:
         The built cell.
@@ -349,7 +352,11 @@ def build_cell(
     num_slots = len(scenario.operators) if max_operators is None else int(max_operators)
     robot = robot_model(scenario)
     builder = DiagramBuilder()
-    station = builder.AddSystem(make_station(scenario, meshcat=meshcat, max_operators=num_slots))
+    station = builder.AddSystem(
+        make_station(
+            scenario, meshcat=meshcat, max_operators=num_slots, operator_bodies=operator_bodies
+        )
+    )
     controller = builder.AddSystem(
         make_safety_controller(scenario, num_operators=num_slots, model=robot)
     )

@@ -141,6 +141,7 @@ def simulate(
     progress: bool = False,
     chunk_s: float = 0.25,
     prebuild_callback=None,
+    operator_bodies=None,
 ) -> SimulationLog:
     """Builds the cell of `scenario` and simulates it.
 
@@ -154,11 +155,18 @@ def simulate(
         progress: show a progress bar on stderr.
         chunk_s: simulated seconds between progress updates.
         prebuild_callback: passed to :func:`build_cell` (add probes or other systems).
+        operator_bodies: passed to :func:`build_cell`: what the cameras see of the operators
+            (None: the cylinder and sphere).
 
     Returns:
         The run's logs.
     """
-    cell = build_cell(scenario, meshcat=meshcat, prebuild_callback=prebuild_callback)
+    cell = build_cell(
+        scenario,
+        meshcat=meshcat,
+        prebuild_callback=prebuild_callback,
+        operator_bodies=operator_bodies,
+    )
     return TrialRunner(cell).run(
         duration=duration, meshcat=meshcat, progress=progress, chunk_s=chunk_s
     )

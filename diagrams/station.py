@@ -52,7 +52,12 @@ from barrierless.models import (
 from barrierless.scenario import Scenario
 from barrierless.systems.camera import add_depth_camera
 from barrierless.systems.low_poly import simplify_perception_geometry
-from barrierless.systems.operators import OperatorMotion, OperatorShape, WalkingPath
+from barrierless.systems.operators import (
+    OperatorMotion,
+    OperatorShape,
+    PerceptionBodies,
+    WalkingPath,
+)
 
 STATION_NAME = "station"
 # The inputs a real UR3 (servoJ-like joint command) and a real gripper take.
@@ -259,6 +264,7 @@ def make_station(
     meshcat: Meshcat | None = None,
     hardware: bool = False,
     max_operators: int | None = None,
+    operator_bodies: PerceptionBodies | None = None,
 ) -> Diagram:
     """Builds the station Diagram of a scenario (see the module docstring for its ports).
 
@@ -268,6 +274,8 @@ def make_station(
         hardware: True asks for the real arm and camera behind the same ports.
         max_operators: operator slots (the most operators one trial may have); default the
             scenario's operator count.
+        operator_bodies: what the cameras see of the operators (``OperatorMotion``'s
+            ``perception_bodies``); None: the cylinder and sphere that the judge uses.
 
     Returns:
         The station Diagram, named :data:`STATION_NAME`; :func:`station_parts` gives handles to
@@ -292,6 +300,7 @@ def make_station(
             scene_graph=scene_graph,
             update_period=scenario.rates.control_period,
             num_slots=max_operators,
+            perception_bodies=operator_bodies,
         )
     )
     operators.set_name("operators")

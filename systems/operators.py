@@ -105,6 +105,9 @@ class OperatorShape:
     head_radius: float
 
 
+# What the camera sees of an operator: (shape, slot) -> [(part name, Shape, X_FG), ...].
+PerceptionBodies = Callable[[OperatorShape, int], Sequence[tuple[str, Shape, RigidTransform]]]
+
 # Where an unused operator slot stands: far outside any cell, so that no camera sees it and no
 # separation query finds it near the robot (slot i at PARKED_XY + (10 i, 0)).
 PARKED_XY = (1000.0, 1000.0)
@@ -154,6 +157,7 @@ class OperatorMotion(LeafSystem):
         scene_graph: SceneGraph,
         update_period: float,
         num_slots: int | None = None,
+        perception_bodies: PerceptionBodies | None = None,
     ):
         """
         Args:
@@ -163,6 +167,12 @@ class OperatorMotion(LeafSystem):
             update_period: seconds between position updates.
             num_slots: operator slots (the most operators a trial may have); default
                 len(shapes).
+            perception_bodies: None (default): the cylinder and sphere carry the perception
+                role too. Otherwise ``perception_bodies(shape, slot)`` gives the
+                ``(part name, Shape, X_FG)`` geometries that the camera sees of an operator
+                (same parts for every shape), registered with the perception role only and
+                the slot's render label; the cylinder and sphere keep the proximity role (the
+                judge's separation stays theirs).
 
         Raises:
             ValueError: on mismatched lengths, a period <= 0 or fewer slots than shapes.
@@ -176,6 +186,7 @@ class OperatorMotion(LeafSystem):
         if num_slots < len(shapes):
             raise ValueError(f"num_slots={num_slots!r} must be >= len(shapes)={len(shapes)}")
         self._num_slots = num_slots
+        self._perception_bodies = perception_bodies
         unused = OperatorShape(name="unused", height=1.75, body_radius=0.22, head_radius=0.11)
         default = OperatorTrial(
             shapes=tuple(shapes) + (unused,) * (num_slots - len(shapes)),
@@ -194,14 +205,17 @@ class OperatorMotion(LeafSystem):
             for part, geometry, X_FG in _parts(shape):
                 instance = GeometryInstance(X_FG, geometry, f"operator_{i}_{part}")
                 instance.set_proximity_properties(ProximityProperties())
-                perception = PerceptionProperties()
-                perception.AddProperty("label", "id", RenderLabel(FIRST_OPERATOR_LABEL + i))
-                perception.AddProperty("phong", "diffuse", Rgba(0.8, 0.6, 0.5, 1.0))
-                instance.set_perception_properties(perception)
+                if perception_bodies is None:
+                    instance.set_perception_properties(_perception_properties(i))
                 # Illustration stays unset: the zone visualizer draws operators in zone colours.
                 self._geometry_ids.append(
                     scene_graph.RegisterGeometry(self._source_id, frame_id, instance)
                 )
+            if perception_bodies is not None:
+                for part, geometry, X_FG in perception_bodies(shape, i):
+                    instance = GeometryInstance(X_FG, geometry, f"operator_{i}_seen_{part}")
+                    instance.set_perception_properties(_perception_properties(i))
+                    scene_graph.RegisterGeometry(self._source_id, frame_id, instance)
         self._trial_index = self.DeclareAbstractParameter(AbstractValue.Make(default))
         self._state_index = self.DeclareDiscreteState(_states_at(default, 0.0))
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._UpdatePositions)
@@ -287,6 +301,11 @@ class OperatorMotion(LeafSystem):
             if _geometry_of(was) == _geometry_of(shape):
                 continue
             parts = {part: (geometry, X_FG) for part, geometry, X_FG in _parts(shape)}
+            if self._perception_bodies is not None:
+                parts.update(
+                    (f"seen_{part}", (geometry, X_FG))
+                    for part, geometry, X_FG in self._perception_bodies(shape, i)
+                )
             for geometry_id in inspector.GetGeometries(self._frame_ids[i]):
                 name = inspector.GetName(geometry_id)
                 part = name.removeprefix(f"operator_{i}_").removesuffix("_low_poly")
@@ -343,6 +362,13 @@ class OperatorMotion(LeafSystem):
 
     def _CalcStates(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._state_index).value())
+
+
+def _perception_properties(slot: int) -> PerceptionProperties:
+    perception = PerceptionProperties()
+    perception.AddProperty("label", "id", RenderLabel(FIRST_OPERATOR_LABEL + slot))
+    perception.AddProperty("phong", "diffuse", Rgba(0.8, 0.6, 0.5, 1.0))
+    return perception
 
 
 def _geometry_of(shape: OperatorShape) -> tuple[float, float, float]:

@@ -44,8 +44,10 @@ def _records(scenario):
 def fake_recorder(monkeypatch):
     calls = []
 
-    def record(scenario, *, progress=False):
-        calls.append(scenario.random_seed)
+    def record(scenario, *, progress=False, family="training"):
+        calls.append(
+            scenario.random_seed if family == "training" else (family, scenario.random_seed)
+        )
         return _records(scenario)
 
     monkeypatch.setattr(perception_eval, "record_perception", record)
@@ -100,7 +102,24 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
     argv = ["evaluate", "zones", "--frames", "10", "--seed", "300", "--recordings", "2"]
     assert cli.main([*argv, "--out", str(out), "--quiet"]) == 0
     assert fake_recorder[4:] == [300, 301]
-    assert "2 recording(s) (seeds 300..301)" in capsys.readouterr().out
+    assert "2 recording(s) (seeds 300..301, training family)" in capsys.readouterr().out
+
+
+def test_heldout_family_is_recorded_apart(tmp_path, fake_recorder, capsys):
+    out = tmp_path / "zones"
+    argv = ["evaluate", "zones", "--frames", "20", "--seed", "300", "--out", str(out), "--quiet"]
+    assert cli.main([*argv, "--family", "heldout"]) == 0
+    assert fake_recorder == [("heldout", 300)]
+    assert (out / "recordings" / "heldout_seed_300.json").is_file()
+    assert json.loads((out / "perception_metrics.json").read_text())["family"] == "heldout"
+    assert "heldout family" in capsys.readouterr().out
+    # The training family's recording of the same seed is another file, simulated anew.
+    assert cli.main(argv) == 0
+    assert fake_recorder == [("heldout", 300), 300]
+    assert cli.main([*argv, "--family", "heldout"]) == 0
+    assert fake_recorder == [("heldout", 300), 300]
+    with pytest.raises(SystemExit):
+        cli.main([*argv, "--family", "other"])
 
 
 def test_training_seeds_and_bad_counts_are_refused(tmp_path, fake_recorder, capsys):

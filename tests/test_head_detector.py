@@ -383,14 +383,23 @@ def test_train_detector_command_passes_threads_and_checkpoint(tmp_path, monkeypa
 
     seen = {}
     monkeypatch.setattr(training, "train_detector", lambda **kwargs: seen.update(kwargs) or {})
+    validated = []
+    monkeypatch.setattr(
+        cli, "_validate_families", lambda args, **kwargs: validated.append((args, kwargs))
+    )
     argv = ["train-detector", "--frames", "8", "--out", str(tmp_path / "w.pt"), "--quiet"]
     checkpoint = str(tmp_path / "run.ckpt")
     assert cli.main([*argv, "--threads", "2", "--checkpoint", checkpoint]) == 0
     assert seen["num_threads"] == 2 and str(seen["checkpoint"]) == checkpoint
     assert seen["num_train"] == 8 and seen["progress"] is False
+    # The weights are then scored on both families and the result written into them.
+    ((args, kwargs),) = validated
+    assert args.heldout_frames == 500 and kwargs["write_metadata"]
+    assert kwargs["weights"] == tmp_path / "w.pt"
     seen.clear()
-    assert cli.main(argv) == 0
+    assert cli.main([*argv, "--heldout-frames", "0"]) == 0
     assert seen["num_threads"] is None and seen["checkpoint"] is None
+    assert len(validated) == 1
     seen.clear()
     assert cli.main([*argv, "--threads", "0"]) == 2
     assert "threads=0" in capsys.readouterr().err and not seen

@@ -128,3 +128,55 @@ def match_detections(
             result.fp += 1
     result.fn = int((positive & ~matched).sum())
     return result
+
+
+def score_detector(
+    detect,
+    depth_mm: np.ndarray,
+    heads: list[np.ndarray],
+    *,
+    labels: np.ndarray | None = None,
+    robot_labels=(),
+    thresholds: tuple[float, ...] = (0.5,),
+    visible_fractions: tuple[float, ...] = (0.3, IN_VIEW_VISIBLE_FRACTION),
+) -> dict:
+    """Precision and recall of a detector on labelled frames, per score threshold and per
+    positive's visible fraction, and the detections that fall on the robot.
+
+    Args:
+        detect: ``detect(depth_mm_frame, score_threshold) -> (K, 3) u, v, score``.
+        depth_mm: (N, H, W) uint16 frames.
+        heads: Per frame, (M, 4) ``u, v, radius_px, visible_fraction``.
+        labels: (N, H, W) label images, for the robot test (None: not counted).
+        robot_labels: The render labels of the robot's bodies.
+        thresholds: Score thresholds.
+        visible_fractions: The least visible fraction of a positive, one entry each.
+
+    Returns:
+        ``{f"{threshold:g}": {f"visible_{fraction:g}": MatchResult.as_dict(), ...,
+        "robot_detections": int}}``: a robot detection is one whose pixel shows the robot.
+    """
+    image_shape = tuple(depth_mm.shape[1:])
+    robot = np.asarray(sorted(robot_labels), dtype=np.int64)
+    lowest = min(thresholds)
+    totals = {(t, f): MatchResult() for t in thresholds for f in visible_fractions}
+    on_robot = dict.fromkeys(thresholds, 0)
+    for i, frame in enumerate(depth_mm):
+        detections = np.asarray(detect(frame, lowest), dtype=float).reshape(-1, 3)
+        for t in thresholds:
+            kept = detections[detections[:, 2] >= t]
+            for f in visible_fractions:
+                totals[t, f] += match_detections(
+                    kept, heads[i], image_shape=image_shape, min_visible_fraction=f
+                )
+            if labels is not None and len(kept) and robot.size:
+                u = np.clip(np.round(kept[:, 0]).astype(int), 0, image_shape[1] - 1)
+                v = np.clip(np.round(kept[:, 1]).astype(int), 0, image_shape[0] - 1)
+                on_robot[t] += int(np.isin(labels[i][v, u], robot).sum())
+    return {
+        f"{t:g}": {
+            **{f"visible_{f:g}": totals[t, f].as_dict() for f in visible_fractions},
+            "robot_detections": on_robot[t],
+        }
+        for t in thresholds
+    }

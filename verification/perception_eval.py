@@ -25,6 +25,7 @@ from barrierless.systems.pinhole import (
     project_points,
 )
 from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
+from barrierless.verification.heldout.bodies import operator_bodies
 from barrierless.verification.zone_metrics import (
     LABELS,
     PAPER_TABLE_IV,
@@ -268,8 +269,27 @@ class PerceptionProbe(LeafSystem):
         )
 
 
-def record_perception(scenario: Scenario, *, progress: bool = False) -> list[FrameRecord]:
-    """Simulates the cell of a rendered-perception scenario and records every camera frame."""
+FAMILIES = ("training", "heldout")
+"""Scene families the operators can be drawn in: ``training`` the cell's own cylinder-and-sphere
+operators (what the detector's training family includes), ``heldout`` the held-out family's
+anthropometric mesh bodies (`barrierless.verification.heldout.bodies`)."""
+
+
+def operator_bodies_of(family: str):
+    """The station's ``operator_bodies`` for a family (None: the cell's own operators)."""
+    if family not in FAMILIES:
+        raise ValueError(f"family={family!r} must be one of {FAMILIES}")
+    if family == "heldout":
+        return operator_bodies
+    return None
+
+
+def record_perception(
+    scenario: Scenario, *, progress: bool = False, family: str = "training"
+) -> list[FrameRecord]:
+    """Simulates the cell of a rendered-perception scenario and records every camera frame,
+    with the operators drawn as the scene ``family`` (see :data:`FAMILIES`) draws them."""
+    bodies = operator_bodies_of(family)
     holder = {}
 
     def add_probe(builder, cell):
@@ -306,7 +326,9 @@ def record_perception(scenario: Scenario, *, progress: bool = False) -> list[Fra
         builder.Connect(chain.estimates, probe.GetInputPort("estimates"))
         holder["probe"] = probe
 
-    simulate(scenario=scenario, progress=progress, prebuild_callback=add_probe)
+    simulate(
+        scenario=scenario, progress=progress, prebuild_callback=add_probe, operator_bodies=bodies
+    )
     return holder["probe"].records
 
 
@@ -361,7 +383,7 @@ def evaluate_recordings(
 
 
 def recording_cached(
-    scenario: Scenario, cache: pathlib.Path, *, progress: bool = False
+    scenario: Scenario, cache: pathlib.Path, *, progress: bool = False, family: str = "training"
 ) -> list[FrameRecord]:
     """:func:`record_perception`, kept in the JSON file `cache`: a file holding the records of
     the same scenario and detector weights (their SHA-256) is read instead of simulating again
@@ -371,6 +393,8 @@ def recording_cached(
     weights = resolve_weights_path(scenario.perception_config.detector.weights)
     digest = hashlib.sha256(weights.read_bytes()).hexdigest()
     key = f"{scenario_to_yaml(scenario)}\n# detector weights sha256 {digest}\n"
+    if family != "training":
+        key += f"# operators drawn by the {family} family\n"
     if cache.exists():
         try:
             data = json.loads(cache.read_text())
@@ -378,7 +402,7 @@ def recording_cached(
                 return [record_from_json(r) for r in data["records"]]
         except (ValueError, KeyError, TypeError):
             pass  # unreadable or from an older layout: simulate again and overwrite
-    records = record_perception(scenario, progress=progress)
+    records = record_perception(scenario, progress=progress, family=family)
     cache.parent.mkdir(parents=True, exist_ok=True)
     partial = cache.with_name(cache.name + f".{os.getpid()}.partial")
     partial.write_text(
