@@ -10,18 +10,23 @@ The rendered depth goes through the cell's Kinect error model
 (:func:`barrierless.systems.depth_noise.apply_kinect_noise`).
 
 The people are built from a fixed pool of geometries (`barrierless.learning.people`;
-changing shapes or registering geometry per frame is slow): head spheres of 12 radii across
-0.085-0.12 m, each with its own helmet and cap,
-body cylinders of 12 radii across 0.17-0.26 m (1.9 m long: a person's height is set by sinking
-the cylinder into the floor, which hides the rest), shoulder ellipsoids, arms, boxes and floor
-crates, all as low-poly meshes (:func:`~barrierless.systems.low_poly.low_poly_shape`, as are the
-arm's curved shapes). Unused parts are parked high above the camera, out of view. The floor is
+changing shapes or registering geometry per frame is slow): ellipsoidal heads whose length,
+breadth and height span the adult 5th-95th percentile (ANSUR II, `ANTHROPOMETRY_MM`, widened by
+5 %), posed at any yaw and tilted, with hair volumes, caps, hard hats or hoods; necks; shoulders
+as wide as the bideltoid breadth and as high as the crown-to-shoulder drop puts them; torso
+cylinders (1.9 m long: a person's height is set by sinking the cylinder into the floor, which
+hides the rest), bent forward about the hip for a bending person; raised, reaching or
+box-carrying arms; floor crates; and, STAND_IN_SHARE of the people, the cell's own stand-in
+operators (a round head on a plain cylinder), all as low-poly meshes
+(:func:`~barrierless.systems.low_poly.low_poly_shape`, as are the arm's curved shapes). Unused
+parts are parked high above the camera, out of view. The floor is
 not rendered but composited as the plane z = 0 (a full-image floor costs ~2.5 ms per image on
 this software renderer, and a plane has no edge for a moved camera to see past).
 
 Label images: the plant's bodies keep their body-index labels (< 100; the floor is 1), body
-parts are ``FIRST_BODY_LABEL`` + pool index (100-199), head j of the pool (its sphere, helmet,
-cap and visor) is ``FIRST_HEAD_LABEL + j`` (200-211), arms and carried boxes are
+parts (torsos, shoulders, necks) are ``FIRST_BODY_LABEL`` + pool index (100-199), head j of
+the pool (its ellipsoid, hair, cap, visor, hard hat, brim and hood) is ``FIRST_HEAD_LABEL + j``
+(200-215), arms and carried boxes are
 ``ACCESSORY_LABEL``, floor crates ``CLUTTER_LABEL``.
 """
 
@@ -40,16 +45,19 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraConfig, RgbdSensor
 
 from barrierless.learning.people import (
-    BODY_LENGTH,
-    BODY_RADIUS,
     FIRST_HEAD_LABEL,
-    HEAD_RADIUS,
+    HAT_WIDENING,
     NUM_ARMS,
     NUM_BOXES,
     NUM_CRATES,
     NUM_HEADS,
+    NUM_NECKS,
+    ROUND_HEAD_RADII,
+    TRAINING_MARGIN,
     PeoplePool,
     Person,
+    anthropometric_range_m,
+    person_poses,
 )
 from barrierless.models import (
     GRIPPER_MODEL_NAME,
@@ -64,9 +72,12 @@ from barrierless.systems.depth_noise import apply_kinect_noise
 from barrierless.systems.low_poly import simplify_perception_geometry
 from barrierless.systems.pinhole import camera_intrinsics, project_points
 
-# Ranges of the people (metres).
-STANDING_HEIGHT = (1.50, 1.95)
+# Ranges of the people (metres): the top of the skull of a standing person covers the ANSUR II
+# 5th-95th percentile stature (1.525-1.87 m) and the cell's operators (1.55-1.95 m).
+STANDING_HEIGHT = (1.50, 1.97)
 CROUCHING_HEIGHT = (1.00, 1.30)
+# The share of people drawn as the cell's stand-in operators (a sphere on a cylinder).
+STAND_IN_SHARE = 0.15
 
 # The most people in one frame.
 _MAX_PEOPLE = 6
@@ -81,11 +92,6 @@ _FLOOR_HALF = 2.8
 
 def _rotation_z(angle: float) -> RotationMatrix:
     return RotationMatrix.MakeZRotation(angle)
-
-
-def _along(direction: np.ndarray) -> RotationMatrix:
-    """A rotation whose z axis points along ``direction``."""
-    return RotationMatrix.MakeFromOneVector(direction, 2)
 
 
 class SceneGenerator:
@@ -177,29 +183,56 @@ class SceneGenerator:
         return RigidTransform(R, X.translation() + dp)
 
     def _sample_person(self, rng: np.random.Generator, used: dict[str, set]) -> Person:
-        crouch = rng.random() < 0.12
-        height = rng.uniform(*(CROUCHING_HEIGHT if crouch else STANDING_HEIGHT))
-        head = _nearest_unused(self.pool.head_radii, rng.uniform(*HEAD_RADIUS), used["head"])
-        head_r = self.pool.head_radii[head]
-        body_r = max(rng.uniform(*BODY_RADIUS), head_r + 0.05)
-        body = _nearest_unused(self.pool.body_radii, body_r, used["body"])
-        shoulders = None
-        if rng.random() < 0.25:
-            widths = np.array([p.size[0] for p in self.pool.shoulders])
-            shoulders = _nearest_unused(
-                widths, self.pool.body_radii[body] + 0.03, used["shoulders"]
+        """A person drawn from the anthropometric ranges (`barrierless.learning.people`), or,
+        STAND_IN_SHARE of them, a stand-in of the cell's operators (a round head on a plain
+        cylinder)."""
+        pool = self.pool
+        stand_in = rng.random() < STAND_IN_SHARE
+        posture = str(rng.choice(np.array(["stand", "crouch", "bend"]), p=[0.74, 0.12, 0.14]))
+        height = rng.uniform(*(CROUCHING_HEIGHT if posture == "crouch" else STANDING_HEIGHT))
+        bend = rng.uniform(math.radians(15), math.radians(65)) if posture == "bend" else 0.0
+        if stand_in:
+            target = np.full(3, rng.uniform(ROUND_HEAD_RADII[0], ROUND_HEAD_RADII[-1]))
+            bend = 0.0
+        else:
+            target = np.array(
+                [
+                    rng.uniform(*anthropometric_range_m("head_length", TRAINING_MARGIN)) / 2,
+                    rng.uniform(*anthropometric_range_m("head_breadth", TRAINING_MARGIN)) / 2,
+                    rng.uniform(*anthropometric_range_m("head_height", TRAINING_MARGIN)) / 2,
+                ]
             )
-        hat = rng.choice(np.array(["none", "helmet", "cap"]), p=[0.7, 0.15, 0.15])
-        arms = str(
-            rng.choice(
-                np.array(["none", "raise_one", "raise_both", "reach_one", "reach_both", "box"]),
-                p=[0.5, 0.1, 0.07, 0.13, 0.1, 0.1],
+        candidates = pool.head_axes.copy()
+        round_head = candidates[:, 0] == candidates[:, 2]
+        candidates[round_head != stand_in] = np.inf  # stand-ins get round heads, people not
+        head = _nearest_unused(candidates, target, used["head"])
+        if stand_in:
+            body_r = max(rng.uniform(0.17, 0.26), pool.head_radii[head] + 0.05)
+            shoulders = neck = None
+            hat, hair, arms = None, False, "none"
+        else:
+            body_r = rng.uniform(0.11, 0.16)
+            width = rng.uniform(*anthropometric_range_m("shoulder_breadth_bideltoid")) / 2
+            widths = np.array([p.size[0] for p in pool.shoulders])
+            shoulders = _nearest_unused(widths, width, used["shoulders"])
+            free = [k for k in range(NUM_NECKS) if k not in used["neck"]]
+            neck = int(free[int(rng.integers(len(free)))])
+            hat = rng.choice(
+                np.array(["none", "cap", "hardhat", "hood"]), p=[0.55, 0.15, 0.15, 0.15]
             )
-        )
+            hat = None if hat == "none" else str(hat)
+            hair = bool(rng.random() < 0.65)
+            arms = str(
+                rng.choice(
+                    np.array(["none", "raise_one", "raise_both", "reach_one", "reach_both", "box"]),
+                    p=[0.45, 0.1, 0.08, 0.14, 0.1, 0.13],
+                )
+            )
+        body = _nearest_unused(pool.body_radii, body_r, used["body"])
         lean = np.zeros(2)
         yaw = rng.uniform(-math.pi, math.pi)
-        if rng.random() < 0.5 or crouch:
-            lean_m = rng.uniform(0.0, 0.15 if crouch else 0.07)
+        if rng.random() < 0.5 or posture == "crouch":
+            lean_m = rng.uniform(0.0, 0.15 if posture == "crouch" else 0.07)
             lean = lean_m * np.array([math.cos(yaw), math.sin(yaw)])
         return Person(
             xy=np.zeros(2),
@@ -208,9 +241,16 @@ class SceneGenerator:
             head=head,
             body=body,
             shoulders=shoulders,
-            hat=None if hat == "none" else str(hat),
+            neck=neck,
+            drop=rng.uniform(*anthropometric_range_m("crown_to_shoulder_drop", TRAINING_MARGIN)),
+            hat=hat,
+            hair=hair,
             arms=arms,
             lean=lean,
+            bend=bend,
+            head_yaw=0.0 if stand_in else float(rng.normal(0.0, 0.7)),
+            head_pitch=0.0 if stand_in else float(np.clip(rng.normal(0.1, 0.2), -0.4, 0.7)),
+            head_roll=0.0 if stand_in else float(rng.normal(0.0, 0.12)),
         )
 
     def _pixel_to_floor_xy(
@@ -255,7 +295,7 @@ class SceneGenerator:
         if rng.random() < 0.1:
             return [], False
         count = int(rng.choice(np.arange(1, _MAX_PEOPLE + 1), p=[0.3, 0.3, 0.2, 0.12, 0.05, 0.03]))
-        used = {"head": set(), "body": set(), "shoulders": set()}
+        used = {"head": set(), "body": set(), "shoulders": set(), "neck": set()}
         people: list[Person] = []
         at_robot = rng.random() < 0.15
         group_left = 0
@@ -274,7 +314,7 @@ class SceneGenerator:
                     person.xy = leader.xy + gap * np.array([math.cos(lateral), math.sin(lateral)])
                     person.yaw = leader.yaw + rng.normal(0.0, 0.3)
                 else:
-                    head_z = person.height - self.pool.head_radii[person.head]
+                    head_z = person.head_center(self.pool)[2]
                     xy = self._pixel_to_floor_xy(X_WC, self._sample_head_pixel(rng), head_z)
                     if xy is None:
                         continue
@@ -289,10 +329,12 @@ class SceneGenerator:
             used["body"].add(person.body)
             if person.shoulders is not None:
                 used["shoulders"].add(person.shoulders)
+            if person.neck is not None:
+                used["neck"].add(person.neck)
             people.append(person)
             if group_left > 0:
                 group_left -= 1
-            elif index + 1 < count and rng.random() < 0.3:
+            elif index + 1 < count and rng.random() < 0.4:
                 group_left = int(rng.integers(1, 3))
         return people, at_robot and bool(people)
 
@@ -359,64 +401,6 @@ class SceneGenerator:
     # ----------------------------------------------------------------------------------------
     # Poses.
 
-    def _person_poses(
-        self, rng: np.random.Generator, person: Person, poses: dict, arms: list, boxes: list
-    ) -> None:
-        pool = self.pool
-        yaw = person.yaw
-        forward = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        lateral = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-        up = np.array([0.0, 0.0, 1.0])
-        R_yaw = _rotation_z(yaw)
-        r = pool.head_radii[person.head]
-        p_head = person.head_center(pool)
-        poses[person.head, "heads"] = RigidTransform(R_yaw, p_head)
-        if person.hat == "helmet":
-            poses[person.head, "helmets"] = RigidTransform(R_yaw, p_head + 0.3 * r * up)
-        elif person.hat == "cap":
-            poses[person.head, "caps"] = RigidTransform(R_yaw, p_head + 0.55 * r * up)
-            p_visor = p_head + (0.9 * r + 0.05) * forward + 0.35 * r * up
-            poses[person.head, "visors"] = RigidTransform(R_yaw, p_visor)
-        top = person.height - 2 * r
-        base = np.array([*person.xy, 0.0])
-        poses[person.body, "bodies"] = RigidTransform(R_yaw, base + (top - BODY_LENGTH / 2) * up)
-        if person.shoulders is not None:
-            R_shoulders = _rotation_z(yaw + math.pi / 2)
-            p = base + (top - 0.04) * up
-            poses[person.shoulders, "shoulders"] = RigidTransform(R_shoulders, p)
-        if person.arms == "none" or len(arms) < 2:
-            return
-        half_width = person.half_width(pool)
-        shoulder_z = top - 0.06
-        box_index = boxes.pop() if person.arms == "box" and boxes else None
-        sides = [1.0, -1.0]
-        if person.arms in ("raise_one", "reach_one"):
-            sides = [sides[int(rng.integers(2))]]
-        for side in sides:
-            arm = arms.pop()
-            radius, length = pool.arms[arm].size
-            if person.arms.startswith("raise"):
-                elevation = rng.uniform(math.radians(45), math.radians(88))
-                azimuth = rng.uniform(math.radians(-45), math.radians(60))
-            elif person.arms.startswith("reach"):
-                elevation = rng.uniform(math.radians(-30), math.radians(25))
-                azimuth = rng.uniform(math.radians(-25), math.radians(40))
-            else:
-                elevation = rng.uniform(math.radians(-40), math.radians(-15))
-                azimuth = rng.uniform(math.radians(-12), math.radians(0))
-            horizontal = math.cos(azimuth) * forward + math.sin(azimuth) * side * lateral
-            direction = math.cos(elevation) * horizontal + math.sin(elevation) * up
-            shoulder = base + shoulder_z * up + side * (half_width - radius) * lateral
-            poses[arm, "arms"] = RigidTransform(
-                _along(direction), shoulder + 0.5 * length * direction
-            )
-        if box_index is not None:
-            size = pool.boxes[box_index].size
-            hand_z = shoulder_z + math.sin(elevation) * length
-            reach = math.cos(elevation) * length
-            p_box = base + max(half_width + size[0] / 2, reach) * forward + hand_z * up
-            poses[box_index, "boxes"] = RigidTransform(R_yaw, p_box)
-
     def _crate_poses(self, rng: np.random.Generator, X_WC: RigidTransform, poses: dict) -> None:
         if rng.random() >= 0.3:
             return
@@ -442,21 +426,28 @@ class SceneGenerator:
         arms = list(rng.permutation(NUM_ARMS))
         boxes = list(rng.permutation(NUM_BOXES))
         for person in people:
-            self._person_poses(rng, person, poses, arms, boxes)
+            person_poses(rng, person, self.pool, poses, arms, boxes)
         self._crate_poses(rng, X_WC, poses)
+        return self.render(rng, people, poses, X_WB, keep_labels)
 
+    def render(
+        self,
+        rng: np.random.Generator,
+        people: list[Person],
+        poses: dict,
+        X_WB: RigidTransform,
+        keep_labels: bool,
+    ):
+        """Renders the posed pool parts (``poses``: (pool index, group) -> world pose; the
+        others are parked) from the camera body pose X_WB, with the robot where the plant
+        context holds it, and draws the depth noise from ``rng``.
+
+        Returns:
+            depth_mm, heads, head_labels, labels (or None), X_WC (see ``generate_frames``).
+        """
+        X_WC = X_WB @ self.X_BC
         pose_vector = FramePoseVector()
-        for group in (
-            "heads",
-            "helmets",
-            "caps",
-            "visors",
-            "bodies",
-            "shoulders",
-            "arms",
-            "boxes",
-            "crates",
-        ):
+        for group in PeoplePool.GROUPS:
             for index, part in enumerate(getattr(self.pool, group)):
                 pose_vector.set_value(part.frame_id, poses.get((index, group), _X_PARKED))
         pose_vector.set_value(self.pool.mount, X_WB)
@@ -488,8 +479,10 @@ class SceneGenerator:
         minor = focal * sin_alpha / np.sqrt(denominator)
         major = focal * sin_alpha * np.sqrt(1 - sin_alpha**2) / denominator
         radius_px = np.sqrt(minor * major)
-        # Hats widen the head seen from above.
-        widen = np.array([{"helmet": 1.25, "cap": 1.05}.get(p.hat, 1.0) for p in people])
+        # Hats and hair widen the head seen from above.
+        widen = np.array(
+            [HAT_WIDENING.get(p.hat, 1.04 if p.hair else 1.0) for p in people], dtype=float
+        )
         lab = labels.reshape(-1)
         in_range = (lab >= FIRST_HEAD_LABEL) & (lab < FIRST_HEAD_LABEL + NUM_HEADS)
         counts = np.bincount(lab[in_range] - FIRST_HEAD_LABEL, minlength=NUM_HEADS)
@@ -498,8 +491,13 @@ class SceneGenerator:
         return heads, (FIRST_HEAD_LABEL + head_ids).astype(np.int64)
 
 
-def _nearest_unused(values: np.ndarray, target: float, used: set) -> int:
-    order = np.argsort(np.abs(values - target), kind="stable")
+def _nearest_unused(values: np.ndarray, target, used: set) -> int:
+    """The index of the pool entry nearest to ``target`` (a value, or a row of ``values``)."""
+    values = np.asarray(values, dtype=float)
+    distance = np.abs(values - target)
+    if distance.ndim > 1:
+        distance = np.linalg.norm(distance, axis=1)
+    order = np.argsort(distance, kind="stable")
     for index in order:
         if int(index) not in used:
             return int(index)

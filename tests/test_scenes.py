@@ -6,7 +6,17 @@ import numpy as np
 import pytest
 
 from barrierless.learning.frames import FrameSet, generate_frames, load_npz
-from barrierless.learning.people import ACCESSORY_LABEL, FIRST_BODY_LABEL, FIRST_HEAD_LABEL
+from barrierless.learning.people import (
+    ACCESSORY_LABEL,
+    ANTHROPOMETRY_MM,
+    FIRST_BODY_LABEL,
+    FIRST_HEAD_LABEL,
+    NUM_ANTHROPOMETRIC_HEADS,
+    TRAINING_MARGIN,
+    anthropometric_range_m,
+    head_semi_axes,
+)
+from barrierless.learning.scenes import STANDING_HEIGHT, SceneGenerator
 from barrierless.models import make_cell_plant
 from barrierless.scenario import DepthNoise, default_camera
 from barrierless.systems.pinhole import deproject_pixels
@@ -61,8 +71,8 @@ def test_heads_lie_on_their_labels(frames):
             inside = radius_px < u < WIDTH - radius_px and radius_px < v < HEIGHT - radius_px
             if visible > 0.95 and inside:
                 assert labels[int(round(v)), int(round(u))] == label
-                # The visible head (a hat widens it by up to 25 %) matches radius_px.
-                assert 0.9 < np.sqrt(count / np.pi) / radius_px < 1.3
+                # The visible head (a hard hat's brim widens it by up to 45 %) matches radius_px.
+                assert 0.85 < np.sqrt(count / np.pi) / radius_px < 1.5
                 checked += 1
     assert checked >= 3
 
@@ -134,3 +144,43 @@ def test_arguments():
     small = generate_frames(num_frames=1, seed=0, camera=camera)
     assert small.depth_mm.shape == (1, 240, 320)
     assert small.K[0, 2] == pytest.approx(159.5)
+
+
+def test_bodies_cover_the_anthropometric_range():
+    axes = head_semi_axes()
+    measures = ("head_length", "head_breadth", "head_height")
+    p5 = np.array([ANTHROPOMETRY_MM[m][0] for m in measures]) / 2000
+    p95 = np.array([ANTHROPOMETRY_MM[m][1] for m in measures]) / 2000
+    # The pool holds both extremes; every anthropometric head lies inside the training ranges.
+    np.testing.assert_allclose(axes[0], p5)
+    np.testing.assert_allclose(axes[NUM_ANTHROPOMETRIC_HEADS - 1], p95)
+    for k, m in enumerate(measures):
+        lo, hi = anthropometric_range_m(m, TRAINING_MARGIN)
+        assert np.all(2 * axes[:NUM_ANTHROPOMETRIC_HEADS, k] >= lo - 1e-9)
+        assert np.all(2 * axes[:NUM_ANTHROPOMETRIC_HEADS, k] <= hi + 1e-9)
+    # Heads are not spheres (length > breadth), except the cell's stand-ins.
+    assert np.all(axes[:NUM_ANTHROPOMETRIC_HEADS, 0] > axes[:NUM_ANTHROPOMETRIC_HEADS, 1])
+    stature = anthropometric_range_m("stature")
+    assert STANDING_HEIGHT[0] <= stature[0] and STANDING_HEIGHT[1] >= stature[1]
+
+
+def test_people_vary_as_people_do():
+    generator = SceneGenerator(default_camera(), DepthNoise())
+    rng = np.random.default_rng(4)
+    people = [
+        generator._sample_person(
+            rng, {"head": set(), "body": set(), "shoulders": set(), "neck": set()}
+        )
+        for _ in range(300)
+    ]
+    assert {p.hat for p in people} == {None, "cap", "hardhat", "hood"}
+    assert {p.arms for p in people} >= {"none", "raise_one", "reach_both", "box"}
+    assert any(p.bend > 0.5 for p in people) and any(p.height < 1.3 for p in people)
+    assert any(p.hair for p in people) and any(p.shoulders is None for p in people)
+    yaws = np.array([p.yaw + p.head_yaw for p in people])
+    assert np.ptp(np.mod(yaws, 2 * np.pi)) > 5.5  # heads at any yaw
+    widths = [
+        generator.pool.shoulders[p.shoulders].size[0] for p in people if p.shoulders is not None
+    ]
+    lo, hi = anthropometric_range_m("shoulder_breadth_bideltoid")
+    assert min(widths) < lo / 2 + 0.02 and max(widths) > hi / 2 - 0.02
