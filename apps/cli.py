@@ -17,6 +17,7 @@ from barrierless.apps.commands_perception import (
     cmd_fit_surrogate,
     cmd_perceive,
     cmd_train_detector,
+    cmd_validate_detector,
 )
 from barrierless.apps.falsify import add_search_parsers
 from barrierless.apps.verify import add_verify_parser
@@ -229,8 +230,47 @@ def make_parser() -> argparse.ArgumentParser:
         help="save the run here after every epoch and resume from it when it exists (an "
         "interrupted run then ends with the same weights)",
     )
+    train.add_argument(
+        "--heldout-frames",
+        type=int,
+        default=500,
+        metavar="N",
+        help="after training, score the weights on the validation frames and on N frames of "
+        "the held-out scene family (never used for training; 0: skip); written to "
+        "families.json in --report and to the weights' metadata (default 500)",
+    )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_detector)
+
+    validate = sub.add_parser(
+        "validate-detector",
+        help="score detector weights on both scene families (training and held-out)",
+        description="Score head-detector weights on the training family's validation frames "
+        "(data seed SEED * 1000 + 2) and on frames of the held-out family (its own bodies, "
+        "noise and clutter, never used for training): precision, recall and detections on "
+        "the robot, per score threshold, into DIR/families.json and DIR/families_table.md.",
+    )
+    validate.add_argument(
+        "--weights", default="package://barrierless/head_detector.pt", help="weights file"
+    )
+    validate.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    validate.add_argument(
+        "--val-frames", type=int, default=1000, help="training-family frames (default 1000)"
+    )
+    validate.add_argument(
+        "--heldout-frames", type=int, default=500, help="held-out frames (default 500)"
+    )
+    validate.add_argument("--threads", type=int, metavar="N", help="torch threads")
+    validate.add_argument(
+        "--report", default="out/validate_detector", metavar="DIR", help="output folder"
+    )
+    validate.add_argument(
+        "--write-metadata",
+        action="store_true",
+        help="also record the result in the weights file (as train-detector does)",
+    )
+    validate.add_argument("--quiet", action="store_true", help="no progress bar")
+    validate.set_defaults(func=cmd_validate_detector)
 
     perceive = sub.add_parser(
         "perceive",
@@ -305,6 +345,15 @@ def make_parser() -> argparse.ArgumentParser:
         help="recordings to pool, seeds SEED .. SEED+N-1 (default 1)",
     )
     evaluate.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    evaluate.add_argument(
+        "--family",
+        choices=["training", "heldout"],
+        default="training",
+        help="how the camera sees the operators: 'training' the cell's cylinder-and-sphere "
+        "operators (the kind the detector was trained on), 'heldout' the held-out family's "
+        "anthropometric mesh bodies, never used for training (default training). Use one "
+        "--out per family: the report is written there",
+    )
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_threads_arg(evaluate)

@@ -62,6 +62,47 @@ def cmd_train_detector(args) -> int:
         checkpoint=pathlib.Path(args.checkpoint) if args.checkpoint else None,
     )
     print(json.dumps(metrics, indent=2, default=str))
+    if args.heldout_frames > 0:
+        validate_families_report(args, weights=pathlib.Path(args.out), write_metadata=True)
+    return 0
+
+
+def validate_families_report(args, *, weights: pathlib.Path, write_metadata: bool) -> dict:
+    """Scores `weights` on both scene families into args.report (families.json,
+    families_table.md) and, with write_metadata, into the weights file's metadata."""
+    from barrierless.learning.validation import families_table, validate_families
+
+    families = validate_families(
+        weights,
+        seed=args.seed,
+        num_val=args.val_frames,
+        num_heldout=args.heldout_frames,
+        num_threads=args.threads,
+        progress=not args.quiet,
+    )
+    report = pathlib.Path(args.report)
+    report.mkdir(parents=True, exist_ok=True)
+    (report / "families.json").write_text(json.dumps(families, indent=2) + "\n")
+    (report / "families_table.md").write_text(families_table(families))
+    if write_metadata:
+        import torch  # deferred: torch
+
+        data = torch.load(weights, map_location="cpu", weights_only=True)
+        data["validation_families"] = json.loads(json.dumps(families))
+        torch.save(data, weights)
+    print(families_table(families), end="")
+    return families
+
+
+def cmd_validate_detector(args) -> int:
+    from barrierless.models import resolve_weights_path
+
+    for name in ("val_frames", "heldout_frames"):
+        if getattr(args, name) < 1:
+            raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
+    validate_families_report(
+        args, weights=resolve_weights_path(args.weights), write_metadata=args.write_metadata
+    )
     return 0
 
 
@@ -156,12 +197,16 @@ def cmd_evaluate(args) -> int:
             print(
                 f"recording {k + 1}/{len(seeds)}: seed {seed}, {len(scenario.operators)} operators"
             )
+        prefix = "" if args.family == "training" else f"{args.family}_"
         recordings.append(
             recording_cached(
-                scenario, out / "recordings" / f"seed_{seed}.json", progress=not args.quiet
+                scenario,
+                out / "recordings" / f"{prefix}seed_{seed}.json",
+                progress=not args.quiet,
+                family=args.family,
             )
         )
-    metrics = evaluate_recordings(recordings, seeds)
+    metrics = {"family": args.family, **evaluate_recordings(recordings, seeds)}
     write_zone_report(metrics, out, scenario=scenarios[0])
     print(markdown_table(metrics), end="")
     d, t, e = metrics["detector"], metrics["tracking"], metrics["head_position_error_m"]
@@ -174,7 +219,7 @@ def cmd_evaluate(args) -> int:
         f"head position error: mean {100 * e['mean']:.2f} cm, 95th percentile {100 * e['p95']:.2f} cm"
     )
     print(
-        f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}), {metrics['frames']} frames, "
-        f"{metrics['pairs']} frame-operator pairs; report in {out}/"
+        f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}, {args.family} family), "
+        f"{metrics['frames']} frames, {metrics['pairs']} frame-operator pairs; report in {out}/"
     )
     return 0

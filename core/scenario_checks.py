@@ -8,7 +8,10 @@ import xml.etree.ElementTree as ET
 
 from barrierless.scenario import Scenario, ScenarioError
 
-MODELS_DIR = pathlib.Path(__file__).resolve().parent.parent / "models"
+# The models folder: beside core/ in the repository (and an editable install), inside the
+# barrierless package in a wheel. Found by path, not by importing barrierless.models (a layer up).
+_HERE = pathlib.Path(__file__).resolve().parent
+MODELS_DIR = _HERE / "models" if (_HERE / "models").is_dir() else _HERE.parent / "models"
 
 
 def _require(ok: bool, source: str, field: str, value: object, problem: str) -> None:
