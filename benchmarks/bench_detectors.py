@@ -21,85 +21,40 @@ import time
 
 import numpy as np
 import torch
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
-from pydrake.systems.primitives import ZeroOrderHold
-from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.diagrams.simulate import simulate
 from barrierless.scenario import scenario_ssm
 from barrierless.systems.geometric_head_detector import detect_heads_geometric
 from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.head_geometry import ray_point_at_height
-from barrierless.systems.operators import STATE_SIZE
 from barrierless.verification.detection_metrics import MATCH_MIN_PX, match_detections
-from barrierless.verification.perception_eval import PerceptionProbe, make_evaluation_scenario
-
-# Just after the capture: the frame the probe's detections were computed from.
-GRAB_DELAY = 1.0 / 2048
-PROBE_DELAY = 1.0 / 1024
-
-
-class DepthKeeper(LeafSystem):
-    """Keeps every depth frame it sees at its period."""
-
-    def __init__(self, *, period: float, offset: float):
-        super().__init__()
-        self._port = self.DeclareAbstractInputPort(
-            "depth_image_16u", AbstractValue.Make(ImageDepth16U())
-        )
-        self.frames: list[np.ndarray] = []
-        self.DeclarePeriodicPublishEvent(period, offset, self._Keep)
-
-    def _Keep(self, context):
-        self.frames.append(np.array(self._port.Eval(context).data)[:, :, 0].copy())
+from barrierless.verification.perception_eval import (
+    add_depth_grabber,
+    add_perception_probe,
+    make_evaluation_scenario,
+)
 
 
 def record(scenario):
     """(records, depth frames, K, X_WC, p_WBase_xy) of one closed-loop run."""
     holder = {}
-    period = 1.0 / scenario.camera.fps
 
     def add(builder, cell):
-        chain = cell.perception
-        probe = builder.AddSystem(
-            PerceptionProbe(
-                scenario=scenario,
-                K=chain.K,
-                X_WC=chain.X_WC,
-                p_WBase_xy=cell.p_WBase[:2],
-                period=period,
-                offset=scenario.camera.capture_offset
-                + scenario.perception_config.processing_latency
-                + PROBE_DELAY,
-            )
+        holder.update(
+            probe=add_perception_probe(builder, cell, scenario),
+            grabber=add_depth_grabber(builder, cell, scenario),
+            cell=cell,
         )
-        at_capture = builder.AddSystem(
-            ZeroOrderHold(
-                period, STATE_SIZE * len(scenario.operators), scenario.camera.capture_offset
-            )
-        )
-        builder.Connect(
-            cell.station.GetOutputPort("operators.true_states"), at_capture.get_input_port()
-        )
-        builder.Connect(at_capture.get_output_port(), probe.GetInputPort("true_states"))
-        builder.Connect(chain.label_image, probe.GetInputPort("label_image"))
-        builder.Connect(chain.detections, probe.GetInputPort("detections"))
-        builder.Connect(chain.estimates, probe.GetInputPort("estimates"))
-        keeper = builder.AddSystem(
-            DepthKeeper(period=period, offset=scenario.camera.capture_offset + GRAB_DELAY)
-        )
-        builder.Connect(chain.depth_image, keeper.GetInputPort("depth_image_16u"))
-        holder.update(probe=probe, keeper=keeper, K=chain.K, X_WC=chain.X_WC, cell=cell)
 
     simulate(scenario=scenario, prebuild_callback=add)
-    n = min(len(holder["probe"].records), len(holder["keeper"].frames))
+    n = min(len(holder["probe"].records), len(holder["grabber"].frames))
+    cell = holder["cell"]
     return (
         holder["probe"].records[:n],
-        holder["keeper"].frames[:n],
-        holder["K"],
-        holder["X_WC"],
-        holder["cell"].p_WBase[:2],
+        holder["grabber"].frames[:n],
+        cell.perception.K,
+        cell.perception.X_WC,
+        cell.p_WBase[:2],
     )
 
 

@@ -293,43 +293,62 @@ def record_perception(
     holder = {}
 
     def add_probe(builder, cell):
-        chain = cell.perception
-        probe = builder.AddSystem(
-            PerceptionProbe(
-                scenario=scenario,
-                K=chain.K,
-                X_WC=chain.X_WC,
-                p_WBase_xy=cell.p_WBase[:2],
-                period=1.0 / scenario.camera.fps,
-                offset=scenario.camera.capture_offset
-                + scenario.perception_config.processing_latency
-                + _PROBE_DELAY,
-            )
-        )
-        probe.set_name("perception_probe")
-        # The truth of a frame is the scene at its capture time (what the camera rendered), not
-        # at the probe's later evaluation time.
-        at_capture = builder.AddSystem(
-            ZeroOrderHold(
-                1.0 / scenario.camera.fps,
-                STATE_SIZE * len(scenario.operators),
-                scenario.camera.capture_offset,
-            )
-        )
-        at_capture.set_name("truth_at_capture")
-        builder.Connect(
-            cell.station.GetOutputPort("operators.true_states"), at_capture.get_input_port()
-        )
-        builder.Connect(at_capture.get_output_port(), probe.GetInputPort("true_states"))
-        builder.Connect(chain.label_image, probe.GetInputPort("label_image"))
-        builder.Connect(chain.detections, probe.GetInputPort("detections"))
-        builder.Connect(chain.estimates, probe.GetInputPort("estimates"))
-        holder["probe"] = probe
+        holder["probe"] = add_perception_probe(builder, cell, scenario)
 
     simulate(
         scenario=scenario, progress=progress, prebuild_callback=add_probe, operator_bodies=bodies
     )
     return holder["probe"].records
+
+
+def add_perception_probe(builder, cell, scenario: Scenario) -> PerceptionProbe:
+    """Adds a PerceptionProbe to a cell being built (a ``prebuild_callback``), fed the truth at
+    each capture and the chain's label image, detections and estimates; returns it."""
+    chain = cell.perception
+    probe = builder.AddSystem(
+        PerceptionProbe(
+            scenario=scenario,
+            K=chain.K,
+            X_WC=chain.X_WC,
+            p_WBase_xy=cell.p_WBase[:2],
+            period=1.0 / scenario.camera.fps,
+            offset=scenario.camera.capture_offset
+            + scenario.perception_config.processing_latency
+            + _PROBE_DELAY,
+        )
+    )
+    probe.set_name("perception_probe")
+    # The truth of a frame is the scene at its capture time (what the camera rendered), not
+    # at the probe's later evaluation time.
+    at_capture = builder.AddSystem(
+        ZeroOrderHold(
+            1.0 / scenario.camera.fps,
+            STATE_SIZE * len(scenario.operators),
+            scenario.camera.capture_offset,
+        )
+    )
+    at_capture.set_name("truth_at_capture")
+    builder.Connect(
+        cell.station.GetOutputPort("operators.true_states"), at_capture.get_input_port()
+    )
+    builder.Connect(at_capture.get_output_port(), probe.GetInputPort("true_states"))
+    builder.Connect(chain.label_image, probe.GetInputPort("label_image"))
+    builder.Connect(chain.detections, probe.GetInputPort("detections"))
+    builder.Connect(chain.estimates, probe.GetInputPort("estimates"))
+    return probe
+
+
+def add_depth_grabber(builder, cell, scenario: Scenario):
+    """Adds a system to a cell being built that keeps every noisy depth frame (its ``frames``
+    list, uint16 mm) just after each capture; returns it."""
+    grabber = builder.AddSystem(
+        _DepthGrabber(
+            period=1.0 / scenario.camera.fps,
+            offset=scenario.camera.capture_offset + _PROBE_DELAY,
+        )
+    )
+    builder.Connect(cell.perception.depth_image, grabber.GetInputPort("depth_image_16u"))
+    return grabber
 
 
 def evaluate_records(records: list[FrameRecord]) -> dict:
@@ -505,14 +524,7 @@ def record_depth_frames(scenario: Scenario) -> DepthRecording:
     holder = {}
 
     def add_grabber(builder, cell):
-        grabber = builder.AddSystem(
-            _DepthGrabber(
-                period=1.0 / scenario.camera.fps,
-                offset=scenario.camera.capture_offset + _PROBE_DELAY,
-            )
-        )
-        builder.Connect(cell.perception.depth_image, grabber.GetInputPort("depth_image_16u"))
-        holder["grabber"], holder["cell"] = grabber, cell
+        holder["grabber"], holder["cell"] = add_depth_grabber(builder, cell, scenario), cell
 
     simulate(scenario=scenario, prebuild_callback=add_grabber)
     cell = holder["cell"]
