@@ -279,30 +279,23 @@ def make_safety_controller(
             num_slots=num_slots, p_WBase_xy=model.p_WBase[:2], S_a=ssm.S_a_m, S_b=ssm.S_b_m
         ),
     )
-    stops = scenario.stops
-    if scenario.mode == "static":
-        table = scenario.static_mode
-        supervisor = ModeSupervisor(
+    static = scenario.mode == "static"
+    # Static: red stops. Dynamic modes: red slows, a negative link clearance stops.
+    table = scenario.static_mode if static else scenario.dynamic_mode
+    supervisor = builder.AddNamedSystem(
+        "mode_supervisor",
+        ModeSupervisor(
             update_period=rates.control_period,
             green_scale=table.green,
             yellow_scale=table.yellow,
-            restart_delay=stops.restart_delay,
-            chatter_window=stops.chatter_window,
-        )
-    else:
-        table = scenario.dynamic_mode
-        supervisor = ModeSupervisor(
-            update_period=rates.control_period,
-            green_scale=table.green,
-            yellow_scale=table.yellow,
-            red_scale=table.red,
-            stop_in_red=False,
-            use_clearance=True,
-            restart_delay=stops.restart_delay,
-            chatter_window=stops.chatter_window,
-        )
-    supervisor = builder.AddNamedSystem("mode_supervisor", supervisor)
-    if scenario.mode != "static":
+            red_scale=0.0 if static else table.red,
+            stop_in_red=static,
+            use_clearance=not static,
+            restart_delay=scenario.stops.restart_delay,
+            chatter_window=scenario.stops.chatter_window,
+        ),
+    )
+    if not static:
         clearance = add_link_clearance(builder, scenario, seen_states, num_slots)
         builder.Connect(clearance, supervisor.GetInputPort("clearance"))
     path = plan_nominal_path(
