@@ -22,6 +22,7 @@ from barrierless.scenario import PerceptionConfig, ScenarioError
 from barrierless.ssm import SsmResult
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_detector import HeadDetectorModel
+from barrierless.systems.head_suppression import suppress_duplicate_heads
 from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
 from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.tracker import TrackerState, reported_tracks, sort_step
@@ -83,12 +84,12 @@ class OfflineChain:
         self._ssm = ssm
         self._config = config
         if config.detector.kind == "geometric":
-            self._detect = GeometricHeadDetector(
+            self._raw_detect = GeometricHeadDetector(
                 K=self._K, X_WC=X_RC, score_threshold=config.detector.score_threshold
             ).detect
         else:
             model = HeadDetectorModel.load(config.detector.weights)
-            self._detect = lambda depth: model.detect(depth, config.detector.score_threshold)
+            self._raw_detect = lambda depth: model.detect(depth, config.detector.score_threshold)
         self._tracker_state = TrackerState()
         self._dt = 1.0 / camera.fps
         self._estimator = PositionEstimator(
@@ -102,8 +103,15 @@ class OfflineChain:
         self._memory = self._estimator.initial_memory()
 
     def detect(self, depth_mm: np.ndarray) -> np.ndarray:
-        """The detector's (K, 3) ``[u, v, score]`` of one frame."""
-        return self._detect(depth_mm)
+        """The detector's (K, 3) ``[u, v, score]`` of one frame, one head per person (unless
+        ``detector.min_head_separation`` is 0)."""
+        detections = self._raw_detect(depth_mm)
+        separation = self._config.detector.min_head_separation
+        if separation > 0:
+            detections = suppress_duplicate_heads(
+                detections, depth_mm, self._K, self._X_RC, min_separation_m=separation
+            )
+        return detections
 
     def process(self, depth_mm: np.ndarray, detections: np.ndarray | None = None) -> ChainOutput:
         """Runs one frame through every stage; with ``detections`` given (this chain's
@@ -112,7 +120,7 @@ class OfflineChain:
         seconds = {}
         t0 = time.perf_counter()
         if detections is None:
-            detections = self._detect(depth_mm)
+            detections = self.detect(depth_mm)
         t1 = time.perf_counter()
         self._tracker_state = sort_step(
             self._tracker_state, detections, self._dt, self._config.tracker

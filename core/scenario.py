@@ -340,6 +340,11 @@ class DetectorConfig:
     weights: str = "package://barrierless/head_detector.pt"
     # Detections scoring below this are dropped.
     score_threshold: float = 0.5
+    # One head per person: of detections whose pixels see points closer than this horizontally,
+    # only the highest is kept (a second detection on a shoulder, a hand or a hat's brim; see
+    # systems/head_suppression.py). 0.14 m is the smallest adult head breadth (ANSUR II): two
+    # heads cannot be closer. 0 turns it off.
+    min_head_separation: float = 0.14
 
 
 @dc.dataclass

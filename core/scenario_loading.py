@@ -248,6 +248,13 @@ def validate_scenario(
         detector.score_threshold,
         "must be in [0, 1]",
     )
+    _require(
+        _finite(detector.min_head_separation) and 0 <= detector.min_head_separation <= 0.5,
+        source,
+        "perception_config.detector.min_head_separation",
+        detector.min_head_separation,
+        "must be in [0, 0.5] m (0: off)",
+    )
     _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
     _require(
         _finite(s.camera.fps) and s.camera.fps > 0,

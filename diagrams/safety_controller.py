@@ -47,6 +47,7 @@ from barrierless.models import (
 from barrierless.scenario import Scenario, scenario_ssm
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
+from barrierless.systems.head_suppression import OneHeadPerPerson
 from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import PerceptionSurrogate, SurrogateStatistics
@@ -170,6 +171,14 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
             score_threshold=config.detector.score_threshold,
         )
     detector = builder.AddNamedSystem("head_detector", head_detector)
+    detections = detector.GetOutputPort("detections")
+    if config.detector.min_head_separation > 0:
+        one_head = builder.AddNamedSystem(
+            "one_head_per_person",
+            OneHeadPerPerson(K=K, X_WC=X_WC, min_separation_m=config.detector.min_head_separation),
+        )
+        builder.Connect(detections, one_head.GetInputPort("detections"))
+        detections = one_head.GetOutputPort("detections")
     period = 1.0 / camera.fps
     offset = camera.capture_offset + config.processing_latency
     tracker = builder.AddNamedSystem(
@@ -189,9 +198,11 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
     depth_input = camera_port_name(camera.name)
     builder.ExportInput(detector.GetInputPort("depth_image_16u"), depth_input)
     builder.ConnectInput(depth_input, estimator.GetInputPort("depth_image_16u"))
-    builder.Connect(detector.GetOutputPort("detections"), tracker.GetInputPort("detections"))
+    if config.detector.min_head_separation > 0:
+        builder.ConnectInput(depth_input, one_head.GetInputPort("depth_image_16u"))
+    builder.Connect(detections, tracker.GetInputPort("detections"))
     builder.Connect(tracker.GetOutputPort("tracks"), estimator.GetInputPort("tracks"))
-    builder.ExportOutput(detector.GetOutputPort("detections"), "perception.detections")
+    builder.ExportOutput(detections, "perception.detections")
     builder.ExportOutput(tracker.GetOutputPort("tracks"), "perception.tracks")
     builder.ExportOutput(estimator.GetOutputPort("estimates"), "perception.estimates")
     return estimator.GetOutputPort("operator_states"), config.max_operators

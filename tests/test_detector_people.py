@@ -17,6 +17,8 @@ from barrierless.learning.people import (
 from barrierless.learning.scenes import SceneGenerator
 from barrierless.scenario import DepthNoise, default_camera
 from barrierless.systems.head_detector import HeadDetectorModel
+from barrierless.systems.head_suppression import suppress_duplicate_heads
+from barrierless.systems.pinhole import intrinsic_matrix
 from barrierless.verification.heldout.bodies import ANSUR_II_MEAN_SD_MM, HeldoutPerson
 from barrierless.verification.heldout.frames import HeldoutSceneGenerator
 
@@ -86,7 +88,11 @@ def test_training_family_extremes_are_found(model, training_generator, arrangeme
         person_poses(np.random.default_rng(0), person, generator.pool, poses, [], [])
     depth_mm, heads, *_ = generator.render(np.random.default_rng(1), people, poses, X_WB, False)
     assert np.all(heads[:, 3] > 0.9)
-    _assert_found_alone(model.detect(depth_mm, THRESHOLD), heads)
+    detections = model.detect(depth_mm, THRESHOLD)
+    _assert_found_alone(detections, heads)
+    # One head per person keeps both heads of two people shoulder to shoulder.
+    K = intrinsic_matrix(default_camera())
+    _assert_found_alone(suppress_duplicate_heads(detections, depth_mm, K, X_WC), heads)
 
 
 def _heldout_person(extreme: str) -> HeldoutPerson:
@@ -133,7 +139,10 @@ def test_heldout_family_extremes_are_found(model, heldout_generator, arrangement
         np.random.default_rng(2), placed, X_WB, False, clutter=False
     )
     assert np.all(heads[:, 3] > 0.9)
-    _assert_found_alone(model.detect(depth_mm, THRESHOLD), heads)
+    detections = model.detect(depth_mm, THRESHOLD)
+    _assert_found_alone(detections, heads)
+    K = intrinsic_matrix(default_camera())
+    _assert_found_alone(suppress_duplicate_heads(detections, depth_mm, K, X_WC), heads)
 
 
 def test_the_arm_alone_is_never_a_head(model, training_generator, heldout_generator):

@@ -28,6 +28,7 @@ from barrierless.systems.head_detector import (
     decode_heatmap,
     preprocess_depth,
 )
+from barrierless.systems.head_suppression import suppress_duplicate_heads
 from barrierless.verification.detection_metrics import match_detections
 
 SHIPPED_WEIGHTS = MODELS_DIR / "head_detector.pt"
@@ -101,7 +102,8 @@ def test_shipped_detector_finds_every_head_in_the_cell():
     strict=True,
     reason="the shipped weights predate the anthropometric training family (issue 8): on its "
     "frames they take a raised shoulder for a head (2 false detections in these 60 frames, "
-    "none on the robot); the retrained weights of README 'Perception' are not shipped (they "
+    "none on the robot; the chain's one-head-per-person stage removes them, next test) and "
+    "find 83 of the 101 heads (82 %, under 95 %); the retrained weights of README 'Perception' are not shipped (they "
     "miss more held-out heads and fail tests/test_detector_people.py). Remove the mark with "
     "weights that pass.",
 )
@@ -132,6 +134,33 @@ def test_shipped_detector_on_randomized_hard_frames(shipped_model, rendered_fram
             assert (near & (heads[:, 3] > 0)).any(), f"false detection at ({u:.1f}, {v:.1f})"
     assert wanted >= 8 and empty >= 1, (wanted, empty)
     assert found / wanted >= 0.95, (found, wanted)
+
+
+def test_one_head_per_person_removes_the_shipped_detectors_false_detections(
+    shipped_model, rendered_frames
+):
+    """The same 60 frames through the chain's detection stage (detector, then one head per
+    person, systems/head_suppression.py): the raw detector's false detections (a second
+    detection on a raised shoulder) are gone, and every head it found is still found."""
+    height, width = rendered_frames.depth_mm.shape[1:]
+    counts = {"raw": [0, 0], "stage": [0, 0]}  # [heads found, false detections]
+    for depth, heads, X_WC in zip(
+        rendered_frames.depth_mm, rendered_frames.heads, rendered_frames.X_WC, strict=True
+    ):
+        raw = shipped_model.detect(depth, 0.5)
+        stage = suppress_duplicate_heads(raw, depth, rendered_frames.K, X_WC)
+        inside = (
+            (heads[:, 0] >= 0) & (heads[:, 0] < width) & (heads[:, 1] >= 0) & (heads[:, 1] < height)
+        )
+        for name, detections in (("raw", raw), ("stage", stage)):
+            for u, v, _, _ in heads[inside & (heads[:, 3] >= 0.5)]:
+                error = np.hypot(detections[:, 0] - u, detections[:, 1] - v)
+                counts[name][0] += bool(error.size and error.min() <= HEAD_TOLERANCE_PX)
+            for u, v, _ in detections:
+                near = np.hypot(heads[:, 0] - u, heads[:, 1] - v) <= heads[:, 2] + 8
+                counts[name][1] += not (near & (heads[:, 3] > 0)).any()
+    assert counts["raw"][1] >= 1, counts  # the frames still hold what the stage is for
+    assert counts["stage"] == [counts["raw"][0], 0], counts
 
 
 def test_short_training_run_writes_loadable_weights_and_report(tmp_path, monkeypatch):
