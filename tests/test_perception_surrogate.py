@@ -199,6 +199,27 @@ def test_the_fit_counts_detections_per_bin_and_measures_the_error():
     assert p_edge == pytest.approx((20 + 0.5) / 41)
     assert stats.horizontal_bias_m == pytest.approx((0.01, 0.0))
     assert stats.frames == 140 and stats.heads == 140
+    # These records carry no heights: the height error is not measured, and the file says so.
+    assert stats.height_bias_m == 0.0 and stats.height_sigma_m == 0.0
+    assert "height error not measured" in stats.source
+
+
+def test_the_fit_measures_the_height_error_where_records_carry_heights():
+    rng = np.random.default_rng(5)
+    records = []
+    for k in range(200):
+        record = _record((320.0, 240.0), True, track_xy=(0.0, 0.0))
+        error = 0.02 + 0.01 * rng.standard_normal()
+        record.true_height = np.array([1.75])
+        record.track_height = np.array([1.75 + error])
+        if k % 4 == 0:  # coasting tracks say nothing about the error
+            record.track_predicted = np.array([True])
+            record.track_height = np.array([9.0])
+        records.append(record)
+    stats = fit_surrogate([records], width=640, height=480, border_px=[8, 8, 4, 4])
+    assert stats.height_bias_m == pytest.approx(0.02, abs=0.002)
+    assert stats.height_sigma_m == pytest.approx(0.01, rel=0.15)
+    assert "not measured" not in stats.source
 
 
 def test_the_cell_runs_with_the_shipped_surrogate_and_stops_in_red():

@@ -157,3 +157,12 @@ def test_records_survive_a_json_round_trip():
         assert zone_pairs(back) == zone_pairs(record)
     with pytest.raises(KeyError):
         record_from_json({"time": 0.0})
+    # Heights: kept when recorded; a recording made before they were reads them as None.
+    r.true_height, r.track_height = np.array([1.62, 1.80]), np.array([1.64])
+    data = json.loads(json.dumps(record_to_json(r)))
+    back = record_from_json(data)
+    np.testing.assert_array_equal(back.true_height, r.true_height)
+    np.testing.assert_array_equal(back.track_height, r.track_height)
+    del data["true_height"], data["track_height"]
+    old = record_from_json(data)
+    assert old.true_height is None and old.track_height is None

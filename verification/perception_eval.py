@@ -265,6 +265,8 @@ class PerceptionProbe(LeafSystem):
                 track_xy=estimates[:, 1:3].copy(),
                 track_zone=_zone_names(d_est, self._S_a, self._S_b),
                 track_predicted=estimates[:, 4] > 0.5,
+                true_height=states[:, 2].copy(),
+                track_height=estimates[:, 3].copy(),
             )
         )
 

@@ -5,8 +5,8 @@ The recordings are those of ``barrierless evaluate zones`` (``DIR/recordings/*.j
 and true operator the fit computes the head disc's visible share inside the valid depth area and
 its distance from the area's edge, as the surrogate does, and counts whether the detector put a
 detection on the head (within half its radius, at least 4 px). The reported positions of matched,
-measured (not coasting) tracks give the horizontal error. The records carry no heights, so the
-height error is fitted on what they do carry only when given (see ``height_errors``).
+measured (not coasting) tracks give the horizontal error and, where the records carry heights
+(recordings made since they do), the height error (head top, estimated minus true).
 """
 
 from __future__ import annotations
@@ -62,8 +62,9 @@ def fit_surrogate(
         recordings: the rendered chain's frame records.
         width, height: image size, px.
         border_px: [left, right, top, bottom] band without depth, px.
-        height_errors: measured height errors, m, if any (bias and sigma are fitted on them;
-            without them the height error is taken as zero and the statistics say so).
+        height_errors: height errors, m, to fit instead of those of the records (bias and
+            sigma are fitted on them; with neither, the height error is taken as zero and the
+            statistics say so).
         source: a description of the recordings, stored with the statistics.
 
     Returns:
@@ -72,7 +73,7 @@ def fit_surrogate(
     """
     shape = (len(VISIBILITY_EDGES) - 1, len(BORDER_EDGES_PX) - 1)
     seen, count = np.zeros(shape), np.zeros(shape)
-    errors = []
+    errors, measured_heights = [], []
     frames = heads = 0
     for records in recordings:
         for record in records:
@@ -97,6 +98,8 @@ def fit_surrogate(
             for i, j in match_tracks(record):
                 if not record.track_predicted[j]:
                     errors.append(record.track_xy[j] - record.true_xy[i])
+                    if record.true_height is not None and record.track_height is not None:
+                        measured_heights.append(record.track_height[j] - record.true_height[i])
     probability = (seen + 0.5) / (count + 1.0)
     for a in range(shape[0]):
         row = count[a].sum()
@@ -105,6 +108,8 @@ def fit_surrogate(
     errors = np.asarray(errors).reshape(-1, 2)
     bias = errors.mean(axis=0) if len(errors) else np.zeros(2)
     cov = np.cov(errors.T) if len(errors) > 2 else np.zeros((2, 2))
+    if height_errors is None and len(measured_heights) > 1:
+        height_errors = np.asarray(measured_heights)
     if height_errors is not None and len(height_errors) > 1:
         h_bias, h_sigma = float(np.mean(height_errors)), float(np.std(height_errors, ddof=1))
     else:

@@ -62,6 +62,9 @@ class FrameRecord:
         track_xy: (M, 2) estimated head positions, world, m.
         track_zone: (M,) zone names of the estimates.
         track_predicted: (M,) bool, the track coasted through this frame.
+        true_height: (N,) true head-top heights above the floor, m (None in recordings made
+            before heights were recorded).
+        track_height: (M,) estimated head-top heights, m (None likewise).
     """
 
     time: float
@@ -76,6 +79,8 @@ class FrameRecord:
     track_xy: np.ndarray
     track_zone: list[str]
     track_predicted: np.ndarray
+    true_height: np.ndarray | None = None
+    track_height: np.ndarray | None = None
 
 
 def match_tracks(record: FrameRecord) -> list[tuple[int, int]]:
@@ -259,7 +264,11 @@ _ARRAY_FIELDS = {
     "track_ids": ((-1,), int),
     "track_xy": ((-1, 2), float),
     "track_predicted": ((-1,), bool),
+    "true_height": ((-1,), float),
+    "track_height": ((-1,), float),
 }
+# Fields that recordings made by earlier versions lack (read as None).
+_OPTIONAL_FIELDS = ("true_height", "track_height")
 
 
 def record_to_json(record: FrameRecord) -> dict:
@@ -267,7 +276,9 @@ def record_to_json(record: FrameRecord) -> dict:
     out = {}
     for field in dataclasses.fields(FrameRecord):
         value = getattr(record, field.name)
-        out[field.name] = np.asarray(value).tolist() if field.name in _ARRAY_FIELDS else value
+        if value is not None and field.name in _ARRAY_FIELDS:
+            value = np.asarray(value).tolist()
+        out[field.name] = value
     return out
 
 
@@ -279,8 +290,10 @@ def record_from_json(data: dict) -> FrameRecord:
     """
     values = {}
     for field in dataclasses.fields(FrameRecord):
-        value = data[field.name]
-        if field.name in _ARRAY_FIELDS:
+        value = data.get(field.name) if field.name in _OPTIONAL_FIELDS else data[field.name]
+        if value is None and field.name in _OPTIONAL_FIELDS:
+            pass
+        elif field.name in _ARRAY_FIELDS:
             shape, dtype = _ARRAY_FIELDS[field.name]
             value = np.asarray(value, dtype=dtype).reshape(shape)
         elif field.name == "time":
