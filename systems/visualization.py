@@ -19,13 +19,22 @@ _SEEN_HEAD_RADIUS = 0.12
 _SEEN_DISC_RADIUS = 0.30
 
 
+def overview_camera(p_WBase_xy: Sequence[float], radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(camera position, target) of a view of the whole cell: from above a corner, higher than
+    anyone's head and farther out than the outer ring, so that no operator stands between the
+    view and the robot (Meshcat's default view sits at head height)."""
+    reach = float(radius) + 1.0
+    base = np.array([*np.asarray(p_WBase_xy, dtype=float)[:2], 0.0])
+    return base + [0.9 * reach, -1.5 * reach, 1.6 * reach], base + [0.0, 0.0, 0.4]
+
+
 class ZoneMeshcatVisualizer(LeafSystem):
     """Draws the zone rings once and, every ``publish_period``, the operators.
 
     Two layers: ``/ssm/truth/operator_i`` is each true operator (translucent grey body and
     head); ``/ssm/seen/slot_j`` is what the safety function sees in slot j (an estimated head at
     its estimated height over a floor disc), drawn in the colour of its zone, as the paper draws
-    its operators. Each seen marker exists in three colour variants of which only the current
+    its operators. The view opens on :func:`overview_camera`. Each seen marker exists in three colour variants of which only the current
     zone's is visible; transforms and visibility carry Meshcat recording times, so an exported
     recording replays the colours too.
 
@@ -57,6 +66,8 @@ class ZoneMeshcatVisualizer(LeafSystem):
         self._seen_port = self.DeclareVectorInputPort("seen_states", STATE_SIZE * self._num_slots)
         self._zones_port = self.DeclareVectorInputPort("zones", self._num_slots)
         self._draw_rings(np.asarray(p_WBase_xy, dtype=float), boundaries)
+        self.camera_pose = overview_camera(p_WBase_xy, max(boundaries))
+        meshcat.SetCameraPose(*self.camera_pose)
         for i, shape in enumerate(self._shapes):
             path = f"{_PREFIX}/truth/operator_{i}"
             body_length = shape.height - 2 * shape.head_radius

@@ -12,6 +12,7 @@ import pytest
 from barrierless.diagrams.cell import build_cell
 from barrierless.diagrams.simulate import simulate
 from barrierless.scenario_loading import load_scenario
+from barrierless.systems.visualization import overview_camera
 from barrierless.systems.zones import Zone
 from barrierless.verification.metrics import ground_truth_zones, summarize
 
@@ -192,4 +193,8 @@ def test_simulate_command_writes_the_report(tmp_path):
     assert any(b"/ssm/seen/slot_0/red" in b for b in blobs)  # as seen, coloured by zone
     assert any(b"/ssm/rings/red" in b for b in blobs)  # the zone rings
     assert any(b"set_animation" in b for b in blobs)  # a recording, not a still
+    # It opens on the whole cell: the view from above a corner, beyond the outer ring.
+    assert any(b"/Cameras/default/rotated/<object>" in b and b"position" in b for b in blobs)
+    camera, target = overview_camera([0.0, 0.0], 1.55)
+    assert camera[2] > 2.5 and np.hypot(*camera[:2]) > 1.55 + 1.0 and target[2] < 1.0
     assert load_scenario(str(out / "scenario.yaml")).duration == pytest.approx(2.5)
