@@ -13,7 +13,13 @@ only, by the geometric detector only, by neither; then the OR (a geometric detec
 the match tolerance from every CNN detection is added) and the AND (a CNN detection kept only
 with a geometric one near it).
 
+Both detectors' outputs go through the chain's one-head-per-person stage
+(`systems/head_suppression.py`; the CNN's in the loop, the baseline's here). `--family heldout`
+draws the operators as the held-out family's mesh bodies (`evaluate zones --family heldout`),
+`--family both` runs the training family and then the held-out one, each with its own table.
+
     .venv/bin/python benchmarks/bench_detectors.py [--seed 100] [--recordings 2] [--frames 300]
+        [--family training|heldout|both]
 """
 
 import argparse
@@ -27,15 +33,17 @@ from barrierless.scenario import scenario_ssm
 from barrierless.systems.geometric_head_detector import detect_heads_geometric
 from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.head_geometry import ray_point_at_height
+from barrierless.systems.head_suppression import suppress_duplicate_heads
 from barrierless.verification.detection_metrics import MATCH_MIN_PX, match_detections
 from barrierless.verification.perception_eval import (
     add_depth_grabber,
     add_perception_probe,
     make_evaluation_scenario,
+    operator_bodies_of,
 )
 
 
-def record(scenario):
+def record(scenario, family: str):
     """(records, depth frames, K, X_WC, p_WBase_xy) of one closed-loop run."""
     holder = {}
 
@@ -46,7 +54,7 @@ def record(scenario):
             cell=cell,
         )
 
-    simulate(scenario=scenario, prebuild_callback=add)
+    simulate(scenario=scenario, prebuild_callback=add, operator_bodies=operator_bodies_of(family))
     n = min(len(holder["probe"].records), len(holder["grabber"].frames))
     cell = holder["cell"]
     return (
@@ -102,18 +110,25 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--recordings", type=int, default=2)
     parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--family", choices=("training", "heldout", "both"), default="training")
     args = parser.parse_args()
+    torch.set_num_threads(1)  # as the commands run it
+    for family in ("training", "heldout") if args.family == "both" else (args.family,):
+        run_family(args, family)
+
+
+def run_family(args, family: str) -> None:
     names = ("cnn", "geometric", "or", "and")
     counts = {n: {"tp": 0, "fp": 0, "fn": 0, "fp_red": 0} for n in names}
     diversity = {"both": 0, "cnn only": 0, "geometric only": 0, "neither": 0}
     times = {"geometric": [], "cnn": []}
-    torch.set_num_threads(1)  # as the commands run it
     model = None
     frames_total = 0
     for seed in range(args.seed, args.seed + args.recordings):
         scenario = make_evaluation_scenario(seed=seed, frames=args.frames)
         S_a = scenario_ssm(scenario).S_a_m
-        records, depths, K, X_WC, p_WBase_xy = record(scenario)
+        records, depths, K, X_WC, p_WBase_xy = record(scenario, family)
+        separation = scenario.perception_config.detector.min_head_separation
         if model is None:
             model = HeadDetectorModel.load(scenario.perception_config.detector.weights)
         frames_total += len(records)
@@ -122,6 +137,10 @@ def main() -> None:
         for rec, depth in zip(records, depths, strict=True):
             t0 = time.perf_counter()
             geometric = detect_heads_geometric(depth, K, X_WC)
+            if separation > 0:
+                geometric = suppress_duplicate_heads(
+                    geometric, depth, K, X_WC, min_separation_m=separation
+                )
             times["geometric"].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             model.detect(depth, scenario.perception_config.detector.score_threshold)
@@ -159,7 +178,8 @@ def main() -> None:
                 }[bool(by_cnn[i]), bool(by_geo[i])]
                 diversity[key] += 1
     print(
-        f"seeds {args.seed}..{args.seed + args.recordings - 1}, {frames_total} frames, "
+        f"{family} family, seeds {args.seed}..{args.seed + args.recordings - 1}, "
+        f"{frames_total} frames, "
         f"{sum(diversity.values())} in-view heads"
     )
     print("| detector | precision | recall | false positives | of them in the red zone |")
