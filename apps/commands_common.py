@@ -25,7 +25,7 @@ def prepare_detector(args, scenario) -> None:
     if args.threads < 1:
         raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
     detector = scenario.perception_config.detector
-    if detector.kind != "cnn":
+    if detector.kind not in ("cnn", "cnn_or_geometric"):
         return
     try:
         path = resolve_weights_path(detector.weights)

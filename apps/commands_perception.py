@@ -183,7 +183,7 @@ def cmd_evaluate(args) -> int:
     prepare_detector(args, scenarios[0])
     weights = scenarios[0].perception_config.detector.weights
     used = {}
-    if scenarios[0].perception_config.detector.kind == "cnn":
+    if scenarios[0].perception_config.detector.kind in ("cnn", "cnn_or_geometric"):
         used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
     for seed in seeds:
         if seed in set(used.values()):

@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from barrierless.scenario import PerceptionConfig, ScenarioError
 from barrierless.ssm import SsmResult
+from barrierless.systems.combined_head_detector import CombinedHeadDetector
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.head_suppression import suppress_duplicate_heads
@@ -86,6 +87,13 @@ class OfflineChain:
         if config.detector.kind == "geometric":
             self._raw_detect = GeometricHeadDetector(
                 K=self._K, X_WC=X_RC, score_threshold=config.detector.score_threshold
+            ).detect
+        elif config.detector.kind == "cnn_or_geometric":
+            self._raw_detect = CombinedHeadDetector(
+                model=HeadDetectorModel.load(config.detector.weights),
+                K=self._K,
+                X_WC=X_RC,
+                score_threshold=config.detector.score_threshold,
             ).detect
         else:
             model = HeadDetectorModel.load(config.detector.weights)

@@ -30,6 +30,7 @@ import torch
 
 from barrierless.diagrams.simulate import simulate
 from barrierless.scenario import scenario_ssm
+from barrierless.systems.combined_head_detector import union_of_detections
 from barrierless.systems.geometric_head_detector import detect_heads_geometric
 from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.head_geometry import ray_point_at_height
@@ -84,14 +85,6 @@ def seen(detections, heads, in_view):
         only[i] = True
         out[i] = match_detections(detections, heads, positive=only).tp == 1
     return out
-
-
-def merge_or(cnn, geometric, tolerance_px):
-    """The CNN's detections plus the geometric ones not within tolerance_px of any of them."""
-    if len(cnn) == 0:
-        return geometric
-    far = [np.min(np.hypot(cnn[:, 0] - g[0], cnn[:, 1] - g[1])) > tolerance_px for g in geometric]
-    return np.vstack([cnn, geometric[np.asarray(far, bool)]]) if len(geometric) else cnn
 
 
 def merge_and(cnn, geometric, tolerance_px):
@@ -149,7 +142,7 @@ def run_family(args, family: str) -> None:
             sets = {
                 "cnn": cnn,
                 "geometric": geometric,
-                "or": merge_or(cnn, geometric, tolerance),
+                "or": union_of_detections(cnn, geometric, tolerance),
                 "and": merge_and(cnn, geometric, tolerance),
             }
             heads = heads_of(rec)

@@ -21,7 +21,7 @@ from barrierless.ssm import SsmResult, compute_ssm
 MODES = ("static", "dynamic", "dynamic_iso")  # "avoidance" arrives with its replanner.
 PERCEPTIONS = ("ground_truth", "rendered", "surrogate")
 ARMS = ("dynamic", "kinematic")  # Scenario.station.arm
-DETECTOR_KINDS = ("cnn", "geometric")
+DETECTOR_KINDS = ("cnn", "geometric", "cnn_or_geometric")
 
 
 @dc.dataclass
@@ -333,8 +333,10 @@ class DepthNoise:
 class DetectorConfig:
     """The head detector."""
 
-    # Which detector: "cnn" (the learned CenterNet-style HeadDetector with `weights`) or
-    # "geometric" (the non-learned GeometricHeadDetector on the height map; `weights` unused).
+    # Which detector: "cnn" (the learned CenterNet-style HeadDetector with `weights`),
+    # "geometric" (the non-learned GeometricHeadDetector on the height map; `weights` unused) or
+    # "cnn_or_geometric" (both; a head either finds is a head: fewer misses, more false
+    # positives, see README "Perception").
     kind: str = "cnn"
     # Weights file of the CNN (package:// or a path), loaded with torch.load(..., weights_only=True).
     weights: str = "package://barrierless/head_detector.pt"

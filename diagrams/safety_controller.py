@@ -46,6 +46,7 @@ from barrierless.models import (
 )
 from barrierless.scenario import Scenario, scenario_ssm
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
+from barrierless.systems.combined_head_detector import CombinedHeadDetector
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_suppression import OneHeadPerPerson
 from barrierless.systems.nominal_path import plan_nominal_path
@@ -157,19 +158,21 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
     config = scenario.perception_config
     (camera,) = station_cameras(scenario)  # one camera until the coverage issue adds more
     K, X_WC = model.camera_poses[camera.name]
+    threshold = config.detector.score_threshold
     if config.detector.kind == "geometric":
-        head_detector = GeometricHeadDetector(
-            K=K, X_WC=X_WC, score_threshold=config.detector.score_threshold
-        )
+        head_detector = GeometricHeadDetector(K=K, X_WC=X_WC, score_threshold=threshold)
     else:
         # Imported here: the detector brings torch (seconds to import), which a ground-truth
         # controller never needs.
         from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
 
-        head_detector = HeadDetector(
-            model=HeadDetectorModel.load(config.detector.weights),
-            score_threshold=config.detector.score_threshold,
-        )
+        model = HeadDetectorModel.load(config.detector.weights)
+        if config.detector.kind == "cnn_or_geometric":
+            head_detector = CombinedHeadDetector(
+                model=model, K=K, X_WC=X_WC, score_threshold=threshold
+            )
+        else:
+            head_detector = HeadDetector(model=model, score_threshold=threshold)
     detector = builder.AddNamedSystem("head_detector", head_detector)
     detections = detector.GetOutputPort("detections")
     if config.detector.min_head_separation > 0:
