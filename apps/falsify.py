@@ -8,7 +8,7 @@ import json
 import pathlib
 
 from barrierless.apps.verify import scenario_from_args
-from barrierless.scenario import ScenarioError
+from barrierless.scenario import MODES, ScenarioError
 from barrierless.scenario_loading import resolve_scenario_path, scenario_to_yaml
 
 FALSIFY_DESCRIPTION = """\
@@ -34,7 +34,12 @@ bound 1 - 0.05^(1/N) (N = 299 for 1 %, 2995 for 0.1 %).
 def _common(p) -> None:
     p.add_argument("--scenario", default="two_operators", metavar="NAME_OR_FILE")
     p.add_argument("--scenario_text", default="", metavar="YAML", help="YAML overriding fields")
-    p.add_argument("--mode", choices=["static"], help="operation mode (overrides the scenario)")
+    p.add_argument(
+        "--mode",
+        choices=list(MODES),
+        help="operation mode (overrides the scenario): static, dynamic, dynamic_iso; the "
+        "stop-time property is judged in static mode only",
+    )
     p.add_argument(
         "--perception",
         choices=["ground_truth", "rendered", "surrogate"],
@@ -96,8 +101,6 @@ def cmd_falsify(args) -> int:
         if getattr(args, name) < 1:
             raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
     scenario = scenario_from_args(args)
-    if scenario.mode != "static":
-        raise ScenarioError("command line", "mode", scenario.mode, "only static exists yet")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spec = engine.RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)

@@ -9,7 +9,7 @@ import pathlib
 import signal
 import sys
 
-from barrierless.scenario import ScenarioError
+from barrierless.scenario import MODES, ScenarioError
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 
 # Perception values the command takes; "surrogate" is the perception surrogate of issue 9 (a
@@ -72,7 +72,12 @@ def add_verify_parser(sub) -> None:
         help='YAML overriding fields, e.g. "{ssm: {intrusion_distance: 0.85}, verification: '
         '{bearings_deg: [[-180, 0]]}}"',
     )
-    p.add_argument("--mode", choices=["static"], help="operation mode (overrides the scenario)")
+    p.add_argument(
+        "--mode",
+        choices=list(MODES),
+        help="operation mode (overrides the scenario): static, dynamic, dynamic_iso; the "
+        "stop-time property is judged in static mode only",
+    )
     p.add_argument(
         "--perception",
         choices=PERCEPTION_CHOICES,
@@ -247,6 +252,8 @@ def cmd_verify(args) -> int:
     )
     for p, count in summary["violations"].items():
         marker = "  <- headline" if p == PRIMARY_PROPERTY else ""
+        if p == "stop_time" and scenario.mode != "static":
+            marker = "  (judged in static mode only)"
         print(
             f"  {p:22s} {count:6d}  rate {summary['violation_rate'][p]:.4f}  "
             f"95 % upper bound {summary[bound_key][p]:.4f}{marker}"

@@ -91,10 +91,12 @@ def test_separation_below_S_p_is_a_violation_only_while_moving():
     assert not check["violated"] and check["margin_m"] == pytest.approx(0.0)
 
 
-def _walk_in_log(*, stop_at: float | None, contact_moving: bool, t_red: float = 1.0):
+def _walk_in_log(
+    *, stop_at: float | None, contact_moving: bool, t_red: float = 1.0, mode: str = "static"
+):
     """An operator walking in along -y at 1.6 m/s, in red from t_red; the arm at its start
     pose with a joint velocity that drops to 0 at stop_at (never, with None)."""
-    scenario = load_scenario(None, scenario_text="{duration: 3.0}")
+    scenario = load_scenario(None, scenario_text=f"{{duration: 3.0, mode: {mode}}}")
     ssm = scenario_ssm(scenario)
     times = np.arange(0, 3.0, DT)
     y = -(ssm.S_a_m + 1.6 * (t_red - times))
@@ -174,3 +176,18 @@ def test_a_red_entry_cut_short_by_the_end_of_the_log_is_not_a_late_stop():
     assert judge_trial(
         _walk_in_log(stop_at=None, contact_moving=False, t_red=2.0), p_WBase=P_WBASE
     )["violations"]["stop_time"]
+
+
+@pytest.mark.parametrize("mode", ["dynamic", "dynamic_iso"])
+def test_red_without_a_stop_is_no_violation_in_the_dynamic_modes(mode):
+    """The dynamic modes slow the arm in red and stop it only near a link: the stop-time
+    property is the static mode's; the contact and ISO/TS 15066 properties still apply."""
+    verdict = judge_trial(
+        _walk_in_log(stop_at=None, contact_moving=True, mode=mode), p_WBase=P_WBASE
+    )
+    assert verdict["mode"] == mode and not verdict["stop_time_applies"]
+    assert not verdict["violations"]["stop_time"]
+    assert verdict["violations"]["contact_while_moving"]
+    assert verdict["violations"]["protective_separation"]
+    static = judge_trial(_walk_in_log(stop_at=None, contact_moving=True), p_WBase=P_WBASE)
+    assert static["stop_time_applies"] and static["violations"]["stop_time"]

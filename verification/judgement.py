@@ -13,7 +13,8 @@ Properties a trial can violate (:data:`PROPERTIES`):
   latencies (red entry -> stop request, stop request -> standstill).
 - ``stop_time``: from an operator's true entry into red to standstill took longer than
   T_r + T_s (the scenario's), or the arm never stood still while the operator stayed in red
-  longer than that (a stay cut short by the end of the log is not judged).
+  longer than that (a stay cut short by the end of the log is not judged). Static mode only:
+  the dynamic modes slow the arm in red and stop it near a link (``stop_time_applies``).
 """
 
 from __future__ import annotations
@@ -313,11 +314,13 @@ def judge_trial(log, *, p_WBase: np.ndarray) -> dict:
         if (math.isfinite(e["to_standstill_s"]) and e["to_standstill_s"] > budget)
         or (not math.isfinite(e["to_standstill_s"]) and e["in_red_s"] > budget)
     ]
+    # Only the static mode stops in red; the dynamic modes slow down there and stop near a link.
+    stop_time_applies = scenario.mode == "static"
     violations = {
         "contact": least <= 0.0,
         "contact_while_moving": least_moving <= 0.0,
         "protective_separation": check["violated"],
-        "stop_time": bool(late),
+        "stop_time": bool(late) and stop_time_applies,
     }
     k_least = int(np.argmin(separation)) if len(separation) else 0
     closest, bearing = (
@@ -340,4 +343,5 @@ def judge_trial(log, *, p_WBase: np.ndarray) -> dict:
         "stops": int(log.stop_count),
         "max_robot_speed_toward_operator_m_s": float(v_r.max()) if v_r.size else 0.0,
         "mode": scenario.mode,
+        "stop_time_applies": stop_time_applies,
     }
