@@ -229,3 +229,19 @@ def test_the_cell_runs_with_the_shipped_surrogate_and_stops_in_red():
     assert log.stop_count >= 1
     red = log.closest[:, 1] == 2
     assert red.any() and np.all(log.protective_stop[red] == 1.0)
+
+
+def test_the_shipped_statistics_load_and_the_heldout_ones_see_worse():
+    """The two shipped fits: the rendered chain on the training family's operators, and on the
+    held-out family's mesh people (a fit of measured errors, heights included)."""
+    from barrierless.models import MODELS_DIR
+
+    training = SurrogateStatistics.load(MODELS_DIR / "perception_surrogate.json")
+    heldout = SurrogateStatistics.load(MODELS_DIR / "perception_surrogate_heldout.json")
+    # A fully visible head far from the depth edge.
+    p_training = training.probability(np.array([1.0]), np.array([200.0]))[0]
+    p_heldout = heldout.probability(np.array([1.0]), np.array([200.0]))[0]
+    assert p_training > 0.99 and 0.8 < p_heldout < p_training, (p_training, p_heldout)
+    assert heldout.height_sigma_m > 0 and "not measured" not in heldout.source
+    sigma = np.sqrt(np.diag(heldout.horizontal_covariance_m2))
+    assert (sigma > np.sqrt(np.diag(training.horizontal_covariance_m2))).all()
