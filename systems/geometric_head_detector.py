@@ -175,12 +175,15 @@ def _profiles(points, valid, rows, cols, peaks, half_px, params):
         cap_count, 1
     )
     # The cap's curvature: z = a + b x + c y + d x^2 + e x y + f y^2 by least squares over the
-    # cap, the Hessian's eigenvalue nearer zero (the flattest direction) must curve down.
+    # cap's blocks within cap_drop_m of the peak (a lower block within cap_radius_m is not the
+    # head's top but what shows past its edge in an oblique view: a shoulder, the floor), the
+    # Hessian's eigenvalue nearer zero (the flattest direction) must curve down.
+    on_top = (in_cap & (drop <= p.cap_drop_m)).reshape(n, -1)
     x, y = d_xy[..., 0].reshape(n, -1), d_xy[..., 1].reshape(n, -1)
     design = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1)
-    design = design * in_cap.reshape(n, -1, 1)
+    design = design * on_top[..., None]
     normal = design.transpose(0, 2, 1) @ design + 1e-9 * np.eye(6)
-    heights = (near[..., 2].reshape(n, -1) * in_cap.reshape(n, -1))[..., None]
+    heights = (near[..., 2].reshape(n, -1) * on_top)[..., None]
     coefficients = np.linalg.solve(normal, design.transpose(0, 2, 1) @ heights)[..., 0]
     hxx, hxy, hyy = 2 * coefficients[:, 3], coefficients[:, 4], 2 * coefficients[:, 5]
     flattest = 0.5 * (hxx + hyy) + np.sqrt(0.25 * (hxx - hyy) ** 2 + hxy**2)

@@ -4,7 +4,7 @@ the baseline selected; its scenario switch."""
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.scenario import DepthNoise, ScenarioError, default_camera
@@ -210,3 +210,25 @@ def test_offline_chain_runs_the_geometric_detector():
     assert len(result.detections) == 1 and len(result.estimates) == 1
     x, y, height = result.estimates[0, 1:4]
     assert np.hypot(x - 0.2, y + 1.2) < 0.01 and abs(height - 1.80) < 0.01
+
+
+def test_a_head_seen_obliquely_over_bare_floor_keeps_its_curvature():
+    """Noise-free, straight-down camera, a 0.1 m sphere (a head with nothing under it) off the
+    image centre: the floor showing past its edge lies within the cap's radius but far below,
+    and must not enter the cap's curvature fit (it did, and the head was refused)."""
+    K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
+    X_WC = RigidTransform(RollPitchYaw(np.pi, 0.0, 0.0), [0.0, 0.0, FLOOR_M])
+    rays = _rays_W(K, X_WC)
+    for xy in ((0.3, -0.2), (0.0, 0.0)):
+        depth = _quadric(
+            np.full((HEIGHT, WIDTH), np.inf),
+            rays,
+            X_WC.translation(),
+            np.array([*xy, 1.65]),
+            np.eye(3) / 0.1**2,
+        )
+        depth = np.minimum(depth, (0.0 - FLOOR_M) / rays[..., 2])
+        detections = detect_heads_geometric(np.round(depth * 1000).astype(np.uint16), K, X_WC)
+        u, v = project(K, X_WC, np.array([*xy, 1.75 - 0.115]))
+        assert len(detections) == 1, (xy, detections)
+        assert np.hypot(detections[0, 0] - u, detections[0, 1] - v) < 3.0, (detections, u, v)
