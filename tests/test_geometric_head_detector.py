@@ -123,7 +123,7 @@ def test_finds_adult_heads_alone_and_shoulder_to_shoulder_and_not_ridges_or_boxe
     strict=True,
     reason="known defect (issue 8): on the anthropometric training family's frames (robot in "
     "more poses, merged after this test was written) the geometric baseline takes a robot link "
-    "(render labels 7-9) for a head; the CNN's tests hold. Remove the mark once the baseline's "
+    "(render label 11, 1.31 m high, score 0.51) for a head; the CNN's tests hold. Remove the mark once the baseline's "
     "ridge / profile test rejects it.",
 )
 def test_never_reports_the_robot_on_the_scene_generators_frames():
