@@ -32,7 +32,9 @@ class ModeSupervisor(LeafSystem):
     The closest operator's zone selects the speed scale (green, yellow, red; an empty cell runs
     green). A stop is caused by the red zone (``stop_in_red``: the static mode) and/or by a
     negative link clearance (``use_clearance``: the dynamic modes, see
-    :class:`~barrierless.systems.link_clearance.LinkClearanceMonitor`). While stopped the speed
+    :class:`~barrierless.systems.link_clearance.LinkClearanceMonitor`) and/or by a request on
+    ``stop_request`` (``use_stop_request``: the avoidance mode's replanner, see
+    :class:`~barrierless.systems.avoidance_replanner.AvoidanceReplanner`). While stopped the speed
     scale is 0: the trajectory source decelerates along its path and holds position, powered. The
     stop is released once its cause has been gone for ``restart_delay`` (hysteresis against
     chatter at a boundary; 0 releases at the first cycle without a cause, the paper's rule). A
@@ -47,6 +49,7 @@ class ModeSupervisor(LeafSystem):
         input_ports:
         - closest
         - clearance (use_clearance only)
+        - stop_request (use_stop_request only)
         output_ports:
         - speed_scale
         - protective_stop
@@ -55,7 +58,8 @@ class ModeSupervisor(LeafSystem):
         - chatter_count
 
     ``closest`` is the ZoneClassifier's [distance, zone, index] of the closest operator;
-    ``clearance`` the LinkClearanceMonitor's output (its first entry, the margin, is read).
+    ``clearance`` the LinkClearanceMonitor's output (its first entry, the margin, is read);
+    ``stop_request`` a 0/1 flag (anything but 0, NaN included, is a cause).
     """
 
     def __init__(
@@ -67,6 +71,7 @@ class ModeSupervisor(LeafSystem):
         red_scale: float = 0.0,
         stop_in_red: bool = True,
         use_clearance: bool = False,
+        use_stop_request: bool = False,
         restart_delay: float = 0.0,
         chatter_window: float = 1.0,
     ):
@@ -83,8 +88,10 @@ class ModeSupervisor(LeafSystem):
         for name, value in (("restart_delay", restart_delay), ("chatter_window", chatter_window)):
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name}={value!r} must be finite and >= 0")
-        if not (stop_in_red or use_clearance):
-            raise ValueError("a mode must stop on something: stop_in_red or use_clearance")
+        if not (stop_in_red or use_clearance or use_stop_request):
+            raise ValueError(
+                "a mode must stop on something: stop_in_red, use_clearance or use_stop_request"
+            )
         self._period = float(update_period)
         self._scales = {
             int(Zone.GREEN): float(green_scale),
@@ -98,6 +105,9 @@ class ModeSupervisor(LeafSystem):
         self._closest_port = self.DeclareVectorInputPort("closest", 3)
         self._clearance_port = (
             self.DeclareVectorInputPort("clearance", 5) if use_clearance else None
+        )
+        self._request_port = (
+            self.DeclareVectorInputPort("stop_request", 1) if use_stop_request else None
         )
         initial = np.array([green_scale, 0.0, 0.0, 0.0, 0.0, 0.0, -np.inf])
         self._state_index = self.DeclareDiscreteState(initial)
@@ -125,6 +135,8 @@ class ModeSupervisor(LeafSystem):
         if self._clearance_port is not None:
             margin = float(self._clearance_port.Eval(context)[0])
             cause = cause or not (margin >= 0.0)  # NaN is a cause too
+        if self._request_port is not None:
+            cause = cause or float(self._request_port.Eval(context)[0]) != 0.0
         x = context.get_discrete_state(self._state_index).value().copy()
         t = context.get_time()
         if cause:
