@@ -1,0 +1,324 @@
+"""The avoidance mode's geometry: seen operators as inflated obstacles, conflict checks, detours.
+
+`ObstacleScene` is a scratch copy of the safety controller's own model of the cell (the
+scenario's directives in a plant of its own, never simulated) with one vertical cylinder per
+seen-operator slot and a second one per slot for where that operator is predicted to be; the
+cylinders' radius is the seen radius plus the avoidance margin. It answers "does the robot
+collide at q?" (robot vs obstacles, and robot vs the cell's table and floor) with SceneGraph's
+``HasCollisions``: about 25 us per configuration here.
+
+`first_conflict` checks configurations against the obstacles now and moved along the operators'
+velocities; `plan_detour` finds a collision-free joint-space way from a rest configuration to a
+goal: the straight line, else one via configuration from Drake's InverseKinematics (minimum
+distance to every obstacle and to the cell), else seeded random via configurations around the
+midpoint. Retiming is the caller's (`plan_nominal_path`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    GeometrySet,
+    ProximityProperties,
+    Sphere,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.tree import BodyIndex, SpatialInertia
+from pydrake.solvers import Solve
+from pydrake.systems.framework import DiagramBuilder
+
+from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, load_cell
+
+# Cylinder length: from the seen head top down past the floor (as SeenOperatorGeometry's).
+_LENGTH_M = 2.5
+# Where an absent obstacle stands: far below the floor.
+_PARKED = RigidTransform([0.0, 0.0, -100.0])
+# Configurations along a segment are checked at least this close, per joint, rad.
+CHECK_STEP_RAD = 0.05
+# The IK via configuration keeps this far from every obstacle and the cell, m.
+_IK_CLEARANCE_M = 0.02
+# Random via configurations: spreads around the midpoint (rad) and tries per spread.
+_SAMPLE_SPREADS_RAD = (0.3, 0.6, 1.0)
+_SAMPLES_PER_SPREAD = 20
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacles:
+    """The seen operators as the avoidance mode sees them (one row per slot).
+
+    Attributes:
+        xy: (n, 2) axis positions, world frame, m.
+        velocity: (n, 2) horizontal velocities from successive seen states, m/s.
+        height: (n,) seen heights (cylinder tops), m.
+        present: (n,) which slots hold an operator.
+    """
+
+    xy: np.ndarray
+    velocity: np.ndarray
+    height: np.ndarray
+    present: np.ndarray
+
+    def at(self, t: float) -> np.ndarray:
+        """(n, 2) positions predicted ``t`` seconds ahead along the velocities."""
+        return self.xy + self.velocity * float(t)
+
+
+@dataclasses.dataclass(frozen=True)
+class Detour:
+    """A collision-free way found by `plan_detour`.
+
+    Attributes:
+        q_waypoints: (K, 6) start, via configurations, goal (rad).
+        method: "straight", "ik" or "sampled".
+        checks: collision checks it took.
+    """
+
+    q_waypoints: np.ndarray
+    method: str
+    checks: int
+
+
+class ObstacleScene:
+    """A scratch copy of the controller's cell model with the seen operators as obstacles.
+
+    Each obstacle is a free body of the scratch plant (so that Drake's minimum-distance
+    constraint can map its geometry to a body) carrying a column of spheres of the obstacle
+    radius, r / 2 apart, from the seen height down past the floor: its waist is 97 % of r,
+    its top sphere reaches r above the head. Pairs among obstacles and between obstacles and
+    the cell (floor, table) are filtered: robot vs obstacle and robot vs cell remain.
+    """
+
+    def __init__(self, *, directives_url: str, num_slots: int, radius: float):
+        """Loads the cell and adds 2 * num_slots obstacles (slot i now, slot n + i predicted).
+
+        Args:
+            directives_url: the scenario's model directives.
+            num_slots: seen-operator slots.
+            radius: obstacle radius (seen radius + margin), m.
+        """
+        if not radius > 0:
+            raise ValueError(f"radius={radius!r} must be > 0")
+        if num_slots < 0:
+            raise ValueError(f"num_slots={num_slots!r} must be >= 0")
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        load_cell(plant, directives_url)
+        self._n = int(num_slots)
+        self._radius = float(radius)
+        spacing = 0.5 * float(radius)
+        self._bodies, obstacle_ids = [], []
+        instance = plant.AddModelInstance("avoidance_obstacles")
+        for i in range(2 * self._n):
+            body = plant.AddRigidBody(
+                f"obstacle_{i}", instance, SpatialInertia.SolidSphereWithMass(1.0, float(radius))
+            )
+            for j in range(int(np.ceil(_LENGTH_M / spacing)) + 1):
+                obstacle_ids.append(
+                    plant.RegisterCollisionGeometry(
+                        body,
+                        RigidTransform([0.0, 0.0, -j * spacing]),
+                        Sphere(float(radius)),
+                        f"obstacle_{i}_{j}",
+                        ProximityProperties(),
+                    )
+                )
+            self._bodies.append(body)
+        plant.Finalize()
+        robot_ids = [
+            g
+            for model in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)
+            for index in plant.GetBodyIndices(plant.GetModelInstanceByName(model))
+            for g in plant.GetCollisionGeometriesForBody(plant.get_body(index))
+        ]
+        excluded = set(robot_ids) | set(obstacle_ids)
+        cell_ids = [
+            g
+            for index in range(plant.num_bodies())
+            for g in plant.GetCollisionGeometriesForBody(plant.get_body(BodyIndex(index)))
+            if g not in excluded
+        ]
+        # Obstacles stand on the floor and beside the table: only robot pairs count.
+        scene_graph.collision_filter_manager().Apply(
+            CollisionFilterDeclaration()
+            .ExcludeWithin(GeometrySet(obstacle_ids))
+            .ExcludeBetween(GeometrySet(obstacle_ids), GeometrySet(cell_ids))
+        )
+        self._diagram = builder.Build()
+        self._plant, self._scene_graph = plant, scene_graph
+        self._context = self._diagram.CreateDefaultContext()
+        self._plant_context = plant.GetMyMutableContextFromRoot(self._context)
+        self._scene_context = scene_graph.GetMyContextFromRoot(self._context)
+        arm = plant.GetModelInstanceByName(UR3_MODEL_NAME)
+        self._arm = np.array(
+            [
+                plant.get_joint(j).position_start()
+                for j in plant.GetJointIndices(arm)
+                if plant.get_joint(j).num_positions() > 0
+            ]
+        )
+        self._lower = plant.GetPositionLowerLimits()[self._arm]
+        self._upper = plant.GetPositionUpperLimits()[self._arm]
+        self.set_obstacles(None, 0.0)
+
+    @property
+    def num_slots(self) -> int:
+        return self._n
+
+    @property
+    def radius(self) -> float:
+        """The obstacles' radius (seen radius + margin), m."""
+        return self._radius
+
+    def set_obstacles(self, obstacles: Obstacles | None, t_predicted: float) -> None:
+        """Poses the obstacles: slot i at its seen position, slot n + i at t_predicted ahead
+        (parked 100 m under the floor when absent or not moving)."""
+        for i in range(self._n):
+            now = predicted = _PARKED
+            if obstacles is not None and obstacles.present[i]:
+                h = float(obstacles.height[i])
+                now = RigidTransform([*obstacles.xy[i], h])
+                if np.any(obstacles.velocity[i]) and t_predicted > 0:
+                    predicted = RigidTransform([*obstacles.at(t_predicted)[i], h])
+            self._plant.SetFreeBodyPose(self._plant_context, self._bodies[i], now)
+            self._plant.SetFreeBodyPose(self._plant_context, self._bodies[self._n + i], predicted)
+
+    def full_q(self, q_arm: np.ndarray) -> np.ndarray:
+        """The plant's positions with the arm at q_arm (obstacles where they were set)."""
+        q = self._plant.GetPositions(self._plant_context).copy()
+        q[self._arm] = q_arm
+        return q
+
+    def collides(self, q_arm: np.ndarray) -> bool:
+        """True if the robot at q_arm (fingers open) meets an obstacle or the cell."""
+        self._plant.SetPositions(self._plant_context, self.full_q(q_arm))
+        query = self._scene_graph.get_query_output_port().Eval(self._scene_context)
+        return bool(query.HasCollisions())
+
+    def ik_via(self, q_seed: np.ndarray) -> np.ndarray | None:
+        """A configuration near q_seed at least 2 cm from every obstacle and the cell, or None.
+
+        Drake's InverseKinematics with a minimum-distance constraint over the unfiltered pairs
+        (robot vs posed obstacles, robot vs table and floor) and the joint limits.
+        """
+        ik = InverseKinematics(self._plant, self._plant_context, with_joint_limits=True)
+        q = ik.q()
+        ik.AddMinimumDistanceLowerBoundConstraint(_IK_CLEARANCE_M, 0.1)
+        prog = ik.get_mutable_prog()
+        others = np.setdiff1d(np.arange(self._plant.num_positions()), self._arm)
+        fixed = self._plant.GetPositions(self._plant_context)[others]  # obstacles, fingers
+        if len(others):
+            prog.AddBoundingBoxConstraint(fixed, fixed, q[others])
+        prog.AddQuadraticErrorCost(np.eye(len(self._arm)), q_seed, q[self._arm])
+        result = Solve(prog, self.full_q(q_seed))
+        if not result.is_success():
+            return None
+        return np.asarray(result.GetSolution(q)[self._arm])
+
+    def within_limits(self, q_arm: np.ndarray) -> bool:
+        return bool(np.all(q_arm >= self._lower) and np.all(q_arm <= self._upper))
+
+
+def segment_samples(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+    """Configurations on the straight joint-space segment, CHECK_STEP_RAD apart (both ends)."""
+    steps = max(1, int(np.ceil(np.max(np.abs(q_to - q_from)) / CHECK_STEP_RAD)))
+    return q_from + np.linspace(0.0, 1.0, steps + 1)[:, None] * (q_to - q_from)
+
+
+def first_conflict(
+    scene: ObstacleScene,
+    configurations: np.ndarray,
+    times: np.ndarray,
+    obstacles: Obstacles,
+) -> int | None:
+    """Index of the first configuration that collides, or None.
+
+    Configuration k is checked against the obstacles where they are now and where they will be
+    ``times[k]`` seconds ahead along their velocities (and against the cell).
+    """
+    for k, (q, t) in enumerate(zip(configurations, times, strict=True)):
+        scene.set_obstacles(obstacles, float(t))
+        if scene.collides(q):
+            return k
+    return None
+
+
+def _free_way(scene, points, obstacles, seconds_per_rad, counter) -> bool:
+    """True if the polyline through ``points`` is collision-free, each sample at its time."""
+    elapsed = 0.0
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        samples = segment_samples(a, b)
+        step_s = float(np.max(np.abs(b - a))) * seconds_per_rad / max(len(samples) - 1, 1)
+        times = elapsed + step_s * np.arange(len(samples))
+        counter[0] += len(samples)
+        if first_conflict(scene, samples, times, obstacles) is not None:
+            return False
+        elapsed = float(times[-1])
+    return True
+
+
+def plan_detour(
+    scene: ObstacleScene,
+    *,
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
+    obstacles: Obstacles,
+    seconds_per_rad: float,
+    budget_s: float,
+    seed: int,
+) -> Detour | None:
+    """A collision-free way from q_start to q_goal, or None (goal blocked, or none in budget).
+
+    Tries the straight line, then one via configuration from IK (minimum distance, seeded at
+    the midpoint and staying close to it), then seeded random via
+    configurations around the midpoint at growing spreads. Each sample is checked against the
+    obstacles now and at the time the arm would reach it (``seconds_per_rad`` per rad of the
+    largest joint displacement), so a walking operator is met where he will be.
+
+    Args:
+        scene: the obstacle scene.
+        q_start: the rest configuration (6,), rad.
+        q_goal: the routine waypoint to rejoin (6,), rad.
+        obstacles: the seen operators with their velocities.
+        seconds_per_rad: the time estimate of the motion, s per rad.
+        budget_s: wall-clock time after which the search gives up, s.
+        seed: seeds the random via configurations.
+
+    Returns:
+        The detour, or None.
+    """
+    deadline = time.perf_counter() + float(budget_s)
+    counter = [0]
+    q_start, q_goal = np.asarray(q_start, float), np.asarray(q_goal, float)
+    arrival_s = float(np.max(np.abs(q_goal - q_start))) * seconds_per_rad
+    for t in (0.0, arrival_s):  # the goal itself, now and when the arm would arrive
+        counter[0] += 1
+        if first_conflict(scene, q_goal[None], np.array([t]), obstacles) is not None:
+            return None
+    if _free_way(scene, [q_start, q_goal], obstacles, seconds_per_rad, counter):
+        return Detour(np.stack([q_start, q_goal]), "straight", counter[0])
+    middle = 0.5 * (q_start + q_goal)
+    if time.perf_counter() > deadline:
+        return None
+    scene.set_obstacles(obstacles, 0.5 * arrival_s)
+    via = scene.ik_via(middle)
+    if via is not None and _free_way(
+        scene, [q_start, via, q_goal], obstacles, seconds_per_rad, counter
+    ):
+        return Detour(np.stack([q_start, via, q_goal]), "ik", counter[0])
+    rng = np.random.default_rng(seed)
+    for spread in _SAMPLE_SPREADS_RAD:
+        for _ in range(_SAMPLES_PER_SPREAD):
+            if time.perf_counter() > deadline:
+                return None
+            via = middle + rng.normal(0.0, spread, size=middle.shape)
+            if not scene.within_limits(via):
+                continue
+            if _free_way(scene, [q_start, via, q_goal], obstacles, seconds_per_rad, counter):
+                return Detour(np.stack([q_start, via, q_goal]), "sampled", counter[0])
+    return None
