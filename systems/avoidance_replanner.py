@@ -1,0 +1,342 @@
+"""The avoidance mode's replanner: stop on a conflict ahead, detour, rejoin the routine."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+
+from barrierless.systems.avoidance_planning import (
+    CHECK_STEP_RAD,
+    Obstacles,
+    ObstacleScene,
+    first_conflict,
+    plan_detour,
+)
+from barrierless.systems.nominal_path import NominalPath
+from barrierless.systems.operators import STATE_SIZE
+
+# Replanner phases.
+RUN, STOPPING, OFFERED, BLOCKED = "run", "stopping", "offered", "blocked"
+# The detour's time estimate: seconds per rad of the largest joint displacement, from the
+# slowest joint's velocity limit, doubled for the acceleration phases.
+_TIME_ESTIMATE_FACTOR = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplannerState:
+    """The replanner's abstract state (immutable; cloned Contexts share it)."""
+
+    phase: str
+    offered: NominalPath  # on the path output
+    active: NominalPath  # what the trajectory source runs (as far as the switches tell)
+    active_labels: tuple  # routine waypoint index of each waypoint of `active` (-1: none)
+    queue: tuple = ()  # (path, labels) to offer, one per switch, after the offered one
+    offered_labels: tuple = ()
+    switches_seen: float = 0.0
+    seen_xy: np.ndarray | None = None  # last seen states that changed, and when
+    seen_time: float = 0.0
+    velocity: np.ndarray | None = None  # (n, 2) from the last two changes, m/s
+    failed_seen: np.ndarray | None = None  # seen states of the last failed plan
+    conflicts: int = 0
+    detours: int = 0
+    failures: int = 0
+    last_planning_s: float = float("nan")  # wall-clock time of the last replanning
+
+    def __copy__(self) -> ReplannerState:
+        return self
+
+    def __deepcopy__(self, memo: dict) -> ReplannerState:
+        return self
+
+
+class AvoidanceReplanner(LeafSystem):
+    """Checks the path ahead against the seen operators; stops, detours and rejoins the routine.
+
+    .. pydrake_system::
+        name: AvoidanceReplanner
+        input_ports:
+        - seen_states
+        - path_time
+        - path_speed
+        - position_commanded
+        - path_switches
+        output_ports:
+        - path
+        - stop_request
+        - counts
+
+    Every ``update_period`` it samples the active path from the trajectory source's
+    ``path_time`` over ``horizon`` s of path time (CHECK_STEP_RAD apart) and checks each
+    configuration against the obstacles (:class:`ObstacleScene`) where the seen operators are
+    and where they will be that long ahead along their velocities (estimated from successive
+    seen states). On a conflict it raises ``stop_request`` (the supervisor's category-2 stop).
+    Once the source stands still (``path_speed`` 0) it plans a detour from the commanded
+    position to the routine's next waypoint (`plan_detour`, retimed by ``plan_path``, loop
+    False) and offers it on ``path``; the source takes it at once (it starts where the arm
+    rests). When the source reports the switch the stop is released, and the rest of the routine
+    from that waypoint (planned at construction) and then the routine loop are offered, each
+    scheduled at the rest point where the previous path ends. No detour (the waypoint blocked,
+    nothing within ``budget_s``): the stop holds, and the planning is tried again on each new
+    seen state; as soon as the path ahead is clear the stop is released on the path it was on.
+    The true operators are never read.
+
+    ``counts``: [conflicts, detours, failed plans, wall-clock seconds of the last plan].
+    """
+
+    def __init__(
+        self,
+        *,
+        scene: ObstacleScene,
+        routine: NominalPath,
+        q_waypoints: np.ndarray,
+        gripper_closed: list[bool],
+        plan_path: Callable[..., NominalPath],
+        velocity_limits: np.ndarray,
+        p_WBase_xy: np.ndarray,
+        reach: float,
+        horizon: float,
+        budget_s: float,
+        update_period: float,
+        seed: int = 0,
+    ):
+        """
+        Args:
+            scene: the obstacle scene (its slots are the seen-states slots).
+            routine: the routine loop, planned from q_waypoints and gripper_closed.
+            q_waypoints: (K, 6) the routine's waypoints, first == last (home), rad.
+            gripper_closed: K gripper states.
+            plan_path: plan_path(q_waypoints=..., gripper_closed=..., loop=False) ->
+                NominalPath, the project's toppra planning with the scenario's limits.
+            velocity_limits: (6,) joint velocity limits, rad/s (the detour's time estimate).
+            p_WBase_xy: the robot base axis, world frame, m.
+            reach: the arm's horizontal reach from it (gripper included), m: obstacles farther
+                than reach + their radius are not checked.
+            horizon: path time checked ahead, s.
+            budget_s: wall-clock time one plan may take, s.
+            update_period: seconds between checks (the control period).
+            seed: seeds the planner's random via configurations.
+        """
+        super().__init__()
+        for name, value in (
+            ("horizon", horizon),
+            ("budget_s", budget_s),
+            ("update_period", update_period),
+        ):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r} must be finite and > 0")
+        q = np.asarray(q_waypoints, dtype=float)
+        if q.ndim != 2 or len(q) != len(gripper_closed) or len(q) < 3:
+            raise ValueError(
+                f"q_waypoints (shape {q.shape}) and gripper_closed ({len(gripper_closed)}) "
+                "must give K >= 3 waypoints each"
+            )
+        self._scene = scene
+        self._routine = routine
+        self._q = q
+        self._closed = [bool(c) for c in gripper_closed]
+        self._plan_path = plan_path
+        self._seconds_per_rad = _TIME_ESTIMATE_FACTOR / float(np.min(velocity_limits))
+        self._horizon = float(horizon)
+        self._p_WBase_xy = np.asarray(p_WBase_xy, dtype=float)[:2]
+        self._reach = float(reach)
+        self._budget = float(budget_s)
+        self._seed = int(seed)
+        self._n = scene.num_slots
+        K = len(q)
+        self._routine_labels = tuple(range(K))
+        # The rest of the routine from waypoint k (1 <= k <= K - 2) to home: it starts at w_k
+        # with the gripper as it arrives there, then dwells if the state changes at w_k.
+        self._tails = {}
+        for k in range(1, K - 1):
+            tail = plan_path(
+                q_waypoints=np.vstack([q[k], q[k:]]),
+                gripper_closed=[self._closed[k - 1], *self._closed[k:]],
+                loop=False,
+            )
+            self._tails[k] = (tail, (-1, *range(k, K)))
+        initial = ReplannerState(
+            phase=RUN, offered=routine, active=routine, active_labels=self._routine_labels
+        )
+        self._seen_port = self.DeclareVectorInputPort("seen_states", STATE_SIZE * self._n)
+        self._tau_port = self.DeclareVectorInputPort("path_time", 1)
+        self._sigma_port = self.DeclareVectorInputPort("path_speed", 1)
+        self._q_port = self.DeclareVectorInputPort("position_commanded", q.shape[1])
+        self._switches_port = self.DeclareVectorInputPort("path_switches", 1)
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(update_period, 0.0, self._Update)
+        ticket = {self.xa_ticket()}
+        self.DeclareAbstractOutputPort(
+            "path", lambda: AbstractValue.Make(routine), self._CalcPath, ticket
+        )
+        self.DeclareVectorOutputPort("stop_request", BasicVector(1), self._CalcStop, ticket)
+        self.DeclareVectorOutputPort("counts", BasicVector(4), self._CalcCounts, ticket)
+
+    def get_state(self, context: Context) -> ReplannerState:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    # ------------------------------------------------------------------ pure helpers
+
+    def obstacles(self, seen: np.ndarray, velocity: np.ndarray | None) -> Obstacles:
+        states = np.asarray(seen, dtype=float).reshape(self._n, STATE_SIZE)
+        present = (states[:, 3] > 0.5) & np.all(np.isfinite(states[:, :3]), axis=1)
+        xy = np.where(present[:, None], states[:, :2], 0.0)
+        v = np.zeros((self._n, 2)) if velocity is None else np.where(present[:, None], velocity, 0)
+        return Obstacles(xy=xy, velocity=v, height=states[:, 2], present=present)
+
+    def path_ahead(self, path: NominalPath, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        """Configurations of ``path`` from tau over the horizon, and their path-time offsets."""
+        speed = max(float(np.max(np.abs(path.v0))), 1e-6)
+        step = CHECK_STEP_RAD / speed
+        offsets = np.arange(0.0, self._horizon + 0.5 * step, step)
+        q = np.array([path.position_velocity(tau + s)[0] for s in offsets])
+        return q, offsets
+
+    def conflict_ahead(self, path: NominalPath, tau: float, obstacles: Obstacles) -> bool:
+        """True if a configuration of ``path`` within the horizon from tau meets an obstacle."""
+        if not obstacles.present.any():
+            return False
+        # Nobody within reach now or at the horizon: nothing to check.
+        reach = self._reach + self._scene.radius
+        near = [
+            np.linalg.norm(xy - self._p_WBase_xy, axis=1)[obstacles.present] <= reach
+            for xy in (obstacles.xy, obstacles.at(self._horizon))
+        ]
+        if not (near[0].any() or near[1].any()):
+            return False
+        q, offsets = self.path_ahead(path, tau)
+        return first_conflict(self._scene, q, offsets, obstacles) is not None
+
+    # ------------------------------------------------------------------ update
+
+    def _Update(self, context: Context, state: State) -> None:
+        x = self.get_state(context)
+        t = context.get_time()
+        seen = np.asarray(self._seen_port.Eval(context), dtype=float).copy()
+        tau = float(self._tau_port.Eval(context)[0])
+        sigma = float(self._sigma_port.Eval(context)[0])
+        switches = float(self._switches_port.Eval(context)[0])
+        changes = {}
+        # Operator velocities from successive (changed) seen states.
+        if x.seen_xy is None or not np.array_equal(seen, x.seen_xy, equal_nan=True):
+            if x.seen_xy is not None and t > x.seen_time:
+                old = x.seen_xy.reshape(self._n, STATE_SIZE)
+                new = seen.reshape(self._n, STATE_SIZE)
+                both = (old[:, 3] > 0.5) & (new[:, 3] > 0.5)
+                v = np.where(both[:, None], (new[:, :2] - old[:, :2]) / (t - x.seen_time), 0)
+                changes["velocity"] = np.nan_to_num(v)
+            changes["seen_xy"], changes["seen_time"] = seen, t
+        velocity = changes.get("velocity", x.velocity)
+        obstacles = self.obstacles(seen, velocity)
+        # The source took the path offered: it is active now; offer the next one queued.
+        if switches > x.switches_seen:
+            changes.update(switches_seen=switches, active=x.offered, active_labels=x.offered_labels)
+            if x.queue:
+                (path, labels), *rest = x.queue
+                changes.update(offered=path, offered_labels=labels, queue=tuple(rest))
+            if x.phase == OFFERED:
+                changes["phase"] = RUN
+        x = dataclasses.replace(x, **changes)
+        if x.phase in (RUN, BLOCKED, STOPPING):
+            conflict = self.conflict_ahead(x.active, tau, obstacles)
+            if x.phase == RUN and conflict:
+                x = dataclasses.replace(x, phase=STOPPING, conflicts=x.conflicts + 1)
+            elif x.phase != RUN and not conflict:
+                x = dataclasses.replace(x, phase=RUN, failed_seen=None)  # the way is clear
+        if x.phase == BLOCKED and (
+            x.failed_seen is None or not np.array_equal(seen, x.failed_seen, equal_nan=True)
+        ):
+            x = dataclasses.replace(x, phase=STOPPING)  # new information: try again
+        if x.phase == STOPPING and sigma == 0.0:
+            q_rest = np.asarray(self._q_port.Eval(context), dtype=float).copy()
+            x = self._replan(x, tau, q_rest, obstacles, seen)
+        state.get_mutable_abstract_state(self._state_index).set_value(x)
+
+    def _replan(self, x, tau, q_rest, obstacles, seen) -> ReplannerState:
+        """From rest: a detour to the next routine waypoint of the active path, or BLOCKED."""
+        start = time.perf_counter()
+        path = x.active
+        labels = x.active_labels
+        closed = path.gripper_closed(tau)
+        opening = path.gripper_opening(tau)
+        # The next waypoint of the active path that is a routine waypoint.
+        K = len(labels)
+        j = int(path.waypoint_index(tau)) + 1
+        target = None
+        for _ in range(K):
+            if j >= K:
+                j = 1 if path.loop else K - 1
+            if labels[j] >= 0:
+                target = labels[j]
+                break
+            j += 1
+        detour = None
+        at_rest_opening = any(
+            abs(opening - self._routine.gripper_opening(r)) < 1e-9 for r in self._routine.rest_times
+        )
+        if target is not None and at_rest_opening:
+            detour = plan_detour(
+                self._scene,
+                q_start=q_rest,
+                q_goal=self._q[target],
+                obstacles=obstacles,
+                seconds_per_rad=self._seconds_per_rad,
+                budget_s=self._budget,
+                seed=self._seed + x.conflicts + x.failures,
+            )
+        if detour is None:
+            return dataclasses.replace(
+                x,
+                phase=BLOCKED,
+                failures=x.failures + 1,
+                failed_seen=seen,
+                last_planning_s=time.perf_counter() - start,
+            )
+        last = len(self._q) - 1
+        chain = []
+        if np.max(np.abs(q_rest - self._q[target])) > 0.0:
+            detour_path = self._plan_path(
+                q_waypoints=detour.q_waypoints,
+                gripper_closed=[bool(closed)] * len(detour.q_waypoints),
+                loop=False,
+            )
+            chain.append((detour_path, (-1,) * (len(detour.q_waypoints) - 1) + (target,)))
+        if target not in (0, last):
+            chain.append(self._tails[target])
+        chain.append((self._routine, self._routine_labels))
+        (offered, offered_labels), *queue = chain
+        # The check the run will make, on the retimed path: what passes it will not stop again
+        # at once (the goal is also held against the operators' motion over the horizon).
+        if offered.uid == x.active.uid or self.conflict_ahead(offered, 0.0, obstacles):
+            return dataclasses.replace(
+                x,
+                phase=BLOCKED,
+                failures=x.failures + 1,
+                failed_seen=seen,
+                last_planning_s=time.perf_counter() - start,
+            )
+        return dataclasses.replace(
+            x,
+            phase=OFFERED,
+            offered=offered,
+            offered_labels=offered_labels,
+            queue=tuple(queue),
+            detours=x.detours + 1,
+            last_planning_s=time.perf_counter() - start,
+        )
+
+    # ------------------------------------------------------------------ outputs
+
+    def _CalcPath(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.get_state(context).offered)
+
+    def _CalcStop(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, 0.0 if self.get_state(context).phase == RUN else 1.0)
+
+    def _CalcCounts(self, context: Context, output: BasicVector) -> None:
+        x = self.get_state(context)
+        output.SetFromVector([x.conflicts, x.detours, x.failures, x.last_planning_s])
