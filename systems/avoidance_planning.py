@@ -90,7 +90,9 @@ class ObstacleScene:
     Each obstacle is a free body of the scratch plant (so that Drake's minimum-distance
     constraint can map its geometry to a body) carrying a column of spheres of the obstacle
     radius, r / 2 apart, from the seen height down past the floor: its waist is 97 % of r,
-    its top sphere reaches r above the head. Pairs among obstacles and between obstacles and
+    its top sphere reaches r above the head. (Cylinders on these bodies work too, but Drake's
+    minimum-distance IK then took seconds instead of ~10 ms; geometry on no plant body, as
+    SeenOperatorGeometry registers it, crashes that constraint.) Pairs among obstacles and between obstacles and
     the cell (floor, table) are filtered: robot vs obstacle and robot vs cell remain.
     """
 
