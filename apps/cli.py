@@ -97,7 +97,8 @@ def make_parser() -> argparse.ArgumentParser:
         choices=list(MODES),
         help="operation mode (overrides the scenario): static (the paper's first: red stops), "
         "dynamic (the paper's dynamic zones: red slows to 25 %%, a stop within 200 mm of the "
-        "elbow or wrist) or dynamic_iso (a stop inside each link's ISO/TS 15066 distance)",
+        "elbow or wrist), dynamic_iso (a stop inside each link's ISO/TS 15066 distance) or "
+        "avoidance (red slows to 10 %%, detours around the seen operators, a stop while none)",
     )
     sim.add_argument(
         "--duration", type=float, metavar="S", help="simulated seconds (overrides the scenario)"

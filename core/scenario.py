@@ -18,7 +18,7 @@ from pydrake.systems.sensors import CameraConfig
 
 from barrierless.ssm import SsmResult, compute_ssm
 
-MODES = ("static", "dynamic", "dynamic_iso")  # "avoidance" arrives with its replanner.
+MODES = ("static", "dynamic", "dynamic_iso", "avoidance")
 PERCEPTIONS = ("ground_truth", "rendered", "surrogate")
 ARMS = ("dynamic", "kinematic")  # Scenario.station.arm
 DETECTOR_KINDS = ("cnn", "geometric", "cnn_or_geometric")
@@ -145,6 +145,31 @@ class DynamicModeTable:
     all_links: bool = False
     # Radius of the cylinder that stands for a seen operator, m.
     operator_radius: float = 0.25
+
+
+@dc.dataclass
+class AvoidanceModeTable:
+    """The avoidance mode: zones slow the robot; a replanner detours around the seen operators.
+
+    The seen operators' cylinders (radius ``dynamic_mode.operator_radius``), inflated by
+    ``margin``, are obstacles. Every control cycle the replanner checks the remaining path over
+    ``horizon`` s of path time against them, now and moved along each operator's velocity (from
+    successive seen states). On a conflict it requests a category-2 stop and, once the arm is
+    at rest, plans a detour to the routine's next waypoint (systems/avoidance_planning.py). No
+    detour within ``planning_budget``, or that waypoint blocked: the arm stays stopped until the
+    way is clear.
+    """
+
+    # Speed scales (share of nominal path speed) per zone of the closest operator.
+    green: float = 1.0
+    yellow: float = 0.5
+    red: float = 0.1
+    # Added to the seen cylinders' radius to make the obstacles, m.
+    margin: float = 0.1
+    # Path time ahead of the arm that is checked against the obstacles, s.
+    horizon: float = 0.5
+    # Wall-clock time one replanning may take before it gives up (the arm stays stopped), s.
+    planning_budget: float = 0.2
 
 
 @dc.dataclass
@@ -399,8 +424,9 @@ class Scenario:
     operators: list[Operator] = dc.field(default_factory=list)
     # Operation mode: "static" (green 100 %, yellow 50 %, red category-2 stop), "dynamic" (the
     # paper's dynamic zones: 100 / 50 / 25 %, a stop while a seen operator is within 200 mm of
-    # the elbow or wrist) or "dynamic_iso" (the same speeds, a stop inside each link's ISO/TS
-    # 15066 protective distance from its actual speed); see DynamicModeTable.
+    # the elbow or wrist), "dynamic_iso" (the same speeds, a stop inside each link's ISO/TS
+    # 15066 protective distance from its actual speed; see DynamicModeTable) or "avoidance"
+    # (100 / 50 / 10 %, detours around the seen operators; see AvoidanceModeTable).
     mode: str = "static"
     # Fences and walls (operators' paths may not cross them).
     guards: list[Guard] = dc.field(default_factory=list)
@@ -410,6 +436,8 @@ class Scenario:
     static_mode: StaticModeTable = dc.field(default_factory=StaticModeTable)
     # Speed scales and stop rule of the dynamic modes.
     dynamic_mode: DynamicModeTable = dc.field(default_factory=DynamicModeTable)
+    # Speed scales, obstacles and replanning of the avoidance mode.
+    avoidance_mode: AvoidanceModeTable = dc.field(default_factory=AvoidanceModeTable)
     # Stops and restarts.
     stops: StopRules = dc.field(default_factory=StopRules)
     # SSM inputs; the zone boundaries are computed from them.

@@ -318,6 +318,20 @@ def validate_scenario(
         s.dynamic_mode.monitored_links,
         "must name at least one body (or set all_links: true)",
     )
+    for name in ("green", "yellow", "red"):
+        value = getattr(s.avoidance_mode, name)
+        _require(
+            _finite(value) and 0 <= value <= 1,
+            source,
+            f"avoidance_mode.{name}",
+            value,
+            "must be in [0, 1]",
+        )
+    for name in ("margin", "horizon", "planning_budget"):
+        value = getattr(s.avoidance_mode, name)
+        _require(
+            _finite(value) and value > 0, source, f"avoidance_mode.{name}", value, "must be > 0"
+        )
     for name in ("restart_delay", "chatter_window"):
         value = getattr(s.stops, name)
         _require(_finite(value) and value >= 0, source, f"stops.{name}", value, "must be >= 0")

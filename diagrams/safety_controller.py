@@ -35,6 +35,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ZeroOrderHold
 
+from barrierless.diagrams.avoidance import add_avoidance_replanner
 from barrierless.diagrams.dynamic_zones import add_link_clearance
 from barrierless.diagrams.routine import plan_routine_waypoints
 from barrierless.diagrams.station import camera_port_name, scenario_cameras, station_cameras
@@ -294,8 +295,11 @@ def make_safety_controller(
         ),
     )
     static = scenario.mode == "static"
-    # Static: red stops. Dynamic modes: red slows, a negative link clearance stops.
+    avoidance = scenario.mode == "avoidance"
+    # Static: red stops. Dynamic modes: red slows, a negative link clearance stops. Avoidance:
+    # red slows, the replanner's request (a conflict ahead, no detour) stops.
     table = scenario.static_mode if static else scenario.dynamic_mode
+    table = scenario.avoidance_mode if avoidance else table
     supervisor = builder.AddNamedSystem(
         "mode_supervisor",
         ModeSupervisor(
@@ -304,12 +308,13 @@ def make_safety_controller(
             yellow_scale=table.yellow,
             red_scale=0.0 if static else table.red,
             stop_in_red=static,
-            use_clearance=not static,
+            use_clearance=not (static or avoidance),
+            use_stop_request=avoidance,
             restart_delay=scenario.stops.restart_delay,
             chatter_window=scenario.stops.chatter_window,
         ),
     )
-    if not static:
+    if not (static or avoidance):
         clearance = add_link_clearance(builder, scenario, seen_states, num_slots)
         builder.Connect(clearance, supervisor.GetInputPort("clearance"))
     path = plan_nominal_path(
@@ -330,7 +335,25 @@ def make_safety_controller(
             initial_speed_scale=table.green,
         ),
     )
-    builder.Connect(planner.GetOutputPort("path"), trajectory.GetInputPort("path"))
+    if avoidance:
+        # The replanner feeds the source; the routine planner keeps the routine (for set_trial).
+        replanner = add_avoidance_replanner(
+            builder,
+            scenario,
+            seen_states=seen_states,
+            num_slots=num_slots,
+            routine=path,
+            q_waypoints=model.q_waypoints,
+            gripper_closed=model.gripper_closed,
+            velocity_limits=model.arm_velocity_limits,
+            p_WBase=model.p_WBase,
+            trajectory=trajectory,
+        )
+        builder.Connect(
+            replanner.GetOutputPort("stop_request"), supervisor.GetInputPort("stop_request")
+        )
+    else:
+        builder.Connect(planner.GetOutputPort("path"), trajectory.GetInputPort("path"))
     builder.Connect(seen_states, classifier.GetInputPort("operator_states"))
     builder.Connect(classifier.GetOutputPort("closest"), supervisor.GetInputPort("closest"))
     builder.Connect(supervisor.GetOutputPort("speed_scale"), trajectory.GetInputPort("speed_scale"))
