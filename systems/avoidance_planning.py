@@ -11,7 +11,7 @@ collide at q?" (robot vs obstacles, and robot vs the cell's table and floor) wit
 velocities; `plan_detour` finds a collision-free joint-space way from a rest configuration to a
 goal: the straight line, else one via configuration from Drake's InverseKinematics (minimum
 distance to every obstacle and to the cell), else seeded random via configurations around the
-midpoint. Retiming is the caller's (`plan_nominal_path`).
+midpoint, else RRT-Connect with shortcutting. Retiming is the caller's (`plan_nominal_path`).
 """
 
 from __future__ import annotations
@@ -46,6 +46,10 @@ _IK_CLEARANCE_M = 0.02
 # Random via configurations: spreads around the midpoint (rad) and tries per spread.
 _SAMPLE_SPREADS_RAD = (0.3, 0.6, 1.0)
 _SAMPLES_PER_SPREAD = 20
+# RRT-Connect: joint-space box around start and goal, extension step (rad); shortcut tries.
+_RRT_BOX_RAD = 1.0
+_RRT_STEP_RAD = 0.2
+_SHORTCUT_TRIES = 30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +79,7 @@ class Detour:
 
     Attributes:
         q_waypoints: (K, 6) start, via configurations, goal (rad).
-        method: "straight", "ik" or "sampled".
+        method: "straight", "ik", "sampled" or "rrt_connect".
         checks: collision checks it took.
     """
 
@@ -250,6 +254,24 @@ def first_conflict(
     return None
 
 
+def blocked_end(
+    scene: ObstacleScene,
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
+    obstacles: Obstacles,
+    arrival_s: float,
+) -> str | None:
+    """Why no detour can exist, if an end is blocked: "goal" (the waypoint meets an obstacle
+    now or at the arrival time) or "start" (the arm stands inside an inflated obstacle); None
+    if both ends are free."""
+    for t in (0.0, arrival_s):
+        if first_conflict(scene, q_goal[None], np.array([t]), obstacles) is not None:
+            return "goal"
+    if first_conflict(scene, q_start[None], np.zeros(1), obstacles) is not None:
+        return "start"
+    return None
+
+
 def _free_way(scene, points, obstacles, seconds_per_rad, counter) -> bool:
     """True if the polyline through ``points`` is collision-free, each sample at its time."""
     elapsed = 0.0
@@ -274,11 +296,13 @@ def plan_detour(
     budget_s: float,
     seed: int,
 ) -> Detour | None:
-    """A collision-free way from q_start to q_goal, or None (goal blocked, or none in budget).
+    """A collision-free way from q_start to q_goal, or None (an end blocked, see
+    `blocked_end`, or no way found within the budget).
 
     Tries the straight line, then one via configuration from IK (minimum distance, seeded at
-    the midpoint and staying close to it), then seeded random via
-    configurations around the midpoint at growing spreads. Each sample is checked against the
+    the midpoint and staying close to it), then seeded random via configurations around the
+    midpoint at growing spreads, then RRT-Connect in a joint-space box around start and goal
+    (edges checked against the obstacles now and where they will be on arrival), shortcut. Each sample is checked against the
     obstacles now and at the time the arm would reach it (``seconds_per_rad`` per rad of the
     largest joint displacement), so a walking operator is met where he will be.
 
@@ -298,10 +322,8 @@ def plan_detour(
     counter = [0]
     q_start, q_goal = np.asarray(q_start, float), np.asarray(q_goal, float)
     arrival_s = float(np.max(np.abs(q_goal - q_start))) * seconds_per_rad
-    for t in (0.0, arrival_s):  # the goal itself, now and when the arm would arrive
-        counter[0] += 1
-        if first_conflict(scene, q_goal[None], np.array([t]), obstacles) is not None:
-            return None
+    if blocked_end(scene, q_start, q_goal, obstacles, arrival_s) is not None:
+        return None
     if _free_way(scene, [q_start, q_goal], obstacles, seconds_per_rad, counter):
         return Detour(np.stack([q_start, q_goal]), "straight", counter[0])
     middle = 0.5 * (q_start + q_goal)
@@ -323,4 +345,79 @@ def plan_detour(
                 continue
             if _free_way(scene, [q_start, via, q_goal], obstacles, seconds_per_rad, counter):
                 return Detour(np.stack([q_start, via, q_goal]), "sampled", counter[0])
+    scene.set_obstacles(obstacles, arrival_s)  # the obstacles now and where they will be
+    points = _rrt_connect(scene, q_start, q_goal, rng, deadline, counter)
+    if points is None:
+        return None
+    points = _shortcut(scene, points, rng, counter)
+    if not _free_way(scene, points, obstacles, seconds_per_rad, counter):
+        return None
+    return Detour(np.stack(points), "rrt_connect", counter[0])
+
+
+def _edge_free(scene: ObstacleScene, a: np.ndarray, b: np.ndarray, counter) -> bool:
+    """The segment a-b misses the obstacles as they are posed now in the scene."""
+    for q in segment_samples(a, b)[1:]:
+        counter[0] += 1
+        if scene.collides(q):
+            return False
+    return True
+
+
+def _rrt_connect(scene, q_start, q_goal, rng, deadline, counter):
+    """RRT-Connect (Kuffner & LaValle 2000) in joint space, in a box around start and goal.
+
+    Returns the polyline start .. goal, or None when the deadline passes.
+    """
+    low = np.maximum(np.minimum(q_start, q_goal) - _RRT_BOX_RAD, scene._lower)
+    high = np.minimum(np.maximum(q_start, q_goal) + _RRT_BOX_RAD, scene._upper)
+    trees = [[q_start], [q_goal]]
+    parents = [[-1], [-1]]
+
+    def extend(k, target):
+        nodes = trees[k]
+        i = int(np.argmin([np.max(np.abs(n - target)) for n in nodes]))
+        step = target - nodes[i]
+        length = np.max(np.abs(step))
+        new = target if length <= _RRT_STEP_RAD else nodes[i] + step * (_RRT_STEP_RAD / length)
+        if not _edge_free(scene, nodes[i], new, counter):
+            return None
+        nodes.append(new)
+        parents[k].append(i)
+        return new
+
+    def branch(k, i):
+        out = []
+        while i >= 0:
+            out.append(trees[k][i])
+            i = parents[k][i]
+        return out
+
+    k = 0
+    while time.perf_counter() < deadline:
+        new = extend(k, rng.uniform(low, high))
+        if new is not None:
+            # Connect: the other tree grows toward the new node until it reaches it or is stopped.
+            while True:
+                reached = extend(1 - k, new)
+                if reached is None:
+                    break
+                if np.max(np.abs(reached - new)) == 0.0:
+                    a = branch(k, len(trees[k]) - 1)
+                    b = branch(1 - k, len(trees[1 - k]) - 1)
+                    start_side, goal_side = (a, b) if k == 0 else (b, a)
+                    return start_side[::-1] + goal_side[1:]
+        k = 1 - k
     return None
+
+
+def _shortcut(scene, points, rng, counter):
+    """Drops the vertices between pairs that see each other (random pairs, then greedy)."""
+    points = list(points)
+    for _ in range(_SHORTCUT_TRIES):
+        if len(points) <= 2:
+            break
+        i, j = sorted(rng.choice(len(points), size=2, replace=False))
+        if j - i > 1 and _edge_free(scene, points[i], points[j], counter):
+            points = points[: i + 1] + points[j:]
+    return points

@@ -14,6 +14,7 @@ from barrierless.systems.avoidance_planning import (
     CHECK_STEP_RAD,
     Obstacles,
     ObstacleScene,
+    blocked_end,
     first_conflict,
     plan_detour,
 )
@@ -46,6 +47,10 @@ class ReplannerState:
     detours: int = 0
     failures: int = 0
     last_planning_s: float = float("nan")  # wall-clock time of the last replanning
+    # Why the last plan failed: "goal" (the waypoint blocked), "start" (the arm stands inside
+    # an inflated obstacle), "search" (no way within the budget), "retimed" (the retimed path
+    # meets an obstacle over the horizon), "gripper" (stopped during a gripper move).
+    last_failure: str = ""
 
     def __copy__(self) -> ReplannerState:
         return self
@@ -274,28 +279,38 @@ class AvoidanceReplanner(LeafSystem):
                 target = labels[j]
                 break
             j += 1
-        detour = None
         at_rest_opening = any(
             abs(opening - self._routine.gripper_opening(r)) < 1e-9 for r in self._routine.rest_times
         )
-        if target is not None and at_rest_opening:
-            detour = plan_detour(
-                self._scene,
-                q_start=q_rest,
-                q_goal=self._q[target],
-                obstacles=obstacles,
-                seconds_per_rad=self._seconds_per_rad,
-                budget_s=self._budget,
-                seed=self._seed + x.conflicts + x.failures,
-            )
-        if detour is None:
+
+        def failed(why: str) -> ReplannerState:
             return dataclasses.replace(
                 x,
                 phase=BLOCKED,
                 failures=x.failures + 1,
                 failed_seen=seen,
+                last_failure=why,
                 last_planning_s=time.perf_counter() - start,
             )
+
+        if target is None or not at_rest_opening:
+            return failed("gripper")
+        q_goal = self._q[target]
+        arrival_s = float(np.max(np.abs(q_goal - q_rest))) * self._seconds_per_rad
+        why = blocked_end(self._scene, q_rest, q_goal, obstacles, arrival_s)
+        if why is not None:
+            return failed(why)
+        detour = plan_detour(
+            self._scene,
+            q_start=q_rest,
+            q_goal=q_goal,
+            obstacles=obstacles,
+            seconds_per_rad=self._seconds_per_rad,
+            budget_s=self._budget,
+            seed=self._seed + x.conflicts + x.failures,
+        )
+        if detour is None:
+            return failed("search")
         last = len(self._q) - 1
         chain = []
         if np.max(np.abs(q_rest - self._q[target])) > 0.0:
@@ -312,13 +327,7 @@ class AvoidanceReplanner(LeafSystem):
         # The check the run will make, on the retimed path: what passes it will not stop again
         # at once (the goal is also held against the operators' motion over the horizon).
         if offered.uid == x.active.uid or self.conflict_ahead(offered, 0.0, obstacles):
-            return dataclasses.replace(
-                x,
-                phase=BLOCKED,
-                failures=x.failures + 1,
-                failed_seen=seen,
-                last_planning_s=time.perf_counter() - start,
-            )
+            return failed("retimed")
         return dataclasses.replace(
             x,
             phase=OFFERED,

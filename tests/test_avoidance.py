@@ -151,6 +151,7 @@ def test_a_blocked_target_keeps_the_arm_stopped_until_the_way_is_clear():
     replanner = runner.cell.controller.GetSubsystemByName("avoidance_replanner")
     x = replanner.get_state(replanner.GetMyContextFromRoot(runner.simulator.get_context()))
     assert x.failures >= 1 and x.detours == 0 and x.phase == RUN
+    assert x.last_failure in ("goal", "start")  # an end blocked, not a failed search
     stopped = log.protective_stop > 0.5
     first = np.argmax(stopped)
     release = first + np.argmax(~stopped[first:])
