@@ -37,7 +37,7 @@ def _common(p) -> None:
     p.add_argument(
         "--mode",
         choices=list(MODES),
-        help="operation mode (overrides the scenario): static, dynamic, dynamic_iso; the "
+        help="operation mode (overrides the scenario): static, dynamic, dynamic_iso, avoidance; the "
         "stop-time property is judged in static mode only",
     )
     p.add_argument(

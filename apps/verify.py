@@ -75,7 +75,7 @@ def add_verify_parser(sub) -> None:
     p.add_argument(
         "--mode",
         choices=list(MODES),
-        help="operation mode (overrides the scenario): static, dynamic, dynamic_iso; the "
+        help="operation mode (overrides the scenario): static, dynamic, dynamic_iso, avoidance; the "
         "stop-time property is judged in static mode only",
     )
     p.add_argument(
