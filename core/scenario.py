@@ -154,10 +154,10 @@ class AvoidanceModeTable:
     The seen operators' cylinders (radius ``dynamic_mode.operator_radius``), inflated by
     ``margin``, are obstacles. Every control cycle the replanner checks the remaining path over
     ``horizon`` s of path time against them, now and moved along each operator's velocity (from
-    successive seen states). On a conflict it requests a category-2 stop and, once the arm is
-    at rest, plans a detour to the routine's next waypoint (systems/avoidance_planning.py). No
-    detour within ``planning_budget``, or that waypoint blocked: the arm stays stopped until the
-    way is clear.
+    seen states ``velocity_window`` apart). On a conflict it requests a category-2 stop and, once
+    the arm is at rest, plans a detour to the routine's next waypoint
+    (systems/avoidance_planning.py). No detour within ``planning_budget``, or that waypoint
+    blocked: the arm stays stopped until the way is clear.
     """
 
     # Speed scales (share of nominal path speed) per zone of the closest operator.
@@ -170,6 +170,10 @@ class AvoidanceModeTable:
     horizon: float = 0.5
     # Wall-clock time one replanning may take before it gives up (the arm stays stopped), s.
     planning_budget: float = 0.2
+    # An operator's velocity is the difference of his seen positions at least this far apart in
+    # time, s: 0.2 s (6 camera frames) keeps the rendered chain's noise from flickering the
+    # prediction.
+    velocity_window: float = 0.2
 
 
 @dc.dataclass

@@ -327,7 +327,7 @@ def validate_scenario(
             value,
             "must be in [0, 1]",
         )
-    for name in ("margin", "horizon", "planning_budget"):
+    for name in ("margin", "horizon", "planning_budget", "velocity_window"):
         value = getattr(s.avoidance_mode, name)
         _require(
             _finite(value) and value > 0, source, f"avoidance_mode.{name}", value, "must be > 0"

@@ -64,6 +64,7 @@ def add_avoidance_replanner(
             reach=scenario.ssm.robot_reach,
             horizon=config.horizon,
             budget_s=config.planning_budget,
+            velocity_window=config.velocity_window,
             update_period=scenario.rates.control_period,
             seed=scenario.random_seed,
         ),

@@ -39,9 +39,9 @@ class ReplannerState:
     queue: tuple = ()  # (path, labels) to offer, one per switch, after the offered one
     offered_labels: tuple = ()
     switches_seen: float = 0.0
-    seen_xy: np.ndarray | None = None  # last seen states that changed, and when
+    seen_xy: np.ndarray | None = None  # the seen states velocities are measured from, and when
     seen_time: float = 0.0
-    velocity: np.ndarray | None = None  # (n, 2) from the last two changes, m/s
+    velocity: np.ndarray | None = None  # (n, 2) m/s
     failed_seen: np.ndarray | None = None  # seen states of the last failed plan
     conflicts: int = 0
     detours: int = 0
@@ -78,9 +78,9 @@ class AvoidanceReplanner(LeafSystem):
     Every ``update_period`` it samples the active path from the trajectory source's
     ``path_time`` over ``horizon`` s of path time (CHECK_STEP_RAD apart) and checks each
     configuration against the obstacles (:class:`ObstacleScene`) where the seen operators are
-    and where they will be that long ahead along their velocities (estimated from successive
-    seen states). On a conflict it raises ``stop_request`` (the supervisor's category-2 stop).
-    Once the source stands still (``path_speed`` 0) it plans a detour from the commanded
+    and where they will be that long ahead along their velocities (differences of seen states
+    ``velocity_window`` apart). On a conflict it raises ``stop_request`` (the supervisor's
+    category-2 stop). Once the source stands still (``path_speed`` 0) it plans a detour from the commanded
     position to the routine's next waypoint (`plan_detour`, retimed by ``plan_path``, loop
     False) and offers it on ``path``; the source takes it at once (it starts where the arm
     rests). When the source reports the switch the stop is released, and the rest of the routine
@@ -106,6 +106,7 @@ class AvoidanceReplanner(LeafSystem):
         reach: float,
         horizon: float,
         budget_s: float,
+        velocity_window: float,
         update_period: float,
         seed: int = 0,
     ):
@@ -123,6 +124,8 @@ class AvoidanceReplanner(LeafSystem):
                 than reach + their radius are not checked.
             horizon: path time checked ahead, s.
             budget_s: wall-clock time one plan may take, s.
+            velocity_window: an operator's velocity is the difference of seen states at
+                least this far apart over their time, s (a shorter one amplifies the noise).
             update_period: seconds between checks (the control period).
             seed: seeds the planner's random via configurations.
         """
@@ -130,6 +133,7 @@ class AvoidanceReplanner(LeafSystem):
         for name, value in (
             ("horizon", horizon),
             ("budget_s", budget_s),
+            ("velocity_window", velocity_window),
             ("update_period", update_period),
         ):
             if not (np.isfinite(value) and value > 0):
@@ -150,6 +154,7 @@ class AvoidanceReplanner(LeafSystem):
         self._p_WBase_xy = np.asarray(p_WBase_xy, dtype=float)[:2]
         self._reach = float(reach)
         self._budget = float(budget_s)
+        self._velocity_window = float(velocity_window)
         self._seed = int(seed)
         self._n = scene.num_slots
         K = len(q)
@@ -226,16 +231,22 @@ class AvoidanceReplanner(LeafSystem):
         sigma = float(self._sigma_port.Eval(context)[0])
         switches = float(self._switches_port.Eval(context)[0])
         changes = {}
-        # Operator velocities from successive (changed) seen states.
-        if x.seen_xy is None or not np.array_equal(seen, x.seen_xy, equal_nan=True):
-            if x.seen_xy is not None and t > x.seen_time:
-                old = x.seen_xy.reshape(self._n, STATE_SIZE)
-                new = seen.reshape(self._n, STATE_SIZE)
-                both = (old[:, 3] > 0.5) & (new[:, 3] > 0.5)
-                v = np.where(both[:, None], (new[:, :2] - old[:, :2]) / (t - x.seen_time), 0)
-                changes["velocity"] = np.nan_to_num(v)
+        # Operator velocities: differences of seen states at least velocity_window apart.
+        if x.seen_xy is None:
+            changes["seen_xy"], changes["seen_time"] = seen, t
+        elif t - x.seen_time >= self._velocity_window - 1e-9 and not np.array_equal(
+            seen, x.seen_xy, equal_nan=True
+        ):
+            old = x.seen_xy.reshape(self._n, STATE_SIZE)
+            new = seen.reshape(self._n, STATE_SIZE)
+            both = (old[:, 3] > 0.5) & (new[:, 3] > 0.5)
+            v = np.where(both[:, None], (new[:, :2] - old[:, :2]) / (t - x.seen_time), 0)
+            changes["velocity"] = np.nan_to_num(v)
             changes["seen_xy"], changes["seen_time"] = seen, t
         velocity = changes.get("velocity", x.velocity)
+        if velocity is not None:  # a slot that was empty at the reference has no velocity yet
+            reference = changes.get("seen_xy", x.seen_xy).reshape(self._n, STATE_SIZE)
+            velocity = np.where((reference[:, 3] > 0.5)[:, None], velocity, 0.0)
         obstacles = self.obstacles(seen, velocity)
         # The source took the path offered: it is active now; offer the next one queued.
         if switches > x.switches_seen:

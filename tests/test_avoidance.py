@@ -216,3 +216,35 @@ def test_the_supervisor_stops_on_the_replanners_request_and_slows_in_red():
         simulator.AdvanceTo((k + 0.5) * 0.008)
         assert scale.Eval(context)[0] == pytest.approx(expected), (k, request)
     assert supervisor.GetOutputPort("stop_count").Eval(context)[0] == 1
+
+
+def test_operator_velocity_is_measured_over_the_window_and_keeps_the_noise_down():
+    frame = 1.0 / 30.0
+
+    def velocity_error(text):
+        """RMS error of the replanner's velocity over a walk seen with 1 cm of noise."""
+        scenario = load_scenario(None, scenario_text=text)
+        replanner = build_cell(scenario).controller.GetSubsystemByName("avoidance_replanner")
+        simulator = Simulator(replanner)
+        context = simulator.get_mutable_context()
+        for name, value in (("path_time", [0.0]), ("path_speed", [1.0]), ("path_switches", [0.0])):
+            replanner.GetInputPort(name).FixValue(context, value)
+        replanner.GetInputPort("position_commanded").FixValue(context, np.zeros(6))
+        rng = np.random.default_rng(0)
+        errors = []
+        for k in range(60):  # 2 s walking at -1.25 m/s along x
+            x = 3.0 - 1.25 * k * frame + rng.normal(0.0, 0.01)
+            replanner.GetInputPort("seen_states").FixValue(context, [x, 0.0, 1.75, 1.0])
+            simulator.AdvanceTo((k + 1) * frame)
+            v = replanner.get_state(context).velocity
+            if k >= 15:
+                assert abs(v[0, 1]) < 1e-12
+                errors.append(v[0, 0] + 1.25)
+        return float(np.sqrt(np.mean(np.square(errors))))
+
+    windowed = velocity_error(STILL % BESIDE_XY)  # the default 0.2 s
+    one_frame = velocity_error(
+        (STILL % BESIDE_XY).replace("{red: 1.0,", "{velocity_window: 0.03, red: 1.0,")
+    )
+    assert windowed < 0.15
+    assert one_frame > 3 * windowed  # frame to frame, the same noise gives far more
