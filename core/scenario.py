@@ -22,6 +22,7 @@ MODES = ("static", "dynamic", "dynamic_iso")  # "avoidance" arrives with its rep
 PERCEPTIONS = ("ground_truth", "rendered", "surrogate")
 ARMS = ("dynamic", "kinematic")  # Scenario.station.arm
 DETECTOR_KINDS = ("cnn", "geometric")
+FUSIONS = ("auto", "world")  # PerceptionConfig.fusion
 
 
 @dc.dataclass
@@ -330,6 +331,18 @@ class DepthNoise:
 
 
 @dc.dataclass
+class SceneCamera:
+    """One camera of a cell with several (an entry of Scenario.cameras)."""
+
+    # The camera (Drake's CameraConfig schema). Its name names the station's ports
+    # (camera_<name>.depth_image_16u); every camera of a cell runs at the same fps and
+    # capture_offset (the detector runs once per instant over all of them).
+    config: CameraConfig = dc.field(default_factory=default_camera)
+    # Its own depth error model.
+    depth_noise: DepthNoise = dc.field(default_factory=DepthNoise)
+
+
+@dc.dataclass
 class DetectorConfig:
     """The head detector."""
 
@@ -361,6 +374,37 @@ class TrackerConfig:
 
 
 @dc.dataclass
+class WorldTrackerConfig:
+    """The world tracker of a cell with several cameras: one track per person, in metres.
+
+    Lost-track rule: a track that misses its detections is reported where it was last seen, or
+    at its constant-velocity prediction when that is nearer the robot base (its zone stays, or
+    becomes more cautious). Inside the protective area it is held so until it is seen again (a
+    detection within gating + human_speed x the time since it was seen revives it) or
+    `lost_timeout` passes; outside it, it is deleted after `max_age` missed frames. A detection
+    that no track explains starts a new track; while a held track could have reached it, it
+    revives that track instead, unless it lies at the edge of the covered area (within
+    `entry_margin` of a point no camera sees: where a new person can come in).
+    """
+
+    # Detections of different cameras closer than this are one head, m.
+    merge_radius: float = 0.2
+    # Largest distance between a track's prediction and a detection that may be matched, m.
+    gating: float = 0.3
+    # Missed frames a track outside the protective area survives (coasting), then deleted.
+    max_age: int = 10
+    # Frames a new track must be matched before it is reported.
+    min_hits: int = 2
+    # Kalman filter noise: measurement sigma (m) and acceleration sigma (m/s^2).
+    measurement_sigma: float = 0.01
+    acceleration_sigma: float = 2.5
+    # How long a track lost inside the protective area is held, s.
+    lost_timeout: float = 2.0
+    # A detection this close to the edge of what the cameras see may be a new person, m.
+    entry_margin: float = 0.3
+
+
+@dc.dataclass
 class PerceptionConfig:
     """The rendered perception chain (used when Scenario.perception == "rendered")."""
 
@@ -373,6 +417,10 @@ class PerceptionConfig:
     processing_latency: float = 0.015625
     detector: DetectorConfig = dc.field(default_factory=DetectorConfig)
     tracker: TrackerConfig = dc.field(default_factory=TrackerConfig)
+    # How tracks are formed: "auto" (SORT in the image with one camera, the world tracker with
+    # several) or "world" (the world tracker, with its lost-track rule, for any camera count).
+    fusion: str = "auto"
+    world_tracker: WorldTrackerConfig = dc.field(default_factory=WorldTrackerConfig)
     # With perception "surrogate": the rendered chain's error statistics (package:// or a path),
     # fitted by `barrierless fit-surrogate` on evaluate-zones recordings.
     surrogate: str = "package://barrierless/perception_surrogate.json"
@@ -412,10 +460,13 @@ class Scenario:
     # "surrogate" (the rendered chain's output drawn from the truth with the error statistics of
     # perception_config.surrogate: for Monte Carlo, tens of times cheaper than rendering).
     perception: str = "ground_truth"
-    # The overhead depth camera (Drake's CameraConfig schema).
+    # The overhead depth camera (Drake's CameraConfig schema), for a cell with one camera.
     camera: CameraConfig = dc.field(default_factory=default_camera)
-    # The camera's depth error model.
+    # The camera's depth error model, for a cell with one camera.
     depth_noise: DepthNoise = dc.field(default_factory=DepthNoise)
+    # Several cameras, each with its own depth error model. When given, `camera` and
+    # `depth_noise` must not be (a file that sets both is refused); empty: the one `camera`.
+    cameras: list[SceneCamera] = dc.field(default_factory=list)
     # Detector, tracker and estimator settings.
     perception_config: PerceptionConfig = dc.field(default_factory=PerceptionConfig)
     # Periods.
@@ -447,6 +498,34 @@ class ScenarioError(ValueError):
         self.value = value
         self.problem = problem
         super().__init__(f"{source}: {field}={value!r}: {problem}")
+
+
+def scene_cameras(scenario: Scenario) -> list[SceneCamera]:
+    """The scenario's cameras with their depth error models: `cameras`, or the one `camera`."""
+    if scenario.cameras:
+        return list(scenario.cameras)
+    return [SceneCamera(config=scenario.camera, depth_noise=scenario.depth_noise)]
+
+
+def camera_rate(scenario: Scenario) -> tuple[float, float]:
+    """(fps, capture_offset) of the scenario's cameras (validated equal for all of them)."""
+    first = scene_cameras(scenario)[0].config
+    return float(first.fps), float(first.capture_offset)
+
+
+def protective_radius(scenario: Scenario) -> float:
+    """max(S_b, reach + C + v_h (T_r + T_s + camera period + processing latency)), metres: the
+    disc around the base from which a person walking at v_h reaches the robot's reach envelope
+    within the system's response time."""
+    ssm = scenario_ssm(scenario)
+    p = scenario.ssm
+    response = (
+        p.reaction_time
+        + p.stop_time
+        + 1.0 / camera_rate(scenario)[0]
+        + scenario.perception_config.processing_latency
+    )
+    return max(ssm.S_b_m, p.robot_reach + p.intrusion_distance + p.human_speed * response)
 
 
 def scenario_ssm(scenario: Scenario) -> SsmResult:

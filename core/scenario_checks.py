@@ -6,7 +6,7 @@ import math
 import pathlib
 import xml.etree.ElementTree as ET
 
-from barrierless.scenario import Scenario, ScenarioError
+from barrierless.scenario import FUSIONS, Scenario, ScenarioError
 
 # The models folder: beside core/ in the repository (and an editable install), inside the
 # barrierless package in a wheel. Found by path, not by importing barrierless.models (a layer up).
@@ -143,3 +143,107 @@ def _validate_verification(s: Scenario, source: str) -> None:
         r,
         f"is off the floor (x in [{x_min:g}, {x_max:g}], y in [{y_min:g}, {y_max:g}])",
     )
+
+
+def _validate_depth_noise(noise, source: str, where: str) -> None:
+    """The depth error model's ranges (systems/depth_noise.check_noise repeats them at build)."""
+    for name in ("axial_a", "axial_b", "disparity_step", "edge_jump", "min_range"):
+        value = getattr(noise, name)
+        _require(_finite(value) and value >= 0, source, f"{where}.{name}", value, "must be >= 0")
+    for name in ("edge_hole_probability", "dropout_probability"):
+        value = getattr(noise, name)
+        _require(
+            _finite(value) and 0 <= value <= 1,
+            source,
+            f"{where}.{name}",
+            value,
+            "must be in [0, 1]",
+        )
+    _require(
+        _finite(noise.max_range) and noise.max_range > noise.min_range,
+        source,
+        f"{where}.max_range",
+        noise.max_range,
+        f"must be > min_range={noise.min_range!r}",
+    )
+    border = list(noise.border_px)
+    _require(
+        len(border) == 4 and all(b >= 0 for b in border),
+        source,
+        f"{where}.border_px",
+        noise.border_px,
+        "must be 4 integers >= 0 [left, right, top, bottom]",
+    )
+
+
+def validate_cameras(s: Scenario, source: str) -> None:
+    """The cameras: one `camera`, or `cameras` with unique names, one common rate and offset."""
+    if not s.cameras:
+        camera = s.camera
+        _require(
+            _finite(camera.fps) and camera.fps > 0, source, "camera.fps", camera.fps, "must be > 0"
+        )
+        _validate_depth_noise(s.depth_noise, source, "depth_noise")
+        return
+    names = {}
+    first = s.cameras[0].config
+    for i, entry in enumerate(s.cameras):
+        where = f"cameras[{i}]"
+        camera = entry.config
+        _require(bool(camera.name), source, f"{where}.config.name", camera.name, "must be set")
+        _require(
+            camera.name not in names,
+            source,
+            f"{where}.config.name",
+            camera.name,
+            f"is used twice (also cameras[{names.get(camera.name)}])",
+        )
+        names[camera.name] = i
+        _require(
+            _finite(camera.fps) and camera.fps > 0,
+            source,
+            f"{where}.config.fps",
+            camera.fps,
+            "must be > 0",
+        )
+        _require(
+            camera.fps == first.fps,
+            source,
+            f"{where}.config.fps",
+            camera.fps,
+            f"must equal cameras[0].config.fps={first.fps!r} (one detector pass per instant)",
+        )
+        _require(
+            camera.capture_offset == first.capture_offset,
+            source,
+            f"{where}.config.capture_offset",
+            camera.capture_offset,
+            f"must equal cameras[0].config.capture_offset={first.capture_offset!r} "
+            "(all cameras capture at the same instant)",
+        )
+        _require(
+            camera.depth, source, f"{where}.config.depth", camera.depth, "must be true (depth)"
+        )
+        _validate_depth_noise(entry.depth_noise, source, f"{where}.depth_noise")
+
+
+def validate_world_tracker(s: Scenario, source: str) -> None:
+    """perception_config.fusion and the world tracker's settings."""
+    config = s.perception_config
+    _require(
+        config.fusion in FUSIONS,
+        source,
+        "perception_config.fusion",
+        config.fusion,
+        f"must be one of {FUSIONS}",
+    )
+    w = config.world_tracker
+    where = "perception_config.world_tracker"
+    for name in ("merge_radius", "gating", "measurement_sigma", "acceleration_sigma"):
+        value = getattr(w, name)
+        _require(_finite(value) and value > 0, source, f"{where}.{name}", value, "must be > 0")
+    for name in ("lost_timeout", "entry_margin"):
+        value = getattr(w, name)
+        _require(_finite(value) and value >= 0, source, f"{where}.{name}", value, "must be >= 0")
+    _require(w.max_age >= 0, source, f"{where}.max_age", w.max_age, "must be >= 0")
+    _require(w.min_hits >= 1, source, f"{where}.min_hits", w.min_hits, "must be >= 1")

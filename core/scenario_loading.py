@@ -33,6 +33,8 @@ from barrierless.scenario_checks import (
     _require,
     _validate_verification,
     read_floor_bounds,
+    validate_cameras,
+    validate_world_tracker,
 )
 
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
@@ -159,6 +161,37 @@ def _drake_load(text: str, defaults: Scenario, source: str) -> Scenario:
         raise ScenarioError(source, "scenario", text.strip()[:60], message) from None
 
 
+# The single-camera fields that `cameras` replaces: a file (and its overrides) sets one or the other.
+_SINGLE_CAMERA_FIELDS = ("camera", "depth_noise")
+
+
+def _note_camera_fields(data: dict, source: str, sets: dict) -> None:
+    """Records which source set `camera`, `depth_noise` and a non-empty `cameras`, and to what."""
+    for name in (*_SINGLE_CAMERA_FIELDS, "cameras"):
+        if name not in data:
+            continue
+        if name == "cameras" and not data[name]:
+            sets.pop(name, None)  # `cameras: []` in an override returns to the one camera
+        else:
+            sets[name] = (source, data[name])
+
+
+def _check_camera_fields(sets: dict, source: str) -> None:
+    """Refuses `cameras` together with `camera` or `depth_noise`, whichever source set them."""
+    if "cameras" not in sets:
+        return
+    for name in _SINGLE_CAMERA_FIELDS:
+        if name in sets:
+            where, value = sets[name]
+            raise ScenarioError(
+                where,
+                name,
+                value,
+                f"is given together with cameras (in {sets['cameras'][0]}): put each camera "
+                "and its depth_noise in cameras, or use camera and depth_noise alone",
+            )
+
+
 def load_scenario(
     name_or_file: str | None = None, *, scenario_text: str = "", check: bool = True
 ) -> Scenario:
@@ -180,6 +213,7 @@ def load_scenario(
     """
     scenario = Scenario()
     source = "<defaults>"
+    camera_fields = {}  # which source set `camera`, `depth_noise`, `cameras` (non-empty)
     if name_or_file is not None:
         path = resolve_scenario_path(name_or_file)
         source = str(path)
@@ -193,14 +227,17 @@ def load_scenario(
         if data is None:
             data = {}
         _check_yaml_against_schema(data, Scenario, "", source)
+        _note_camera_fields(data, source, camera_fields)
         scenario = _drake_load(text, scenario, source)
     if scenario_text.strip():
         text_source = f"{source} + --scenario_text"
         data = _parse_yaml(scenario_text, text_source)
         if data is not None:
             _check_yaml_against_schema(data, Scenario, "", text_source)
+            _note_camera_fields(data, text_source, camera_fields)
             scenario = _drake_load(scenario_text, scenario, text_source)
         source = text_source
+    _check_camera_fields(camera_fields, source)
     if check:
         validate_scenario(scenario, source=source)
     return scenario
@@ -249,13 +286,8 @@ def validate_scenario(
         "must be in [0, 1]",
     )
     _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
-    _require(
-        _finite(s.camera.fps) and s.camera.fps > 0,
-        source,
-        "camera.fps",
-        s.camera.fps,
-        "must be > 0",
-    )
+    validate_cameras(s, source)
+    validate_world_tracker(s, source)
     for name in ("control_period", "log_period", "visualization_period"):
         value = getattr(s.rates, name)
         _require(_finite(value) and value > 0, source, f"rates.{name}", value, "must be > 0")

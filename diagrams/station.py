@@ -65,7 +65,7 @@ from barrierless.models import (
     UR3_MODEL_NAME,
     add_package_paths,
 )
-from barrierless.scenario import ARMS, Scenario
+from barrierless.scenario import ARMS, Scenario, scene_cameras
 from barrierless.systems.camera import add_depth_camera
 from barrierless.systems.low_poly import simplify_perception_geometry
 from barrierless.systems.operators import (
@@ -111,8 +111,9 @@ def is_simulation_only(port_name: str) -> bool:
 
 
 def scenario_cameras(scenario: Scenario) -> list:
-    """The cameras the scenario declares (whether or not the station renders them)."""
-    return [scenario.camera]
+    """The cameras the scenario declares (CameraConfigs, whether or not the station renders
+    them): its `cameras`, or its one `camera`."""
+    return [entry.config for entry in scene_cameras(scenario)]
 
 
 def station_cameras(scenario: Scenario) -> list:
@@ -422,14 +423,17 @@ def make_station(
     if station_cameras(scenario):
         # Render curved shapes as low-poly meshes (as the detector's training frames are).
         simplify_perception_geometry(scene_graph, [plant.get_source_id(), operators.source_id])
-    for camera_config in station_cameras(scenario):
+    rendered = scene_cameras(scenario) if station_cameras(scenario) else []
+    for stream, entry in enumerate(rendered):
+        camera_config = entry.config
         camera = add_depth_camera(
             builder,
             scene_graph,
             camera=camera_config,
-            noise=scenario.depth_noise,
+            noise=entry.depth_noise,
             seed=scenario.random_seed,
             plant=plant,
+            stream=stream,
         )
         builder.ExportOutput(
             camera.model.GetOutputPort("depth_image_16u"), camera_port_name(camera_config.name)

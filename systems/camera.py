@@ -92,6 +92,7 @@ class KinectDepthModel(LeafSystem):
         noise: DepthNoise,
         seed: int,
         capture_offset: float = 0.0,
+        stream: int = 0,
     ):
         """
         Args:
@@ -102,6 +103,9 @@ class KinectDepthModel(LeafSystem):
             noise: The depth error model.
             seed: Seed of the per-frame random generators (an integer >= 0).
             capture_offset: Time of the first capture, s.
+            stream: Which camera of the cell this is (0, 1, ...): camera k > 0 draws from
+                ``default_rng([seed, frame_index, k])``, so that the cameras of one cell draw
+                independent noise from the one seed; camera 0 draws as a cell's only camera.
 
         Raises:
             ValueError: If a size, the focal length or the frame rate is not > 0, the seed is
@@ -118,6 +122,9 @@ class KinectDepthModel(LeafSystem):
         _check_seed(seed)
         if not capture_offset >= 0:
             raise ValueError(f"capture_offset={capture_offset!r} must be >= 0")
+        if int(stream) != stream or not stream >= 0:
+            raise ValueError(f"stream={stream!r} must be an integer >= 0")
+        self._stream = int(stream)
         if noise.enabled:
             check_noise(noise)
         self._width = int(width)
@@ -225,7 +232,8 @@ class KinectDepthModel(LeafSystem):
                 f"label image {labels.width()}x{labels.height()} != "
                 f"{self._width}x{self._height} declared"
             )
-        rng = np.random.default_rng([self.get_seed(context), self.frame_index(t)])
+        entropy = [self.get_seed(context), self.frame_index(t)]
+        rng = np.random.default_rng(entropy + [self._stream] if self._stream else entropy)
         mm = apply_kinect_noise(
             depth.data[:, :, 0], noise=self._noise, focal_px=self._focal_px, rng=rng
         )
@@ -398,6 +406,7 @@ def add_depth_camera(
     noise: DepthNoise,
     seed: int,
     plant: MultibodyPlant | None = None,
+    stream: int = 0,
 ) -> DepthCamera:
     """Adds an overhead depth camera: a VTK RgbdSensor and its KinectDepthModel.
 
@@ -415,6 +424,7 @@ def add_depth_camera(
         noise: The depth error model.
         seed: Seed of the depth noise.
         plant: The finalized plant, when ``X_PB.base_frame`` names one of its frames.
+        stream: The camera's index in the cell (its noise stream, see KinectDepthModel).
 
     Returns:
         The handles (sensor, model, intrinsics, X_WC, K, render cameras).
@@ -434,6 +444,7 @@ def add_depth_camera(
             noise=noise,
             seed=seed,
             capture_offset=camera.capture_offset,
+            stream=stream,
         )
     )
     model.set_name(f"{camera.name}_kinect")

@@ -29,7 +29,7 @@ from barrierless.diagrams.safety_controller import robot_model
 from barrierless.diagrams.station import make_station
 from barrierless.guards import distance_to_segments, guard_segments
 from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, make_cell_plant
-from barrierless.scenario import Scenario, scenario_ssm
+from barrierless.scenario import Scenario, protective_radius, scenario_ssm, scene_cameras
 from barrierless.systems.pinhole import project_points
 
 # Samples of the head disc, as shares of its projected radius: the centre and two rings.
@@ -97,19 +97,6 @@ class CoverageResult:
         return self.blind() & reachable[None]
 
 
-def protective_radius(scenario: Scenario) -> float:
-    """max(S_b, reach + C + v_h (T_r + T_s + camera period + processing latency)), metres."""
-    ssm = scenario_ssm(scenario)
-    p = scenario.ssm
-    response = (
-        p.reaction_time
-        + p.stop_time
-        + 1.0 / scenario.camera.fps
-        + scenario.perception_config.processing_latency
-    )
-    return max(ssm.S_b_m, p.robot_reach + p.intrusion_distance + p.human_speed * response)
-
-
 def camera_views(scenario: Scenario) -> list[CameraView]:
     """Renders each camera's perfect depth of the empty cell, the arm at its routine's start."""
     empty = dataclasses.replace(scenario, operators=[], perception="rendered")
@@ -123,13 +110,14 @@ def camera_views(scenario: Scenario) -> list[CameraView]:
         model.q_waypoints[0],
     )
     views = []
-    for camera in [empty.camera]:
+    for entry in scene_cameras(empty):
+        camera = entry.config
         sensor = station.GetSubsystemByName(camera.name)
         sensor_context: Context = sensor.GetMyContextFromRoot(context)
         depth = np.array(sensor.depth_image_32F_output_port().Eval(sensor_context).data)[:, :, 0]
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.inf)
         K, X_WC = model.camera_poses[camera.name]
-        noise = empty.depth_noise
+        noise = entry.depth_noise
         views.append(
             CameraView(
                 name=camera.name,
