@@ -21,6 +21,7 @@ from barrierless.diagrams.safety_controller import (
     RobotModel,
     make_safety_controller,
     robot_model,
+    uses_world_tracker,
 )
 from barrierless.diagrams.station import (
     camera_port_name,
@@ -308,7 +309,8 @@ def _add_zone_visualizer(builder, meshcat, scenario: Scenario, robot: RobotModel
 
 def _perception_chain(station, controller, scenario: Scenario, robot: RobotModel):
     cameras = station_cameras(scenario)
-    if not cameras:
+    if not cameras or uses_world_tracker(scenario):
+        # The fused chain has no per-image tracker or estimator (`evaluate zones` is one-camera).
         return None
     name = cameras[0].name
     K, X_WC = robot.camera_poses[name]

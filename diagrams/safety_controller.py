@@ -36,6 +36,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ZeroOrderHold
 
 from barrierless.diagrams.dynamic_zones import add_link_clearance
+from barrierless.diagrams.fused_perception import add_fused_perception
 from barrierless.diagrams.routine import plan_routine_waypoints
 from barrierless.diagrams.station import camera_port_name, scenario_cameras, station_cameras
 from barrierless.models import (
@@ -44,7 +45,7 @@ from barrierless.models import (
     make_cell_plant,
     resolve_weights_path,
 )
-from barrierless.scenario import Scenario, scenario_ssm
+from barrierless.scenario import Scenario, camera_rate, scenario_ssm, scene_cameras
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.nominal_path import plan_nominal_path
@@ -147,14 +148,23 @@ def robot_model(scenario: Scenario) -> RobotModel:
     )
 
 
+def uses_world_tracker(scenario: Scenario) -> bool:
+    """Whether the rendered chain fuses its cameras in the world tracker (several cameras, or
+    ``perception_config.fusion: world``) rather than SORT in the one camera's image."""
+    return len(scenario_cameras(scenario)) > 1 or scenario.perception_config.fusion == "world"
+
+
 def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model: RobotModel):
-    """Depth frames -> head detector -> SORT tracker -> position estimator, world coordinates.
+    """Depth frames -> head detector -> SORT tracker -> position estimator, world coordinates
+    (one camera); or, with several cameras, the fused chain of :func:`add_fused_perception`.
 
     The tracker and the estimator update ``perception_config.processing_latency`` after each
     capture, standing in for the chain's compute time. Returns the seen-states output port.
     """
+    if uses_world_tracker(scenario):
+        return add_fused_perception(builder, scenario, model)
     config = scenario.perception_config
-    (camera,) = station_cameras(scenario)  # one camera until the coverage issue adds more
+    (camera,) = station_cameras(scenario)
     K, X_WC = model.camera_poses[camera.name]
     if config.detector.kind == "geometric":
         head_detector = GeometricHeadDetector(
@@ -223,7 +233,7 @@ def _add_perception_surrogate(
             X_WC=X_WC,
             width=intrinsics.width(),
             height=intrinsics.height(),
-            border_px=scenario.depth_noise.border_px,
+            border_px=scene_cameras(scenario)[0].depth_noise.border_px,
             head_radius=config.head_radius,
             min_hits=config.tracker.min_hits,
             max_age=config.tracker.max_age,
@@ -268,7 +278,8 @@ def make_safety_controller(
         # Ground truth, sampled at the camera rate.
         num_slots = len(scenario.operators) if num_operators is None else int(num_operators)
         sampler = builder.AddNamedSystem(
-            "operator_sampler", ZeroOrderHold(1.0 / scenario.camera.fps, STATE_SIZE * num_slots)
+            "operator_sampler",
+            ZeroOrderHold(1.0 / camera_rate(scenario)[0], STATE_SIZE * num_slots),
         )
         builder.ExportInput(sampler.get_input_port(), GROUND_TRUTH_INPUT)
         seen_states = sampler.get_output_port()

@@ -445,6 +445,41 @@ class HeadDetectorModel:
                 score_threshold=score_threshold,
             )
 
+    def detect_batch(self, frames: list[np.ndarray], score_threshold: float) -> list[np.ndarray]:
+        """:meth:`detect` of several frames with one net call per frame size.
+
+        Args:
+            frames: (H, W) uint16 depth frames, mm; an empty frame (size 0) has no detections.
+            score_threshold: in [0, 1].
+
+        Returns:
+            Per frame, its (K, 3) ``[u, v, score]`` rows, as :meth:`detect` gives them.
+
+        Raises:
+            ValueError: a frame of the wrong dtype or shape, or a threshold outside [0, 1].
+        """
+        score_threshold = _check_score_threshold(score_threshold)
+        results = [np.zeros((0, 3)) for _ in frames]
+        by_shape: dict[tuple, list[int]] = {}
+        for k, frame in enumerate(frames):
+            if frame.size:
+                check_depth_frames(frame, downsample=self._preprocessing.downsample, batched=False)
+                by_shape.setdefault(frame.shape, []).append(k)
+        with self._threads(), torch.inference_mode():
+            for indices in by_shape.values():
+                batch = np.stack([frames[k] for k in indices])
+                inputs = preprocess_depth(batch, preprocessing=self._preprocessing)
+                out = self._net(inputs.contiguous(memory_format=torch.channels_last))
+                heatmaps = torch.sigmoid(out[:, 0])
+                for row, k in enumerate(indices):
+                    results[k] = decode_heatmap(
+                        heatmaps[row],
+                        out[row, 1:3],
+                        stride=self._stride,
+                        score_threshold=score_threshold,
+                    )
+        return results
+
 
 class HeadDetector(LeafSystem):
     """Detects operator heads in the overhead depth image.

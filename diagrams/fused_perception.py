@@ -1,0 +1,130 @@
+"""The safety controller's perception with several cameras: one detector pass over all frames
+of an instant, world-frame heads per camera, one tracker in world coordinates.
+
+    camera_<name>.depth_image_16u (each camera) -> head_detector (one batched CNN call; or the
+    geometric detector per camera) -> head_locator (ellipsoid fit per camera, world frame) ->
+    world_tracker (fusion, identities, lost-track rule) -> operator_states
+
+The detector and the locator are computed from the images (cached per new frame-set); the
+tracker updates ``perception_config.processing_latency`` after each capture, as the one-camera
+chain's SORT tracker and estimator do.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder
+
+from barrierless.diagrams.station import camera_port_name
+from barrierless.scenario import Scenario, camera_rate, protective_radius, scene_cameras
+from barrierless.systems.geometric_head_detector import GeometricHeadDetector
+from barrierless.systems.head_locator import HeadLocator
+from barrierless.systems.pinhole import camera_intrinsics
+from barrierless.systems.world_tracker import CameraFootprint, CellGeometry, WorldTracker
+
+if TYPE_CHECKING:  # the controller's robot model; imported for the annotation only
+    from barrierless.diagrams.safety_controller import RobotModel
+
+# The monitoring outputs of the fused chain.
+FUSED_PERCEPTION_OUTPUTS = ("perception.heads", "perception.tracks")
+
+
+def cell_geometry(scenario: Scenario, model: RobotModel) -> CellGeometry:
+    """The base, the protective area, v_h and every camera's footprint, for the world tracker."""
+    footprints = []
+    for entry in scene_cameras(scenario):
+        K, X_WC = model.camera_poses[entry.config.name]
+        intrinsics = camera_intrinsics(entry.config)
+        footprints.append(
+            CameraFootprint(
+                K=K,
+                X_WC=X_WC,
+                width=intrinsics.width(),
+                height=intrinsics.height(),
+                border_px=tuple(int(b) for b in entry.depth_noise.border_px),
+            )
+        )
+    return CellGeometry(
+        p_WBase_xy=np.asarray(model.p_WBase[:2], dtype=float),
+        protective_radius=protective_radius(scenario),
+        human_speed=scenario.ssm.human_speed,
+        head_radius=scenario.perception_config.head_radius,
+        footprints=tuple(footprints),
+    )
+
+
+def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotModel) -> list:
+    """The detector(s): per camera, (the depth input port, the detections output port)."""
+    config = scenario.perception_config
+    cameras = [entry.config for entry in scene_cameras(scenario)]
+    if config.detector.kind == "geometric":
+        ports = []
+        for k, camera in enumerate(cameras):
+            K, X_WC = model.camera_poses[camera.name]
+            detector = builder.AddNamedSystem(
+                f"head_detector_{k}",
+                GeometricHeadDetector(
+                    K=K, X_WC=X_WC, score_threshold=config.detector.score_threshold
+                ),
+            )
+            ports.append(
+                (detector.GetInputPort("depth_image_16u"), detector.GetOutputPort("detections"))
+            )
+        return ports
+    # Imported here: the detector brings torch (seconds to import).
+    from barrierless.systems.batched_head_detector import BatchedHeadDetector
+    from barrierless.systems.head_detector import HeadDetectorModel
+
+    detector = builder.AddNamedSystem(
+        "head_detector",
+        BatchedHeadDetector(
+            model=HeadDetectorModel.load(config.detector.weights),
+            score_threshold=config.detector.score_threshold,
+            num_cameras=len(cameras),
+        ),
+    )
+    return [
+        (detector.GetInputPort(f"depth_image_16u_{k}"), detector.GetOutputPort(f"detections_{k}"))
+        for k in range(len(cameras))
+    ]
+
+
+def add_fused_perception(builder: DiagramBuilder, scenario: Scenario, model: RobotModel):
+    """Adds the fused chain and exports its camera inputs and monitoring outputs.
+
+    Returns:
+        (the operator_states output port, its slot count).
+    """
+    config = scenario.perception_config
+    cameras = [entry.config for entry in scene_cameras(scenario)]
+    fps, capture_offset = camera_rate(scenario)
+    locator = builder.AddNamedSystem(
+        "head_locator",
+        HeadLocator(
+            cameras=[model.camera_poses[c.name] for c in cameras],
+            head_radius=config.head_radius,
+        ),
+    )
+    tracker = builder.AddNamedSystem(
+        "world_tracker",
+        WorldTracker(
+            config=config.world_tracker,
+            cell=cell_geometry(scenario, model),
+            max_operators=config.max_operators,
+            period=1.0 / fps,
+            offset=capture_offset + config.processing_latency,
+        ),
+    )
+    for k, (camera, (depth_input, detections)) in enumerate(
+        zip(cameras, _add_detectors(builder, scenario, model), strict=True)
+    ):
+        name = camera_port_name(camera.name)
+        builder.ExportInput(depth_input, name)
+        builder.ConnectInput(name, locator.GetInputPort(f"depth_image_16u_{k}"))
+        builder.Connect(detections, locator.GetInputPort(f"detections_{k}"))
+    builder.Connect(locator.GetOutputPort("heads"), tracker.GetInputPort("heads"))
+    builder.ExportOutput(locator.GetOutputPort("heads"), "perception.heads")
+    builder.ExportOutput(tracker.GetOutputPort("tracks"), "perception.tracks")
+    return tracker.GetOutputPort("operator_states"), config.max_operators

@@ -1,0 +1,156 @@
+"""The world tracker on hand-built heads: fusion, hand-over, and the lost-track rule."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from barrierless.scenario import WorldTrackerConfig
+from barrierless.systems.world_tracker import (
+    HEAD_COLUMNS,
+    CameraFootprint,
+    CellGeometry,
+    WorldTrackerState,
+    at_edge,
+    fuse_heads,
+    reported_world_tracks,
+    world_step,
+)
+
+DT = 1.0 / 30
+CONFIG = WorldTrackerConfig()
+K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+
+
+def _footprint(x, y):
+    # Straight down from 3.45 m: +z of the camera is world -z.
+    X_WC = RigidTransform(RollPitchYaw(np.pi, 0, 0), [x, y, 3.45])
+    return CameraFootprint(K=K, X_WC=X_WC, width=640, height=480, border_px=(8, 8, 4, 4))
+
+
+# Two cameras side by side along y (u along world x): y in [-1.38, 0.18] and [-0.18, 1.38]
+# at 1.75 m, x in [-1.03, 1.03].
+CELL = CellGeometry(
+    p_WBase_xy=np.zeros(2),
+    protective_radius=1.55,
+    human_speed=1.6,
+    head_radius=0.11,
+    footprints=(_footprint(0.0, -0.6), _footprint(0.0, 0.6)),
+)
+
+
+def _head(x, y, camera, height=1.75, measured=True):
+    return [x, y, height, float(measured), camera, 320.0, 240.0, 0.9]
+
+
+def _run(frames, state=None, config=CONFIG, cell=CELL):
+    state = state or WorldTrackerState(slot_ids=np.full(4, -1, np.int64))
+    history = []
+    for heads in frames:
+        state = world_step(state, np.array(heads).reshape(-1, len(HEAD_COLUMNS)), DT, config, cell)
+        history.append(reported_world_tracks(state, config, cell))
+    return state, history
+
+
+def test_one_person_seen_by_two_cameras_is_one_track():
+    frames = [[_head(0.5, 0.0, 0), _head(0.52, 0.01, 1)] for _ in range(10)]
+    _, history = _run(frames)
+    assert all(len(t) == 1 for t in history[1:]), [len(t) for t in history]
+    np.testing.assert_allclose(history[-1][0, 1:3], [0.51, 0.005], atol=1e-9)
+
+
+def test_two_people_seen_by_two_cameras_are_two_tracks():
+    frames = [
+        [_head(0.5, 0.0, 0), _head(0.51, 0.0, 1), _head(0.5, 0.45, 0), _head(0.5, 0.46, 1)]
+        for _ in range(6)
+    ]
+    _, history = _run(frames)
+    assert len(history[-1]) == 2
+
+
+def test_two_heads_of_one_camera_are_never_merged():
+    groups = fuse_heads(np.array([_head(0.5, 0.0, 0), _head(0.6, 0.0, 0)]), merge_radius=0.2)
+    assert len(groups) == 2
+
+
+def test_a_person_walking_from_one_view_into_the_next_keeps_the_identity():
+    frames = []
+    for k in range(80):
+        y = -1.2 + 1.2 * k * DT  # 1.2 m/s along +y
+        heads = []
+        if y <= 0.15:
+            heads.append(_head(0.9, y, 0))
+        if y >= -0.15:
+            heads.append(_head(0.9, y + 0.005, 1))
+        frames.append(heads)
+    _, history = _run(frames)
+    ids = {int(i) for tracks in history[1:] for i in tracks[:, 0]}
+    assert ids == {0}, ids
+    assert all(len(t) == 1 for t in history[1:])
+
+
+def test_a_short_gap_between_two_views_is_bridged_by_coasting():
+    # No head is seen for y in (0.1, 0.4) (0.25 s at 1.2 m/s, under max_age): the track coasts
+    # on its prediction and the next camera's first detection is matched to it.
+    cell = dataclasses.replace(CELL, footprints=(_footprint(0, -0.75), _footprint(0, 0.95)))
+    frames = []
+    for k in range(70):
+        y = -1.0 + 1.2 * k * DT
+        frames.append([_head(0.6, y, 0 if y < 0.1 else 1)] if not 0.1 <= y <= 0.4 else [])
+    _, history = _run(frames, cell=cell)
+    ids = {int(i) for tracks in history[1:] for i in tracks[:, 0]}
+    assert ids == {0}, ids
+
+
+def _distance(tracks):
+    return np.hypot(tracks[:, 1], tracks[:, 2])
+
+
+@pytest.mark.parametrize("walk", [(0.0, -1.5), (0.0, 1.5), (1.5, 0.0)])
+def test_a_track_lost_inside_the_area_keeps_its_zone_or_a_more_cautious_one(walk):
+    # Walking at 1.5 m/s in some direction, then never seen again (occluded).
+    velocity = np.array(walk)
+    start = np.array([0.2, -1.0])
+    seen = [[_head(*(start + velocity * k * DT), 0)] for k in range(10)]
+    state, history = _run(seen)
+    last_distance = _distance(history[-1])[0]
+    lost_frames = int(CONFIG.lost_timeout / DT)
+    state, lost = _run([[]] * (lost_frames + 2), state=state)
+    held = lost[:lost_frames]
+    assert all(len(t) == 1 and t[0, 0] == 0 for t in held)
+    assert max(_distance(t)[0] for t in held) <= last_distance + 1e-12
+    assert all(t[0, 4] == 1.0 for t in held)  # predicted
+    assert len(lost[-1]) == 0, "deleted once the timeout has passed"
+
+
+def test_a_track_lost_outside_the_area_is_deleted_after_max_age():
+    seen = [[_head(1.9, 0.0, 0)] for _ in range(5)]
+    state, _ = _run(seen)
+    _, lost = _run([[]] * (CONFIG.max_age + 1), state=state)
+    assert len(lost[CONFIG.max_age - 1]) == 1 and len(lost[-1]) == 0
+
+
+def test_a_held_track_is_revived_inside_the_area_but_a_head_at_the_edge_is_a_new_person():
+    seen = [[_head(0.6, -0.3, 0)] for _ in range(5)]
+    state, _ = _run(seen)
+    state, _ = _run([[]] * 30, state=state)  # 1 s lost: held
+    # 0.5 m away, well inside the views: the same person.
+    _, revived = _run([[_head(0.6, 0.2, 1)]] * 2, state=state)
+    assert set(revived[-1][:, 0].astype(int)) == {0}
+    # 0.5 m away but at the edge of what the cameras see (x = 1.05 is the border): a newcomer,
+    # and the held track stays.
+    edge_xy = (1.0, -0.6)
+    assert at_edge(np.array(edge_xy), 1.75, CELL, CONFIG.entry_margin)
+    assert not at_edge(np.array([0.6, 0.2]), 1.75, CELL, CONFIG.entry_margin)
+    state_far, _ = _run([[_head(0.5, -0.4, 0)] for _ in range(5)])
+    state_far, _ = _run([[]] * 30, state=state_far)
+    _, newcomer = _run([[_head(*edge_xy, 0)]] * 2, state=state_far)
+    assert set(newcomer[-1][:, 0].astype(int)) == {0, 1}
+
+
+def test_bad_heads_are_refused():
+    with pytest.raises(ValueError, match="heads must have shape"):
+        world_step(WorldTrackerState(), np.zeros((1, 3)), DT, CONFIG, CELL)
+    with pytest.raises(ValueError, match="dt=0"):
+        world_step(WorldTrackerState(), np.zeros((0, 8)), 0, CONFIG, CELL)
