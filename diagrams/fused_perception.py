@@ -2,8 +2,9 @@
 of an instant, world-frame heads per camera, one tracker in world coordinates.
 
     camera_<name>.depth_image_16u (each camera) -> head_detector (one batched CNN call; or the
-    geometric detector per camera) -> head_locator (ellipsoid fit per camera, world frame) ->
-    world_tracker (fusion, identities, lost-track rule) -> operator_states
+    geometric detector per camera) -> one_head_per_person_<k> (per camera, as in the one-camera
+    chain; unless detector.min_head_separation is 0) -> head_locator (ellipsoid fit per camera,
+    world frame) -> world_tracker (fusion, identities, lost-track rule) -> operator_states
 
 The detector and the locator are computed from the images (cached per new frame-set); the
 tracker updates ``perception_config.processing_latency`` after each capture, as the one-camera
@@ -21,6 +22,7 @@ from barrierless.diagrams.station import camera_port_name
 from barrierless.scenario import Scenario, camera_rate, protective_radius, scene_cameras
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_locator import HeadLocator
+from barrierless.systems.head_suppression import OneHeadPerPerson
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.world_tracker import CameraFootprint, CellGeometry, WorldTracker
 
@@ -123,6 +125,17 @@ def add_fused_perception(builder: DiagramBuilder, scenario: Scenario, model: Rob
         name = camera_port_name(camera.name)
         builder.ExportInput(depth_input, name)
         builder.ConnectInput(name, locator.GetInputPort(f"depth_image_16u_{k}"))
+        if config.detector.min_head_separation > 0:
+            K, X_WC = model.camera_poses[camera.name]
+            one_head = builder.AddNamedSystem(
+                f"one_head_per_person_{k}",
+                OneHeadPerPerson(
+                    K=K, X_WC=X_WC, min_separation_m=config.detector.min_head_separation
+                ),
+            )
+            builder.Connect(detections, one_head.GetInputPort("detections"))
+            builder.ConnectInput(name, one_head.GetInputPort("depth_image_16u"))
+            detections = one_head.GetOutputPort("detections")
         builder.Connect(detections, locator.GetInputPort(f"detections_{k}"))
     builder.Connect(locator.GetOutputPort("heads"), tracker.GetInputPort("heads"))
     builder.ExportOutput(locator.GetOutputPort("heads"), "perception.heads")

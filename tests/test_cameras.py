@@ -37,9 +37,17 @@ def test_single_camera_block_still_works():
 @pytest.mark.parametrize(
     ("text", "field", "words"),
     [
-        ("{cameras: [{config: {name: a}}, {config: {name: a}}]}", "cameras[1].config.name", "twice"),
+        (
+            "{cameras: [{config: {name: a}}, {config: {name: a}}]}",
+            "cameras[1].config.name",
+            "twice",
+        ),
         ("{camera: {fps: 30}, cameras: [{config: {name: a}}]}", "camera", "together with cameras"),
-        ("{depth_noise: {axial_a: 0.0}, cameras: [{config: {name: a}}]}", "depth_noise", "together"),
+        (
+            "{depth_noise: {axial_a: 0.0}, cameras: [{config: {name: a}}]}",
+            "depth_noise",
+            "together",
+        ),
         (
             "{cameras: [{config: {name: a}}, {config: {name: b, fps: 15}}]}",
             "cameras[1].config.fps",
@@ -97,9 +105,9 @@ def _first_frames(scenario):
 def test_station_renders_every_camera_with_its_own_noise_stream():
     # Two cameras at the same pose: the same scene, independent noise; the first camera draws
     # the noise a cell's only camera draws.
-    same_pose = TWO.replace(
-        "translation: [0, 1.0, 3.45]", "translation: [0, -1.0, 3.45]"
-    ).replace("depth_noise: {dropout_probability: 0.01}", "")
+    same_pose = TWO.replace("translation: [0, 1.0, 3.45]", "translation: [0, -1.0, 3.45]").replace(
+        "depth_noise: {dropout_probability: 0.01}", ""
+    )
     two = load_scenario(scenario_text=same_pose + "\nstation: {arm: kinematic}")
     one = load_scenario(
         scenario_text="{perception: rendered, camera: {name: south}, station: {arm: kinematic}, "

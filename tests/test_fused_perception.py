@@ -42,6 +42,9 @@ def test_the_controller_picks_its_chain_by_camera_count():
     detector = fused.GetSubsystemByName("head_detector")
     assert detector.num_input_ports() == 2 and fused.HasSubsystemNamed("world_tracker")
     assert not fused.HasSubsystemNamed("tracker")
+    # The lead's one-head-per-person stage stays in the chain, per camera.
+    assert fused.HasSubsystemNamed("one_head_per_person_0")
+    assert fused.HasSubsystemNamed("one_head_per_person_1")
     single = make_safety_controller(one)
     assert single.HasSubsystemNamed("tracker") and not single.HasSubsystemNamed("world_tracker")
 
