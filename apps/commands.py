@@ -194,7 +194,10 @@ def cmd_coverage(args) -> int:
     if summary["fully_covered"]:
         verdict = "fully covered"
     elif not summary["has_holes"]:
-        verdict = "covered wherever people can reach (its blind regions lie behind guards)"
+        verdict = (
+            "covered wherever people can reach (its blind regions lie behind guards or over "
+            "the cell's furniture, where nobody stands)"
+        )
     else:
         verdict = "NOT covered: people can reach blind regions (holes)"
     print(f"the protective area is {verdict}; wrote {out}/coverage.json, coverage.png")

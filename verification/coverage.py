@@ -131,6 +131,40 @@ def camera_views(scenario: Scenario) -> list[CameraView]:
     return views
 
 
+def straight_down_camera_lower_bound(scenario: Scenario, *, head_height_m: float) -> int:
+    """The fewest cameras like the scenario's first, looking straight down from its height, that
+    can see every point of the protective area's boundary circle with the whole head disc.
+
+    Such a camera sees whole heads of that height in a rectangle (the valid depth area less the
+    head disc's outermost samples, at the head centre's depth); a rectangle covers an arc of the
+    circle of radius R no longer than its diagonal's chord, 2 asin(diagonal / 2R). The boundary
+    is reachable in a cell without guards, so fewer cameras leave part of it blind.
+
+    Args:
+        scenario: the cell (its first camera's intrinsics, border band and height).
+        head_height_m: the head-top height, m.
+
+    Returns:
+        The bound (1 if one camera's rectangle can hold the whole circle's arc).
+    """
+    entry = scene_cameras(scenario)[0]
+    camera = entry.config
+    centre_depth = float(camera.X_PB.translation[2]) - (
+        head_height_m - scenario.perception_config.head_radius
+    )
+    focal = float(camera.focal_x())
+    ring = float(np.abs(_DISC_SAMPLES).max())  # the outermost samples' share of the radius
+    radius_px = ring * focal * scenario.perception_config.head_radius / centre_depth
+    left, right, top, bottom = entry.depth_noise.border_px
+    width_m = (camera.width - 1 - left - right - 2 * radius_px) * centre_depth / focal
+    height_m = (camera.height - 1 - top - bottom - 2 * radius_px) * centre_depth / focal
+    half_diagonal = 0.5 * math.hypot(width_m, height_m)
+    radius = protective_radius(scenario)
+    if half_diagonal >= radius:
+        return 1
+    return math.ceil(2 * math.pi / (2 * math.asin(half_diagonal / radius)) - 1e-9)
+
+
 def sees_whole_head(view: CameraView, centres_W: np.ndarray, head_radius: float) -> np.ndarray:
     """(N,) whether the camera sees every sample of each head disc (centres (N, 3), world)."""
     centres_W = np.asarray(centres_W, dtype=float).reshape(-1, 3)

@@ -1,0 +1,40 @@
+"""The shipped covered cell: the fewest straight-down ceiling cameras that leave no hole."""
+
+import numpy as np
+
+from barrierless.diagrams.safety_controller import uses_world_tracker
+from barrierless.scenario import scene_cameras
+from barrierless.scenario_loading import load_scenario
+from barrierless.verification.coverage import (
+    compute_coverage,
+    coverage_verdict,
+    straight_down_camera_lower_bound,
+)
+
+
+def test_covered_cell_has_no_hole_at_any_head_height():
+    scenario = load_scenario("covered_cell")
+    assert not scenario.coverage.allow_blind_regions and uses_world_tracker(scenario)
+    low, high = scenario.coverage.head_heights
+    heights = np.round(np.arange(low, high + 1e-9, scenario.coverage.height_step), 4)
+    result = compute_coverage(scenario, heights_m=heights, grid_step_m=scenario.coverage.grid_step)
+    assert not result.holes().any()
+    # Every point a person can reach is seen at every height; what is blind is over the table.
+    reachable = result.inside & result.reachable
+    assert np.all(result.covered[:, reachable])
+    assert coverage_verdict(scenario, source="covered_cell") == ""
+
+
+def test_covered_cell_uses_the_fewest_cameras_the_boundary_allows():
+    scenario = load_scenario("covered_cell")
+    tallest = scenario.coverage.head_heights[1]
+    bound = straight_down_camera_lower_bound(scenario, head_height_m=tallest)
+    assert len(scene_cameras(scenario)) == bound
+    # The bound grows with the head height (the footprint shrinks), and one camera fewer than
+    # the bound leaves part of the boundary blind: removing any camera opens a hole.
+    assert straight_down_camera_lower_bound(scenario, head_height_m=1.5) < bound
+    for k in range(bound):
+        fewer = load_scenario("covered_cell")
+        fewer.cameras = [c for i, c in enumerate(fewer.cameras) if i != k]
+        result = compute_coverage(fewer, heights_m=np.array([tallest]), grid_step_m=0.04)
+        assert result.holes().any(), f"without camera {k}"
