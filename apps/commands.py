@@ -189,7 +189,8 @@ def cmd_coverage(args) -> int:
     for entry in summary["heights"]:
         print(
             f"  head height {entry['head_height_m']:.2f} m: {entry['covered_fraction']:6.1%} "
-            f"covered, {entry['blind_area_m2']:.2f} m^2 blind"
+            f"covered ({entry['covered_fraction_reachable']:6.1%} of where people can stand), "
+            f"{entry['blind_area_m2']:.2f} m^2 blind"
         )
     if summary["fully_covered"]:
         verdict = "fully covered"

@@ -77,10 +77,13 @@ def main() -> None:
         }
         rows.append(row)
         print(json.dumps(row), flush=True)
-    ok = [r for r in rows if r["seen_equals_true"] and r["stops"] >= 1]
+    seen = [r for r in rows if r["seen_equals_true"]]
+    red = [r for r in rows if "red" in r["true"]]
+    stopped = [r for r in red if r["stops"] >= 1]
     safe = [r for r in rows if not r["contact_while_moving"]]
     print(
-        f"{len(ok)}/{len(rows)} bearings seen in every zone and stopped; "
+        f"{len(seen)}/{len(rows)} bearings seen in every zone they entered; "
+        f"{len(stopped)}/{len(red)} of those entering red stopped; "
         f"{len(safe)}/{len(rows)} without moving contact; least separation "
         f"{min(r['min_separation_m'] for r in rows):.3f} m"
     )

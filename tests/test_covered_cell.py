@@ -22,6 +22,7 @@ def test_covered_cell_has_no_hole_at_any_head_height():
     # Every point a person can reach is seen at every height; what is blind is over the table.
     reachable = result.inside & result.reachable
     assert np.all(result.covered[:, reachable])
+    assert np.all(result.covered_fraction_reachable() == 1.0)
     assert coverage_verdict(scenario, source="covered_cell") == ""
 
 

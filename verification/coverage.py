@@ -87,6 +87,13 @@ class CoverageResult:
         n = self.inside.sum()
         return np.array([(c & self.inside).sum() / n for c in self.covered])
 
+    def covered_fraction_reachable(self) -> np.ndarray:
+        """(H,) share of the protective area people can reach (the table and what guards close
+        off left out) that is covered at each height."""
+        reachable = self.inside if self.reachable is None else self.inside & self.reachable
+        n = max(int(reachable.sum()), 1)
+        return np.array([(c & reachable).sum() / n for c in self.covered])
+
     def blind(self) -> np.ndarray:
         """(H, ny, nx) points of the protective area that no camera covers."""
         return self.inside[None] & ~self.covered
@@ -322,6 +329,7 @@ def region_polygons(xs: np.ndarray, ys: np.ndarray, mask: np.ndarray) -> list[li
 def coverage_summary(result: CoverageResult) -> dict:
     """What ``coverage.json`` holds."""
     fractions = result.covered_fraction()
+    reachable_fractions = result.covered_fraction_reachable()
     blind = result.blind()
     holes = result.holes()
     return {
@@ -333,12 +341,15 @@ def coverage_summary(result: CoverageResult) -> dict:
             {
                 "head_height_m": float(h),
                 "covered_fraction": float(f),
+                "covered_fraction_reachable": float(g),
                 "blind_area_m2": float(blind[k].sum() * (result.xs_m[1] - result.xs_m[0]) ** 2),
                 "blind_region": region_polygons(result.xs_m, result.ys_m, blind[k]),
                 "hole_area_m2": float(holes[k].sum() * (result.xs_m[1] - result.xs_m[0]) ** 2),
                 "hole_region": region_polygons(result.xs_m, result.ys_m, holes[k]),
             }
-            for k, (h, f) in enumerate(zip(result.heights_m, fractions, strict=True))
+            for k, (h, f, g) in enumerate(
+                zip(result.heights_m, fractions, reachable_fractions, strict=True)
+            )
         ],
         "covered_fraction_min": float(fractions.min()),
         "fully_covered": bool(np.all(fractions >= 1.0)),
