@@ -85,3 +85,12 @@ def test_a_walker_handed_over_between_two_cameras_keeps_one_identity():
     assert {(0,), (0, 1), (1,)} <= cameras_seen, cameras_seen
     # Within a frame's walk (4 cm at 1.2 m/s) plus the estimator's error.
     assert max(errors) < 0.08, max(errors)
+
+
+def test_the_one_camera_evaluation_refuses_the_fused_chain_in_one_line():
+    from barrierless.verification.perception_eval import add_perception_probe
+
+    scenario = load_scenario(scenario_text=TWO_CAMERAS)
+    with pytest.raises(ValueError, match="not built yet") as error:
+        build_cell(scenario, prebuild_callback=lambda b, c: add_perception_probe(b, c, scenario))
+    assert "2 camera(s)" in str(error.value) and "\n" not in str(error.value)

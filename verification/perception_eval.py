@@ -15,7 +15,7 @@ from pydrake.systems.sensors import ImageDepth16U, ImageLabel16I
 
 from barrierless.diagrams.simulate import simulate
 from barrierless.models import resolve_weights_path
-from barrierless.scenario import Operator, PathPoint, Scenario, scenario_ssm
+from barrierless.scenario import Operator, PathPoint, Scenario, scenario_ssm, scene_cameras
 from barrierless.scenario_loading import load_scenario, scenario_to_yaml
 from barrierless.systems.operators import FIRST_OPERATOR_LABEL, STATE_SIZE, WalkingPath
 from barrierless.systems.pinhole import (
@@ -303,10 +303,22 @@ def record_perception(
     return holder["probe"].records
 
 
+def _one_camera_chain(cell):
+    """The cell's one-camera perception chain; a clear error for the fused chain."""
+    if cell.perception is None:
+        raise ValueError(
+            "the perception evaluation runs on the one-camera chain (SORT in the image); this "
+            f"scenario has {len(scene_cameras(cell.scenario))} camera(s) with "
+            f"perception_config.fusion={cell.scenario.perception_config.fusion!r} (the fused "
+            "world tracker): per-camera and fused evaluation is not built yet"
+        )
+    return cell.perception
+
+
 def add_perception_probe(builder, cell, scenario: Scenario) -> PerceptionProbe:
     """Adds a PerceptionProbe to a cell being built (a ``prebuild_callback``), fed the truth at
     each capture and the chain's label image, detections and estimates; returns it."""
-    chain = cell.perception
+    chain = _one_camera_chain(cell)
     probe = builder.AddSystem(
         PerceptionProbe(
             scenario=scenario,
@@ -349,7 +361,7 @@ def add_depth_grabber(builder, cell, scenario: Scenario):
             offset=scenario.camera.capture_offset + _PROBE_DELAY,
         )
     )
-    builder.Connect(cell.perception.depth_image, grabber.GetInputPort("depth_image_16u"))
+    builder.Connect(_one_camera_chain(cell).depth_image, grabber.GetInputPort("depth_image_16u"))
     return grabber
 
 
