@@ -233,18 +233,82 @@ def fit_head_ellipsoids(
     Raises:
         ValueError: a bad image or pixel array.
     """
+    prepared = _prepare(depth_mm, K, X_RC, pixels, params)
+    if prepared is None:
+        m = len(np.asarray(pixels).reshape(-1, 2))
+        empty = np.zeros((m, 3))
+        false = np.zeros(m, bool)
+        return HeadEllipsoids(empty, np.zeros(m), empty.copy(), false, false.copy())
+    start, has_start, _, points, valid = prepared
+    return _solve(start, has_start, points, valid, params)
+
+
+def fit_head_ellipsoids_of_cameras(
+    views: list[tuple[np.ndarray, np.ndarray, RigidTransform, np.ndarray]],
+    *,
+    params: EllipsoidFitParams = EllipsoidFitParams(),
+) -> list[HeadEllipsoids]:
+    """:func:`fit_head_ellipsoids` of several cameras' heads in one batched fit.
+
+    Each camera's points are gathered from its own depth with its own K and pose; the
+    Levenberg-Marquardt steps then run once over the heads of all cameras (their point arrays
+    padded to one length with points that count for nothing). Each head's result is the one
+    :func:`fit_head_ellipsoids` gives it alone (a test compares them).
+
+    Args:
+        views: per camera, (depth_mm (H, W), K (3, 3), X_RC, pixels (M_k, 2)).
+        params: the fit's settings.
+
+    Returns:
+        Per camera, its heads' HeadEllipsoids.
+    """
+    prepared = [_prepare(depth, K, X_RC, pixels, params) for depth, K, X_RC, pixels in views]
+    parts = [q for q in prepared if q is not None]
+    if not parts:
+        return [fit_head_ellipsoids(*view[:3], view[3], params=params) for view in views]
+    n = max(q[3].shape[1] for q in parts)
+
+    def padded(array, fill):
+        width = [(0, 0), (0, n - array.shape[1])] + [(0, 0)] * (array.ndim - 2)
+        return np.pad(array, width, constant_values=fill)
+
+    start = np.concatenate([q[0] for q in parts])
+    has_start = np.concatenate([q[1] for q in parts])
+    points = np.concatenate([padded(q[3], 0.0) for q in parts])
+    valid = np.concatenate([padded(q[4], False) for q in parts])
+    fitted = _solve(start, has_start, points, valid, params)
+    results, row = [], 0
+    for view, q in zip(views, prepared, strict=True):
+        if q is None:
+            results.append(fit_head_ellipsoids(*view[:3], view[3], params=params))
+            continue
+        rows = slice(row, row + len(q[0]))
+        row += len(q[0])
+        results.append(
+            HeadEllipsoids(
+                centre_R=fitted.centre_R[rows],
+                crown_z=fitted.crown_z[rows],
+                semi_axes=fitted.semi_axes[rows],
+                fitted=fitted.fitted[rows],
+                measured=fitted.measured[rows],
+            )
+        )
+    return results
+
+
+def _prepare(depth_mm, K, X_RC, pixels, p: EllipsoidFitParams):
+    """The start and the candidate points of every head of one camera's frame:
+    (start (M, 3), has_start (M,), crown (M,), points (M, N, 3), valid (M, N)), or None
+    without heads or depth."""
     depth_mm = np.asarray(depth_mm)
     if depth_mm.ndim != 2:
         raise ValueError(f"depth_mm must be (H, W); got shape {depth_mm.shape!r}")
     K = check_intrinsics(K)
     pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
     m = len(pixels)
-    p = params
-    h0, a0 = p.head_half_height, p.horizontal_semi_axis
+    h0 = p.head_half_height
     if m == 0 or depth_mm.size == 0:
-        empty = np.zeros((m, 3))
-        false = np.zeros(m, bool)
-        return HeadEllipsoids(empty, np.zeros(m), empty.copy(), false, false.copy())
+        return None
     start, crown, has_start = _start(K, X_RC, depth_mm, pixels, p)
     # The square covers a head of window_m at the range of the highest crown.
     highest = float(np.max(np.where(has_start, crown, 0.0)))
@@ -274,6 +338,13 @@ def fit_head_ellipsoids(
     points = np.take_along_axis(points, order[..., None], axis=1)
     valid = j < counts[:, None]
 
+    return start, has_start, crown, points, valid
+
+
+def _solve(start, has_start, points, valid, p: EllipsoidFitParams) -> HeadEllipsoids:
+    """The Levenberg-Marquardt fit of prepared heads (of one camera or several)."""
+    m = len(start)
+    h0, a0 = p.head_half_height, p.horizontal_semi_axis
     # theta = [c_x, c_y, c_z, P_xx, P_xy, P_yy]; k = 1 / h^2 is stated.
     theta = np.zeros((m, 6))
     theta[:, :3] = start

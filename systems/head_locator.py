@@ -16,7 +16,12 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, ValueProducer
 from pydrake.systems.sensors import ImageDepth16U
 
-from barrierless.systems.head_ellipsoid import EllipsoidFitParams, fit_head_ellipsoids
+from barrierless.systems.head_ellipsoid import (
+    EllipsoidFitParams,
+    HeadEllipsoids,
+    fit_head_ellipsoids,
+    fit_head_ellipsoids_of_cameras,
+)
 from barrierless.systems.head_geometry import ray_point_at_height
 from barrierless.systems.pinhole import check_intrinsics
 from barrierless.systems.position_estimator import DEFAULT_HEIGHT_RANGE, NOMINAL_HEIGHT
@@ -34,6 +39,7 @@ def locate_heads(
     params: EllipsoidFitParams | None = None,
     height_range: tuple[float, float] = DEFAULT_HEIGHT_RANGE,
     nominal_height: float = NOMINAL_HEIGHT,
+    fit: HeadEllipsoids | None = None,
 ) -> np.ndarray:
     """One camera's detections as world heads.
 
@@ -47,6 +53,7 @@ def locate_heads(
         params: the ellipsoid fit's settings.
         height_range: crown heights a depth read may give, m.
         nominal_height: crown height of a head whose depth cannot be read, m.
+        fit: the detections' ellipsoid fit when already done (:func:`locate_heads_of_cameras`).
 
     Returns:
         (K, 8) rows of :data:`barrierless.systems.world_tracker.HEAD_COLUMNS`.
@@ -58,10 +65,11 @@ def locate_heads(
     heads[:, 4] = camera
     heads[:, 5:8] = detections
     measured = np.zeros(len(detections), bool)
-    if depth_mm.size:
+    if fit is None and depth_mm.size:
         fit = fit_head_ellipsoids(
             depth_mm, K, X_WC, detections[:, :2], params=params or EllipsoidFitParams()
         )
+    if fit is not None:
         low, high = height_range
         measured = fit.measured & (fit.crown_z >= low) & (fit.crown_z <= high)
         heads[measured, 0:2] = fit.centre_R[measured, :2]
@@ -73,6 +81,49 @@ def locate_heads(
         heads[i, 2] = nominal_height
     heads[:, 3] = measured
     return heads
+
+
+def locate_heads_of_cameras(
+    frames: list[np.ndarray],
+    cameras: list[tuple[np.ndarray, RigidTransform]],
+    detections: list[np.ndarray],
+    *,
+    head_radius: float,
+    params: EllipsoidFitParams | None = None,
+) -> np.ndarray:
+    """:func:`locate_heads` of every camera of one instant, the ellipsoids fitted in one batch
+    (:func:`fit_head_ellipsoids_of_cameras`).
+
+    Args:
+        frames: per camera, its (H, W) uint16 depth, mm.
+        cameras: per camera, (K, X_WC).
+        detections: per camera, its (K_c, 3) [u, v, score].
+        head_radius: m.
+        params: the ellipsoid fit's settings.
+
+    Returns:
+        (M, 8) :data:`HEAD_COLUMNS` of all cameras, camera by camera.
+    """
+    params = params or EllipsoidFitParams()
+    used = [c for c in range(len(cameras)) if len(detections[c]) and frames[c].size]
+    fits = fit_head_ellipsoids_of_cameras(
+        [(frames[c], *cameras[c], np.asarray(detections[c])[:, :2]) for c in used], params=params
+    )
+    fit_of = dict(zip(used, fits, strict=True))
+    rows = [
+        locate_heads(
+            frames[c],
+            *cameras[c],
+            detections[c],
+            camera=c,
+            head_radius=head_radius,
+            params=params,
+            fit=fit_of.get(c),
+        )
+        for c in range(len(cameras))
+        if len(detections[c])
+    ]
+    return np.vstack(rows) if rows else np.zeros((0, len(HEAD_COLUMNS)))
 
 
 class HeadLocator(LeafSystem):
@@ -147,24 +198,22 @@ class HeadLocator(LeafSystem):
         )
 
     def _CalcHeadsCache(self, context: Context, value: AbstractValue) -> None:
-        rows = []
-        for k, (K, X_WC) in enumerate(self._cameras):
-            detections = self._detection_ports[k].Eval(context)
-            if len(detections) == 0:
-                continue
-            depth = np.asarray(self._depth_ports[k].Eval(context).data)[:, :, 0]
-            rows.append(
-                locate_heads(
-                    depth,
-                    K,
-                    X_WC,
-                    detections,
-                    camera=k,
-                    head_radius=self._head_radius,
-                    params=self._params,
-                )
+        detections = [port.Eval(context) for port in self._detection_ports]
+        frames = [
+            np.asarray(self._depth_ports[k].Eval(context).data)[:, :, 0]
+            if len(detections[k])
+            else np.zeros((0, 0), np.uint16)
+            for k in range(len(self._cameras))
+        ]
+        value.set_value(
+            locate_heads_of_cameras(
+                frames,
+                self._cameras,
+                detections,
+                head_radius=self._head_radius,
+                params=self._params,
             )
-        value.set_value(np.vstack(rows) if rows else np.zeros((0, len(HEAD_COLUMNS))))
+        )
 
     def _CalcHeads(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._cache.Eval(context).copy())

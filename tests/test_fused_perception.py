@@ -63,6 +63,29 @@ def test_batched_detection_equals_one_frame_at_a_time():
         model.detect_batch([frames[0].astype(np.int32)], 0.5)
 
 
+def test_ellipsoids_of_several_cameras_fitted_in_one_batch_equal_one_camera_at_a_time():
+    from pydrake.math import RigidTransform
+
+    from barrierless.learning.frames import generate_frames
+    from barrierless.systems.head_ellipsoid import (
+        fit_head_ellipsoids,
+        fit_head_ellipsoids_of_cameras,
+    )
+
+    frames = generate_frames(num_frames=8, seed=11)
+    views = []
+    for depth, heads, X in zip(frames.depth_mm, frames.heads, frames.X_WC, strict=True):
+        seen = heads[heads[:, 3] > 0.5, :2]
+        views.append((depth, frames.K, RigidTransform(X), seen))
+    assert sum(len(v[3]) for v in views) >= 4
+    batched = fit_head_ellipsoids_of_cameras(views)
+    for view, fit in zip(views, batched, strict=True):
+        alone = fit_head_ellipsoids(*view)
+        np.testing.assert_allclose(fit.centre_R, alone.centre_R, atol=1e-9)
+        np.testing.assert_array_equal(fit.fitted, alone.fitted)
+        np.testing.assert_array_equal(fit.measured, alone.measured)
+
+
 def test_a_walker_handed_over_between_two_cameras_keeps_one_identity():
     scenario = load_scenario(scenario_text=TWO_CAMERAS)
     cell = build_cell(scenario)

@@ -1,0 +1,165 @@
+"""Fused perception per frame-set with 1, 2 and 4 cameras, 5 people in view of every camera.
+
+Renders a short recording of 5 people swaying in place under 4 cameras that hang side by side
+(5 cm apart, so that every camera sees all 5 heads: the most work per camera), then runs the
+fused chain of the safety controller on the first 1, 2 and 4 cameras' frames of each instant,
+interleaved frame by frame: the CNN once per frame-set on the stacked batch
+(HeadDetectorModel.detect_batch), one head per person per camera, the world-frame heads per
+camera (the ellipsoid fits of all cameras in one batch) and one world-tracker step. Prints the median and 95th-percentile
+milliseconds per stage and in total, and the ratio of each camera count's median total to one
+camera's. Target (issue "See the whole protective area"): 4 cameras <= 2.5 x 1 camera.
+
+    python benchmarks/bench_cameras.py [--frames 120] [--threads 1]
+"""
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+import torch
+from pydrake.common.schema import Rotation, Transform
+from pydrake.math import RollPitchYaw
+from pydrake.systems.analysis import Simulator
+
+from barrierless.diagrams.fused_perception import cell_geometry
+from barrierless.diagrams.safety_controller import robot_model
+from barrierless.diagrams.station import camera_port_name, make_station
+from barrierless.scenario import (
+    Operator,
+    PathPoint,
+    SceneCamera,
+    StationConfig,
+    camera_rate,
+    default_camera,
+)
+from barrierless.scenario_loading import load_scenario
+from barrierless.systems.head_detector import HeadDetectorModel
+from barrierless.systems.head_locator import locate_heads_of_cameras
+from barrierless.systems.head_suppression import detection_points, one_head_per_person
+from barrierless.systems.world_tracker import WorldTrackerState, world_step
+
+SPOTS = [(-0.45, -0.75), (0.45, -0.75), (-0.45, -1.30), (0.45, -1.30), (0.0, -1.75)]
+STAGES = ("detector", "one_head", "locator", "tracker")
+COUNTS = (1, 2, 4)
+
+
+def scenario_with(frames: int):
+    base = load_scenario(None)
+    operators = []
+    for i, (x, y) in enumerate(SPOTS):
+        sway = [PathPoint(xy=[x + dx, y], speed=0.3) for dx in (0.0, 0.1) * 40]
+        operators.append(
+            Operator(name=f"op{i}", height=1.60 + 0.08 * i, body_radius=0.2, path=sway)
+        )
+    cameras = []
+    for k in range(max(COUNTS)):
+        camera = default_camera()
+        camera.name = f"camera_{k}"
+        camera.X_PB = Transform(
+            base_frame="world",
+            translation=[0.05 * k, -1.0, 3.45],
+            rotation=Rotation(RollPitchYaw(np.deg2rad([180.0, 0.0, 90.0]))),
+        )
+        cameras.append(SceneCamera(config=camera))
+    return dataclasses.replace(
+        base,
+        perception="rendered",
+        operators=operators,
+        cameras=cameras,
+        duration=frames / 30.0,
+        random_seed=7,
+    )
+
+
+def record(scenario, frames: int, q_home: np.ndarray) -> list[list[np.ndarray]]:
+    """Per instant, every camera's depth frame (uint16 mm), the arm held at ``q_home``."""
+    station = make_station(dataclasses.replace(scenario, station=StationConfig(arm="kinematic")))
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    station.GetInputPort("ur3.position_commanded").FixValue(context, q_home)
+    station.GetInputPort("ur3.velocity_commanded").FixValue(context, np.zeros(6))
+    station.GetInputPort("gripper.opening_commanded").FixValue(context, [0.085])
+    fps, offset = camera_rate(scenario)
+    names = [c.config.name for c in scenario.cameras]
+    recording = []
+    for k in range(frames):
+        simulator.AdvanceTo(offset + k / fps + 1e-3)
+        recording.append(
+            [
+                np.array(station.GetOutputPort(camera_port_name(n)).Eval(context).data)[:, :, 0]
+                for n in names
+            ]
+        )
+    return recording
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    scenario = scenario_with(args.frames)
+    config = scenario.perception_config
+    model = robot_model(scenario)
+    recording = record(scenario, args.frames, model.q_waypoints[0])
+    detector = HeadDetectorModel.load(config.detector.weights)
+    poses = [model.camera_poses[c.config.name] for c in scenario.cameras]
+    cells = {
+        n: cell_geometry(dataclasses.replace(scenario, cameras=scenario.cameras[:n]), model)
+        for n in COUNTS
+    }
+    states = {
+        n: WorldTrackerState(slot_ids=np.full(config.max_operators, -1, np.int64)) for n in COUNTS
+    }
+    times = {n: {s: [] for s in (*STAGES, "total")} for n in COUNTS}
+    tracks = {n: [] for n in COUNTS}
+    period = 1.0 / camera_rate(scenario)[0]
+    for k, frames in enumerate(recording):
+        # Which camera count runs first alternates, so that the machine's other load hits all.
+        for n in COUNTS[:: 1 if k % 2 == 0 else -1]:
+            seconds = {}
+            t0 = time.perf_counter()
+            detections = detector.detect_batch(frames[:n], config.detector.score_threshold)
+            seconds["detector"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for c in range(n):
+                K, X_WC = poses[c]
+                points = detection_points(detections[c], frames[c], K, X_WC)
+                keep = one_head_per_person(
+                    points, min_separation_m=config.detector.min_head_separation
+                )
+                detections[c] = detections[c][keep]
+            seconds["one_head"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            heads = locate_heads_of_cameras(
+                frames[:n], poses[:n], detections, head_radius=config.head_radius
+            )
+            seconds["locator"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            states[n] = world_step(states[n], heads, period, config.world_tracker, cells[n])
+            seconds["tracker"] = time.perf_counter() - t0
+            for s in STAGES:
+                times[n][s].append(1000 * seconds[s])
+            times[n]["total"].append(1000 * sum(seconds.values()))
+            tracks[n].append(len([t for t in states[n].tracks if t.hits >= 2]))
+    header = " | ".join(f"{s:>11}" for s in (*STAGES, "total"))
+    print(f"{'cameras':>7} | {'tracks':>6} | {header}   (median / p95 ms per frame-set)")
+    for n in COUNTS:
+        t = times[n]
+        cells_text = " | ".join(
+            f"{np.median(t[s]):4.1f} / {np.percentile(t[s], 95):4.1f}".rjust(11)
+            for s in (*STAGES, "total")
+        )
+        print(f"{n:>7} | {np.mean(tracks[n][10:]):6.2f} | {cells_text}")
+    one = float(np.median(times[1]["total"]))
+    for n in COUNTS[1:]:
+        print(f"{n} cameras / 1 camera, median total: {np.median(times[n]['total']) / one:.2f}")
+    print("target: 4 cameras <= 2.5 x 1 camera (5 people)")
+
+
+if __name__ == "__main__":
+    main()
