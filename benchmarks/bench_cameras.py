@@ -1,7 +1,8 @@
 """Fused perception per frame-set with 1, 2 and 4 cameras, 5 people in view of every camera.
 
 Renders a short recording of 5 people swaying in place under 4 cameras that hang side by side
-(5 cm apart, so that every camera sees all 5 heads: the most work per camera), then runs the
+(5 cm apart, so that every camera sees all 5 heads: the most work per camera; with --spread
+the second to fourth hang at the covered cell's poses instead), then runs the
 fused chain of the safety controller on the first 1, 2 and 4 cameras' frames of each instant,
 interleaved frame by frame: the CNN once per frame-set on the stacked batch
 (HeadDetectorModel.detect_batch), one head per person per camera, the world-frame heads per
@@ -9,7 +10,7 @@ camera (the ellipsoid fits of all cameras in one batch) and one world-tracker st
 milliseconds per stage and in total, and the ratio of each camera count's median total to one
 camera's. Target (issue "See the whole protective area"): 4 cameras <= 2.5 x 1 camera.
 
-    python benchmarks/bench_cameras.py [--frames 120] [--threads 1]
+    python benchmarks/bench_cameras.py [--frames 120] [--threads 1] [--spread]
 """
 
 import argparse
@@ -44,7 +45,7 @@ STAGES = ("detector", "one_head", "locator", "tracker")
 COUNTS = (1, 2, 4)
 
 
-def scenario_with(frames: int):
+def scenario_with(frames: int, spread: bool):
     base = load_scenario(None)
     operators = []
     for i, (x, y) in enumerate(SPOTS):
@@ -62,6 +63,11 @@ def scenario_with(frames: int):
             rotation=Rotation(RollPitchYaw(np.deg2rad([180.0, 0.0, 90.0]))),
         )
         cameras.append(SceneCamera(config=camera))
+    if spread:
+        # The first camera sees all 5 (the one-camera reference); the others hang where the
+        # covered cell's east, north-east and west cameras do and see some of them or none.
+        covered = {c.config.name: c for c in load_scenario("covered_cell").cameras}
+        cameras[1:] = [covered[name] for name in ("east", "north_east", "west")]
     return dataclasses.replace(
         base,
         perception="rendered",
@@ -100,9 +106,15 @@ def main() -> None:
     )
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument(
+        "--spread",
+        action="store_true",
+        help="cameras 2-4 at the covered cell's poses (each person seen by one or two cameras) "
+        "instead of beside the first (every camera sees all 5)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    scenario = scenario_with(args.frames)
+    scenario = scenario_with(args.frames, args.spread)
     config = scenario.perception_config
     model = robot_model(scenario)
     recording = record(scenario, args.frames, model.q_waypoints[0])
