@@ -2,7 +2,7 @@
 of an instant, world-frame heads per camera, one tracker in world coordinates.
 
     camera_<name>.depth_image_16u (each camera) -> head_detector (one batched CNN call; or the
-    geometric detector per camera) -> one_head_per_person_<k> (per camera, as in the one-camera
+    geometric detector, or the CNN OR the geometric one, per camera) -> one_head_per_person_<k> (per camera, as in the one-camera
     chain; unless detector.min_head_separation is 0) -> head_locator (ellipsoid fit per camera,
     world frame) -> world_tracker (fusion, identities, lost-track rule) -> operator_states
 
@@ -20,6 +20,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from barrierless.diagrams.station import camera_port_name
 from barrierless.scenario import Scenario, camera_rate, protective_radius, scene_cameras
+from barrierless.systems.combined_head_detector import CombinedHeadDetector
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_locator import HeadLocator
 from barrierless.systems.head_suppression import OneHeadPerPerson
@@ -78,6 +79,23 @@ def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotMode
     # Imported here: the detector brings torch (seconds to import).
     from barrierless.systems.batched_head_detector import BatchedHeadDetector
     from barrierless.systems.head_detector import HeadDetectorModel
+
+    if config.detector.kind == "cnn_or_geometric":
+        # The union of both detectors, per camera (the CNN is then not batched).
+        cnn = HeadDetectorModel.load(config.detector.weights)
+        ports = []
+        for k, camera in enumerate(cameras):
+            K, X_WC = model.camera_poses[camera.name]
+            detector = builder.AddNamedSystem(
+                f"head_detector_{k}",
+                CombinedHeadDetector(
+                    model=cnn, K=K, X_WC=X_WC, score_threshold=config.detector.score_threshold
+                ),
+            )
+            ports.append(
+                (detector.GetInputPort("depth_image_16u"), detector.GetOutputPort("detections"))
+            )
+        return ports
 
     detector = builder.AddNamedSystem(
         "head_detector",

@@ -117,3 +117,13 @@ def test_the_one_camera_evaluation_refuses_the_fused_chain_in_one_line():
     with pytest.raises(ValueError, match="not built yet") as error:
         build_cell(scenario, prebuild_callback=lambda b, c: add_perception_probe(b, c, scenario))
     assert "2 camera(s)" in str(error.value) and "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize("kind", ["geometric", "cnn_or_geometric"])
+def test_every_detector_kind_runs_per_camera_in_the_fused_chain(kind):
+    scenario = load_scenario(
+        scenario_text=TWO_CAMERAS + f"perception_config: {{detector: {{kind: {kind}}}}}"
+    )
+    fused = make_safety_controller(scenario)
+    assert fused.HasSubsystemNamed("head_detector_0") and fused.HasSubsystemNamed("head_detector_1")
+    assert not fused.HasSubsystemNamed("head_detector")
