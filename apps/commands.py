@@ -189,12 +189,16 @@ def cmd_coverage(args) -> int:
     for entry in summary["heights"]:
         print(
             f"  head height {entry['head_height_m']:.2f} m: {entry['covered_fraction']:6.1%} "
-            f"covered, {entry['blind_area_m2']:.2f} m^2 blind"
+            f"covered ({entry['covered_fraction_reachable']:6.1%} of where people can stand), "
+            f"{entry['blind_area_m2']:.2f} m^2 blind"
         )
     if summary["fully_covered"]:
         verdict = "fully covered"
     elif not summary["has_holes"]:
-        verdict = "covered wherever people can reach (its blind regions lie behind guards)"
+        verdict = (
+            "covered wherever people can reach (its blind regions lie behind guards or over "
+            "the cell's furniture, where nobody stands)"
+        )
     else:
         verdict = "NOT covered: people can reach blind regions (holes)"
     print(f"the protective area is {verdict}; wrote {out}/coverage.json, coverage.png")

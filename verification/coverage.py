@@ -29,7 +29,7 @@ from barrierless.diagrams.safety_controller import robot_model
 from barrierless.diagrams.station import make_station
 from barrierless.guards import distance_to_segments, guard_segments
 from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, make_cell_plant
-from barrierless.scenario import Scenario, scenario_ssm
+from barrierless.scenario import Scenario, protective_radius, scenario_ssm, scene_cameras
 from barrierless.systems.pinhole import project_points
 
 # Samples of the head disc, as shares of its projected radius: the centre and two rings.
@@ -87,6 +87,13 @@ class CoverageResult:
         n = self.inside.sum()
         return np.array([(c & self.inside).sum() / n for c in self.covered])
 
+    def covered_fraction_reachable(self) -> np.ndarray:
+        """(H,) share of the protective area people can reach (the table and what guards close
+        off left out) that is covered at each height."""
+        reachable = self.inside if self.reachable is None else self.inside & self.reachable
+        n = max(int(reachable.sum()), 1)
+        return np.array([(c & reachable).sum() / n for c in self.covered])
+
     def blind(self) -> np.ndarray:
         """(H, ny, nx) points of the protective area that no camera covers."""
         return self.inside[None] & ~self.covered
@@ -95,19 +102,6 @@ class CoverageResult:
         """(H, ny, nx) blind points a person can reach: holes in the safety function."""
         reachable = np.ones_like(self.inside) if self.reachable is None else self.reachable
         return self.blind() & reachable[None]
-
-
-def protective_radius(scenario: Scenario) -> float:
-    """max(S_b, reach + C + v_h (T_r + T_s + camera period + processing latency)), metres."""
-    ssm = scenario_ssm(scenario)
-    p = scenario.ssm
-    response = (
-        p.reaction_time
-        + p.stop_time
-        + 1.0 / scenario.camera.fps
-        + scenario.perception_config.processing_latency
-    )
-    return max(ssm.S_b_m, p.robot_reach + p.intrusion_distance + p.human_speed * response)
 
 
 def camera_views(scenario: Scenario) -> list[CameraView]:
@@ -123,13 +117,14 @@ def camera_views(scenario: Scenario) -> list[CameraView]:
         model.q_waypoints[0],
     )
     views = []
-    for camera in [empty.camera]:
+    for entry in scene_cameras(empty):
+        camera = entry.config
         sensor = station.GetSubsystemByName(camera.name)
         sensor_context: Context = sensor.GetMyContextFromRoot(context)
         depth = np.array(sensor.depth_image_32F_output_port().Eval(sensor_context).data)[:, :, 0]
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.inf)
         K, X_WC = model.camera_poses[camera.name]
-        noise = empty.depth_noise
+        noise = entry.depth_noise
         views.append(
             CameraView(
                 name=camera.name,
@@ -141,6 +136,40 @@ def camera_views(scenario: Scenario) -> list[CameraView]:
             )
         )
     return views
+
+
+def straight_down_camera_lower_bound(scenario: Scenario, *, head_height_m: float) -> int:
+    """The fewest cameras like the scenario's first, looking straight down from its height, that
+    can see every point of the protective area's boundary circle with the whole head disc.
+
+    Such a camera sees whole heads of that height in a rectangle (the valid depth area less the
+    head disc's outermost samples, at the head centre's depth); a rectangle covers an arc of the
+    circle of radius R no longer than its diagonal's chord, 2 asin(diagonal / 2R). The boundary
+    is reachable in a cell without guards, so fewer cameras leave part of it blind.
+
+    Args:
+        scenario: the cell (its first camera's intrinsics, border band and height).
+        head_height_m: the head-top height, m.
+
+    Returns:
+        The bound (1 if one camera's rectangle can hold the whole circle's arc).
+    """
+    entry = scene_cameras(scenario)[0]
+    camera = entry.config
+    centre_depth = float(camera.X_PB.translation[2]) - (
+        head_height_m - scenario.perception_config.head_radius
+    )
+    focal = float(camera.focal_x())
+    ring = float(np.abs(_DISC_SAMPLES).max())  # the outermost samples' share of the radius
+    radius_px = ring * focal * scenario.perception_config.head_radius / centre_depth
+    left, right, top, bottom = entry.depth_noise.border_px
+    width_m = (camera.width - 1 - left - right - 2 * radius_px) * centre_depth / focal
+    height_m = (camera.height - 1 - top - bottom - 2 * radius_px) * centre_depth / focal
+    half_diagonal = 0.5 * math.hypot(width_m, height_m)
+    radius = protective_radius(scenario)
+    if half_diagonal >= radius:
+        return 1
+    return math.ceil(2 * math.pi / (2 * math.asin(half_diagonal / radius)) - 1e-9)
 
 
 def sees_whole_head(view: CameraView, centres_W: np.ndarray, head_radius: float) -> np.ndarray:
@@ -300,6 +329,7 @@ def region_polygons(xs: np.ndarray, ys: np.ndarray, mask: np.ndarray) -> list[li
 def coverage_summary(result: CoverageResult) -> dict:
     """What ``coverage.json`` holds."""
     fractions = result.covered_fraction()
+    reachable_fractions = result.covered_fraction_reachable()
     blind = result.blind()
     holes = result.holes()
     return {
@@ -311,12 +341,15 @@ def coverage_summary(result: CoverageResult) -> dict:
             {
                 "head_height_m": float(h),
                 "covered_fraction": float(f),
+                "covered_fraction_reachable": float(g),
                 "blind_area_m2": float(blind[k].sum() * (result.xs_m[1] - result.xs_m[0]) ** 2),
                 "blind_region": region_polygons(result.xs_m, result.ys_m, blind[k]),
                 "hole_area_m2": float(holes[k].sum() * (result.xs_m[1] - result.xs_m[0]) ** 2),
                 "hole_region": region_polygons(result.xs_m, result.ys_m, holes[k]),
             }
-            for k, (h, f) in enumerate(zip(result.heights_m, fractions, strict=True))
+            for k, (h, f, g) in enumerate(
+                zip(result.heights_m, fractions, reachable_fractions, strict=True)
+            )
         ],
         "covered_fraction_min": float(fractions.min()),
         "fully_covered": bool(np.all(fractions >= 1.0)),
