@@ -2,25 +2,98 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import QueryObject
+from pydrake.geometry import QueryObject, SceneGraphInspector
 from pydrake.systems.framework import BasicVector, LeafSystem
+
+from barrierless.systems.bounding import bounding_segment, point_segment_distances, sphere_of
 
 # Reported when there is no operator-robot pair at all.
 NO_PAIR_DISTANCE = np.inf
+# Slack between a broad-phase bound and SceneGraph's distance of two apart shapes (which is
+# exact to far better than this); bounds that overlap are not trusted at all (always queried).
+_BOUND_SLACK_M = 1.0e-3
+
+
+class Separation(NamedTuple):
+    """One separation search: the least distance, its operator slot, the exact queries made."""
+
+    distance: float
+    operator: int
+    exact_queries: int
+
+
+def geometry_pairs(
+    operator_geometry_ids: Sequence[Sequence], robot_geometry_ids: Sequence
+) -> list[tuple[int, object, object]]:
+    """(operator slot, operator geometry, robot geometry) for every pair, in the order that
+    breaks ties (operator slot, then its geometries, then the robot's)."""
+    return [
+        (i, operator_id, robot_id)
+        for i, ids in enumerate(operator_geometry_ids)
+        for operator_id in ids
+        for robot_id in robot_geometry_ids
+    ]
+
+
+def brute_force_separation(
+    query_object: QueryObject, pairs: Sequence[tuple[int, object, object]]
+) -> tuple[float, int]:
+    """The reference: (least signed distance, operator slot) over all pairs, one query each
+    (the first pair in order wins a tie; (inf, -1) without pairs)."""
+    best, best_i = NO_PAIR_DISTANCE, -1
+    for i, operator_id, robot_id in pairs:
+        d = query_object.ComputeSignedDistancePairClosestPoints(operator_id, robot_id).distance
+        if d < best:
+            best, best_i = d, i
+    return best, best_i
+
+
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    """The broad phase's bounding volumes, for the geometry of the SceneGraph they were taken
+    from (immutable: cloned Contexts share it)."""
+
+    frames: list  # the frames whose poses are read, world frame excluded
+    point_frames: np.ndarray  # per bounding point, its row in the pose stack
+    points_F: np.ndarray  # (K, 4, 1) homogeneous robot centres, operator segment starts, ends
+    robot_radii: np.ndarray  # inf: unbounded
+    operator_radii: np.ndarray
+
+    def __copy__(self) -> _Layout:
+        return self
+
+    def __deepcopy__(self, memo: dict) -> _Layout:
+        return self
 
 
 class SeparationMonitor(LeafSystem):
     """The least signed distance between any operator geometry and any robot geometry.
 
-    Every ``update_period`` it asks SceneGraph for the signed distance of each (operator
-    geometry, robot geometry) pair with ``ComputeSignedDistancePairClosestPoints`` (which also
-    answers collision-filtered pairs) and keeps the current and the running minimum in its
+    Every ``update_period`` it finds the least signed distance over all (operator geometry,
+    robot geometry) pairs, as ``ComputeSignedDistancePairClosestPoints`` gives it (which also
+    answers collision-filtered pairs), and keeps the current and the running minimum in its
     discrete state. A distance <= 0 is contact. This is the judge of a run, not a part of the
     safety function: it sees the true geometry.
+
+    The result is exactly that of the pair-by-pair loop (:func:`brute_force_separation`, the
+    reference), found with fewer queries: a broad phase bounds each robot geometry by a sphere
+    and each operator geometry by a swept sphere (see ``bounding``), giving a lower bound per
+    pair; the pairs are queried exactly in increasing bound order until the next bound exceeds
+    the least distance found. Ties go to the first pair in the reference's order. Pairs whose
+    bounds overlap, and shapes without a bound, are always queried. Parked operator slots are
+    not special: their bounds are far larger than any present operator's distance.
+
+    The bounding volumes are taken from the SceneGraph's geometry when the simulation is
+    initialized (an initialization event stores them in the Context), so geometry resized in a
+    Context (``OperatorMotion.set_operators``) must be resized before ``Simulator.Initialize``,
+    as that method requires anyway. (SceneGraph's geometry version does not change on
+    ``ChangeShape`` in a Context, so it cannot tell.)
 
     .. pydrake_system::
         name: SeparationMonitor
@@ -50,18 +123,19 @@ class SeparationMonitor(LeafSystem):
         super().__init__()
         if not update_period > 0:
             raise ValueError(f"update_period={update_period!r} must be > 0")
-        self._pairs = [
-            (i, operator_id, robot_id)
-            for i, ids in enumerate(operator_geometry_ids)
-            for operator_id in ids
-            for robot_id in robot_geometry_ids
-        ]
+        self._pairs = geometry_pairs(operator_geometry_ids, robot_geometry_ids)
+        self._robot_ids = list(robot_geometry_ids)
+        self._operator_ids = [g for ids in operator_geometry_ids for g in ids]
+        self._operator_slots = [i for i, ids in enumerate(operator_geometry_ids) for _ in ids]
         self._query_port = self.DeclareAbstractInputPort(
             "query_object", AbstractValue.Make(QueryObject())
         )
         self._state_index = self.DeclareDiscreteState(
             np.array([NO_PAIR_DISTANCE, NO_PAIR_DISTANCE, -1.0])
         )
+        # None: not initialized (the bounds are then taken at each search).
+        self._layout_index = self.DeclareAbstractState(AbstractValue.Make(None))
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._StoreBounds)
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._Update)
         self.DeclareVectorOutputPort(
             "separation",
@@ -74,20 +148,115 @@ class SeparationMonitor(LeafSystem):
 
     @property
     def num_pairs(self) -> int:
-        """How many geometry pairs each update queries."""
+        """How many geometry pairs the reference loop queries."""
         return len(self._pairs)
 
-    def current_separation(self, query_object: QueryObject) -> tuple[float, int]:
-        """(least signed distance, operator index) over all pairs, for this query object."""
-        best, best_i = NO_PAIR_DISTANCE, -1
-        for i, operator_id, robot_id in self._pairs:
-            d = query_object.ComputeSignedDistancePairClosestPoints(operator_id, robot_id).distance
-            if d < best:
-                best, best_i = d, i
-        return best, best_i
+    @property
+    def pairs(self) -> list[tuple[int, object, object]]:
+        """(operator slot, operator geometry, robot geometry), in the reference's order."""
+        return list(self._pairs)
+
+    def current_separation(self, query_object: QueryObject, context=None) -> tuple[float, int]:
+        """(least signed distance, operator index) over all pairs, for this query object (see
+        :meth:`search` for ``context``)."""
+        found = self.search(query_object, context)
+        return found.distance, found.operator
+
+    def reference_separation(self, query_object: QueryObject) -> tuple[float, int]:
+        """:meth:`current_separation` by the pair-by-pair loop (the reference)."""
+        return brute_force_separation(query_object, self._pairs)
+
+    def search(self, query_object: QueryObject, context=None) -> Separation:
+        """The broad-phase search (class docstring), with the number of exact queries made.
+
+        Args:
+            query_object: the SceneGraph query object.
+            context: this system's Context, whose bounds (taken at initialization) are used;
+                None (or a Context not initialized) takes them from ``query_object``.
+        """
+        if not self._pairs:
+            return Separation(NO_PAIR_DISTANCE, -1, 0)
+        layout = None
+        if context is not None:
+            layout = context.get_abstract_state(self._layout_index).get_value()
+        if layout is None:
+            layout = self._layout_of(query_object.inspector())
+        poses = np.array(
+            [query_object.GetPoseInWorld(frame).GetAsMatrix34() for frame in layout.frames]
+            + [np.eye(3, 4)]  # the world frame, last
+        )
+        points = (poses[layout.point_frames] @ layout.points_F)[:, :, 0]
+        n, m = len(self._robot_ids), len(self._operator_ids)
+        bounds = (
+            point_segment_distances(points[:n], points[n : n + m], points[n + m :])
+            - layout.operator_radii[:, None]
+            - layout.robot_radii[None, :]
+        )
+        bounds = np.where(bounds > 0.0, bounds - _BOUND_SLACK_M, -np.inf).ravel()
+        best, best_k, queries = NO_PAIR_DISTANCE, -1, 0
+        for k in np.argsort(bounds, kind="stable").tolist():
+            if bounds[k] > best:
+                break
+            row, column = divmod(k, n)
+            d = query_object.ComputeSignedDistancePairClosestPoints(
+                self._operator_ids[row], self._robot_ids[column]
+            ).distance
+            queries += 1
+            if d < best or (d == best and k < best_k):
+                best, best_k = d, k
+        operator = self._operator_slots[best_k // n] if best_k >= 0 else -1
+        return Separation(best, operator, queries)
+
+    def _layout_of(self, inspector: SceneGraphInspector) -> _Layout:
+        world = inspector.world_frame_id()
+        frames: list = []
+
+        def frame_row(geometry_id) -> int:
+            frame = inspector.GetFrameId(geometry_id)
+            if frame == world:
+                return -1
+            if frame not in frames:
+                frames.append(frame)
+            return frames.index(frame)
+
+        rows, centres, robot_radii = [], [], []
+        for geometry_id in self._robot_ids:
+            rows.append(frame_row(geometry_id))
+            segment = bounding_segment(
+                inspector.GetShape(geometry_id), inspector.GetPoseInFrame(geometry_id)
+            )
+            centre, radius = (np.zeros(3), np.inf) if segment is None else sphere_of(segment)
+            centres.append(centre)
+            robot_radii.append(radius)
+        operator_rows, starts, ends, operator_radii = [], [], [], []
+        for geometry_id in self._operator_ids:
+            operator_rows.append(frame_row(geometry_id))
+            segment = bounding_segment(
+                inspector.GetShape(geometry_id), inspector.GetPoseInFrame(geometry_id)
+            )
+            a, b, radius = (np.zeros(3), np.zeros(3), np.inf) if segment is None else segment
+            starts.append(a)
+            ends.append(b)
+            operator_radii.append(radius)
+        world_row, n_points = len(frames), len(centres) + 2 * len(starts)
+        point_frames = np.array(rows + operator_rows + operator_rows, dtype=int)
+        point_frames[point_frames < 0] = world_row
+        return _Layout(
+            frames=frames,
+            point_frames=point_frames,
+            points_F=np.column_stack(
+                [np.array(centres + starts + ends, dtype=float).reshape(-1, 3), np.ones(n_points)]
+            )[:, :, None],
+            robot_radii=np.array(robot_radii, dtype=float),
+            operator_radii=np.array(operator_radii, dtype=float),
+        )
+
+    def _StoreBounds(self, context, state):
+        inspector = self._query_port.Eval(context).inspector()
+        state.get_mutable_abstract_state(self._layout_index).set_value(self._layout_of(inspector))
 
     def _Update(self, context, discrete_state):
         query_object = self._query_port.Eval(context)
-        current, index = self.current_separation(query_object)
+        current, index = self.current_separation(query_object, context)
         old_min = context.get_discrete_state(self._state_index).value()[1]
         discrete_state.set_value(self._state_index, [current, min(old_min, current), index])

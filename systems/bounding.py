@@ -1,0 +1,61 @@
+"""Conservative bounding volumes of SceneGraph shapes, for a broad phase before exact queries.
+
+A shape posed at ``X_FG`` in a frame F is bounded by a *swept sphere*: the set of points within
+``radius`` of a segment ``[a_F, b_F]`` (a sphere when a = b). For two swept spheres the distance
+of their segments less both radii is a lower bound on the signed distance of the shapes inside
+them: when the bounds are apart the shapes are at least that far apart; when they overlap, the
+shapes' penetration depth is at most the bounds' overlap (moving one shape by that much along the
+segments' closest-point direction separates the bounds, hence the shapes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.geometry import Box, Capsule, Cylinder, Ellipsoid, Shape, Sphere
+from pydrake.math import RigidTransform
+
+
+def bounding_segment(
+    shape: Shape, X_FG: RigidTransform
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A swept sphere (a_F, b_F, radius) containing ``shape`` posed at ``X_FG`` in frame F.
+
+    Spheres, cylinders and capsules (along G's z axis), boxes (along their longest axis) and
+    ellipsoids (their largest semi-axis as a sphere) are bounded; any other shape gives None
+    (no bound: a broad phase must always query it).
+    """
+    if isinstance(shape, Sphere):
+        half, radius = np.zeros(3), shape.radius()
+    elif isinstance(shape, Cylinder | Capsule):
+        half, radius = np.array([0.0, 0.0, shape.length() / 2.0]), shape.radius()
+    elif isinstance(shape, Box):
+        extents = np.array([shape.width(), shape.depth(), shape.height()]) / 2.0
+        axis = int(np.argmax(extents))
+        half = np.zeros(3)
+        half[axis] = extents[axis]
+        radius = float(np.linalg.norm(np.delete(extents, axis)))
+    elif isinstance(shape, Ellipsoid):
+        half, radius = np.zeros(3), max(shape.a(), shape.b(), shape.c())
+    else:
+        return None
+    centre = X_FG.translation()
+    axis_F = X_FG.rotation().multiply(half)
+    return centre - axis_F, centre + axis_F, float(radius)
+
+
+def sphere_of(segment: tuple[np.ndarray, np.ndarray, float]) -> tuple[np.ndarray, float]:
+    """The sphere (centre, radius) containing a swept sphere."""
+    a, b, radius = segment
+    return (a + b) / 2.0, float(np.linalg.norm(b - a)) / 2.0 + radius
+
+
+def point_segment_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Distances (M, N) from each of N points (N, 3) to each of M segments (M, 3), (M, 3)."""
+    direction = ends - starts
+    length2 = (direction * direction).sum(axis=1)
+    offset = points[None, :, :] - starts[:, None, :]
+    t = (offset @ direction[:, :, None])[:, :, 0]
+    t /= np.where(length2 > 0.0, length2, 1.0)[:, None]
+    np.clip(t, 0.0, 1.0, out=t)
+    gap = offset - t[:, :, None] * direction[:, None, :]
+    return np.sqrt((gap * gap).sum(axis=2))
