@@ -24,15 +24,15 @@ parameter in the Context (:meth:`PerceptionSurrogate.set_seed`), so any trial re
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import pathlib
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from barrierless.systems.operators import STATE_SIZE
-from barrierless.systems.pinhole import project_points
+from barrierless.systems.pinhole import camera_from_world, check_intrinsics, project_with
 
 # Points of the unit disc used to measure the visible share of a head disc (a 9 x 9 grid).
 _GRID = np.stack(np.meshgrid(np.linspace(-1, 1, 9), np.linspace(-1, 1, 9)), axis=-1).reshape(-1, 2)
@@ -95,8 +95,12 @@ class SurrogateStatistics:
             0,
             len(self.border_edges_px) - 2,
         )
-        p = np.asarray(self.detection_probability)[i, j]
+        p = self._probability_table[i, j]
         return np.where(visibility > 0.0, p, 0.0)
+
+    @functools.cached_property
+    def _probability_table(self) -> np.ndarray:
+        return np.asarray(self.detection_probability)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=1)
@@ -158,14 +162,12 @@ def head_visibility(
     return visible, np.maximum(border, 0.0)
 
 
-@dataclasses.dataclass
-class _Track:
-    hits: int = 0
-    misses: int = 0
-    xy: np.ndarray | None = None
-    velocity: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
-    height: float = 0.0
-    slot: int = -1
+# Discrete-state layout of one track (a row per true operator): SORT's hit and miss counts,
+# whether it has a position yet, its position, velocity and height, and its output slot (-1:
+# none). A new track is all zeros but for the slot.
+_HITS, _MISSES, _HAS_XY, _X, _Y, _VX, _VY, _HEIGHT, _SLOT = range(9)
+_TRACK_SIZE = 9
+_NEW_TRACK = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 
 
 class PerceptionSurrogate(LeafSystem):
@@ -182,6 +184,10 @@ class PerceptionSurrogate(LeafSystem):
     the capture time. ``operator_states``: STATE_SIZE per output slot, as the estimator gives
     them. Each true operator has its own track (no identity switches, no ghosts: the rendered
     chain measured none).
+
+    State: the tracks (SORT-like counts, position, velocity, height, output slot per true
+    operator) and the output, numeric, updated by one unrestricted update a frame (unrestricted
+    so that it applies before the discrete updates at the same instant read the output).
     """
 
     def __init__(
@@ -212,7 +218,7 @@ class PerceptionSurrogate(LeafSystem):
         self._stats = statistics
         self._n = int(num_operators)
         self._slots = int(max_operators)
-        self._K = np.asarray(K, dtype=float)
+        self._K = check_intrinsics(K)
         self._X_WC = X_WC
         self._size = (int(width), int(height))
         self._border = list(border_px)
@@ -221,14 +227,16 @@ class PerceptionSurrogate(LeafSystem):
         self._max_age = int(max_age)
         self._period = float(period)
         self._offset = float(offset)
+        self._horizontal_bias = np.asarray(statistics.horizontal_bias_m, dtype=float)
+        # Camera from world, once (as project_points and RigidTransform.inverse compute it).
+        self._T_CW = camera_from_world(X_WC)
+        self._X_CW = X_WC.inverse()
         self._cov_chol = np.linalg.cholesky(
             np.asarray(statistics.horizontal_covariance_m2) + 1e-18 * np.eye(2)
         )
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
         self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
-        self._tracks_index = self.DeclareAbstractState(
-            AbstractValue.Make(tuple(_Track() for _ in range(self._n)))
-        )
+        self._tracks_index = self.DeclareDiscreteState(np.tile(_NEW_TRACK, self._n))
         self._states_index = self.DeclareDiscreteState(np.zeros(STATE_SIZE * self._slots))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, self._offset, self._Update)
         self.DeclareVectorOutputPort(
@@ -252,47 +260,49 @@ class PerceptionSurrogate(LeafSystem):
     def _Update(self, context, state):
         seed = self.get_seed(context)
         frame = int(round((context.get_time() - self._offset) / self._period))
-        rng = np.random.default_rng([seed, max(frame, 0)])
+        # The same generator as np.random.default_rng([seed, frame]), made faster.
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, max(frame, 0)])))
         truth = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
-        old = context.get_abstract_state(self._tracks_index).get_value()
-        tracks = [dataclasses.replace(t) for t in old]
+        tracks = context.get_discrete_state(self._tracks_index).value().reshape(self._n, -1)
+        tracks = tracks.copy()
         detected = self._detected(truth, rng)
         noise = rng.standard_normal((self._n, 3))
-        used = {t.slot for t in tracks if t.slot >= 0}
+        used = {int(s) for s in tracks[:, _SLOT] if s >= 0}
         out = np.zeros(STATE_SIZE * self._slots)
         for i, track in enumerate(tracks):
             if detected[i]:
-                xy = (
-                    truth[i, :2]
-                    + np.asarray(self._stats.horizontal_bias_m)
-                    + self._cov_chol @ noise[i, :2]
-                )
-                if track.xy is not None and track.misses == 0:
-                    track.velocity = (xy - track.xy) / self._period
-                track.xy, track.misses, track.hits = xy, 0, track.hits + 1
-                track.height = float(
+                xy = truth[i, :2] + self._horizontal_bias + self._cov_chol @ noise[i, :2]
+                if track[_HAS_XY] and track[_MISSES] == 0:
+                    track[_VX : _VY + 1] = (xy - track[_X : _Y + 1]) / self._period
+                track[_X : _Y + 1] = xy
+                track[_HAS_XY], track[_MISSES] = 1.0, 0.0
+                track[_HITS] += 1.0
+                track[_HEIGHT] = float(
                     truth[i, 2]
                     + self._stats.height_bias_m
                     + self._stats.height_sigma_m * noise[i, 2]
                 )
-            elif track.xy is not None:
-                track.misses += 1
-                track.xy = track.xy + track.velocity * self._period
-                if track.misses > self._max_age:
-                    tracks[i] = track = _Track()
-            reported = track.xy is not None and track.hits >= self._min_hits
-            if reported and track.slot < 0:
+            elif track[_HAS_XY]:
+                track[_MISSES] += 1.0
+                track[_X : _Y + 1] = track[_X : _Y + 1] + track[_VX : _VY + 1] * self._period
+                if track[_MISSES] > self._max_age:
+                    track[:] = _NEW_TRACK
+            reported = bool(track[_HAS_XY]) and track[_HITS] >= self._min_hits
+            slot = int(track[_SLOT])
+            if reported and slot < 0:
                 free = [s for s in range(self._slots) if s not in used]
                 if free:
-                    track.slot = free[0]
-                    used.add(track.slot)
-            if not reported and track.slot >= 0:
-                used.discard(track.slot)
-                track.slot = -1
-            if reported and track.slot >= 0:
-                k = STATE_SIZE * track.slot
-                out[k : k + STATE_SIZE] = [track.xy[0], track.xy[1], track.height, 1.0]
-        state.get_mutable_abstract_state(self._tracks_index).set_value(tuple(tracks))
+                    slot = free[0]
+                    track[_SLOT] = slot
+                    used.add(slot)
+            if not reported and slot >= 0:
+                used.discard(slot)
+                slot = -1
+                track[_SLOT] = slot
+            if reported and slot >= 0:
+                k = STATE_SIZE * slot
+                out[k : k + STATE_SIZE] = [track[_X], track[_Y], track[_HEIGHT], 1.0]
+        state.get_mutable_discrete_state(self._tracks_index).SetFromVector(tracks.ravel())
         state.get_mutable_discrete_state(self._states_index).SetFromVector(out)
 
     def _detected(self, truth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -301,8 +311,8 @@ class PerceptionSurrogate(LeafSystem):
         if not present.any():
             return np.zeros(self._n, dtype=bool)
         centres = np.column_stack([truth[:, 0], truth[:, 1], truth[:, 2] - self._head_radius])
-        uv = project_points(self._K, self._X_WC, centres)
-        depth = (self._X_WC.inverse().multiply(centres.T))[2]
+        uv = project_with(self._K, self._T_CW, centres)
+        depth = self._X_CW.multiply(centres.T)[2]
         radius_px = self._K[0, 0] * self._head_radius / np.maximum(depth, 1e-6)
         visible, border = head_visibility(
             uv, radius_px, width=self._size[0], height=self._size[1], border_px=self._border

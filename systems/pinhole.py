@@ -75,9 +75,18 @@ def project_points(K: np.ndarray, X_WC: RigidTransform | np.ndarray, p_W: np.nda
     Returns:
         Pixels (u, v), shape (N, 2); nan for points not in front of the camera (z_C <= 0).
     """
-    K = check_intrinsics(K)
+    return project_with(check_intrinsics(K), camera_from_world(X_WC), p_W)
+
+
+def camera_from_world(X_WC: RigidTransform | np.ndarray) -> np.ndarray:
+    """T_CW, the 4x4 matrix that :func:`project_points` maps world points with."""
+    return np.linalg.inv(_pose_matrix(X_WC))
+
+
+def project_with(K: np.ndarray, T_CW: np.ndarray, p_W: np.ndarray) -> np.ndarray:
+    """:func:`project_points` with a checked ``K`` and T_CW from :func:`camera_from_world`
+    (for a caller that projects with one camera many times)."""
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
-    T_CW = np.linalg.inv(_pose_matrix(X_WC))
     p_C = p_W @ T_CW[:3, :3].T + T_CW[:3, 3]
     z = p_C[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
