@@ -8,6 +8,7 @@ category-2 stop meets ``stop_time_s``.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import hashlib
 import math
@@ -96,6 +97,8 @@ class NominalPath:
         durations = np.diff(self.breaks)
         durations.setflags(write=False)
         object.__setattr__(self, "durations", durations)
+        # The breaks as floats, for locate's bisection (faster than np.searchsorted on a scalar).
+        object.__setattr__(self, "_break_list", self.breaks.tolist())
         digest.update(repr((self.limits, self.update_period_s, self.loop)).encode())
         object.__setattr__(self, "uid", digest.hexdigest())
 
@@ -137,16 +140,17 @@ class NominalPath:
 
         tau wraps into [0, T) for a loop; without loop it is clamped to [0, T].
         """
-        end = self.breaks[-1]
+        breaks = self._break_list
+        end = breaks[-1]
         if self.loop:
             tau = math.fmod(tau, end)
             if tau < 0.0:
                 tau += end
         else:
             tau = min(max(tau, 0.0), end)
-        i = int(np.searchsorted(self.breaks, tau, side="right")) - 1
-        i = min(max(i, 0), len(self.durations) - 1)
-        return i, tau - self.breaks[i]
+        i = bisect.bisect_right(breaks, tau) - 1
+        i = min(max(i, 0), len(breaks) - 2)
+        return i, tau - breaks[i]
 
     def at_end(self, tau: float) -> bool:
         """True where a path with loop=False holds: tau >= T."""

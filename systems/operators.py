@@ -44,6 +44,14 @@ class WalkingPath:
     times: np.ndarray
     xy: np.ndarray
 
+    def __post_init__(self):
+        # The coordinates as contiguous columns, for np.interp at every update.
+        object.__setattr__(
+            self,
+            "_columns",
+            tuple(np.array(c, dtype=float) for c in np.asarray(self.xy).reshape(-1, 2).T),
+        )
+
     @staticmethod
     def from_waypoints(
         *,
@@ -82,7 +90,7 @@ class WalkingPath:
 
     def position(self, t: float) -> np.ndarray:
         """Position at time t (held at the ends)."""
-        return np.array([np.interp(t, self.times, self.xy[:, k]) for k in range(2)])
+        return np.array([np.interp(t, self.times, column) for column in self._columns])
 
     def velocity(self, t: float) -> np.ndarray:
         """Velocity at time t (zero while standing)."""
@@ -356,9 +364,13 @@ class OperatorMotion(LeafSystem):
     def _CalcFramePoses(self, context, output):
         states = context.get_discrete_state(self._state_index).value()
         poses = output.get_mutable_value()
+        # One transform re-used (constructing one costs ~10 us, setting its translation ~1).
+        X_WF = RigidTransform()
+        p_WF = np.zeros(3)
         for i, frame_id in enumerate(self._frame_ids):
-            x, y = states[STATE_SIZE * i : STATE_SIZE * i + 2]
-            poses.set_value(frame_id, RigidTransform([x, y, 0.0]))
+            p_WF[:2] = states[STATE_SIZE * i : STATE_SIZE * i + 2]
+            X_WF.set_translation(p_WF)
+            poses.set_value(frame_id, X_WF)
 
     def _CalcStates(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._state_index).value())

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
 
 from barrierless.systems.nominal_path import NominalPath, PathSpeedLimits, solve_path_speed
 
@@ -107,7 +107,7 @@ class SpeedScaledTrajectorySource(LeafSystem):
     t_k on (a zero-order hold). They depend on the state only, so they are computed once per
     update however often a 1 kHz plant asks. One update costs ~15-20 us with a RoutinePlanner
     connected, ~7 us of it the copies of the abstract state and the read of the path input;
-    one output evaluation ~10 us.
+    one output evaluation ~10 us (position, velocity and state share one cached evaluation).
 
     Outputs: ``position`` / ``velocity`` (n), ``state`` (2n, position then velocity, e.g. for an
     InverseDynamicsController), ``gripper_opening`` (m, blended across a dwell),
@@ -166,6 +166,16 @@ class SpeedScaledTrajectorySource(LeafSystem):
         )
         self.DeclareInitializationUnrestrictedUpdateEvent(self._AdoptInputPath)
         on_state = {self.xd_ticket(), self.xa_ticket()}
+        # (q, qdot) commanded, computed once per update for the position, velocity and state
+        # outputs.
+        self._motion_cache = self.DeclareCacheEntry(
+            "commanded position and velocity",
+            ValueProducer(
+                allocate=lambda: AbstractValue.Make((np.zeros(n), np.zeros(n))),
+                calc=self._CalcMotion,
+            ),
+            on_state,
+        )
         self.DeclareVectorOutputPort("position", n, self._CalcPosition, on_state)
         self.DeclareVectorOutputPort("velocity", n, self._CalcVelocity, on_state)
         self.DeclareVectorOutputPort("state", 2 * n, self._CalcState, on_state)
@@ -333,10 +343,13 @@ class SpeedScaledTrajectorySource(LeafSystem):
         x = context.get_discrete_state(self._path_speed_index).value()
         return float(x[_TAU]), float(x[_SIGMA]), self.get_path_state(context).active
 
-    def _position_velocity(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
+    def _CalcMotion(self, context: Context, value: AbstractValue) -> None:
         tau, sigma, path = self._tau_sigma_path(context)
         q, qd = path.position_velocity(tau)
-        return q, qd * sigma
+        value.set_value((q, qd * sigma))
+
+    def _position_velocity(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
+        return self._motion_cache.Eval(context)
 
     def _CalcPosition(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._position_velocity(context)[0])
