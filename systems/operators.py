@@ -275,9 +275,12 @@ class OperatorMotion(LeafSystem):
         """Sets who walks in a trial, in the diagram Context ``root_context``.
 
         Slots past len(shapes) stand unused. The SceneGraph geometry of every slot whose shape
-        changes is resized in the same Context; a geometry registered later on a slot's frame
-        (e.g. a low-poly perception stand-in named ``operator_<i>_<part>_low_poly``) is resized
-        too, through ``perception_shape``. Call it before ``Simulator.Initialize``.
+        changes is resized in the same Context: the cylinder and sphere when the dimensions
+        change, the ``perception_bodies`` when anything about the shape (its name included)
+        changes, since they are made from the whole shape. A geometry registered later on a
+        slot's frame (e.g. a low-poly perception stand-in named
+        ``operator_<i>_<part>_low_poly``) is resized too, through ``perception_shape``. Call it
+        before ``Simulator.Initialize``.
 
         Args:
             root_context: the root Context of the diagram holding this system and its
@@ -306,10 +309,12 @@ class OperatorMotion(LeafSystem):
         scene_graph_context = self._scene_graph.GetMyMutableContextFromRoot(root_context)
         inspector = self._scene_graph.model_inspector()
         for i, (was, shape) in enumerate(zip(old.shapes, new.shapes, strict=True)):
-            if _geometry_of(was) == _geometry_of(shape):
+            # The held-out bodies may depend on the whole shape, its name included.
+            seen_changes = self._perception_bodies is not None and was != shape
+            if _geometry_of(was) == _geometry_of(shape) and not seen_changes:
                 continue
             parts = {part: (geometry, X_FG) for part, geometry, X_FG in _parts(shape)}
-            if self._perception_bodies is not None:
+            if seen_changes:
                 parts.update(
                     (f"seen_{part}", (geometry, X_FG))
                     for part, geometry, X_FG in self._perception_bodies(shape, i)

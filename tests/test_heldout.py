@@ -156,6 +156,24 @@ def test_station_hook_draws_the_heldout_bodies_for_the_camera_only():
     path = WalkingPath.from_waypoints(xy=[[0.0, -1.0]], speeds=[1.0], pauses=[0.0], start_time=0)
     motion.set_operators(root, shapes=[tall], paths=[path])
     assert str(_mesh_text(scene_graph, sg_context)) != before
+    # Another operator of the same size (only the name differs) has another held-out body
+    # (drawn from the whole shape), as a freshly built cell would give it; the judge's cylinder
+    # and sphere stay.
+    twin = OperatorShape(name="c", height=1.92, body_radius=0.22, head_radius=0.12)
+    before, proximity = (
+        _mesh_text(scene_graph, sg_context),
+        _proximity_shapes(scene_graph, sg_context),
+    )
+    motion.set_operators(root, shapes=[twin], paths=[path])
+    ((_, expected, _), _) = operator_bodies(twin, 0)
+    assert _mesh_text(scene_graph, sg_context) != before
+    assert _mesh_text(scene_graph, sg_context) == expected.source().in_memory().mesh_file.contents()
+    assert _proximity_shapes(scene_graph, sg_context) == proximity
+
+
+def _proximity_shapes(scene_graph, sg_context) -> list[str]:
+    inspector = scene_graph.get_query_output_port().Eval(sg_context).inspector()
+    return [repr(inspector.GetShape(g)) for g in inspector.GetAllGeometryIds(Role.kProximity)]
 
 
 def _mesh_text(scene_graph, sg_context) -> str:
