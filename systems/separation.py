@@ -18,6 +18,11 @@ NO_PAIR_DISTANCE = np.inf
 # Slack between a broad-phase bound and SceneGraph's distance of two apart shapes (which is
 # exact to far better than this); bounds that overlap are not trusted at all (always queried).
 _BOUND_SLACK_M = 1.0e-3
+_WORLD_POSE = np.eye(3, 4)
+# Below this many pairs the pair loop is as fast as the broad phase, whose fixed cost is reading
+# every frame's pose (measured: one operator against the UR3 and gripper's 13 geometries, 26
+# pairs, costs both about the same; two operators, 52 pairs, the broad phase about half).
+BROAD_PHASE_MIN_PAIRS = 40
 
 
 class Separation(NamedTuple):
@@ -62,8 +67,7 @@ class _Layout:
     frames: list  # the frames whose poses are read, world frame excluded
     point_frames: np.ndarray  # per bounding point, its row in the pose stack
     points_F: np.ndarray  # (K, 4, 1) homogeneous robot centres, operator segment starts, ends
-    robot_radii: np.ndarray  # inf: unbounded
-    operator_radii: np.ndarray
+    pair_radii: np.ndarray  # (operator geometries, robot geometries): the sum; inf: unbounded
 
     def __copy__(self) -> _Layout:
         return self
@@ -82,7 +86,8 @@ class SeparationMonitor(LeafSystem):
     safety function: it sees the true geometry.
 
     The result is exactly that of the pair-by-pair loop (:func:`brute_force_separation`, the
-    reference), found with fewer queries: a broad phase bounds each robot geometry by a sphere
+    reference), found with fewer queries (for :data:`BROAD_PHASE_MIN_PAIRS` pairs or more;
+    fewer are looped over): a broad phase bounds each robot geometry by a sphere
     and each operator geometry by a swept sphere (see ``bounding``), giving a lower bound per
     pair; the pairs are queried exactly in increasing bound order until the next bound exceeds
     the least distance found. Ties go to the first pair in the reference's order. Pairs whose
@@ -157,8 +162,11 @@ class SeparationMonitor(LeafSystem):
         return list(self._pairs)
 
     def current_separation(self, query_object: QueryObject, context=None) -> tuple[float, int]:
-        """(least signed distance, operator index) over all pairs, for this query object (see
-        :meth:`search` for ``context``)."""
+        """(least signed distance, operator index) over all pairs, for this query object: by
+        :meth:`search` (see it for ``context``), or by the pair loop for fewer than
+        :data:`BROAD_PHASE_MIN_PAIRS` pairs (the same result either way)."""
+        if len(self._pairs) < BROAD_PHASE_MIN_PAIRS:
+            return brute_force_separation(query_object, self._pairs)
         found = self.search(query_object, context)
         return found.distance, found.operator
 
@@ -181,20 +189,17 @@ class SeparationMonitor(LeafSystem):
             layout = context.get_abstract_state(self._layout_index).get_value()
         if layout is None:
             layout = self._layout_of(query_object.inspector())
-        poses = np.array(
-            [query_object.GetPoseInWorld(frame).GetAsMatrix34() for frame in layout.frames]
-            + [np.eye(3, 4)]  # the world frame, last
-        )
-        points = (poses[layout.point_frames] @ layout.points_F)[:, :, 0]
+        poses = [query_object.GetPoseInWorld(frame).GetAsMatrix34() for frame in layout.frames]
+        poses.append(_WORLD_POSE)  # the world frame's row, last
+        points = (np.array(poses)[layout.point_frames] @ layout.points_F)[:, :, 0]
         n, m = len(self._robot_ids), len(self._operator_ids)
-        bounds = (
-            point_segment_distances(points[:n], points[n : n + m], points[n + m :])
-            - layout.operator_radii[:, None]
-            - layout.robot_radii[None, :]
-        )
+        bounds = point_segment_distances(points[:n], points[n : n + m], points[n + m :])
+        bounds -= layout.pair_radii
         bounds = np.where(bounds > 0.0, bounds - _BOUND_SLACK_M, -np.inf).ravel()
+        order = np.argsort(bounds, kind="stable").tolist()
+        bounds = bounds.tolist()
         best, best_k, queries = NO_PAIR_DISTANCE, -1, 0
-        for k in np.argsort(bounds, kind="stable").tolist():
+        for k in order:
             if bounds[k] > best:
                 break
             row, column = divmod(k, n)
@@ -247,8 +252,7 @@ class SeparationMonitor(LeafSystem):
             points_F=np.column_stack(
                 [np.array(centres + starts + ends, dtype=float).reshape(-1, 3), np.ones(n_points)]
             )[:, :, None],
-            robot_radii=np.array(robot_radii, dtype=float),
-            operator_radii=np.array(operator_radii, dtype=float),
+            pair_radii=np.add.outer(operator_radii, robot_radii),
         )
 
     def _StoreBounds(self, context, state):

@@ -132,8 +132,9 @@ def test_a_tie_goes_to_the_first_operator_as_in_the_pair_loop():
         scene.pose("robot", [_random_pose(rng, 0.3) for _ in scene.frames["robot"]])
         scene.pose("operator", [same, same])
         query = scene.query()
-        assert scene.monitor.current_separation(query) == scene.monitor.reference_separation(query)
-        assert scene.monitor.current_separation(query)[1] == 0
+        found = scene.monitor.search(query)
+        assert (found.distance, found.operator) == scene.monitor.reference_separation(query)
+        assert found.operator == 0
 
 
 def test_bounds_contain_their_shapes():
@@ -200,5 +201,9 @@ def test_cell_separation_equals_the_pair_loop_at_every_step(arm):
             found = cell.monitor.search(query, monitor_context)
             assert (found.distance, found.operator) == cell.monitor.reference_separation(query)
             assert found.exact_queries <= cell.monitor.num_pairs * 2 // 3  # parked: no query
+            assert cell.monitor.current_separation(query, monitor_context) == (
+                found.distance,
+                found.operator,
+            )
             least = min(least, found.distance)
     assert least < 0.0  # the walkers did reach the arm
