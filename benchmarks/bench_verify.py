@@ -1,24 +1,28 @@
 """Trials per second of `barrierless verify`'s engine, against a rebuild-per-trial baseline.
 
 All in one run, on the same sampled trials (the default cell, two_operators' pick-and-place
-routine, ground-truth perception, 10 s trials drawn by the sampler from seed 0):
+routine, 10 s trials drawn by the sampler from seed 0):
 
-- rebuild-each: ``simulate()`` builds the cell (plant, inverse kinematics, toppra) for every
-  trial, then the trial is judged; dynamic arm;
-- build-once, dynamic arm: the engine in one process (one build, then a Context reset a trial);
-- build-once, kinematic arm (``station: {arm: kinematic}``);
-- dask LocalCluster with 1 and with 2 worker processes (kinematic arm), each worker warmed up
-  (its cell built) before the timing starts.
+- rebuild-each, dynamic arm, ground-truth perception: ``simulate()`` builds the cell (plant,
+  inverse kinematics, toppra) for every trial, then the trial is judged;
+- build-once, ground-truth perception, dynamic and kinematic arm (``station: {arm:
+  kinematic}``): the engine in one process (one build, then a Context reset a trial), the
+  builds included in the time;
+- surrogate perception (``perception: surrogate``), kinematic arm, issue 9's throughput
+  configuration: rebuild-each (``simulate()`` per trial) and build-once with the cells built
+  beforehand (one per operator count, as a long run amortizes them: the steady rate);
+- dask LocalCluster with 1 and with 2 worker processes on the surrogate configuration, each
+  worker's cells built (every operator count) before the timing starts.
 
-The figures depend on the machine and on what else runs on it; the ratios are the result.
+The machine (CPU model, cores) and the load average before and after are printed: the figures
+depend on what else runs; the ratios are the result. Targets (issue 9): >= 10 trials/s on the
+2-core machine with surrogate perception, dask 2 workers >= 1.8x one.
 
-    python benchmarks/bench_verify.py [--trials 8] [--duration 10]
+    python benchmarks/bench_verify.py [--trials 8] [--surrogate-trials 24] [--duration 10]
 """
 
 import argparse
-import dataclasses
 import os
-import platform
 import shutil
 import tempfile
 import time
@@ -30,10 +34,26 @@ from barrierless.verification.engine import RunSpec, run_verification, trial_sce
 from barrierless.verification.judgement import judge_trial
 
 
-def _scenario(arm: str):
+def _scenario(arm: str, perception: str = "ground_truth"):
     return load_scenario(
-        "two_operators", scenario_text=f"{{perception: ground_truth, station: {{arm: {arm}}}}}"
+        "two_operators",
+        scenario_text=f"{{perception: {perception}, station: {{arm: {arm}}}}}",
     )
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
+def _load() -> str:
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def _engine_rate(spec, trials, *, folder, **kwargs) -> tuple[float, list]:
@@ -42,8 +62,26 @@ def _engine_rate(spec, trials, *, folder, **kwargs) -> tuple[float, list]:
     return trials / (time.perf_counter() - start), results
 
 
+def _rebuild_rate(spec, trials) -> tuple[float, list]:
+    """simulate() per trial (a fresh cell each), judged as the engine judges."""
+    p_WBase = engine.worker_cell(spec.scenario_yaml, slots=1).p_WBase
+    start = time.perf_counter()
+    verdicts = []
+    for i in range(trials):
+        scenario, _ = trial_scenario(spec, i)
+        verdicts.append(judge_trial(simulate(scenario=scenario), p_WBase=p_WBase))
+    return trials / (time.perf_counter() - start), [v["min_separation_m"] for v in verdicts]
+
+
 def _least(results):
-    return [r["verdict"]["min_separation_m"] for r in results]
+    return [r["verdict"]["min_separation_m"] for r in sorted(results, key=lambda r: r["index"])]
+
+
+def _warm_cells(scenario_yaml: str, most: int) -> int:
+    """Builds this thread's cells for 1 .. most operators (run on a worker)."""
+    for slots in range(1, most + 1):
+        engine.worker_cell(scenario_yaml, slots=slots)
+    return most
 
 
 def main() -> None:
@@ -51,42 +89,53 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--trials", type=int, default=8, help="trials per configuration")
+    parser.add_argument(
+        "--surrogate-trials",
+        type=int,
+        default=24,
+        help="trials of the build-once and dask surrogate configurations",
+    )
     parser.add_argument("--duration", type=float, default=10.0, help="simulated s per trial")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    n, work = args.trials, tempfile.mkdtemp(prefix="bench_verify_")
+    n, ns, work = args.trials, args.surrogate_trials, tempfile.mkdtemp(prefix="bench_verify_")
     print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
-        f"(shared); {n} trials of {args.duration:g} s per configuration, default cell "
-        "(two_operators routine), ground-truth perception"
+        f"machine: {_cpu_model()}, {os.cpu_count()} cores (shared); load average "
+        f"{_load()} at the start; {args.duration:g} s trials of the default cell "
+        f"(two_operators routine), {n} a configuration ({ns} for build-once and dask surrogate)"
     )
     rates = {}
     try:
-        dynamic = RunSpec.from_scenario(
-            _scenario("dynamic"), seed=args.seed, duration=args.duration
-        )
-        kinematic = RunSpec.from_scenario(
-            _scenario("kinematic"), seed=args.seed, duration=args.duration
-        )
-
-        start = time.perf_counter()
-        rebuilt = []
-        for i in range(n):
-            scenario, _ = trial_scenario(dynamic, i)
-            log = simulate(scenario=scenario)
-            rebuilt.append(
-                judge_trial(log, p_WBase=engine.worker_cell(dynamic.scenario_yaml, slots=1).p_WBase)
+        dynamic, kinematic, surrogate = (
+            RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
+            for scenario in (
+                _scenario("dynamic"),
+                _scenario("kinematic"),
+                _scenario("kinematic", "surrogate"),
             )
-        rates["rebuild-each, dynamic"] = n / (time.perf_counter() - start)
+        )
+        rates["rebuild-each, dynamic, ground truth"], rebuilt = _rebuild_rate(dynamic, n)
 
         engine.forget_cells()  # the build is part of the build-once figure
-        rates["build-once, dynamic"], once = _engine_rate(dynamic, n, folder=f"{work}/dyn")
-        agree = max(
-            abs(a["min_separation_m"] - b) for a, b in zip(rebuilt, _least(once), strict=True)
+        rates["build-once, dynamic, ground truth"], once = _engine_rate(
+            dynamic, n, folder=f"{work}/dyn"
         )
+        agree = max(abs(a - b) for a, b in zip(rebuilt, _least(once), strict=True))
         engine.forget_cells()
-        rates["build-once, kinematic"], kin = _engine_rate(kinematic, n, folder=f"{work}/kin")
+        rates["build-once, kinematic, ground truth"], kin = _engine_rate(
+            kinematic, n, folder=f"{work}/kin"
+        )
         arm_gap = max(abs(a - b) for a, b in zip(_least(once), _least(kin), strict=True))
+
+        rates["rebuild-each, kinematic, surrogate"], rebuilt_surrogate = _rebuild_rate(surrogate, n)
+        most = surrogate.scenario().verification.operators_max
+        _warm_cells(surrogate.scenario_yaml, most)
+        rates["build-once, kinematic, surrogate (cells built)"], steady = _engine_rate(
+            surrogate, ns, folder=f"{work}/sur"
+        )
+        surrogate_agree = max(
+            abs(a - b) for a, b in zip(rebuilt_surrogate, _least(steady)[:n], strict=True)
+        )
 
         from distributed import Client, LocalCluster
 
@@ -98,35 +147,48 @@ def main() -> None:
                 ) as cluster,
                 Client(cluster) as client,
             ):
-                warm = dataclasses.replace(kinematic, scenario_name="warm-up")
-                run_verification(
-                    warm, f"{work}/warm{workers}", trials=2 * workers, client=client, progress=False
-                )
+                client.wait_for_workers(workers)
+                warm = [
+                    client.submit(
+                        _warm_cells, surrogate.scenario_yaml, most, workers=[address], pure=False
+                    )
+                    for address in client.scheduler_info()["workers"]
+                ]
+                client.gather(warm)
                 rate, results = _engine_rate(
-                    kinematic, n, folder=f"{work}/dask{workers}", client=client
+                    surrogate, ns, folder=f"{work}/dask{workers}", client=client
                 )
-                rates[f"dask LocalCluster, {workers} worker(s), kinematic"] = rate
+                rates[f"dask LocalCluster, {workers} worker(s), surrogate"] = rate
                 dask_results[workers] = _least(results)
-        same = dask_results[1] == dask_results[2] == _least(kin)
+        same = dask_results[1] == dask_results[2] == _least(steady)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
     for name, rate in rates.items():
-        print(f"  {name:45s} {rate:6.2f} trials/s  ({1 / rate:.2f} s a trial)")
-    base = rates["rebuild-each, dynamic"]
+        print(f"  {name:50s} {rate:6.2f} trials/s  ({1 / rate:.3f} s a trial)")
+    base = rates["rebuild-each, dynamic, ground truth"]
+    once, kin = (
+        rates["build-once, dynamic, ground truth"],
+        rates["build-once, kinematic, ground truth"],
+    )
+    steady_rate = rates["build-once, kinematic, surrogate (cells built)"]
+    one = rates["dask LocalCluster, 1 worker(s), surrogate"]
+    two = rates["dask LocalCluster, 2 worker(s), surrogate"]
+    print(f"  ratio build-once / rebuild-each (dynamic, ground truth):  {once / base:.2f}")
+    print(f"  ratio kinematic / dynamic (build-once, ground truth):     {kin / once:.2f}")
     print(
-        f"  ratio build-once / rebuild-each (dynamic):   {rates['build-once, dynamic'] / base:.2f}"
+        "  ratio build-once / rebuild-each (kinematic, surrogate):   "
+        f"{steady_rate / rates['rebuild-each, kinematic, surrogate']:.2f}"
     )
     print(
-        "  ratio kinematic / dynamic (build-once):      "
-        f"{rates['build-once, kinematic'] / rates['build-once, dynamic']:.2f}"
+        f"  ratio dask 2 workers / 1 worker (surrogate):              {two / one:.2f} (target >= 1.8)"
     )
-    two = rates["dask LocalCluster, 2 worker(s), kinematic"]
-    one = rates["dask LocalCluster, 1 worker(s), kinematic"]
-    print(f"  ratio dask 2 workers / 1 worker:             {two / one:.2f} (target >= 1.8)")
+    print(f"  dask 2 workers, surrogate: {two:.2f} trials/s (target >= 10)")
     print(f"  rebuild-each and build-once agree on the least separation to {agree:.1e} m")
+    print(f"  (surrogate: to {surrogate_agree:.1e} m)")
     print(f"  kinematic vs dynamic arm: least separation differs by up to {arm_gap:.3f} m")
     print(f"  dask 1 worker, dask 2 workers and the in-process engine give the same trials: {same}")
+    print(f"  load average at the end: {_load()}")
 
 
 if __name__ == "__main__":
