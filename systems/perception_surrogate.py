@@ -85,22 +85,22 @@ class SurrogateStatistics:
     def probability(self, visibility: np.ndarray, border_px: np.ndarray) -> np.ndarray:
         """Detection probability of heads with these visible shares and border distances."""
         visibility = np.asarray(visibility, dtype=float)
-        i = np.clip(
-            np.searchsorted(self.visibility_edges, visibility, side="right") - 1,
-            0,
-            len(self.visibility_edges) - 2,
-        )
-        j = np.clip(
-            np.searchsorted(self.border_edges_px, border_px, side="right") - 1,
-            0,
-            len(self.border_edges_px) - 2,
-        )
-        p = self._probability_table[i, j]
-        return np.where(visibility > 0.0, p, 0.0)
+        visibility_edges, border_edges, table = self._arrays
+        i = np.searchsorted(visibility_edges, visibility, side="right") - 1
+        j = np.searchsorted(border_edges, border_px, side="right") - 1
+        # Clamped to the table (np.minimum/np.maximum: np.clip's overhead is many times theirs).
+        i = np.minimum(np.maximum(i, 0), len(visibility_edges) - 2)
+        j = np.minimum(np.maximum(j, 0), len(border_edges) - 2)
+        return np.where(visibility > 0.0, table[i, j], 0.0)
 
     @functools.cached_property
-    def _probability_table(self) -> np.ndarray:
-        return np.asarray(self.detection_probability)
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The bin edges and the probability table as arrays (made once)."""
+        return (
+            np.asarray(self.visibility_edges, dtype=float),
+            np.asarray(self.border_edges_px, dtype=float),
+            np.asarray(self.detection_probability),
+        )
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=1)

@@ -88,11 +88,9 @@ def project_with(K: np.ndarray, T_CW: np.ndarray, p_W: np.ndarray) -> np.ndarray
     (for a caller that projects with one camera many times)."""
     p_W = np.asarray(p_W, dtype=float).reshape(-1, 3)
     p_C = p_W @ T_CW[:3, :3].T + T_CW[:3, 3]
-    z = p_C[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (p_C @ K.T)[:, :2] / z[:, None]
-    uv[z <= 0] = np.nan
-    return uv
+    z = p_C[:, 2, None]
+    # Divided only in front of the camera (the rest stays nan): no warnings to silence.
+    return np.divide((p_C @ K.T)[:, :2], z, out=np.full((len(p_C), 2), np.nan), where=z > 0)
 
 
 def deproject_pixels(
