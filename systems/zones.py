@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.zone_names import Zone, classify_distances
@@ -56,6 +57,15 @@ class ZoneClassifier(LeafSystem):
         self._states_port = self.DeclareVectorInputPort("operator_states", STATE_SIZE * num_slots)
         # The outputs depend on the input alone (not on time): cached between input changes.
         on_input = {self.input_port_ticket(self._states_port.get_index())}
+        # The three outputs share one evaluation of the distances per input change.
+        self._distances_cache = self.DeclareCacheEntry(
+            "distances per slot, nan for an empty slot",
+            ValueProducer(
+                allocate=lambda: AbstractValue.Make(np.zeros(num_slots)),
+                calc=lambda context, value: value.set_value(self._compute_distances(context)),
+            ),
+            on_input,
+        )
         self.DeclareVectorOutputPort(
             "zones", BasicVector(num_slots), self._CalcZones, prerequisites_of_calc=on_input
         )
@@ -72,6 +82,9 @@ class ZoneClassifier(LeafSystem):
         return self._S_a, self._S_b
 
     def _distances(self, context) -> np.ndarray:
+        return self._distances_cache.Eval(context)
+
+    def _compute_distances(self, context) -> np.ndarray:
         states = self._states_port.Eval(context).reshape(self._n, STATE_SIZE)
         d = np.linalg.norm(states[:, 0:2] - self._p_WBase_xy, axis=1)
         # A present operator whose position is unknown could be anywhere: at the base, red.
