@@ -310,7 +310,8 @@ class PerceptionSurrogate(LeafSystem):
         present = truth[:, 3] > 0.5
         if not present.any():
             return np.zeros(self._n, dtype=bool)
-        centres = np.column_stack([truth[:, 0], truth[:, 1], truth[:, 2] - self._head_radius])
+        centres = truth[:, :3].copy()  # head centres: a head radius below the head's top
+        centres[:, 2] -= self._head_radius
         uv = project_with(self._K, self._T_CW, centres)
         depth = self._X_CW.multiply(centres.T)[2]
         radius_px = self._K[0, 0] * self._head_radius / np.maximum(depth, 1e-6)
