@@ -166,12 +166,14 @@ class SpeedScaledTrajectorySource(LeafSystem):
         )
         self.DeclareInitializationUnrestrictedUpdateEvent(self._AdoptInputPath)
         on_state = {self.xd_ticket(), self.xa_ticket()}
-        # (q, qdot) commanded, computed once per update for the position, velocity and state
+        # (tau, sigma, active path, q, qdot commanded), computed once per update for all the
         # outputs.
         self._motion_cache = self.DeclareCacheEntry(
-            "commanded position and velocity",
+            "path time, path speed, active path, commanded position and velocity",
             ValueProducer(
-                allocate=lambda: AbstractValue.Make((np.zeros(n), np.zeros(n))),
+                allocate=lambda: AbstractValue.Make(
+                    (0.0, 0.0, default_path, np.zeros(n), np.zeros(n))
+                ),
                 calc=self._CalcMotion,
             ),
             on_state,
@@ -340,16 +342,17 @@ class SpeedScaledTrajectorySource(LeafSystem):
         )
 
     def _tau_sigma_path(self, context: Context) -> tuple[float, float, NominalPath]:
-        x = context.get_discrete_state(self._path_speed_index).value()
-        return float(x[_TAU]), float(x[_SIGMA]), self.get_path_state(context).active
+        return self._motion_cache.Eval(context)[:3]
 
     def _CalcMotion(self, context: Context, value: AbstractValue) -> None:
-        tau, sigma, path = self._tau_sigma_path(context)
+        x = context.get_discrete_state(self._path_speed_index).value()
+        tau, sigma = float(x[_TAU]), float(x[_SIGMA])
+        path = self.get_path_state(context).active
         q, qd = path.position_velocity(tau)
-        value.set_value((q, qd * sigma))
+        value.set_value((tau, sigma, path, q, qd * sigma))
 
     def _position_velocity(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        return self._motion_cache.Eval(context)
+        return self._motion_cache.Eval(context)[3:]
 
     def _CalcPosition(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._position_velocity(context)[0])
