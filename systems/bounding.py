@@ -49,13 +49,31 @@ def sphere_of(segment: tuple[np.ndarray, np.ndarray, float]) -> tuple[np.ndarray
     return (a + b) / 2.0, float(np.linalg.norm(b - a)) / 2.0 + radius
 
 
-def point_segment_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Distances (M, N) from each of N points (N, 3) to each of M segments (M, 3), (M, 3)."""
+def point_segment_distances(
+    points: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    inverse_length2: np.ndarray | None = None,
+) -> np.ndarray:
+    """Distances (M, N) from each of N points (N, 3) to each of M segments (M, 3), (M, 3).
+
+    ``inverse_length2``: 1 / |end - start|^2 per segment (0 for a point), when the caller has it
+    (it does not change as a segment moves rigidly).
+    """
     direction = ends - starts
-    length2 = (direction * direction).sum(axis=1)
+    if inverse_length2 is None:
+        inverse_length2 = inverse_squared_lengths(direction)
     offset = points[None, :, :] - starts[:, None, :]
     t = (offset @ direction[:, :, None])[:, :, 0]
-    t /= np.where(length2 > 0.0, length2, 1.0)[:, None]
-    np.clip(t, 0.0, 1.0, out=t)
+    t *= inverse_length2[:, None]
+    # Clamped to the segment (np.minimum/np.maximum: np.clip's overhead is many times theirs).
+    np.maximum(np.minimum(t, 1.0, out=t), 0.0, out=t)
     gap = offset - t[:, :, None] * direction[:, None, :]
-    return np.sqrt((gap * gap).sum(axis=2))
+    gap *= gap
+    return np.sqrt(gap.sum(axis=2))
+
+
+def inverse_squared_lengths(direction: np.ndarray) -> np.ndarray:
+    """1 / |d|^2 per row of ``direction`` (M, 3); 0 where d = 0."""
+    length2 = (direction * direction).sum(axis=1)
+    return np.divide(1.0, length2, out=np.zeros_like(length2), where=length2 > 0.0)

@@ -11,7 +11,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject, SceneGraphInspector
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from barrierless.systems.bounding import bounding_segment, point_segment_distances, sphere_of
+from barrierless.systems.bounding import (
+    bounding_segment,
+    inverse_squared_lengths,
+    point_segment_distances,
+    sphere_of,
+)
 
 # Reported when there is no operator-robot pair at all.
 NO_PAIR_DISTANCE = np.inf
@@ -68,6 +73,7 @@ class _Layout:
     point_frames: np.ndarray  # per bounding point, its row in the pose stack
     points_F: np.ndarray  # (K, 4, 1) homogeneous robot centres, operator segment starts, ends
     pair_radii: np.ndarray  # (operator geometries, robot geometries): the sum; inf: unbounded
+    inverse_length2: np.ndarray  # 1 / squared length of each operator segment (0: a point)
 
     def __copy__(self) -> _Layout:
         return self
@@ -193,7 +199,9 @@ class SeparationMonitor(LeafSystem):
         poses.append(_WORLD_POSE)  # the world frame's row, last
         points = (np.array(poses)[layout.point_frames] @ layout.points_F)[:, :, 0]
         n, m = len(self._robot_ids), len(self._operator_ids)
-        bounds = point_segment_distances(points[:n], points[n : n + m], points[n + m :])
+        bounds = point_segment_distances(
+            points[:n], points[n : n + m], points[n + m :], layout.inverse_length2
+        )
         bounds -= layout.pair_radii
         bounds = np.where(bounds > 0.0, bounds - _BOUND_SLACK_M, -np.inf).ravel()
         order = np.argsort(bounds, kind="stable").tolist()
@@ -253,9 +261,12 @@ class SeparationMonitor(LeafSystem):
                 [np.array(centres + starts + ends, dtype=float).reshape(-1, 3), np.ones(n_points)]
             )[:, :, None],
             pair_radii=np.add.outer(operator_radii, robot_radii),
+            inverse_length2=inverse_squared_lengths(np.array(ends) - np.array(starts)),
         )
 
     def _StoreBounds(self, context, state):
+        if not self._pairs:
+            return
         inspector = self._query_port.Eval(context).inspector()
         state.get_mutable_abstract_state(self._layout_index).set_value(self._layout_of(inspector))
 
