@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -45,12 +47,10 @@ class WalkingPath:
     xy: np.ndarray
 
     def __post_init__(self):
-        # The coordinates as contiguous columns, for np.interp at every update.
-        object.__setattr__(
-            self,
-            "_columns",
-            tuple(np.array(c, dtype=float) for c in np.asarray(self.xy).reshape(-1, 2).T),
-        )
+        # Knot times and coordinates as float lists, for position_xy at every update.
+        xy = np.asarray(self.xy, dtype=float).reshape(-1, 2)
+        lists = (np.asarray(self.times, dtype=float).tolist(), xy[:, 0].tolist(), xy[:, 1].tolist())
+        object.__setattr__(self, "_lists", lists)
 
     @staticmethod
     def from_waypoints(
@@ -90,7 +90,24 @@ class WalkingPath:
 
     def position(self, t: float) -> np.ndarray:
         """Position at time t (held at the ends)."""
-        return np.array([np.interp(t, self.times, column) for column in self._columns])
+        return np.array(self.position_xy(t))
+
+    def position_xy(self, t: float) -> tuple[float, float]:
+        """:meth:`position` as two floats: the same values as ``np.interp(t, times, x)`` and
+        ``np.interp(t, times, y)`` (its arithmetic, step by step), with one bisection."""
+        times, xs, ys = self._lists
+        if len(times) == 1:
+            return xs[0], ys[0]
+        if t != t:  # nan, as np.interp gives it
+            return t, t
+        if t < times[0]:
+            return xs[0], ys[0]
+        if t > times[-1]:
+            return xs[-1], ys[-1]
+        j = bisect.bisect_right(times, t) - 1
+        if j == len(times) - 1 or times[j] == t:
+            return xs[j], ys[j]
+        return _lerp(t, times, xs, j), _lerp(t, times, ys, j)
 
     def velocity(self, t: float) -> np.ndarray:
         """Velocity at time t (zero while standing)."""
@@ -381,6 +398,17 @@ class OperatorMotion(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._state_index).value())
 
 
+def _lerp(t: float, times: list, values: list, j: int) -> float:
+    """np.interp between knots j and j + 1 (as numpy computes it, non-finite slopes included)."""
+    slope = (values[j + 1] - values[j]) / (times[j + 1] - times[j])
+    value = slope * (t - times[j]) + values[j]
+    if math.isnan(value):
+        value = slope * (t - times[j + 1]) + values[j + 1]
+        if math.isnan(value) and values[j] == values[j + 1]:
+            value = values[j]
+    return value
+
+
 def _perception_properties(slot: int) -> PerceptionProperties:
     perception = PerceptionProperties()
     perception.AddProperty("label", "id", RenderLabel(FIRST_OPERATOR_LABEL + slot))
@@ -415,6 +443,6 @@ def _states_at(trial: OperatorTrial, t: float) -> np.ndarray:
         if path is None:
             x, y, present = PARKED_XY[0] + 10.0 * i, PARKED_XY[1], 0.0
         else:
-            (x, y), present = path.position(t), 1.0
+            (x, y), present = path.position_xy(t), 1.0
         values[STATE_SIZE * i : STATE_SIZE * (i + 1)] = [x, y, shape.height, present]
     return values
