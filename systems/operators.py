@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -44,6 +46,12 @@ class WalkingPath:
     times: np.ndarray
     xy: np.ndarray
 
+    def __post_init__(self):
+        # Knot times and coordinates as float lists, for position_xy at every update.
+        xy = np.asarray(self.xy, dtype=float).reshape(-1, 2)
+        lists = (np.asarray(self.times, dtype=float).tolist(), xy[:, 0].tolist(), xy[:, 1].tolist())
+        object.__setattr__(self, "_lists", lists)
+
     @staticmethod
     def from_waypoints(
         *,
@@ -82,7 +90,24 @@ class WalkingPath:
 
     def position(self, t: float) -> np.ndarray:
         """Position at time t (held at the ends)."""
-        return np.array([np.interp(t, self.times, self.xy[:, k]) for k in range(2)])
+        return np.array(self.position_xy(t))
+
+    def position_xy(self, t: float) -> tuple[float, float]:
+        """:meth:`position` as two floats: the same values as ``np.interp(t, times, x)`` and
+        ``np.interp(t, times, y)`` (its arithmetic, step by step), with one bisection."""
+        times, xs, ys = self._lists
+        if len(times) == 1:
+            return xs[0], ys[0]
+        if t != t:  # nan, as np.interp gives it
+            return t, t
+        if t < times[0]:
+            return xs[0], ys[0]
+        if t > times[-1]:
+            return xs[-1], ys[-1]
+        j = bisect.bisect_right(times, t) - 1
+        if j == len(times) - 1 or times[j] == t:
+            return xs[j], ys[j]
+        return _lerp(t, times, xs, j), _lerp(t, times, ys, j)
 
     def velocity(self, t: float) -> np.ndarray:
         """Velocity at time t (zero while standing)."""
@@ -267,9 +292,12 @@ class OperatorMotion(LeafSystem):
         """Sets who walks in a trial, in the diagram Context ``root_context``.
 
         Slots past len(shapes) stand unused. The SceneGraph geometry of every slot whose shape
-        changes is resized in the same Context; a geometry registered later on a slot's frame
-        (e.g. a low-poly perception stand-in named ``operator_<i>_<part>_low_poly``) is resized
-        too, through ``perception_shape``. Call it before ``Simulator.Initialize``.
+        changes is resized in the same Context: the cylinder and sphere when the dimensions
+        change, the ``perception_bodies`` when anything about the shape (its name included)
+        changes, since they are made from the whole shape. A geometry registered later on a
+        slot's frame (e.g. a low-poly perception stand-in named
+        ``operator_<i>_<part>_low_poly``) is resized too, through ``perception_shape``. Call it
+        before ``Simulator.Initialize``.
 
         Args:
             root_context: the root Context of the diagram holding this system and its
@@ -298,10 +326,12 @@ class OperatorMotion(LeafSystem):
         scene_graph_context = self._scene_graph.GetMyMutableContextFromRoot(root_context)
         inspector = self._scene_graph.model_inspector()
         for i, (was, shape) in enumerate(zip(old.shapes, new.shapes, strict=True)):
-            if _geometry_of(was) == _geometry_of(shape):
+            # The held-out bodies may depend on the whole shape, its name included.
+            seen_changes = self._perception_bodies is not None and was != shape
+            if _geometry_of(was) == _geometry_of(shape) and not seen_changes:
                 continue
             parts = {part: (geometry, X_FG) for part, geometry, X_FG in _parts(shape)}
-            if self._perception_bodies is not None:
+            if seen_changes:
                 parts.update(
                     (f"seen_{part}", (geometry, X_FG))
                     for part, geometry, X_FG in self._perception_bodies(shape, i)
@@ -356,12 +386,27 @@ class OperatorMotion(LeafSystem):
     def _CalcFramePoses(self, context, output):
         states = context.get_discrete_state(self._state_index).value()
         poses = output.get_mutable_value()
+        # One transform re-used (constructing one costs ~10 us, setting its translation ~1).
+        X_WF = RigidTransform()
+        p_WF = np.zeros(3)
         for i, frame_id in enumerate(self._frame_ids):
-            x, y = states[STATE_SIZE * i : STATE_SIZE * i + 2]
-            poses.set_value(frame_id, RigidTransform([x, y, 0.0]))
+            p_WF[:2] = states[STATE_SIZE * i : STATE_SIZE * i + 2]
+            X_WF.set_translation(p_WF)
+            poses.set_value(frame_id, X_WF)
 
     def _CalcStates(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._state_index).value())
+
+
+def _lerp(t: float, times: list, values: list, j: int) -> float:
+    """np.interp between knots j and j + 1 (as numpy computes it, non-finite slopes included)."""
+    slope = (values[j + 1] - values[j]) / (times[j + 1] - times[j])
+    value = slope * (t - times[j]) + values[j]
+    if math.isnan(value):
+        value = slope * (t - times[j + 1]) + values[j + 1]
+        if math.isnan(value) and values[j] == values[j + 1]:
+            value = values[j]
+    return value
 
 
 def _perception_properties(slot: int) -> PerceptionProperties:
@@ -398,6 +443,6 @@ def _states_at(trial: OperatorTrial, t: float) -> np.ndarray:
         if path is None:
             x, y, present = PARKED_XY[0] + 10.0 * i, PARKED_XY[1], 0.0
         else:
-            (x, y), present = path.position(t), 1.0
+            (x, y), present = path.position_xy(t), 1.0
         values[STATE_SIZE * i : STATE_SIZE * (i + 1)] = [x, y, shape.height, present]
     return values
