@@ -112,6 +112,23 @@ def test_random_walks_turn_and_pause_but_never_enter_the_table():
     assert legs > 30
 
 
+def test_every_walker_enters_from_outside_the_protective_area():
+    """Nobody appears next to the moving arm: approaches and random walks alike start at
+    start_distance from the base axis (random walks from the allowed bearings too)."""
+    scenario = _scenario(
+        "{verification: {approach_fraction: 0.3, operators_max: 3, bearings_deg: [[-180, 0]]}}"
+    )
+    kinds = set()
+    for index in range(40):
+        trial = sample_trial(scenario, seed=5, index=index, routine_period=4.0, p_base_xy=BASE)
+        for op, walker in zip(trial.operators, trial.walkers, strict=True):
+            kinds.add(walker["kind"])
+            first = np.array(op.path[0].xy)
+            assert np.hypot(*(first - BASE)) == pytest.approx(2.6, abs=0.02), (walker, first)
+            assert first[1] <= 1e-9, (walker, first)  # from the allowed -y half
+    assert kinds == {APPROACH, RANDOM_WALK}
+
+
 def test_bearings_are_uniform_over_the_allowed_intervals():
     rng = np.random.default_rng(0)
     draws = np.array([draw_bearing_deg(rng, [[0, 10], [90, 120]]) for _ in range(4000)])

@@ -12,8 +12,13 @@ Each operator of a trial walks one of two ways (``Scenario.verification``):
   starting at a time drawn uniformly over the routine's loop; the body stops where it meets the
   table (reaching in is what the intrusion distance C stands for), stands there for a while and
   walks back out;
-- a random walk: waypoints drawn over the floor, with turns, pauses and speeds drawn from their
-  ranges; a leg that would enter the table ends where the body meets it.
+- a random walk: it enters at ``start_distance`` from the base axis, from a bearing drawn as an
+  approach's, then walks to waypoints drawn over the floor, with turns, pauses and speeds drawn
+  from their ranges; a leg that would enter the table ends where the body meets it.
+
+Every walker starts outside the protective area, as a real person enters a cell: nobody
+appears next to the moving arm without having walked there (an earlier version started random
+walks anywhere outside the table, even overlapping the gripper's sweep at t = 0).
 
 This module is pure numpy and the scenario schema: no simulation, no Drake systems.
 """
@@ -211,9 +216,11 @@ def _approach(rng, scenario: Scenario, p_base: np.ndarray, rect, radius: float):
     return path, drawn
 
 
-def _random_walk(rng, scenario: Scenario, rect, radius: float):
+def _random_walk(rng, scenario: Scenario, p_base: np.ndarray, rect, radius: float):
     v = scenario.verification
     x_min, x_max, y_min, y_max = v.walk_region
+    bearing = math.radians(draw_bearing_deg(rng, v.bearings_deg))
+    entry = _on_floor(p_base + v.start_distance * np.array([math.cos(bearing), math.sin(bearing)]))
 
     def free_point() -> np.ndarray:
         for _ in range(1000):
@@ -224,7 +231,7 @@ def _random_walk(rng, scenario: Scenario, rect, radius: float):
             f"verification.walk_region={v.walk_region!r}: no room outside the keep-out {rect!r}"
         )
 
-    points = [free_point()]
+    points = [entry]
     turns = int(rng.integers(1, v.walk_turns_max + 1))
     for _ in range(turns):
         reached, _ = walk_until_contact(points[-1], free_point(), rect, radius)
@@ -240,7 +247,7 @@ def _random_walk(rng, scenario: Scenario, rect, radius: float):
         )
         for p in points
     ]
-    return path, {"waypoints": len(points)}
+    return path, {"waypoints": len(points), "entry_bearing_deg": math.degrees(bearing)}
 
 
 def sample_trial(
@@ -276,7 +283,7 @@ def sample_trial(
         if kind == APPROACH:
             path, drawn = _approach(rng, scenario, p_base, rect, radius)
         else:
-            path, drawn = _random_walk(rng, scenario, rect, radius)
+            path, drawn = _random_walk(rng, scenario, p_base, rect, radius)
         operators.append(
             Operator(
                 name=f"op{k}",
