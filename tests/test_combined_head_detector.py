@@ -7,7 +7,6 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.scenario import DepthNoise
-from barrierless.scenario_loading import load_scenario
 from barrierless.systems.combined_head_detector import CombinedHeadDetector, union_of_detections
 from barrierless.systems.depth_noise import apply_kinect_noise
 from barrierless.systems.pinhole import project_points
@@ -76,19 +75,10 @@ def test_the_system_reports_the_cnns_heads_and_the_baselines_other_ones():
     np.testing.assert_array_equal(system.GetOutputPort("detections").Eval(context), cnn.rows)
 
 
-def test_the_cell_with_both_detectors_sees_every_head():
-    from barrierless.verification.perception_eval import record_perception
+def test_the_cell_with_both_detectors_sees_every_head(three_people_records):
     from barrierless.verification.zone_metrics import detection_metrics
 
-    scenario = load_scenario(
-        "one_operator",
-        scenario_text="{perception: rendered, duration: 0.5, random_seed: 31337,"
-        " perception_config: {detector: {kind: cnn_or_geometric}}, operators: ["
-        "{name: a, height: 1.55, path: [{xy: [0.30, -0.70]}]},"
-        "{name: b, height: 1.95, path: [{xy: [-0.40, -1.20]}]},"
-        "{name: c, height: 1.75, body_radius: 0.2, path: [{xy: [0.35, -1.70]}]}]}",
-    )
-    records = record_perception(scenario)
+    records = three_people_records("cnn_or_geometric")
     assert len(records) >= 14
     d = detection_metrics(records)
     assert d["false_negatives"] == 0 and d["false_positives"] == 0, d

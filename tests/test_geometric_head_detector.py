@@ -152,19 +152,10 @@ def test_never_reports_the_robot_on_the_scene_generators_frames():
     assert wanted >= 20 and found / wanted >= 0.5, (found, wanted)
 
 
-def test_the_cell_with_the_geometric_detector_sees_every_head():
-    from barrierless.verification.perception_eval import record_perception
+def test_the_cell_with_the_geometric_detector_sees_every_head(three_people_records):
     from barrierless.verification.zone_metrics import detection_metrics
 
-    scenario = load_scenario(
-        "one_operator",
-        scenario_text="{perception: rendered, duration: 0.5, random_seed: 31337,"
-        " perception_config: {detector: {kind: geometric}}, operators: ["
-        "{name: a, height: 1.55, path: [{xy: [0.30, -0.70]}]},"
-        "{name: b, height: 1.95, path: [{xy: [-0.40, -1.20]}]},"
-        "{name: c, height: 1.75, body_radius: 0.2, path: [{xy: [0.35, -1.70]}]}]}",
-    )
-    records = record_perception(scenario)
+    records = three_people_records("geometric")
     assert len(records) >= 14
     d = detection_metrics(records)
     assert d["false_negatives"] == 0 and d["false_positives"] == 0, d

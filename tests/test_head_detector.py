@@ -76,21 +76,12 @@ def test_shipped_weights_load_with_weights_only():
     assert 1_000 < num_params < 500_000
 
 
-def test_shipped_detector_finds_every_head_in_the_cell():
+def test_shipped_detector_finds_every_head_in_the_cell(three_people_records):
     """Three people standing under the cell's camera (red, yellow, green; one crouching-tall
     mix of heights), rendered with the cell's own camera model and depth noise."""
-    from barrierless.scenario_loading import load_scenario
-    from barrierless.verification.perception_eval import record_perception
     from barrierless.verification.zone_metrics import detection_metrics
 
-    scenario = load_scenario(
-        "one_operator",
-        scenario_text="{perception: rendered, duration: 0.5, random_seed: 31337, operators: ["
-        "{name: a, height: 1.55, path: [{xy: [0.30, -0.70]}]},"
-        "{name: b, height: 1.95, path: [{xy: [-0.40, -1.20]}]},"
-        "{name: c, height: 1.75, body_radius: 0.2, path: [{xy: [0.35, -1.70]}]}]}",
-    )
-    records = record_perception(scenario)
+    records = three_people_records("cnn")
     assert len(records) >= 14
     assert all(r.in_view.all() for r in records)
     d = detection_metrics(records)
