@@ -151,19 +151,18 @@ def test_guards_close_the_blind_regions_of_the_fenced_cell():
     assert coverage_verdict(gapped) != ""
 
 
-def test_simulate_refuses_a_blind_cell_and_flags_an_allowed_one(tmp_path):
-    blind = tmp_path / "blind.yaml"
-    blind.write_text("duration: 0.5\n")
-    run = subprocess.run(
+def _simulate(scenario_path, out):
+    """`barrierless simulate` in a subprocess, without replay or progress."""
+    return subprocess.run(
         [
             sys.executable,
             "-m",
             "barrierless.apps",
             "simulate",
             "--scenario",
-            str(blind),
+            str(scenario_path),
             "--out",
-            str(tmp_path / "out"),
+            str(out),
             "--no-replay",
             "--quiet",
         ],
@@ -171,28 +170,18 @@ def test_simulate_refuses_a_blind_cell_and_flags_an_allowed_one(tmp_path):
         text=True,
         timeout=300,
     )
+
+
+def test_simulate_refuses_a_blind_cell_and_flags_an_allowed_one(tmp_path):
+    blind = tmp_path / "blind.yaml"
+    blind.write_text("duration: 0.5\n")
+    run = _simulate(blind, tmp_path / "out")
     assert run.returncode == 2
     assert run.stderr.count("\n") == 1 and "blind regions that people can reach" in run.stderr
     assert not (tmp_path / "out").exists()
     allowed = tmp_path / "allowed.yaml"
     allowed.write_text("duration: 0.5\ncoverage: {allow_blind_regions: true}\n")
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "barrierless.apps",
-            "simulate",
-            "--scenario",
-            str(allowed),
-            "--out",
-            str(tmp_path / "out"),
-            "--no-replay",
-            "--quiet",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    run = _simulate(allowed, tmp_path / "out")
     assert run.returncode == 0, run.stderr
     assert run.stdout.splitlines()[0].startswith("RUN WITH BLIND REGIONS")
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
