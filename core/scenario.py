@@ -275,7 +275,8 @@ class VerificationConfig:
     # from world +x about the robot base axis (e.g. [[-180, 0]] for the -y half only); empty:
     # all 360 degrees. Restrict it to the bearings a cell leaves open (fences, walls).
     bearings_deg: list[list[float]] = dc.field(default_factory=list)
-    # Where an approach starts: its horizontal distance from the robot base axis, m.
+    # Where every walker enters (an approach and a random walk alike): its horizontal distance
+    # from the robot base axis, m.
     start_distance: float = 2.6
     # After reaching the table an approaching operator stands there for a time drawn from
     # this range, then walks back out, s.
