@@ -185,6 +185,8 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
         else:
             head_detector = HeadDetector(model=model, score_threshold=threshold)
     detector = builder.AddNamedSystem("head_detector", head_detector)
+    depth_input = camera_port_name(camera.name)
+    builder.ExportInput(detector.GetInputPort("depth_image_16u"), depth_input)
     detections = detector.GetOutputPort("detections")
     if config.detector.min_head_separation > 0:
         one_head = builder.AddNamedSystem(
@@ -192,6 +194,7 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
             OneHeadPerPerson(K=K, X_WC=X_WC, min_separation_m=config.detector.min_head_separation),
         )
         builder.Connect(detections, one_head.GetInputPort("detections"))
+        builder.ConnectInput(depth_input, one_head.GetInputPort("depth_image_16u"))
         detections = one_head.GetOutputPort("detections")
     period = 1.0 / camera.fps
     offset = camera.capture_offset + config.processing_latency
@@ -209,11 +212,7 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
             offset=offset,
         ),
     )
-    depth_input = camera_port_name(camera.name)
-    builder.ExportInput(detector.GetInputPort("depth_image_16u"), depth_input)
     builder.ConnectInput(depth_input, estimator.GetInputPort("depth_image_16u"))
-    if config.detector.min_head_separation > 0:
-        builder.ConnectInput(depth_input, one_head.GetInputPort("depth_image_16u"))
     builder.Connect(detections, tracker.GetInputPort("detections"))
     builder.Connect(tracker.GetOutputPort("tracks"), estimator.GetInputPort("tracks"))
     builder.ExportOutput(detections, "perception.detections")
