@@ -2,7 +2,8 @@
 augmentation.
 
 Data: :func:`barrierless.learning.frames.generate_frames` renders randomized overhead depth
-frames; the training set uses seed ``seed * 1000 + 1`` and the validation set seed
+frames, each through a depth error model of its own (``noise_variety``, :data:`NOISE_VARIETY`;
+:mod:`barrierless.learning.noise_variety`); the training set uses seed ``seed * 1000 + 1`` and the validation set seed
 ``seed * 1000 + 2`` (:func:`data_seeds`). Evaluations of the shipped weights must use other
 seeds (the shipped weights use ``seed = 0``: data seeds 1 and 2).
 
@@ -35,6 +36,9 @@ on, and the positives of the detector's main validation metrics. Deliberately lo
 view" (:data:`barrierless.verification.detection_metrics.IN_VIEW_VISIBLE_FRACTION`, 0.5): the
 net also learns heads that are partly hidden or cut by the border, so it finds the in-view ones
 with margin; heads between the two are what a detector may or may not report."""
+NOISE_VARIETY = True
+"""The training and validation frames draw a depth error model per frame (and a projector
+shadow for half of them) instead of the cell's one model."""
 DEPTH_OFFSET_M = 0.05
 """Half-range of the height-offset augmentation (an error of the floor estimate), metres."""
 
@@ -100,7 +104,8 @@ def prepare_frames(
 def load_or_generate(
     *, num_frames: int, seed: int, data_cache: pathlib.Path | None, progress: bool
 ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """``generate_frames(num_frames=num_frames, seed=seed)``: its depth frames and heads, read
+    """``generate_frames(num_frames=num_frames, seed=seed, noise_variety=NOISE_VARIETY)``: its
+    depth frames and heads, read
     from / written to the folder ``data_cache`` (uncompressed .npz) when given.
 
     Frame i of ``generate_frames`` depends on (seed, i) only, so the first frames of a cached
@@ -108,10 +113,11 @@ def load_or_generate(
     """
     cache_file = None
     if data_cache is not None:
-        cache_file = pathlib.Path(data_cache) / f"head_frames_seed{seed}_n{num_frames}.npz"
+        stem = f"head_frames_{'varied_' if NOISE_VARIETY else ''}seed{seed}"
+        cache_file = pathlib.Path(data_cache) / f"{stem}_n{num_frames}.npz"
         cached = sorted(
             (int(f.stem.rpartition("_n")[2]), f)
-            for f in pathlib.Path(data_cache).glob(f"head_frames_seed{seed}_n*.npz")
+            for f in pathlib.Path(data_cache).glob(f"{stem}_n*.npz")
             if f.stem.rpartition("_n")[2].isdigit()
         )
         for n, f in cached:
@@ -122,7 +128,9 @@ def load_or_generate(
                     return data["depth_mm"][:num_frames], [
                         h.reshape(-1, 4) for h in heads[:num_frames]
                     ]
-    frames = generate_frames(num_frames=num_frames, seed=seed, progress=progress)
+    frames = generate_frames(
+        num_frames=num_frames, seed=seed, noise_variety=NOISE_VARIETY, progress=progress
+    )
     depth_mm, heads = frames.depth_mm, [np.asarray(h, float).reshape(-1, 4) for h in frames.heads]
     if cache_file is not None:
         cache_file.parent.mkdir(parents=True, exist_ok=True)

@@ -113,10 +113,10 @@ _worker_generator: SceneGenerator | None = None
 _CHUNK = 25
 
 
-def _start_worker(camera_yaml: str, noise: DepthNoise) -> None:
+def _start_worker(camera_yaml: str, noise: DepthNoise, noise_variety: bool) -> None:
     global _worker_generator
     camera = yaml_load_typed(schema=CameraConfig, data=camera_yaml)
-    _worker_generator = SceneGenerator(camera, noise)
+    _worker_generator = SceneGenerator(camera, noise, noise_variety=noise_variety)
 
 
 def _render_chunk(seed: int, indices: range, keep_labels: bool) -> list:
@@ -137,6 +137,7 @@ def generate_frames(
     seed: int,
     camera: CameraConfig | None = None,
     noise: DepthNoise | None = None,
+    noise_variety: bool = False,
     progress: bool = False,
     keep_labels: bool = False,
     workers: int = 1,
@@ -165,6 +166,9 @@ def generate_frames(
         seed: The seed (an integer >= 0).
         camera: The nominal camera (default: the cell's ``default_camera()``).
         noise: The depth error model (default: ``DepthNoise()``).
+        noise_variety: Draw each frame's error model around ``noise`` and add a projector
+            shadow to half the frames (:mod:`barrierless.learning.noise_variety`; the
+            detector's training and validation data).
         progress: Show a tqdm progress bar.
         keep_labels: Also return the ground-truth label images.
         workers: Processes rendering in parallel (1: this process). More than one starts
@@ -204,7 +208,7 @@ def generate_frames(
 
     with tqdm(total=num_frames, desc="frames", disable=not progress) as bar:
         if workers == 1 or num_frames <= _CHUNK:
-            generator = SceneGenerator(camera, noise)
+            generator = SceneGenerator(camera, noise, noise_variety=noise_variety)
             for i in range(num_frames):
                 store(i, _render(generator, seed, i, keep_labels))
                 bar.update(1)
@@ -214,7 +218,7 @@ def generate_frames(
                 max_workers=workers,
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=_start_worker,
-                initargs=(yaml_dump_typed(camera), noise),
+                initargs=(yaml_dump_typed(camera), noise, noise_variety),
             ) as pool:
                 results = pool.map(
                     _render_chunk,

@@ -7,7 +7,9 @@ frame; an RgbdSensor built from the cell's CameraConfig with
 :func:`barrierless.systems.camera.make_render_cameras`) and renders every frame by moving that
 geometry: random robot joint positions, random people, a jittered (and sometimes moved) camera.
 The rendered depth goes through the cell's Kinect error model
-(:func:`barrierless.systems.depth_noise.apply_kinect_noise`).
+(:func:`barrierless.systems.depth_noise.apply_kinect_noise`), or, with ``noise_variety`` (the
+training data), through one drawn per frame and a projector shadow
+(:mod:`barrierless.learning.noise_variety`).
 
 The people are built from a fixed pool of geometries (`barrierless.learning.people`;
 changing shapes or registering geometry per frame is slow): ellipsoidal heads whose length,
@@ -44,6 +46,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraConfig, RgbdSensor
 
+from barrierless.learning.noise_variety import SHADOW_SHARE, projector_shadow, sample_depth_noise
 from barrierless.learning.people import (
     FIRST_HEAD_LABEL,
     HAT_WIDENING,
@@ -97,9 +100,10 @@ def _rotation_z(angle: float) -> RotationMatrix:
 class SceneGenerator:
     """The diagram and the samplers; one instance renders any number of frames."""
 
-    def __init__(self, camera: CameraConfig, noise: DepthNoise):
+    def __init__(self, camera: CameraConfig, noise: DepthNoise, *, noise_variety: bool = False):
         self.camera = camera
         self.noise = noise
+        self.noise_variety = noise_variety
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
         load_cell(plant)
@@ -458,7 +462,16 @@ class SceneGenerator:
         labels = self.sensor.label_image_output_port().Eval(self.sensor_context).data[:, :, 0]
         depth, labels = depth.copy(), labels.copy()
         self._add_floor(X_WC, depth, labels)
-        depth_mm = apply_kinect_noise(depth, noise=self.noise, focal_px=self.focal_px, rng=rng)
+        noise = self.noise
+        if self.noise_variety:
+            noise = sample_depth_noise(rng, self.noise)
+            if rng.random() < SHADOW_SHARE:
+                side = 1 if rng.random() < 0.5 else -1
+                shadow = projector_shadow(
+                    depth, focal_px=self.focal_px, baseline_m=noise.baseline, side=side
+                )
+                depth[shadow] = np.inf
+        depth_mm = apply_kinect_noise(depth, noise=noise, focal_px=self.focal_px, rng=rng)
         heads, head_labels = self._ground_truth(people, X_WC, labels)
         return depth_mm, heads, head_labels, (labels if keep_labels else None), X_WC
 

@@ -27,6 +27,7 @@ from tqdm.auto import tqdm
 
 from barrierless.learning.dataset import (
     LABEL_VISIBLE_FRACTION,
+    NOISE_VARIETY,
     PreparedFrames,
     augment,
     data_seeds,
@@ -381,6 +382,7 @@ def train_detector(
         "epochs": epochs,
         "batch_size": batch_size,
         "learning_rate": learning_rate,
+        "noise_variety": NOISE_VARIETY,
         "score_threshold": EVAL_SCORE_THRESHOLD,
         "history": history,
         "final": history[-1],

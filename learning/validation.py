@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import pathlib
 
-from barrierless.learning.dataset import data_seeds
+from barrierless.learning.dataset import NOISE_VARIETY, data_seeds
 from barrierless.learning.frames import generate_frames
 from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, make_cell_plant
 from barrierless.verification.detection_metrics import score_detector
@@ -68,7 +68,13 @@ def validate_families(
     robot = robot_labels()
     out = {}
     val_seed = data_seeds(seed)["val"]
-    frames = generate_frames(num_frames=num_val, seed=val_seed, keep_labels=True, progress=progress)
+    frames = generate_frames(
+        num_frames=num_val,
+        seed=val_seed,
+        noise_variety=NOISE_VARIETY,
+        keep_labels=True,
+        progress=progress,
+    )
     out["training"] = {
         "frames": num_val,
         "seed": val_seed,

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 from pydrake.geometry import (
@@ -53,6 +54,9 @@ from barrierless.verification.heldout.meshes import (
     tube,
 )
 from barrierless.verification.heldout.noise import kinect_like
+
+DepthErrors = Callable[[np.ndarray, float, np.random.Generator], np.ndarray]
+"""A depth error model: (perfect depth in metres, focal length in pixels, rng) -> uint16 mm."""
 
 MAX_PEOPLE = 5
 FIRST_BODY_LABEL = 100
@@ -128,8 +132,9 @@ def _clutter(rng: np.random.Generator) -> tuple[MeshBuilder, float]:
 class HeldoutSceneGenerator:
     """The diagram and the samplers of the held-out family."""
 
-    def __init__(self, camera: CameraConfig | None = None):
+    def __init__(self, camera: CameraConfig | None = None, depth_errors: DepthErrors | None = None):
         self.camera = default_camera() if camera is None else camera
+        self.depth_errors = kinect_like if depth_errors is None else depth_errors
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
         load_cell(plant)
@@ -340,7 +345,7 @@ class HeldoutSceneGenerator:
         self.scene_graph.get_source_pose_port(self.source_id).FixValue(self.sg_context, poses)
         depth = self.sensor.depth_image_32F_output_port().Eval(self.sensor_context).data[:, :, 0]
         labels = self.sensor.label_image_output_port().Eval(self.sensor_context).data[:, :, 0]
-        depth_mm = kinect_like(depth, self.K[0, 0], rng)
+        depth_mm = self.depth_errors(depth, self.K[0, 0], rng)
         truth = self._truth(heads, centres, X_WC, labels)
         return depth_mm, truth, (labels.copy() if keep_labels else None), X_WC
 
@@ -365,9 +370,14 @@ def generate_heldout_frames(
     camera: CameraConfig | None = None,
     keep_labels: bool = False,
     progress: bool = False,
+    depth_errors: DepthErrors | None = None,
 ) -> HeldoutFrames:
     """Renders held-out frames; frame i draws everything from
     ``np.random.default_rng([seed, i, 0x4E1D])`` (the same seed gives the same arrays).
+
+    ``depth_errors`` replaces this family's depth errors (:func:`noise.kinect_like`, the
+    default) by another ``(depth_m, focal_px, rng) -> uint16 mm`` function: a diagnosis of what
+    a detector's gap comes from (``benchmarks/bench_depth_errors.py``), never the evaluation.
 
     Raises:
         ValueError: num_frames or seed not an integer >= 0.
@@ -375,7 +385,7 @@ def generate_heldout_frames(
     for name, value in (("num_frames", num_frames), ("seed", seed)):
         if int(value) != value or value < 0:
             raise ValueError(f"{name}={value!r} must be an integer >= 0")
-    generator = HeldoutSceneGenerator(camera)
+    generator = HeldoutSceneGenerator(camera, depth_errors)
     n = int(num_frames)
     depth = np.zeros((n, generator.height, generator.width), np.uint16)
     labels = np.zeros_like(depth, dtype=np.int16) if keep_labels else None
