@@ -199,3 +199,23 @@ def test_an_interrupted_process_pool_stops_its_workers_and_resumes(tmp_path):
     )
     alone = [run_trial(spec, i) for i in (0, 5)]
     assert _without_timing([resumed[0], resumed[5]]) == _without_timing(alone)
+
+
+def test_trials_log_at_the_control_period_and_judge_the_separation_as_at_1_128_s():
+    """A run logs at the control period (the instants at which everything the judgement reads
+    changes); the scenario's own 1/128 s log of the same trials gives the same least
+    separations and contact verdicts."""
+    from barrierless.scenario_loading import scenario_to_yaml
+
+    spec = _spec()
+    rates = spec.scenario().rates
+    assert rates.log_period == rates.control_period
+    scenario = load_scenario("worst_case_approach", scenario_text=FAST)
+    assert scenario.rates.log_period == 1.0 / 128.0
+    fine = RunSpec(scenario_yaml=scenario_to_yaml(scenario), seed=spec.seed, duration=DURATION)
+    for index in range(3):
+        ours, theirs = run_trial(spec, index)["verdict"], run_trial(fine, index)["verdict"]
+        for key in ("min_separation_m", "min_separation_while_moving_m", "closest_bearing_deg"):
+            assert ours[key] == theirs[key], (index, key)
+        for key in ("contact", "contact_while_moving"):
+            assert ours["violations"][key] == theirs["violations"][key], (index, key)

@@ -9,6 +9,12 @@ Each worker process (or thread) builds the cell once and runs trial after trial 
 
 A run folder holds ``run.json`` (the spec; a resumed run must match it), ``scenario.yaml`` and
 ``trials.jsonl``. Resuming reads the indices already there and runs the others only.
+
+A run logs its trials at the control period (:func:`logged_at_control_period`), not at the
+scenario's finer log period: every signal the judgement reads (true operator states, arm
+command and state of the kinematic arm, stop request, separation) changes only at the control
+period's instants, so those samples hold every value once, and the loggers add no event times
+of their own (40 % of a trial's simulator steps otherwise).
 """
 
 from __future__ import annotations
@@ -60,7 +66,9 @@ class RunSpec:
     def from_scenario(
         scenario: Scenario, *, seed: int, duration: float | None = None, name: str = ""
     ) -> RunSpec:
-        """The spec of a run of ``scenario`` (duration: ``verification.trial_duration``)."""
+        """The spec of a run of ``scenario`` (duration: ``verification.trial_duration``), its
+        trials logged at the control period (:func:`logged_at_control_period`)."""
+        scenario = logged_at_control_period(scenario)
         if duration is None:
             duration = scenario.verification.trial_duration
         if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
@@ -80,6 +88,25 @@ class RunSpec:
     def scenario(self) -> Scenario:
         """The scenario, loaded back from its YAML (cached: do not modify it)."""
         return _scenario_from_yaml(self.scenario_yaml)
+
+
+def logged_at_control_period(scenario: Scenario) -> Scenario:
+    """``scenario`` with ``rates.log_period`` set to ``rates.control_period``.
+
+    The judgement (:func:`judge_trial`) reads the true operator states, the arm's joint state
+    and command, the stop request and the separation: all of them discrete state updated at
+    the control period's instants (the operators, the trajectory source, the supervisor, the
+    separation monitor; with the kinematic arm the measured state is the command). Logged at
+    those instants, each value is recorded exactly once, where the scenario's 1/128 s samples
+    record the same values, some twice, at times up to one control period later. So the
+    least separation, contact and contact while moving are the same either way; times (red
+    entry to standstill, the measured latencies) move by less than a control period, and the
+    robot's speed toward an operator is differenced over equal steps, where at 1/128 s a
+    repeated sample halves it (README, Throughput, has the measured differences). The dynamic
+    arm's state also moves between those instants; it is then sampled every 8 ms, not 7.8 ms.
+    """
+    rates = dataclasses.replace(scenario.rates, log_period=scenario.rates.control_period)
+    return dataclasses.replace(scenario, rates=rates)
 
 
 @functools.lru_cache(maxsize=4)
