@@ -168,6 +168,7 @@ def head_visibility(
 _HITS, _MISSES, _HAS_XY, _X, _Y, _VX, _VY, _HEIGHT, _SLOT = range(9)
 _TRACK_SIZE = 9
 _NEW_TRACK = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+_NEW_TRACK_VALUES = _NEW_TRACK.tolist()
 
 
 class PerceptionSurrogate(LeafSystem):
@@ -263,30 +264,36 @@ class PerceptionSurrogate(LeafSystem):
         # The same generator as np.random.default_rng([seed, frame]), made faster.
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, max(frame, 0)])))
         truth = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
+        # The tracks as Python floats: a handful of values each, for which numpy's per-call
+        # cost is many times the arithmetic (the same IEEE operations, in the same order).
         tracks = context.get_discrete_state(self._tracks_index).value().reshape(self._n, -1)
-        tracks = tracks.copy()
-        detected = self._detected(truth, rng)
+        tracks = tracks.tolist()
+        detected = self._detected(truth, rng).tolist()
         noise = rng.standard_normal((self._n, 3))
-        used = {int(s) for s in tracks[:, _SLOT] if s >= 0}
-        out = np.zeros(STATE_SIZE * self._slots)
+        heights = truth[:, 2].tolist()
+        height_noise = noise[:, 2].tolist()
+        height_bias, height_sigma = self._stats.height_bias_m, self._stats.height_sigma_m
+        period = self._period
+        used = {int(track[_SLOT]) for track in tracks if track[_SLOT] >= 0}
+        out = [0.0] * (STATE_SIZE * self._slots)
         for i, track in enumerate(tracks):
             if detected[i]:
-                xy = truth[i, :2] + self._horizontal_bias + self._cov_chol @ noise[i, :2]
+                x, y = (
+                    truth[i, :2] + self._horizontal_bias + self._cov_chol @ noise[i, :2]
+                ).tolist()
                 if track[_HAS_XY] and track[_MISSES] == 0:
-                    track[_VX : _VY + 1] = (xy - track[_X : _Y + 1]) / self._period
-                track[_X : _Y + 1] = xy
+                    track[_VX] = (x - track[_X]) / period
+                    track[_VY] = (y - track[_Y]) / period
+                track[_X], track[_Y] = x, y
                 track[_HAS_XY], track[_MISSES] = 1.0, 0.0
                 track[_HITS] += 1.0
-                track[_HEIGHT] = float(
-                    truth[i, 2]
-                    + self._stats.height_bias_m
-                    + self._stats.height_sigma_m * noise[i, 2]
-                )
+                track[_HEIGHT] = heights[i] + height_bias + height_sigma * height_noise[i]
             elif track[_HAS_XY]:
                 track[_MISSES] += 1.0
-                track[_X : _Y + 1] = track[_X : _Y + 1] + track[_VX : _VY + 1] * self._period
+                track[_X] = track[_X] + track[_VX] * period
+                track[_Y] = track[_Y] + track[_VY] * period
                 if track[_MISSES] > self._max_age:
-                    track[:] = _NEW_TRACK
+                    track[:] = _NEW_TRACK_VALUES
             reported = bool(track[_HAS_XY]) and track[_HITS] >= self._min_hits
             slot = int(track[_SLOT])
             if reported and slot < 0:
@@ -302,8 +309,10 @@ class PerceptionSurrogate(LeafSystem):
             if reported and slot >= 0:
                 k = STATE_SIZE * slot
                 out[k : k + STATE_SIZE] = [track[_X], track[_Y], track[_HEIGHT], 1.0]
-        state.get_mutable_discrete_state(self._tracks_index).SetFromVector(tracks.ravel())
-        state.get_mutable_discrete_state(self._states_index).SetFromVector(out)
+        state.get_mutable_discrete_state(self._tracks_index).SetFromVector(
+            np.array(tracks, dtype=float).ravel()
+        )
+        state.get_mutable_discrete_state(self._states_index).SetFromVector(np.array(out))
 
     def _detected(self, truth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         draws = rng.random(self._n)

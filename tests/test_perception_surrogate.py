@@ -245,3 +245,103 @@ def test_the_shipped_statistics_load_and_the_heldout_ones_see_worse():
     assert heldout.height_sigma_m > 0 and "not measured" not in heldout.source
     sigma = np.sqrt(np.diag(heldout.horizontal_covariance_m2))
     assert (sigma > np.sqrt(np.diag(training.horizontal_covariance_m2))).all()
+
+
+def _reference_update(system, context):
+    """The frame update as first written (numpy rows): the reference for the float version.
+
+    Returns (tracks, operator_states) after the frame at ``context``'s time.
+    """
+    from barrierless.systems import perception_surrogate as module
+
+    seed, n = system.get_seed(context), system._n
+    frame = int(round((context.get_time() - system._offset) / system._period))
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, max(frame, 0)])))
+    truth = system.get_input_port().Eval(context).reshape(n, 4)
+    tracks = context.get_discrete_state(system._tracks_index).value().reshape(n, -1).copy()
+    detected = system._detected(truth, rng)
+    noise = rng.standard_normal((n, 3))
+    used = {int(s) for s in tracks[:, module._SLOT] if s >= 0}
+    out = np.zeros(4 * system._slots)
+    X, Y, VX, VY = module._X, module._Y, module._VX, module._VY
+    for i, track in enumerate(tracks):
+        if detected[i]:
+            xy = truth[i, :2] + system._horizontal_bias + system._cov_chol @ noise[i, :2]
+            if track[module._HAS_XY] and track[module._MISSES] == 0:
+                track[VX : VY + 1] = (xy - track[X : Y + 1]) / system._period
+            track[X : Y + 1] = xy
+            track[module._HAS_XY], track[module._MISSES] = 1.0, 0.0
+            track[module._HITS] += 1.0
+            track[module._HEIGHT] = float(
+                truth[i, 2]
+                + system._stats.height_bias_m
+                + system._stats.height_sigma_m * noise[i, 2]
+            )
+        elif track[module._HAS_XY]:
+            track[module._MISSES] += 1.0
+            track[X : Y + 1] = track[X : Y + 1] + track[VX : VY + 1] * system._period
+            if track[module._MISSES] > system._max_age:
+                track[:] = module._NEW_TRACK
+        reported = bool(track[module._HAS_XY]) and track[module._HITS] >= system._min_hits
+        slot = int(track[module._SLOT])
+        if reported and slot < 0:
+            free = [s for s in range(system._slots) if s not in used]
+            if free:
+                slot = free[0]
+                track[module._SLOT] = slot
+                used.add(slot)
+        if not reported and slot >= 0:
+            used.discard(slot)
+            slot = -1
+            track[module._SLOT] = slot
+        if reported and slot >= 0:
+            out[4 * slot : 4 * slot + 4] = [track[X], track[Y], track[module._HEIGHT], 1.0]
+    return tracks.ravel(), out
+
+
+def test_the_frame_update_equals_the_numpy_reference_bit_for_bit():
+    """Three walkers in and out of view (coasting, dropped, re-acquired, more tracks than
+    slots), the shipped statistics with their errors: every frame's tracks and output equal
+    the reference's exactly."""
+    from barrierless.models import MODELS_DIR
+
+    scenario = load_scenario(None)
+    K, X_WC = robot_model(scenario).camera_poses[scenario.camera.name]
+    system = PerceptionSurrogate(
+        statistics=SurrogateStatistics.load(MODELS_DIR / "perception_surrogate_heldout.json"),
+        num_operators=3,
+        max_operators=2,
+        K=K,
+        X_WC=X_WC,
+        width=640,
+        height=480,
+        border_px=[8, 8, 4, 4],
+        head_radius=0.11,
+        min_hits=2,
+        max_age=3,
+        period=PERIOD,
+        offset=0.01,
+        seed=5,
+    )
+    context = system.CreateDefaultContext()
+    rng = np.random.default_rng(4)
+    xy = np.array([[0.25, -0.68], [0.0, -0.4], [0.8, -1.5]])
+    reported = 0
+    for frame in range(400):
+        xy += rng.normal(scale=0.08, size=xy.shape)  # wanders in and out of the image
+        xy = np.clip(xy, [-2.5, -2.5], [2.5, 2.5])
+        present = (rng.random(3) > 0.05).astype(float)
+        truth = np.column_stack([xy, rng.uniform(1.5, 1.95, 3), present]).ravel()
+        context.SetTime(0.01 + frame * PERIOD)
+        system.get_input_port().FixValue(context, truth)
+        expected_tracks, expected_out = _reference_update(system, context)
+        update = context.Clone()
+        system._Update(context, update.get_mutable_state())
+        tracks = update.get_discrete_state(system._tracks_index).value()
+        out = update.get_discrete_state(system._states_index).value()
+        np.testing.assert_array_equal(tracks, expected_tracks, err_msg=f"frame {frame}")
+        np.testing.assert_array_equal(out, expected_out, err_msg=f"frame {frame}")
+        reported += int(out[3] > 0.5) + int(out[7] > 0.5)
+        context.SetDiscreteState(system._tracks_index, tracks)
+        context.SetDiscreteState(system._states_index, out)
+    assert 100 < reported < 700  # seen often, not always: the paths through the logic are run
