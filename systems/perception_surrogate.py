@@ -155,6 +155,36 @@ def head_visibility(
     left, right, top, bottom = (float(b) for b in border_px)
     lo = np.array([left, top])
     hi = np.array([width - 1 - right, height - 1 - bottom])
+    if not len(uv):
+        return np.zeros(0), np.zeros(0)
+    border = np.minimum(uv - lo, hi - uv).min(axis=1)
+    # A disc wholly inside the valid area (its box's corners inside) or wholly outside it (its
+    # box beyond an edge) needs no grid: every grid point uv + r g has |g| <= 1 per axis, and
+    # rounding is monotonic, so uv - r <= uv + r g <= uv + r as computed. Only the discs that
+    # straddle an edge (and non-finite ones) are counted point by point.
+    visible = np.zeros(len(uv))
+    straddling = []
+    (lo_u, lo_v), (hi_u, hi_v) = lo.tolist(), hi.tolist()
+    for i, ((u, v), radius) in enumerate(zip(uv.tolist(), r.tolist(), strict=True)):
+        if u - radius >= lo_u and v - radius >= lo_v and u + radius <= hi_u and v + radius <= hi_v:
+            visible[i] = 1.0
+        elif not (u + radius < lo_u or u - radius > hi_u or v + radius < lo_v or v - radius > hi_v):
+            straddling.append(i)
+    if straddling:
+        points = uv[straddling, None, :] + r[straddling, None, None] * _DISC[None, :, :]
+        visible[straddling] = np.all((points >= lo) & (points <= hi), axis=2).mean(axis=1)
+    return visible, np.maximum(border, 0.0)
+
+
+def head_visibility_by_grid(
+    uv: np.ndarray, radius_px: np.ndarray, *, width: int, height: int, border_px
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`head_visibility` counting every disc point by point (its reference)."""
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    r = np.asarray(radius_px, dtype=float).reshape(-1)
+    left, right, top, bottom = (float(b) for b in border_px)
+    lo = np.array([left, top])
+    hi = np.array([width - 1 - right, height - 1 - bottom])
     points = uv[:, None, :] + r[:, None, None] * _DISC[None, :, :]
     inside = np.all((points >= lo) & (points <= hi), axis=2)
     visible = inside.mean(axis=1) if len(uv) else np.zeros(0)

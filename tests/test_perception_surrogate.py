@@ -16,6 +16,7 @@ from barrierless.systems.perception_surrogate import (
     PerceptionSurrogate,
     SurrogateStatistics,
     head_visibility,
+    head_visibility_by_grid,
 )
 from barrierless.systems.pinhole import project_points
 from barrierless.verification.surrogate_fit import fit_surrogate
@@ -345,3 +346,24 @@ def test_the_frame_update_equals_the_numpy_reference_bit_for_bit():
         context.SetDiscreteState(system._tracks_index, tracks)
         context.SetDiscreteState(system._states_index, out)
     assert 100 < reported < 700  # seen often, not always: the paths through the logic are run
+
+
+def test_head_visibility_equals_the_point_by_point_count():
+    """Discs inside, outside, straddling an edge, touching it exactly, behind the camera (nan)
+    and degenerate: the shortcut for whole discs gives the grid's counts exactly."""
+    rng = np.random.default_rng(8)
+    size = dict(width=640, height=480, border_px=[8, 8, 4, 4])
+    uv = np.column_stack([rng.uniform(-100, 740, 3000), rng.uniform(-100, 580, 3000)])
+    radius = rng.uniform(0.0, 80.0, 3000)
+    # Exactly touching each edge from inside and from outside, and a few non-finite ones.
+    touching = np.array([[8.0 + 20, 200], [631.0 - 20, 200], [300, 4.0 + 20], [300, 475.0 - 20]])
+    uv = np.vstack([uv, touching, touching + [[-40, 0], [40, 0], [0, -40], [0, 40]]])
+    uv = np.vstack([uv, [[np.nan, np.nan], [100.0, 100.0], [100.0, 100.0]]])
+    radius = np.concatenate([radius, np.full(8, 20.0), [10.0, 1e9, 0.0]])
+    visible, border = head_visibility(uv, radius, **size)
+    reference, reference_border = head_visibility_by_grid(uv, radius, **size)
+    np.testing.assert_array_equal(visible, reference)
+    np.testing.assert_array_equal(border, reference_border)
+    assert (visible == 1.0).sum() > 100 and (visible == 0.0).sum() > 100
+    assert ((visible > 0) & (visible < 1)).sum() > 100
+    assert head_visibility(np.zeros((0, 2)), np.zeros(0), **size)[0].shape == (0,)
