@@ -155,6 +155,36 @@ def head_visibility(
     left, right, top, bottom = (float(b) for b in border_px)
     lo = np.array([left, top])
     hi = np.array([width - 1 - right, height - 1 - bottom])
+    if not len(uv):
+        return np.zeros(0), np.zeros(0)
+    border = np.minimum(uv - lo, hi - uv).min(axis=1)
+    # A disc wholly inside the valid area (its box's corners inside) or wholly outside it (its
+    # box beyond an edge) needs no grid: every grid point uv + r g has |g| <= 1 per axis, and
+    # rounding is monotonic, so uv - r <= uv + r g <= uv + r as computed. Only the discs that
+    # straddle an edge (and non-finite ones) are counted point by point.
+    visible = np.zeros(len(uv))
+    straddling = []
+    (lo_u, lo_v), (hi_u, hi_v) = lo.tolist(), hi.tolist()
+    for i, ((u, v), radius) in enumerate(zip(uv.tolist(), r.tolist(), strict=True)):
+        if u - radius >= lo_u and v - radius >= lo_v and u + radius <= hi_u and v + radius <= hi_v:
+            visible[i] = 1.0
+        elif not (u + radius < lo_u or u - radius > hi_u or v + radius < lo_v or v - radius > hi_v):
+            straddling.append(i)
+    if straddling:
+        points = uv[straddling, None, :] + r[straddling, None, None] * _DISC[None, :, :]
+        visible[straddling] = np.all((points >= lo) & (points <= hi), axis=2).mean(axis=1)
+    return visible, np.maximum(border, 0.0)
+
+
+def head_visibility_by_grid(
+    uv: np.ndarray, radius_px: np.ndarray, *, width: int, height: int, border_px
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`head_visibility` counting every disc point by point (its reference)."""
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    r = np.asarray(radius_px, dtype=float).reshape(-1)
+    left, right, top, bottom = (float(b) for b in border_px)
+    lo = np.array([left, top])
+    hi = np.array([width - 1 - right, height - 1 - bottom])
     points = uv[:, None, :] + r[:, None, None] * _DISC[None, :, :]
     inside = np.all((points >= lo) & (points <= hi), axis=2)
     visible = inside.mean(axis=1) if len(uv) else np.zeros(0)
@@ -168,6 +198,7 @@ def head_visibility(
 _HITS, _MISSES, _HAS_XY, _X, _Y, _VX, _VY, _HEIGHT, _SLOT = range(9)
 _TRACK_SIZE = 9
 _NEW_TRACK = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+_NEW_TRACK_VALUES = _NEW_TRACK.tolist()
 
 
 class PerceptionSurrogate(LeafSystem):
@@ -263,30 +294,36 @@ class PerceptionSurrogate(LeafSystem):
         # The same generator as np.random.default_rng([seed, frame]), made faster.
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, max(frame, 0)])))
         truth = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
+        # The tracks as Python floats: a handful of values each, for which numpy's per-call
+        # cost is many times the arithmetic (the same IEEE operations, in the same order).
         tracks = context.get_discrete_state(self._tracks_index).value().reshape(self._n, -1)
-        tracks = tracks.copy()
-        detected = self._detected(truth, rng)
+        tracks = tracks.tolist()
+        detected = self._detected(truth, rng).tolist()
         noise = rng.standard_normal((self._n, 3))
-        used = {int(s) for s in tracks[:, _SLOT] if s >= 0}
-        out = np.zeros(STATE_SIZE * self._slots)
+        heights = truth[:, 2].tolist()
+        height_noise = noise[:, 2].tolist()
+        height_bias, height_sigma = self._stats.height_bias_m, self._stats.height_sigma_m
+        period = self._period
+        used = {int(track[_SLOT]) for track in tracks if track[_SLOT] >= 0}
+        out = [0.0] * (STATE_SIZE * self._slots)
         for i, track in enumerate(tracks):
             if detected[i]:
-                xy = truth[i, :2] + self._horizontal_bias + self._cov_chol @ noise[i, :2]
+                x, y = (
+                    truth[i, :2] + self._horizontal_bias + self._cov_chol @ noise[i, :2]
+                ).tolist()
                 if track[_HAS_XY] and track[_MISSES] == 0:
-                    track[_VX : _VY + 1] = (xy - track[_X : _Y + 1]) / self._period
-                track[_X : _Y + 1] = xy
+                    track[_VX] = (x - track[_X]) / period
+                    track[_VY] = (y - track[_Y]) / period
+                track[_X], track[_Y] = x, y
                 track[_HAS_XY], track[_MISSES] = 1.0, 0.0
                 track[_HITS] += 1.0
-                track[_HEIGHT] = float(
-                    truth[i, 2]
-                    + self._stats.height_bias_m
-                    + self._stats.height_sigma_m * noise[i, 2]
-                )
+                track[_HEIGHT] = heights[i] + height_bias + height_sigma * height_noise[i]
             elif track[_HAS_XY]:
                 track[_MISSES] += 1.0
-                track[_X : _Y + 1] = track[_X : _Y + 1] + track[_VX : _VY + 1] * self._period
+                track[_X] = track[_X] + track[_VX] * period
+                track[_Y] = track[_Y] + track[_VY] * period
                 if track[_MISSES] > self._max_age:
-                    track[:] = _NEW_TRACK
+                    track[:] = _NEW_TRACK_VALUES
             reported = bool(track[_HAS_XY]) and track[_HITS] >= self._min_hits
             slot = int(track[_SLOT])
             if reported and slot < 0:
@@ -302,8 +339,10 @@ class PerceptionSurrogate(LeafSystem):
             if reported and slot >= 0:
                 k = STATE_SIZE * slot
                 out[k : k + STATE_SIZE] = [track[_X], track[_Y], track[_HEIGHT], 1.0]
-        state.get_mutable_discrete_state(self._tracks_index).SetFromVector(tracks.ravel())
-        state.get_mutable_discrete_state(self._states_index).SetFromVector(out)
+        state.get_mutable_discrete_state(self._tracks_index).SetFromVector(
+            np.array(tracks, dtype=float).ravel()
+        )
+        state.get_mutable_discrete_state(self._states_index).SetFromVector(np.array(out))
 
     def _detected(self, truth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         draws = rng.random(self._n)
