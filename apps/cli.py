@@ -315,7 +315,12 @@ def make_parser() -> argparse.ArgumentParser:
         "and head position error. With --recordings N, seeds SEED .. SEED+N-1 are pooled (and "
         "95 % lower confidence bounds given); each recording is kept in DIR/recordings/, so an "
         "interrupted run resumes, and a second process given the same DIR and a later SEED "
-        "shares the work.",
+        "shares the work. A scenario with several cameras (cameras: [...], e.g. --scenario "
+        "covered_cell) is evaluated on the fused chain: operators walk all round the robot, from "
+        "one camera's view into the next; the zone table is given fused and per camera (each "
+        "camera's detections and its own tracks against the heads in its view), with MOTA, IDF1 "
+        "and the identity switches at hand-overs between cameras (DIR/fused_table.md, "
+        "DIR/fused_metrics.json).",
     )
     evaluate.add_argument("experiment", choices=["zones", "timing"])
     evaluate.add_argument(

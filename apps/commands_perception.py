@@ -160,11 +160,34 @@ def cmd_evaluate_timing(args) -> int:
     return 0
 
 
+def _check_evaluation_seeds(args, scenario, seeds: list[int]) -> None:
+    """Refuses a recording seed that trained the scenario's CNN detector (one ScenarioError)."""
+    from barrierless.systems.head_detector import HeadDetectorModel  # deferred: torch
+
+    weights = scenario.perception_config.detector.weights
+    used = {}
+    if scenario.perception_config.detector.kind in ("cnn", "cnn_or_geometric"):
+        used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
+    for seed in seeds:
+        if seed in set(used.values()):
+            raise ScenarioError(
+                "command line", "seed", seed, f"was used to train the detector {weights} ({used})"
+            )
+
+
 def cmd_evaluate(args) -> int:
     if args.experiment == "timing":
         return cmd_evaluate_timing(args)
+    if args.frames < 1:
+        raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
+    if args.recordings < 1:
+        raise ScenarioError("command line", "recordings", args.recordings, "must be >= 1")
+    base = load_scenario_args(args) if args.scenario or args.scenario_text else None
+    from barrierless.diagrams.safety_controller import uses_world_tracker  # deferred: drake
+
+    if base is not None and uses_world_tracker(base):
+        return cmd_evaluate_fused(args, base)
     # Deferred: torch and the simulator.
-    from barrierless.systems.head_detector import HeadDetectorModel
     from barrierless.verification.perception_eval import (
         evaluate_recordings,
         make_evaluation_scenario,
@@ -173,23 +196,10 @@ def cmd_evaluate(args) -> int:
         write_zone_report,
     )
 
-    if args.frames < 1:
-        raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
-    if args.recordings < 1:
-        raise ScenarioError("command line", "recordings", args.recordings, "must be >= 1")
-    base = load_scenario_args(args) if args.scenario or args.scenario_text else None
     seeds = list(range(args.seed, args.seed + args.recordings))
     scenarios = [make_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds]
     prepare_detector(args, scenarios[0])
-    weights = scenarios[0].perception_config.detector.weights
-    used = {}
-    if scenarios[0].perception_config.detector.kind in ("cnn", "cnn_or_geometric"):
-        used = HeadDetectorModel.load(weights).metadata.get("training", {}).get("data_seeds", {})
-    for seed in seeds:
-        if seed in set(used.values()):
-            raise ScenarioError(
-                "command line", "seed", seed, f"was used to train the detector {weights} ({used})"
-            )
+    _check_evaluation_seeds(args, scenarios[0], seeds)
     out = pathlib.Path(args.out)
     recordings = []
     for k, (seed, scenario) in enumerate(zip(seeds, scenarios, strict=True)):
@@ -209,6 +219,11 @@ def cmd_evaluate(args) -> int:
     metrics = {"family": args.family, **evaluate_recordings(recordings, seeds)}
     write_zone_report(metrics, out, scenario=scenarios[0])
     print(markdown_table(metrics), end="")
+    _print_summary(metrics, seeds, args, out)
+    return 0
+
+
+def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> None:
     d, t, e = metrics["detector"], metrics["tracking"], metrics["head_position_error_m"]
     print(f"detector: precision {100 * d['precision']:.2f} %, recall {100 * d['recall']:.2f} %")
     print(
@@ -222,4 +237,46 @@ def cmd_evaluate(args) -> int:
         f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}, {args.family} family), "
         f"{metrics['frames']} frames, {metrics['pairs']} frame-operator pairs; report in {out}/"
     )
+
+
+def cmd_evaluate_fused(args, base) -> int:
+    """`evaluate zones` on a cell with several cameras (the fused chain): per camera and fused."""
+    # Deferred: torch and the simulator.
+    from barrierless.verification.fused_eval import (
+        evaluate_fused_recordings,
+        fused_markdown_table,
+        fused_recording_cached,
+        make_covered_evaluation_scenario,
+    )
+    from barrierless.verification.perception_eval import write_zone_report
+
+    seeds = list(range(args.seed, args.seed + args.recordings))
+    scenarios = [
+        make_covered_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds
+    ]
+    prepare_detector(args, scenarios[0])
+    _check_evaluation_seeds(args, scenarios[0], seeds)
+    out = pathlib.Path(args.out)
+    recordings = []
+    for k, (seed, scenario) in enumerate(zip(seeds, scenarios, strict=True)):
+        if not args.quiet:
+            print(
+                f"recording {k + 1}/{len(seeds)}: seed {seed}, {len(scenario.operators)} operators"
+            )
+        prefix = "fused_" if args.family == "training" else f"fused_{args.family}_"
+        recordings.append(
+            fused_recording_cached(
+                scenario,
+                out / "recordings" / f"{prefix}seed_{seed}.json",
+                progress=not args.quiet,
+                family=args.family,
+            )
+        )
+    metrics = {"family": args.family, **evaluate_fused_recordings(recordings, base, seeds)}
+    write_zone_report(metrics["fused"], out, scenario=scenarios[0])
+    (out / "fused_metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    table = fused_markdown_table(metrics)
+    (out / "fused_table.md").write_text(table)
+    print(table, end="")
+    _print_summary(metrics["fused"], seeds, args, out)
     return 0

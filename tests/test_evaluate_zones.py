@@ -132,3 +132,57 @@ def test_training_seeds_and_bad_counts_are_refused(tmp_path, fake_recorder, caps
     assert cli.main(["evaluate", "zones", "--frames", "0", "--out", out]) == 2
     assert "frames" in capsys.readouterr().err
     assert fake_recorder == []
+
+
+def test_a_cell_with_several_cameras_is_evaluated_per_camera_and_fused(
+    tmp_path, monkeypatch, capsys
+):
+    from barrierless.verification import fused_eval
+    from barrierless.verification.fused_metrics import FusedFrame
+
+    calls = []
+
+    def record(scenario, *, progress=False, family="training"):
+        # One person in yellow, seen by camera 0 in the first half, by camera 1 in the second;
+        # one fused track (id 0), one head per frame of the camera that sees him.
+        calls.append(scenario.random_seed)
+        cameras = len(scenario.cameras)
+        frames = int(round(scenario.duration * 30))
+        out = []
+        for k in range(frames):
+            c = 0 if k < frames // 2 else 1
+            visible = np.zeros((cameras, 1))
+            visible[c] = 1.0
+            out.append(
+                FusedFrame(
+                    time=k / 30,
+                    true_xy=np.array([[1.0, -0.5]]),
+                    true_height=np.array([1.75]),
+                    true_uv=np.tile([320.0, 240.0], (cameras, 1, 1)),
+                    visible_fraction=visible,
+                    radius_px=np.full((cameras, 1), 35.0),
+                    heads=np.array([[1.0, -0.5, 1.75, 1.0, c, 320.0, 240.0, 0.9]]),
+                    tracks=np.array([[0, 1.0, -0.5, 1.75, 0, 0, 0, 0]], dtype=float),
+                )
+            )
+        return out
+
+    monkeypatch.setattr(fused_eval, "record_fused_perception", record)
+    out = tmp_path / "fused"
+    argv = ["evaluate", "zones", "--scenario", "covered_cell", "--frames", "20", "--seed", "300"]
+    argv += ["--recordings", "2", "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 0
+    assert calls == [300, 301]
+    metrics = json.loads((out / "fused_metrics.json").read_text())
+    assert set(metrics["cameras"]) == {"east", "north_east", "north_west", "west", "south"}
+    assert metrics["fused"]["pairs"] == 40 and metrics["cameras"]["east"]["pairs"] == 20
+    assert metrics["cameras"]["south"]["pairs"] == 0
+    # Camera 0 lets go and camera 1 takes over in each recording, one identity throughout.
+    assert metrics["handovers"]["handovers"] == 2
+    assert metrics["handovers"]["id_switches_at_handovers"] == 0
+    table = (out / "fused_table.md").read_text()
+    assert table.count("\n| ") == 6 and "| fused | 40 |" in table
+    assert (out / "zone_table.md").exists() and (out / "confusion_matrix.png").exists()
+    assert "| fused | 40 |" in capsys.readouterr().out
+    # Resumed from the kept recordings: nothing is simulated again.
+    assert cli.main(argv) == 0 and calls == [300, 301]

@@ -114,7 +114,7 @@ def test_the_one_camera_evaluation_refuses_the_fused_chain_in_one_line():
     from barrierless.verification.perception_eval import add_perception_probe
 
     scenario = load_scenario(scenario_text=TWO_CAMERAS)
-    with pytest.raises(ValueError, match="not built yet") as error:
+    with pytest.raises(ValueError, match="verification.fused_eval") as error:
         build_cell(scenario, prebuild_callback=lambda b, c: add_perception_probe(b, c, scenario))
     assert "2 camera(s)" in str(error.value) and "\n" not in str(error.value)
 

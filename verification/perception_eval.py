@@ -190,6 +190,49 @@ def make_evaluation_scenario(*, seed: int, frames: int, base: Scenario | None = 
     return dataclasses.replace(scenario, operators=operators, duration=duration, random_seed=seed)
 
 
+def head_views(
+    labels: np.ndarray, K: np.ndarray, X_WC, head_tops: np.ndarray, head_radius: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How one camera sees each operator's head.
+
+    Args:
+        labels: (H, W) the camera's label image (operator i is FIRST_OPERATOR_LABEL + i).
+        K: (3, 3) intrinsics.
+        X_WC: the camera's depth frame in the world.
+        head_tops: (N, 3) head-top points [x, y, height], world, m.
+        head_radius: (N,) head radii, m.
+
+    Returns:
+        (N, 2) projected head centres px, (N,) projected head radii px, (N,) the share of each
+        head disc that shows the operator's label (not clipped: overlapping labels count).
+    """
+    n = len(head_tops)
+    if n == 0:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0)
+    head_radius = np.asarray(head_radius, dtype=float)
+    head_centres = np.column_stack(
+        [head_tops[:, 0], head_tops[:, 1], head_tops[:, 2] - head_radius]
+    )
+    uv = project_points(K, X_WC, head_centres)
+    depth = (X_WC.inverse().multiply(head_centres.T))[2]
+    radius_px = K[0, 0] * head_radius / np.maximum(depth, 1e-6)
+    height, width = labels.shape
+    visible = np.zeros(n)
+    for i in range(n):
+        u, v, r = uv[i, 0], uv[i, 1], radius_px[i]
+        if depth[i] <= 0:
+            continue
+        box = (
+            slice(max(0, int(v - r)), max(0, min(height, int(v + r) + 2))),
+            slice(max(0, int(u - r)), max(0, min(width, int(u + r) + 2))),
+        )
+        rows = np.arange(box[0].start, box[0].stop)[:, None]
+        cols = np.arange(box[1].start, box[1].stop)[None, :]
+        disc = (rows - v) ** 2 + (cols - u) ** 2 <= r * r
+        visible[i] = np.sum(disc & (labels[box] == FIRST_OPERATOR_LABEL + i)) / (np.pi * r * r)
+    return uv, radius_px, visible
+
+
 class PerceptionProbe(LeafSystem):
     """Records, for every camera frame, the truth and what the perception chain made of it.
 
@@ -231,23 +274,9 @@ class PerceptionProbe(LeafSystem):
     def _Record(self, context):
         states = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
         labels = np.asarray(self._label_port.Eval(context).data)[:, :, 0]
-        height, width = labels.shape
-        head_centres = np.column_stack(
-            [states[:, 0], states[:, 1], states[:, 2] - self._head_radius]
+        uv, radius_px, visible = head_views(
+            labels, self._K, self._X_WC, states[:, 0:3], self._head_radius
         )
-        uv = project_points(self._K, self._X_WC, head_centres) if self._n else np.zeros((0, 2))
-        depth = (self._X_WC.inverse().multiply(head_centres.T))[2] if self._n else np.zeros(0)
-        radius_px = self._K[0, 0] * self._head_radius / np.maximum(depth, 1e-6)
-        visible = np.zeros(self._n)
-        rows, cols = np.mgrid[0:height, 0:width]
-        for i in range(self._n):
-            u, v, r = uv[i, 0], uv[i, 1], radius_px[i]
-            box = (
-                slice(max(0, int(v - r)), min(height, int(v + r) + 2)),
-                slice(max(0, int(u - r)), min(width, int(u + r) + 2)),
-            )
-            disc = (rows[box] - v) ** 2 + (cols[box] - u) ** 2 <= r * r
-            visible[i] = np.sum(disc & (labels[box] == FIRST_OPERATOR_LABEL + i)) / (np.pi * r * r)
         d_true = np.linalg.norm(states[:, 0:2] - self._p_WBase_xy, axis=1)
         estimates = np.asarray(self._est_port.Eval(context)).reshape(-1, 7)
         d_est = np.linalg.norm(estimates[:, 1:3] - self._p_WBase_xy, axis=1)
@@ -310,7 +339,8 @@ def _one_camera_chain(cell):
             "the perception evaluation runs on the one-camera chain (SORT in the image); this "
             f"scenario has {len(scene_cameras(cell.scenario))} camera(s) with "
             f"perception_config.fusion={cell.scenario.perception_config.fusion!r} (the fused "
-            "world tracker): per-camera and fused evaluation is not built yet"
+            "world tracker): record it with verification.fused_eval (evaluate zones does so "
+            "for such a scenario)"
         )
     return cell.perception
 

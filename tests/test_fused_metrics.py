@@ -1,0 +1,211 @@
+"""Per-camera and fused perception metrics on hand-built frame-sets (pure functions), and one
+short closed-loop evaluation of two rendered cameras."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from barrierless.scenario import WorldTrackerConfig
+from barrierless.systems.world_tracker import CameraFootprint, CellGeometry
+from barrierless.verification.fused_metrics import (
+    FusedFrame,
+    ZoneGeometry,
+    camera_records,
+    camera_tracks,
+    fused_frame_from_json,
+    fused_frame_to_json,
+    fused_record,
+    handover_metrics,
+)
+from barrierless.verification.perception_eval import evaluate_recordings
+from barrierless.verification.zone_metrics import tracking_metrics, zone_pairs
+
+DT = 1.0 / 30
+K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+GEOMETRY = ZoneGeometry(p_WBase_xy=np.zeros(2), S_a=0.8, S_b=1.55)
+
+
+def _footprint(x, y):
+    X_WC = RigidTransform(RollPitchYaw(np.pi, 0, 0), [x, y, 3.45])
+    return CameraFootprint(K=K, X_WC=X_WC, width=640, height=480, border_px=(8, 8, 4, 4))
+
+
+# Two straight-down cameras side by side along y: at 1.75 m y in [-1.38, 0.18] and [-0.18, 1.38].
+CELL = CellGeometry(
+    p_WBase_xy=np.zeros(2),
+    protective_radius=1.55,
+    human_speed=1.6,
+    head_radius=0.11,
+    footprints=(_footprint(0.0, -0.6), _footprint(0.0, 0.6)),
+)
+
+
+def _frame(t, people, seen, heads, tracks):
+    """people: [(x, y)]; seen: per camera, per person, visible share; heads: rows [x, y,
+    camera]; tracks: rows [id, x, y]."""
+    n = len(people)
+    return FusedFrame(
+        time=t * DT,
+        true_xy=np.array(people, dtype=float).reshape(n, 2),
+        true_height=np.full(n, 1.75),
+        true_uv=np.tile([320.0, 240.0], (len(seen), n, 1)),
+        visible_fraction=np.array(seen, dtype=float).reshape(len(seen), n),
+        radius_px=np.full((len(seen), n), 35.0),
+        heads=np.array(
+            [[x, y, 1.75, 1.0, c, 320.0, 240.0, 0.9] for x, y, c in heads], dtype=float
+        ).reshape(-1, 8),
+        tracks=np.array(
+            [[i, x, y, 1.75, 0.0, 0.0, 0.0, 0.0] for i, x, y in tracks], dtype=float
+        ).reshape(-1, 8),
+    )
+
+
+def _walk_across(switch_at=None, frames=30):
+    """One person walking along +y at x = 1.0 (yellow throughout), seen by camera 0 in frames 0-14, by both in 10-14 and by camera 1 from 15 on (hand-overs at
+    10, join, and 15, leave); the fused track is id 0, or id 1 from ``switch_at``."""
+    out = []
+    for t in range(frames):
+        p = (1.0, -0.6 + 0.04 * t)
+        seen = [[1.0 if t < 15 else 0.0], [1.0 if t >= 10 else 0.0]]
+        heads = [(*p, c) for c in (0, 1) if seen[c][0] > 0]
+        track_id = 1 if switch_at is not None and t >= switch_at else 0
+        out.append(_frame(t, [p], seen, heads, [(track_id, *p)]))
+    return out
+
+
+def test_the_fused_view_counts_a_head_in_view_of_any_camera_and_no_detections():
+    frames = _walk_across()
+    records = [fused_record(f, GEOMETRY) for f in frames]
+    assert all(r.in_view.tolist() == [True] for r in records)
+    assert all(len(r.detections) == 0 for r in records)
+    # Distance 1.0-1.2 m from the base: yellow throughout, every pair right.
+    assert {p for r in records for p in zone_pairs(r)} == {("yellow", "yellow")}
+    # A frame where no camera sees the person gives no pair, and the track there is no ghost.
+    hidden = _frame(0, [(1.0, 0.0)], [[0.0], [0.2]], [], [(0, 1.0, 0.0)])
+    assert zone_pairs(fused_record(hidden, GEOMETRY)) == []
+
+
+def test_each_camera_is_scored_on_the_heads_in_its_view_with_its_own_tracks():
+    frames = _walk_across()
+    config = WorldTrackerConfig()
+    first = camera_records(frames, 0, GEOMETRY, config=config, cell=CELL, period=DT)
+    second = camera_records(frames, 1, GEOMETRY, config=config, cell=CELL, period=DT)
+    assert sum(r.in_view.sum() for r in first) == 15
+    assert sum(r.in_view.sum() for r in second) == 20
+    # Camera 0's detections are its own heads' pixels (frames 0-14), none after.
+    assert [len(r.detections) for r in first] == [1] * 15 + [0] * 15
+    # Its own track is confirmed at its second frame (min_hits 2), coasts max_age frames after
+    # its last head and is then deleted although it is inside the protective area (not held).
+    counts = [len(r.track_ids) for r in first]
+    assert counts[0] == 0 and counts[1:15] == [1] * 14
+    assert counts[15 : 15 + config.max_age] == [1] * config.max_age
+    assert counts[15 + config.max_age :] == [0] * (30 - 15 - config.max_age)
+    # The coasting track follows a person out of camera 0's view: neither hit nor ghost.
+    metrics = evaluate_recordings([first])
+    assert metrics["pairs"] == 15 and metrics["confusion_matrix"]["rows_true_columns_predicted"][
+        3
+    ] == [0, 0, 0, 0]
+    assert metrics["detector"]["recall"] == 1.0 and metrics["detector"]["precision"] == 1.0
+    # One miss: the first frame, before the track is confirmed.
+    assert metrics["zones"]["yellow"]["recall"] == pytest.approx(14 / 15)
+    # The fused tracker would have held that track; the camera's own one is not held.
+    with pytest.raises(ValueError, match="camera=2"):
+        camera_tracks(frames, 2, config=config, cell=CELL, period=DT)
+
+
+def test_handover_counts_camera_set_changes_and_the_switches_near_them():
+    steady = handover_metrics(_walk_across(), [fused_record(f, GEOMETRY) for f in _walk_across()])
+    assert steady["handovers"] == 2 and steady["people_handed_over"] == 1
+    assert steady["id_switches"] == 0 and steady["id_switches_at_handovers"] == 0
+
+    at_handover = _walk_across(switch_at=13)
+    result = handover_metrics(at_handover, [fused_record(f, GEOMETRY) for f in at_handover])
+    assert result["id_switches"] == 1 and result["id_switches_at_handovers"] == 1
+    assert result["switches"][0]["from"] == 0 and result["switches"][0]["to"] == 1
+
+    # 30 frames after the last hand-over (15): outside a 10-frame window, inside a 20-frame one.
+    late = _walk_across(switch_at=29 + 16, frames=60)
+    records = [fused_record(f, GEOMETRY) for f in late]
+    assert handover_metrics(late, records, window=10)["id_switches_at_handovers"] == 0
+    assert handover_metrics(late, records, window=30)["id_switches_at_handovers"] == 1
+    # The switch count agrees with motmetrics' (the reference), on every variant.
+    for frames in (_walk_across(), at_handover, late):
+        records = [fused_record(f, GEOMETRY) for f in frames]
+        assert (
+            handover_metrics(frames, records)["id_switches"]
+            == tracking_metrics(records)["id_switches"]
+        )
+
+
+def test_fused_mota_and_idf1_on_a_ghost_and_a_switch():
+    frames = _walk_across(switch_at=15)
+    # A ghost for 3 frames far from anyone.
+    for t in (20, 21, 22):
+        frames[t].tracks = np.vstack([frames[t].tracks, [7, -1.0, -1.0, 1.75, 0, 0, 0, 0]])
+    metrics = tracking_metrics([fused_record(f, GEOMETRY) for f in frames])
+    # 30 objects: 3 false positives, 1 switch, no miss.
+    assert metrics["mota"] == pytest.approx(1 - 4 / 30)
+    assert metrics["id_switches"] == 1
+    # IDF1: the best one-to-one identity match keeps 15 of 30 frames (id 1 from 15 on), the
+    # ghost adds 3 unmatched hypotheses: 2 * 15 / (30 + 33).
+    assert metrics["idf1"] == pytest.approx(2 * 15 / 63)
+
+
+def test_a_fused_frame_survives_json():
+    frame = _walk_across()[12]
+    back = fused_frame_from_json(fused_frame_to_json(frame))
+    for name in ("true_xy", "true_uv", "visible_fraction", "radius_px", "heads", "tracks"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(frame, name))
+    assert back.time == frame.time
+    with pytest.raises(ValueError):
+        fused_frame_from_json({**fused_frame_to_json(frame), "heads": [[1.0, 2.0]]})
+
+
+# test_fused_perception's two cameras: the walker passes beside the table from the south
+# camera's view into the north one's.
+TWO_CAMERAS = """
+perception: rendered
+duration: 3.0
+coverage: {allow_blind_regions: true}
+cameras:
+- config: {name: south, X_PB: {base_frame: world, translation: [0, -0.6, 3.45],
+           rotation: !Rpy {deg: [180, 0, 0]}}}
+- config: {name: north, X_PB: {base_frame: world, translation: [0, 0.6, 3.45],
+           rotation: !Rpy {deg: [180, 0, 0]}}}
+operators:
+- name: walker
+  height: 1.75
+  body_radius: 0.2
+  path:
+  - {xy: [0.85, -1.25], speed: 1.2}
+  - {xy: [0.85, 1.25]}
+"""
+
+
+def test_closed_loop_evaluation_of_two_cameras_per_camera_and_fused():
+    from barrierless.scenario_loading import load_scenario
+    from barrierless.verification.fused_eval import (
+        evaluate_fused_recordings,
+        fused_markdown_table,
+        record_fused_perception,
+    )
+
+    scenario = load_scenario(scenario_text=TWO_CAMERAS)
+    frames = record_fused_perception(scenario)
+    assert len(frames) == 90
+    metrics = evaluate_fused_recordings([frames], scenario, [0])
+    fused, south, north = metrics["fused"], metrics["cameras"]["south"], metrics["cameras"]["north"]
+    # Every camera saw the walker in part of the run, the fused view in all of those frames.
+    assert 0 < south["pairs"] < fused["pairs"] and 0 < north["pairs"] < fused["pairs"]
+    assert fused["pairs"] <= south["pairs"] + north["pairs"]
+    # He was handed over (the north camera joins, then the south one lets go) without a switch.
+    handovers = metrics["handovers"]
+    assert handovers["handovers"] >= 2 and handovers["id_switches_at_handovers"] == 0
+    assert fused["tracking"]["id_switches"] == 0
+    assert fused["tracking"]["mota"] >= 0.95 and fused["tracking"]["idf1"] >= 0.95
+    assert fused["head_position_error_m"]["p95"] < 0.05
+    # The fused detector entry pools the cameras' detections.
+    pooled = south["detector"]["true_positives"] + north["detector"]["true_positives"]
+    assert fused["detector"]["true_positives"] == pooled
+    table = fused_markdown_table(metrics)
+    assert table.count("\n| ") == 3 and "| fused |" in table and "| north |" in table

@@ -1,0 +1,456 @@
+"""Zone classification on a cell with several cameras, per camera and fused: the recordings
+(operators walking all round the robot, from one camera's view into the next), the probe that
+records them, and their evaluation (the metrics are `verification.fused_metrics`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import pathlib
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.primitives import ZeroOrderHold
+from pydrake.systems.sensors import ImageLabel16I
+
+from barrierless.diagrams.fused_perception import cell_geometry
+from barrierless.diagrams.safety_controller import robot_model, uses_world_tracker
+from barrierless.diagrams.simulate import simulate
+from barrierless.diagrams.station import label_port_name
+from barrierless.models import resolve_weights_path
+from barrierless.scenario import (
+    Operator,
+    PathPoint,
+    Scenario,
+    camera_rate,
+    scenario_ssm,
+    scene_cameras,
+)
+from barrierless.scenario_loading import scenario_to_yaml
+from barrierless.systems.operators import STATE_SIZE
+from barrierless.systems.world_tracker import HEAD_COLUMNS, WORLD_TRACK_COLUMNS, CellGeometry
+from barrierless.verification.fused_metrics import (
+    FusedFrame,
+    ZoneGeometry,
+    camera_records,
+    fused_frame_from_json,
+    fused_frame_to_json,
+    fused_record,
+    handover_metrics,
+)
+from barrierless.verification.perception_eval import (
+    _PROBE_DELAY,
+    MIN_OPERATOR_GAP_M,
+    _walk,
+    evaluate_recordings,
+    head_views,
+    operator_bodies_of,
+)
+from barrierless.verification.zone_metrics import detection_metrics
+
+# Head radii of the generated operators, m (as the one-camera recordings).
+_HEAD_RADIUS_RANGE_M = (0.10, 0.12)
+# Green targets lie this far beyond S_b at most, m.
+_GREEN_DEPTH_M = 0.35
+# Step along a path segment at which it is checked (table clearance, view), m.
+_SEGMENT_STEP_M = 0.05
+
+
+def _clear_of_table(xy: np.ndarray, radius: float) -> np.ndarray:
+    """(N,) whether bodies of ``radius`` at xy (N, 2) clear the 1.2 m x 0.8 m table under the
+    base (the cell's table, as the one-camera recordings assume)."""
+    xy = np.asarray(xy).reshape(-1, 2)
+    return (np.abs(xy[:, 0]) > 0.6 + radius) | (np.abs(xy[:, 1]) > 0.4 + radius)
+
+
+def _segment(a, b) -> np.ndarray:
+    steps = max(2, int(np.ceil(np.hypot(*np.subtract(b, a)) / _SEGMENT_STEP_M)) + 1)
+    return np.linspace(a, b, steps)
+
+
+def _seen(cell: CellGeometry, xy: np.ndarray, height: float) -> np.ndarray:
+    """(N,) whether some camera gives depth at the head centres of heads at xy (N, 2)."""
+    points = np.column_stack([xy, np.full(len(xy), height - cell.head_radius)])
+    seen = np.zeros(len(points), bool)
+    for footprint in cell.footprints:
+        seen |= footprint.sees(points)
+    return seen
+
+
+def _draw_target(rng, *, sign, x_min, band, start, radius, height, cell, tries=300):
+    """A point of the distance ``band`` on one side of the floor that a body of ``radius``
+    walks to straight from ``start`` (None: the table's side) clear of the table, seen by some
+    camera all along at head ``height``; None if ``tries`` draws find none."""
+    for _ in range(tries):
+        bearing = rng.uniform(-np.pi / 2, np.pi / 2)
+        d = rng.uniform(band[0] + 0.05, band[1] - 0.02)
+        xy = cell.p_WBase_xy + d * np.array([sign * np.cos(bearing), np.sin(bearing)])
+        if sign * (xy[0] - cell.p_WBase_xy[0]) < x_min:
+            continue
+        line = xy[None] if start is None else _segment(start, xy)
+        if _clear_of_table(line, radius).all() and _seen(cell, line, height).all():
+            return [float(xy[0]), float(xy[1])]
+    return None
+
+
+def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Operator | None:
+    """An operator who walks in from `park` at window[0] and visits green, yellow, red, yellow
+    ... targets at any bearing on its half of the floor (x <= -half or x >= half) until
+    window[1], along straight segments that clear the table and that the cameras see all along
+    (at his head height), then walks back to `park` (round the table's end). A target the straight walk cannot reach
+    is approached by up to 5 detours through the yellow zone; None if that fails."""
+    sign, x_min = half
+    radius = float(rng.uniform(0.18, 0.24))
+    height = float(rng.uniform(1.55, 1.95))
+    path = [PathPoint(xy=list(park), speed=float(rng.uniform(0.8, 1.6)))]
+    t = window[0]
+    order = ("green", "yellow", "red", "yellow")
+    draw = dict(sign=sign, x_min=x_min, radius=radius, height=height, cell=cell)
+
+    def add(xy):
+        nonlocal t
+        t += float(np.hypot(*np.subtract(xy, path[-1].xy))) / path[-1].speed
+        point = PathPoint(
+            xy=xy,
+            speed=float(rng.uniform(0.6, 1.6)),
+            pause=float(rng.choice([0.0, 0.0, 0.5, 1.0])),
+        )
+        t += point.pause
+        path.append(point)
+
+    while t < window[1]:
+        for zone in order:
+            start = None if len(path) == 1 else path[-1].xy  # entered from out of view
+            xy = _draw_target(rng, band=bands[zone], start=start, **draw)
+            for _ in range(5):
+                if xy is not None:
+                    break
+                detour = _draw_target(rng, band=bands["yellow"], start=start, **draw)
+                if detour is None:
+                    return None
+                add(detour)
+                start = detour
+                xy = _draw_target(rng, band=bands[zone], start=start, **draw)
+            if xy is None:
+                return None
+            add(xy)
+            if t >= window[1]:
+                break
+    if not _clear_of_table(_segment(path[-1].xy, park), radius).all():
+        # Out round the table's end first, then back to the park.
+        path.append(PathPoint(xy=[sign * 1.3, path[-1].xy[1]], speed=path[-1].speed))
+    path.append(PathPoint(xy=list(park)))
+    return Operator(
+        name=name,
+        height=height,
+        body_radius=radius,
+        head_radius=float(rng.uniform(*_HEAD_RADIUS_RANGE_M)),
+        start_time=float(window[0]),
+        path=path,
+    )
+
+
+def make_covered_evaluation_scenario(*, seed: int, frames: int, base: Scenario) -> Scenario:
+    """A rendered-perception recording of `frames` frame-sets on a cell with several cameras:
+    1 to 3 operators walk all round the robot through green, yellow and red zones, from one
+    camera's view into the next (drawn from `seed`).
+
+    As :func:`barrierless.verification.perception_eval.make_evaluation_scenario`, but the
+    halves are the floor's x < 0 and x > 0 sides (each at every bearing on its side), so that
+    people pass under several cameras: one operator per half at a time, a third takes over the
+    left half half-way; targets are drawn until the straight walk to them clears the table and
+    stays where some camera gives depth at the operator's head height; green targets lie at
+    most 0.35 m beyond S_b. People start and end parked out of view, 3.3 m south of the base.
+    """
+    if len(scene_cameras(base)) < 2 and not uses_world_tracker(base):
+        raise ValueError(
+            "the multi-camera recordings need a scenario with several cameras (cameras: [...]) "
+            f"or perception_config.fusion: world; got {len(scene_cameras(base))} camera(s)"
+        )
+    scenario = dataclasses.replace(base, perception="rendered")
+    rng = np.random.default_rng([seed, 20261216])
+    ssm = scenario_ssm(scenario)
+    fps, _ = camera_rate(scenario)
+    duration = frames / fps
+    cell = cell_geometry(scenario, robot_model(scenario))
+    bands = {
+        "red": (0.0, ssm.S_a_m),
+        "yellow": (ssm.S_a_m, ssm.S_b_m),
+        "green": (ssm.S_b_m, ssm.S_b_m + _GREEN_DEPTH_M),
+    }
+    half_gap = 0.24 + MIN_OPERATOR_GAP_M / 2
+    halves = {"left": (-1.0, half_gap), "right": (1.0, half_gap)}
+    park_y = float(cell.p_WBase_xy[1]) - 3.3
+    count = int(rng.integers(1, 4))
+    if duration < 12.0:
+        count = min(count, 2)
+    duties = [("left", (-0.40, park_y), (float(rng.uniform(0.0, 2.0)), duration))]
+    if count >= 2:
+        duties.append(("right", (0.40, park_y), (float(rng.uniform(0.0, 4.0)), duration)))
+    if count == 3:
+        duties[0] = ("left", (-0.40, park_y), (duties[0][2][0], duration / 2))
+        duties.append(("left", (-0.95, park_y), (duration / 2 + 3.0, duration)))
+    times = np.arange(0.0, duration + 1e-9, 0.05)
+    operators: list[Operator] = []
+    walks: list[np.ndarray] = []
+    for i, (half, park, window) in enumerate(duties):
+        for _ in range(200):
+            operator = _draw_covered_operator(
+                rng,
+                name=f"op{i}",
+                half=halves[half],
+                bands=bands,
+                park=park,
+                window=window,
+                cell=cell,
+            )
+            if operator is None:
+                continue
+            xy = _walk(operator, times)
+            if all(
+                np.min(np.linalg.norm(xy - other_xy, axis=1))
+                >= operator.body_radius + other.body_radius + MIN_OPERATOR_GAP_M
+                for other_xy, other in zip(walks, operators, strict=True)
+            ):
+                operators.append(operator)
+                walks.append(xy)
+                break
+        else:
+            raise RuntimeError(f"seed {seed}: could not place operator {i} clear of the others")
+    return dataclasses.replace(scenario, operators=operators, duration=duration, random_seed=seed)
+
+
+class FusedPerceptionProbe(LeafSystem):
+    """Records, for every frame-set, the truth, each camera's view of the heads, the world heads
+    and the fused tracks (a judge, not part of the safety function; its ``frames`` accumulate).
+
+    .. pydrake_system::
+        name: FusedPerceptionProbe
+        input_ports:
+        - true_states
+        - label_image_0
+        - ...
+        - heads
+        - tracks
+    """
+
+    def __init__(self, *, scenario: Scenario, cameras, period: float, offset: float):
+        super().__init__()
+        self._n = len(scenario.operators)
+        self._head_radius = np.array([op.head_radius for op in scenario.operators])
+        self._cameras = [(np.asarray(K), X_WC) for K, X_WC in cameras]
+        self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
+        self._label_ports = [
+            self.DeclareAbstractInputPort(f"label_image_{k}", AbstractValue.Make(ImageLabel16I()))
+            for k in range(len(cameras))
+        ]
+        self._heads_port = self.DeclareAbstractInputPort(
+            "heads", AbstractValue.Make(np.zeros((0, len(HEAD_COLUMNS))))
+        )
+        self._tracks_port = self.DeclareAbstractInputPort(
+            "tracks", AbstractValue.Make(np.zeros((0, len(WORLD_TRACK_COLUMNS))))
+        )
+        self.frames: list[FusedFrame] = []
+        self.DeclarePeriodicPublishEvent(period, offset, self._Record)
+
+    def _Record(self, context):
+        states = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
+        views = []
+        for (K, X_WC), port in zip(self._cameras, self._label_ports, strict=True):
+            labels = np.asarray(port.Eval(context).data)[:, :, 0]
+            views.append(head_views(labels, K, X_WC, states[:, 0:3], self._head_radius))
+        self.frames.append(
+            FusedFrame(
+                time=context.get_time(),
+                true_xy=states[:, 0:2].copy(),
+                true_height=states[:, 2].copy(),
+                true_uv=np.array([v[0] for v in views]).reshape(len(views), self._n, 2),
+                visible_fraction=np.minimum(np.array([v[2] for v in views]), 1.0).reshape(
+                    len(views), self._n
+                ),
+                radius_px=np.array([v[1] for v in views]).reshape(len(views), self._n),
+                heads=np.asarray(self._heads_port.Eval(context)).copy(),
+                tracks=np.asarray(self._tracks_port.Eval(context)).copy(),
+            )
+        )
+
+
+def add_fused_perception_probe(builder, cell, scenario: Scenario) -> FusedPerceptionProbe:
+    """Adds a FusedPerceptionProbe to a cell being built (a ``prebuild_callback``) that runs the
+    fused chain; returns it."""
+    if not uses_world_tracker(scenario):
+        raise ValueError(
+            "the multi-camera evaluation runs on the fused chain (the world tracker); this "
+            f"scenario has {len(scene_cameras(scenario))} camera and perception_config.fusion="
+            f"{scenario.perception_config.fusion!r}"
+        )
+    names = [entry.config.name for entry in scene_cameras(scenario)]
+    fps, capture_offset = camera_rate(scenario)
+    probe = builder.AddSystem(
+        FusedPerceptionProbe(
+            scenario=scenario,
+            cameras=[cell.robot.camera_poses[name] for name in names],
+            period=1.0 / fps,
+            offset=capture_offset + scenario.perception_config.processing_latency + _PROBE_DELAY,
+        )
+    )
+    probe.set_name("fused_perception_probe")
+    at_capture = builder.AddSystem(
+        ZeroOrderHold(1.0 / fps, STATE_SIZE * len(scenario.operators), capture_offset)
+    )
+    at_capture.set_name("truth_at_capture")
+    builder.Connect(
+        cell.station.GetOutputPort("operators.true_states"), at_capture.get_input_port()
+    )
+    builder.Connect(at_capture.get_output_port(), probe.GetInputPort("true_states"))
+    for k, name in enumerate(names):
+        builder.Connect(
+            cell.station.GetOutputPort(label_port_name(name)),
+            probe.GetInputPort(f"label_image_{k}"),
+        )
+    builder.Connect(cell.controller.GetOutputPort("perception.heads"), probe.GetInputPort("heads"))
+    builder.Connect(
+        cell.controller.GetOutputPort("perception.tracks"), probe.GetInputPort("tracks")
+    )
+    return probe
+
+
+def record_fused_perception(
+    scenario: Scenario, *, progress: bool = False, family: str = "training"
+) -> list[FusedFrame]:
+    """Simulates a rendered-perception cell with the fused chain; every frame-set's record."""
+    holder = {}
+
+    def add_probe(builder, cell):
+        holder["probe"] = add_fused_perception_probe(builder, cell, scenario)
+
+    simulate(
+        scenario=scenario,
+        progress=progress,
+        prebuild_callback=add_probe,
+        operator_bodies=operator_bodies_of(family),
+    )
+    return holder["probe"].frames
+
+
+def fused_recording_cached(
+    scenario: Scenario, cache: pathlib.Path, *, progress: bool = False, family: str = "training"
+) -> list[FusedFrame]:
+    """:func:`record_fused_perception`, kept in the JSON file `cache` (as
+    `perception_eval.recording_cached`: read back when the scenario and the detector weights
+    are the same; a change of code is not seen)."""
+    weights = resolve_weights_path(scenario.perception_config.detector.weights)
+    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
+    key = f"{scenario_to_yaml(scenario)}\n# detector weights sha256 {digest}\n# fused\n"
+    if family != "training":
+        key += f"# operators drawn by the {family} family\n"
+    if cache.exists():
+        try:
+            data = json.loads(cache.read_text())
+            if data.get("scenario") == key:
+                return [fused_frame_from_json(f) for f in data["frames"]]
+        except (ValueError, KeyError, TypeError):
+            pass  # unreadable or from an older layout: simulate again and overwrite
+    frames = record_fused_perception(scenario, progress=progress, family=family)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    partial = cache.with_name(cache.name + f".{os.getpid()}.partial")
+    partial.write_text(
+        json.dumps({"scenario": key, "frames": [fused_frame_to_json(f) for f in frames]})
+    )
+    os.replace(partial, cache)
+    return frames
+
+
+def evaluate_fused_recordings(
+    recordings: list[list[FusedFrame]], scenario: Scenario, seeds: list[int] | None = None
+) -> dict:
+    """The zone table, detector, tracking and head position metrics, fused and per camera,
+    pooled over several recordings of one cell (`scenario`: its cameras, zones and world
+    tracker settings), and the hand-overs with their identity switches.
+
+    Returns:
+        ``{"fused": ..., "cameras": {name: ...}, "handovers": ...}``; each of ``fused`` and the
+        cameras' entries as :func:`perception_eval.evaluate_recordings` gives them. The fused
+        detector entry pools the cameras' detections (each against the heads in its view).
+    """
+    ssm = scenario_ssm(scenario)
+    model = robot_model(scenario)
+    cell = cell_geometry(scenario, model)
+    geometry = ZoneGeometry(p_WBase_xy=cell.p_WBase_xy, S_a=ssm.S_a_m, S_b=ssm.S_b_m)
+    names = [entry.config.name for entry in scene_cameras(scenario)]
+    period = 1.0 / camera_rate(scenario)[0]
+    config = scenario.perception_config.world_tracker
+    fused = [[fused_record(f, geometry) for f in frames] for frames in recordings]
+    per_camera = {
+        name: [
+            camera_records(frames, c, geometry, config=config, cell=cell, period=period)
+            for frames in recordings
+        ]
+        for c, name in enumerate(names)
+    }
+    metrics = {"fused": evaluate_recordings(fused, seeds)}
+    metrics["fused"]["detector"] = detection_metrics(
+        [r for recs in per_camera.values() for recording in recs for r in recording]
+    )
+    metrics["cameras"] = {}
+    for name, recs in per_camera.items():
+        one = evaluate_recordings(recs, seeds)
+        one.pop("per_recording", None)
+        metrics["cameras"][name] = one
+    handovers = [
+        handover_metrics(frames, records) for frames, records in zip(recordings, fused, strict=True)
+    ]
+    metrics["handovers"] = {
+        "handovers": sum(h["handovers"] for h in handovers),
+        "people_handed_over": sum(h["people_handed_over"] for h in handovers),
+        "id_switches": sum(h["id_switches"] for h in handovers),
+        "id_switches_at_handovers": sum(h["id_switches_at_handovers"] for h in handovers),
+        "window_frames": handovers[0]["window_frames"] if handovers else 0,
+        "switches": [
+            {"seed": seeds[k] if seeds else k, **s}
+            for k, h in enumerate(handovers)
+            for s in h["switches"]
+        ],
+    }
+    return metrics
+
+
+def _percent(x: float) -> str:
+    return f"{100 * x:.2f} %" if np.isfinite(x) else "-"
+
+
+def fused_markdown_table(metrics: dict) -> str:
+    """One row per view (fused, then each camera): pairs, precision and recall per zone with
+    their 95 % lower bounds, detector precision / recall, MOTA, IDF1, identity switches."""
+    lines = [
+        "| view | pairs | green P / R (95 % lower bounds) | yellow P / R | red P / R "
+        "| detector P / R | MOTA | IDF1 | id switches |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    views = [("fused", metrics["fused"])] + list(metrics["cameras"].items())
+    for name, m in views:
+        cells = []
+        for zone in ("green", "yellow", "red"):
+            z, b = m["zones"][zone], m["zones_95_lower_bound"][zone]
+            cells.append(
+                f"{_percent(z['precision'])} / {_percent(z['recall'])} "
+                f"({_percent(b['precision'])} / {_percent(b['recall'])})"
+            )
+        d, t = m["detector"], m["tracking"]
+        lines.append(
+            f"| {name} | {m['pairs']} | "
+            + " | ".join(cells)
+            + f" | {_percent(d['precision'])} / {_percent(d['recall'])} | {_percent(t['mota'])} "
+            f"| {_percent(t['idf1'])} | {t['id_switches']} |"
+        )
+    h = metrics["handovers"]
+    lines.append("")
+    lines.append(
+        f"Hand-overs: {h['handovers']} (of {h['people_handed_over']} people); identity switches "
+        f"of the fused tracks {h['id_switches']}, at a hand-over (within {h['window_frames']} "
+        f"frames) {h['id_switches_at_handovers']}."
+    )
+    return "\n".join(lines) + "\n"
