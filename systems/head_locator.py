@@ -126,9 +126,9 @@ def best_views(
         raise ValueError(f"merge_radius={merge_radius!r} must be > 0")
     entries = []  # (score, camera, row, xy or None, off-centre px)
     for c, (K, X_WC) in enumerate(cameras):
-        rows = np.asarray(detections[c], dtype=float).reshape(len(detections[c]), -1)
-        if not len(rows):
+        if not len(detections[c]):
             continue
+        rows = np.asarray(detections[c], dtype=float).reshape(len(detections[c]), -1)
         points = detection_points(rows, frames[c], K, X_WC)
         off_centre = np.hypot(rows[:, 0] - K[0, 2], rows[:, 1] - K[1, 2])
         for i in range(len(rows)):
@@ -195,7 +195,8 @@ def locate_heads_of_cameras(
         raise ValueError(f"fit={fit!r} must be one of {LOCATOR_FITS}")
     params = params or EllipsoidFitParams()
     detections = [np.asarray(d, dtype=float).reshape(-1, 3) for d in detections]
-    if fit == "every_camera":
+    if fit == "every_camera" or sum(1 for d in detections if len(d)) <= 1:
+        # One camera with detections: every head is its own best view.
         return _locate(frames, cameras, detections, head_radius, params)
     chosen, group_of = best_views(frames, cameras, detections, merge_radius=merge_radius)
     heads = _locate(frames, cameras, detections, head_radius, params, only=chosen)

@@ -93,6 +93,23 @@ def test_a_chosen_view_without_a_crown_falls_back_to_the_other_camera():
     assert np.linalg.norm(best[len(detections[0]) + other, :2] - HEADS[0][:2]) < 0.01
 
 
+def test_a_camera_without_detections_changes_nothing():
+    frames, detections = _scene()
+    # A third camera (the first one's pose) that detects nothing this instant.
+    cameras = [*CAMERAS, CAMERAS[0]]
+    best = locate_heads_of_cameras(
+        frames + [frames[0]],
+        cameras,
+        detections + [np.zeros((0, 3))],
+        head_radius=0.11,
+        fit="best_camera",
+    )
+    alone = locate_heads_of_cameras(
+        frames, CAMERAS, detections, head_radius=0.11, fit="best_camera"
+    )
+    np.testing.assert_array_equal(best, alone)
+
+
 def test_bad_fit_settings_are_refused_quoting_the_value():
     frames, detections = _scene()
     with pytest.raises(ValueError, match="fit='best'"):
