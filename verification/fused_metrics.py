@@ -97,7 +97,7 @@ class FusedFrame:
         return np.asarray(self.visible_fraction) >= IN_VIEW_VISIBLE_FRACTION
 
 
-def _record(frame: FrameRecord | FusedFrame, camera: int | None, tracks, geometry) -> FrameRecord:
+def _record(frame: FusedFrame, camera: int | None, tracks, geometry) -> FrameRecord:
     """A FrameRecord of one camera's view (``camera``) or of all (None) with ``tracks``."""
     tracks = np.asarray(tracks, dtype=float).reshape(-1, len(WORLD_TRACK_COLUMNS))
     n = len(frame.true_xy)
