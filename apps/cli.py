@@ -202,11 +202,11 @@ def make_parser() -> argparse.ArgumentParser:
         "per-epoch metrics and a PNG of the learning curves.",
     )
     train.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
-    train.add_argument("--frames", type=int, default=6000, help="training frames (default 6000)")
+    train.add_argument("--frames", type=int, default=4000, help="training frames (default 4000)")
     train.add_argument(
-        "--val-frames", type=int, default=1000, help="validation frames (default 1000)"
+        "--val-frames", type=int, default=800, help="validation frames (default 800)"
     )
-    train.add_argument("--epochs", type=int, default=30, help="epochs (default 30)")
+    train.add_argument("--epochs", type=int, default=15, help="epochs (default 15)")
     train.add_argument("--out", default="models/head_detector.pt", help="weights file to write")
     train.add_argument(
         "--report",
@@ -221,9 +221,11 @@ def make_parser() -> argparse.ArgumentParser:
         "--threads",
         type=int,
         metavar="N",
-        help="torch intra-op threads (default: torch's, one per core). The weights are "
-        "reproducible for a seed, data, torch version and thread count; the shipped weights "
-        "record theirs in their metadata",
+        default=1,
+        help="torch intra-op threads (default 1). The weights are reproducible for a seed, "
+        "data, torch version and thread count; the shipped weights were made with the "
+        "defaults (seed 0, 4000 frames, 800 validation frames, 15 epochs, 1 thread) and "
+        "record them in their metadata",
     )
     train.add_argument(
         "--checkpoint",

@@ -76,6 +76,25 @@ def test_shipped_weights_load_with_weights_only():
     assert 1_000 < num_params < 500_000
 
 
+def test_shipped_weights_are_what_train_detector_defaults_make():
+    """The shipped weights' recorded recipe is the command's defaults (seed, frames, epochs,
+    threads, the depth-error variety), so `barrierless train-detector` with no option remakes
+    them (bit for bit with the same torch version: the reproducibility tests below)."""
+    from barrierless.apps.cli import make_parser
+    from barrierless.learning.dataset import NOISE_VARIETY
+
+    defaults = make_parser().parse_args(["train-detector"])
+    recipe = torch.load(SHIPPED_WEIGHTS, map_location="cpu", weights_only=True)["training"]
+    assert (recipe["seed"], recipe["num_train"], recipe["num_val"], recipe["epochs"]) == (
+        defaults.seed,
+        defaults.frames,
+        defaults.val_frames,
+        defaults.epochs,
+    )
+    assert recipe["num_threads"] == defaults.threads
+    assert recipe["noise_variety"] is NOISE_VARIETY
+
+
 def test_shipped_detector_finds_every_head_in_the_cell(three_people_records):
     """Three people standing under the cell's camera (red, yellow, green; one crouching-tall
     mix of heights), rendered with the cell's own camera model and depth noise."""
@@ -91,12 +110,10 @@ def test_shipped_detector_finds_every_head_in_the_cell(three_people_records):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the shipped weights predate the anthropometric training family (issue 8): on its "
-    "frames they take a raised shoulder for a head (2 false detections in these 60 frames, "
-    "none on the robot; the chain's one-head-per-person stage removes them, next test) and "
-    "find 83 of the 101 heads (82 %, under 95 %); the retrained weights of README 'Perception' are not shipped (they "
-    "miss more held-out heads and fail tests/test_detector_people.py). Remove the mark with "
-    "weights that pass.",
+    reason="the shipped weights (train-detector's defaults: 4000 frames x 15 epochs, issue 8) "
+    "make no false detection on these 60 hard frames but find 83 of their 101 heads (82 %, "
+    "under 95 %: crouching, bending, heads cut by the border); the recipe's validation recall "
+    "was still rising at its last epoch. Remove the mark with weights that pass.",
 )
 def test_shipped_detector_on_randomized_hard_frames(shipped_model, rendered_frames):
     """Frames of the training distribution (moved and tilted cameras, crouching and bending
@@ -131,8 +148,10 @@ def test_one_head_per_person_removes_the_shipped_detectors_false_detections(
     shipped_model, rendered_frames
 ):
     """The same 60 frames through the chain's detection stage (detector, then one head per
-    person, systems/head_suppression.py): the raw detector's false detections (a second
-    detection on a raised shoulder) are gone, and every head it found is still found."""
+    person, systems/head_suppression.py): the raw detector's false detections (with weights
+    that make them: a second detection on a raised shoulder) are gone, and every head it found
+    is still found. (That the stage removes such doubles at all is held by
+    tests/test_head_suppression.py on hand-built detections.)"""
     height, width = rendered_frames.depth_mm.shape[1:]
     counts = {"raw": [0, 0], "stage": [0, 0]}  # [heads found, false detections]
     for depth, heads, X_WC in zip(
@@ -150,7 +169,6 @@ def test_one_head_per_person_removes_the_shipped_detectors_false_detections(
             for u, v, _ in detections:
                 near = np.hypot(heads[:, 0] - u, heads[:, 1] - v) <= heads[:, 2] + 8
                 counts[name][1] += not (near & (heads[:, 3] > 0)).any()
-    assert counts["raw"][1] >= 1, counts  # the frames still hold what the stage is for
     assert counts["stage"] == [counts["raw"][0], 0], counts
 
 
@@ -430,7 +448,7 @@ def test_train_detector_command_passes_threads_and_checkpoint(tmp_path, monkeypa
     assert kwargs["weights"] == tmp_path / "w.pt"
     seen.clear()
     assert cli.main([*argv, "--heldout-frames", "0"]) == 0
-    assert seen["num_threads"] is None and seen["checkpoint"] is None
+    assert seen["num_threads"] == 1 and seen["checkpoint"] is None  # the default: 1 thread
     assert len(validated) == 1
     seen.clear()
     assert cli.main([*argv, "--threads", "0"]) == 2
