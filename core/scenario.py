@@ -23,6 +23,7 @@ PERCEPTIONS = ("ground_truth", "rendered", "surrogate")
 ARMS = ("dynamic", "kinematic")  # Scenario.station.arm
 DETECTOR_KINDS = ("cnn", "geometric", "cnn_or_geometric")
 FUSIONS = ("auto", "world")  # PerceptionConfig.fusion
+LOCATOR_FITS = ("every_camera", "best_camera")  # PerceptionConfig.locator_fit
 
 
 @dc.dataclass
@@ -457,6 +458,10 @@ class PerceptionConfig:
     # How tracks are formed: "auto" (SORT in the image with one camera, the world tracker with
     # several) or "world" (the world tracker, with its lost-track rule, for any camera count).
     fusion: str = "auto"
+    # Several cameras: "every_camera" fits each camera's view of a head (the world tracker
+    # merges them), "best_camera" fits a head seen by several cameras once, on the camera that
+    # sees it most directly from above (cheaper; README "Several cameras").
+    locator_fit: str = "every_camera"
     world_tracker: WorldTrackerConfig = dc.field(default_factory=WorldTrackerConfig)
     # With perception "surrogate": the rendered chain's error statistics (package:// or a path),
     # fitted by `barrierless fit-surrogate` on evaluate-zones recordings.

@@ -292,6 +292,13 @@ def validate_scenario(
         detector.min_head_separation,
         "must be in [0, 0.5] m (0: off)",
     )
+    _require(
+        _finite(detector.robot_margin) and 0 <= detector.robot_margin <= 0.1,
+        source,
+        "perception_config.detector.robot_margin",
+        detector.robot_margin,
+        "must be in [0, 0.1] m (0: off)",
+    )
     _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
     validate_cameras(s, source)
     validate_world_tracker(s, source)

@@ -48,12 +48,18 @@ def _monitored_geometries(plant: MultibodyPlant, scenario: Scenario) -> list:
 
 
 def add_link_clearance(
-    builder: DiagramBuilder, scenario: Scenario, seen_states: OutputPort, num_slots: int
+    builder: DiagramBuilder,
+    scenario: Scenario,
+    seen_states: OutputPort,
+    num_slots: int,
+    *,
+    positions_exported: bool = False,
 ) -> OutputPort:
     """Adds the controller's robot model, the seen cylinders and the clearance monitor.
 
-    Exports the inputs ``ur3.position_measured`` and ``ur3.velocity_estimated`` and the output
-    ``ssm.link_clearance``; returns the clearance port (for the supervisor).
+    Exports the inputs ``ur3.position_measured`` (unless ``positions_exported``: another part of
+    the controller has, e.g. the robot self-filter) and ``ur3.velocity_estimated`` and the
+    output ``ssm.link_clearance``; returns the clearance port (for the supervisor).
     """
     scene_graph = builder.AddNamedSystem("model_scene_graph", SceneGraph())
     plant = MultibodyPlant(0.0)
@@ -91,7 +97,10 @@ def add_link_clearance(
         seen.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(seen.source_id)
     )
     arm_state = builder.AddNamedSystem("model_arm_state", Multiplexer([6, 6]))
-    builder.ExportInput(arm_state.get_input_port(0), "ur3.position_measured")
+    if positions_exported:
+        builder.ConnectInput("ur3.position_measured", arm_state.get_input_port(0))
+    else:
+        builder.ExportInput(arm_state.get_input_port(0), "ur3.position_measured")
     builder.ConnectInput("ur3.position_measured", positions.get_input_port())
     builder.ExportInput(arm_state.get_input_port(1), "ur3.velocity_estimated")
     ssm = scenario.ssm

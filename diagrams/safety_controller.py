@@ -1,7 +1,7 @@
 """The safety controller: everything a real cell would run, as one Diagram.
 
-It holds the perception chain (depth camera frames -> head detector -> SORT tracker -> position
-estimator), or in a ground-truth scenario an input of the true operator states sampled at the
+It holds the perception chain (depth camera frames -> head detector -> robot self-filter -> one
+head per person -> SORT tracker -> position estimator), or in a ground-truth scenario an input of the true operator states sampled at the
 camera rate; the zone classifier; the mode supervisor; the routine planner and the
 speed-scaled trajectory source. Its inputs are station outputs and its outputs station inputs
 (see :mod:`barrierless.diagrams.station`), so the same controller runs against the simulated
@@ -16,7 +16,9 @@ Ports:
 - inputs: ``camera_<name>.depth_image_16u`` per camera of a rendered-perception scenario; in a
   ground-truth or surrogate scenario ``perception.ground_truth`` instead (the cell feeds it the
   station's simulation-only ``operators.true_states``: a stand-in for perception, named as one;
-  the surrogate turns it into what the rendered chain would report);
+  the surrogate turns it into what the rendered chain would report); ``ur3.position_measured``
+  where the robot self-filter (one-camera rendered chain) or a dynamic mode's own robot model
+  needs it (and ``ur3.velocity_estimated`` in the dynamic modes);
 - outputs to the station: ``ur3.position_commanded``, ``ur3.velocity_commanded``,
   ``gripper.opening_commanded``;
 - monitoring outputs (:data:`MONITOR_OUTPUTS`): ``ssm.seen_states``, ``ssm.zones``,
@@ -56,6 +58,7 @@ from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import PerceptionSurrogate, SurrogateStatistics
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.position_estimator import PositionEstimator
+from barrierless.systems.robot_self_filter import RobotSelfFilter
 from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.supervisor import ModeSupervisor
 from barrierless.systems.tracker import SortTracker
@@ -64,6 +67,7 @@ from barrierless.systems.zones import ZoneClassifier
 
 SAFETY_CONTROLLER_NAME = "safety_controller"
 GROUND_TRUTH_INPUT = "perception.ground_truth"
+MEASURED_POSITIONS_INPUT = "ur3.position_measured"
 MONITOR_OUTPUTS = (
     "ssm.seen_states",
     "ssm.zones",
@@ -157,12 +161,15 @@ def uses_world_tracker(scenario: Scenario) -> bool:
     return len(scenario_cameras(scenario)) > 1 or scenario.perception_config.fusion == "world"
 
 
-def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model: RobotModel):
+def _add_rendered_perception(
+    builder: DiagramBuilder, scenario: Scenario, model: RobotModel, exported: set[str]
+):
     """Depth frames -> head detector -> SORT tracker -> position estimator, world coordinates
     (one camera); or, with several cameras, the fused chain of :func:`add_fused_perception`.
 
     The tracker and the estimator update ``perception_config.processing_latency`` after each
-    capture, standing in for the chain's compute time. Returns the seen-states output port.
+    capture, standing in for the chain's compute time. The names of the controller inputs it
+    exports beside the cameras' are added to ``exported``. Returns the seen-states output port.
     """
     if uses_world_tracker(scenario):
         return add_fused_perception(builder, scenario, model)
@@ -188,6 +195,23 @@ def _add_rendered_perception(builder: DiagramBuilder, scenario: Scenario, model:
     depth_input = camera_port_name(camera.name)
     builder.ExportInput(detector.GetInputPort("depth_image_16u"), depth_input)
     detections = detector.GetOutputPort("detections")
+    if config.detector.robot_margin > 0:
+        self_filter = builder.AddNamedSystem(
+            "robot_self_filter",
+            RobotSelfFilter(
+                K=K,
+                X_WC=X_WC,
+                directives_url=scenario.directives_file,
+                margin_m=config.detector.robot_margin,
+            ),
+        )
+        builder.Connect(detections, self_filter.GetInputPort("detections"))
+        builder.ConnectInput(depth_input, self_filter.GetInputPort("depth_image_16u"))
+        builder.ExportInput(
+            self_filter.GetInputPort(MEASURED_POSITIONS_INPUT), MEASURED_POSITIONS_INPUT
+        )
+        exported.add(MEASURED_POSITIONS_INPUT)
+        detections = self_filter.GetOutputPort("detections")
     if config.detector.min_head_separation > 0:
         one_head = builder.AddNamedSystem(
             "one_head_per_person",
@@ -283,8 +307,9 @@ def make_safety_controller(
     rates = scenario.rates
     builder = DiagramBuilder()
 
+    exported: set[str] = set()
     if scenario.perception == "rendered":
-        seen_states, num_slots = _add_rendered_perception(builder, scenario, model)
+        seen_states, num_slots = _add_rendered_perception(builder, scenario, model, exported)
     elif scenario.perception == "surrogate":
         num_operators = len(scenario.operators) if num_operators is None else int(num_operators)
         seen_states, num_slots = _add_perception_surrogate(builder, scenario, model, num_operators)
@@ -325,7 +350,13 @@ def make_safety_controller(
         ),
     )
     if not (static or avoidance):
-        clearance = add_link_clearance(builder, scenario, seen_states, num_slots)
+        clearance = add_link_clearance(
+            builder,
+            scenario,
+            seen_states,
+            num_slots,
+            positions_exported=MEASURED_POSITIONS_INPUT in exported,
+        )
         builder.Connect(clearance, supervisor.GetInputPort("clearance"))
     path = plan_nominal_path(
         q_waypoints=model.q_waypoints,

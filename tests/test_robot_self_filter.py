@@ -1,0 +1,116 @@
+"""The robot self-filter: detections on the arm's or the gripper's surface are dropped, heads
+(even beside the arm) are kept; the LeafSystem's ports and the scenario field's check."""
+
+import cv2
+import numpy as np
+import pytest
+from pydrake.systems.sensors import ImageDepth16U
+
+from barrierless.learning.scenes import SceneGenerator
+from barrierless.learning.validation import robot_labels
+from barrierless.models import CELL_DIRECTIVES_URL
+from barrierless.scenario import DepthNoise, default_camera
+from barrierless.scenario_loading import load_scenario
+from barrierless.systems.robot_self_filter import (
+    RobotModelGeometry,
+    RobotSelfFilter,
+    points_on_robot,
+)
+
+FIRST_HEAD_LABEL = 200
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """Training-family frames (the robot in random poses, people around and under it) with the
+    arm's joint positions each was rendered with."""
+    generator = SceneGenerator(default_camera(), DepthNoise())
+    out = []
+    for i in range(12):
+        depth, _, _, labels, X_WC = generator.frame(np.random.default_rng([4711, i]), True)
+        q = generator.plant.GetPositions(generator.plant_context, generator.arm).copy()
+        out.append((depth, labels, X_WC, q))
+    return generator.K, out
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return RobotModelGeometry(CELL_DIRECTIVES_URL)
+
+
+def _interior_pixels(mask: np.ndarray, depth: np.ndarray, rng, count: int) -> np.ndarray:
+    """Up to ``count`` pixels whose whole 5 x 5 window belongs to ``mask`` and has depth, as
+    detection rows [u, v, 1]."""
+    window = np.ones((5, 5), np.uint8)
+    inner = cv2.erode((mask & (depth > 0)).astype(np.uint8), window).astype(bool)
+    v, u = np.nonzero(inner)
+    if len(u) == 0:
+        return np.zeros((0, 3))
+    k = rng.choice(len(u), size=min(count, len(u)), replace=False)
+    return np.column_stack([u[k], v[k], np.ones(len(k))]).astype(float)
+
+
+def test_points_on_the_robot_are_dropped_and_heads_kept(frames, robot):
+    K, rendered = frames
+    arm_labels = np.array(sorted(robot_labels()))
+    rng = np.random.default_rng(0)
+    on_robot, heads_dropped, robot_pixels, head_pixels = 0, 0, 0, 0
+    for depth, labels, X_WC, q in rendered:
+        arm = _interior_pixels(np.isin(labels, arm_labels), depth, rng, 30)
+        head = _interior_pixels(labels >= FIRST_HEAD_LABEL, depth, rng, 30)
+        on_robot += points_on_robot(arm, depth, K, X_WC, q, robot).sum()
+        heads_dropped += points_on_robot(head, depth, K, X_WC, q, robot).sum()
+        robot_pixels += len(arm)
+        head_pixels += len(head)
+    assert robot_pixels >= 150 and head_pixels >= 150, (robot_pixels, head_pixels)
+    # The rendered surface is the model's (noise of a few mm at 1-2 m): all but a handful.
+    assert on_robot >= 0.98 * robot_pixels, (on_robot, robot_pixels)
+    assert heads_dropped == 0
+
+
+def test_a_pose_that_is_not_the_rendered_one_keeps_the_detections(frames, robot):
+    """The filter reads the measured joints: with the arm posed elsewhere, the same pixels are
+    not on it (so it cannot work from the image alone)."""
+    K, rendered = frames
+    arm_labels = np.array(sorted(robot_labels()))
+    rng = np.random.default_rng(1)
+    kept = total = 0
+    for depth, labels, X_WC, q in rendered:
+        arm = _interior_pixels(np.isin(labels, arm_labels), depth, rng, 20)
+        elsewhere = q + np.array([np.pi / 2, 0.6, 0.0, 0.0, 0.0, 0.0])
+        kept += (~points_on_robot(arm, depth, K, X_WC, elsewhere, robot)).sum()
+        total += len(arm)
+    assert kept >= 0.5 * total, (kept, total)
+
+
+def test_leaf_system_drops_only_the_detection_on_the_robot(frames):
+    K, rendered = frames
+    arm_labels = np.array(sorted(robot_labels()))
+    rng = np.random.default_rng(2)
+    chosen = None
+    for frame in rendered:
+        arm = _interior_pixels(np.isin(frame[1], arm_labels), frame[0], rng, 1)
+        head = _interior_pixels(frame[1] >= FIRST_HEAD_LABEL, frame[0], rng, 1)
+        if len(arm) and len(head):
+            chosen = frame
+            break
+    assert chosen is not None, "no frame with both the arm and a head in view"
+    depth, _, X_WC, q = chosen
+    system = RobotSelfFilter(K=K, X_WC=X_WC, directives_url=CELL_DIRECTIVES_URL)
+    context = system.CreateDefaultContext()
+    image = ImageDepth16U(depth.shape[1], depth.shape[0])
+    image.mutable_data[:, :, 0] = depth
+    system.GetInputPort("detections").FixValue(context, np.vstack([arm, head]))
+    system.GetInputPort("depth_image_16u").FixValue(context, image)
+    system.GetInputPort("ur3.position_measured").FixValue(context, q)
+    out = system.GetOutputPort("detections").Eval(context)
+    np.testing.assert_array_equal(out, head)
+    system.GetInputPort("detections").FixValue(context, np.zeros((0, 3)))
+    assert system.GetOutputPort("detections").Eval(context).shape == (0, 3)
+
+
+def test_bad_margins_are_refused():
+    with pytest.raises(ValueError, match="margin_m=0"):
+        RobotSelfFilter(K=np.eye(3), X_WC=None, directives_url=CELL_DIRECTIVES_URL, margin_m=0.0)
+    with pytest.raises(ValueError, match=r"perception_config\.detector\.robot_margin.*0\.5"):
+        load_scenario(scenario_text="{perception_config: {detector: {robot_margin: 0.5}}}")
