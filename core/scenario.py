@@ -391,6 +391,10 @@ class DetectorConfig:
     # systems/head_suppression.py). 0.14 m is the smallest adult head breadth (ANSUR II): two
     # heads cannot be closer. 0 turns it off.
     min_head_separation: float = 0.14
+    # Robot self-filter: a detection whose pixel sees a point within this distance of the
+    # robot's surface (arm and gripper, posed from ur3.position_measured in the controller's
+    # own model) is not a head (systems/robot_self_filter.py; one-camera chain). 0 turns it off.
+    robot_margin: float = 0.03
 
 
 @dc.dataclass

@@ -6,7 +6,7 @@ import math
 import pathlib
 import xml.etree.ElementTree as ET
 
-from barrierless.scenario import FUSIONS, Scenario, ScenarioError
+from barrierless.scenario import FUSIONS, LOCATOR_FITS, Scenario, ScenarioError
 
 # The models folder: beside core/ in the repository (and an editable install), inside the
 # barrierless package in a wheel. Found by path, not by importing barrierless.models (a layer up).
@@ -236,6 +236,13 @@ def validate_world_tracker(s: Scenario, source: str) -> None:
         "perception_config.fusion",
         config.fusion,
         f"must be one of {FUSIONS}",
+    )
+    _require(
+        config.locator_fit in LOCATOR_FITS,
+        source,
+        "perception_config.locator_fit",
+        config.locator_fit,
+        f"must be one of {LOCATOR_FITS}",
     )
     w = config.world_tracker
     where = "perception_config.world_tracker"

@@ -125,6 +125,8 @@ def add_fused_perception(builder: DiagramBuilder, scenario: Scenario, model: Rob
         HeadLocator(
             cameras=[model.camera_poses[c.name] for c in cameras],
             head_radius=config.head_radius,
+            fit=config.locator_fit,
+            merge_radius=config.world_tracker.merge_radius,
         ),
     )
     tracker = builder.AddNamedSystem(

@@ -21,6 +21,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, ValueProducer
 from pydrake.systems.sensors import ImageDepth16U
 
+from barrierless.scenario import LOCATOR_FITS
 from barrierless.systems.head_ellipsoid import (
     EllipsoidFitParams,
     HeadEllipsoids,
@@ -89,13 +90,12 @@ def locate_heads(
     return heads
 
 
-LOCATOR_FITS = ("every_camera", "best_camera")
-"""How :func:`locate_heads_of_cameras` fits the heads of several cameras: ``every_camera`` fits
-every detection on its own camera's depth; ``best_camera`` first groups the detections of
-different cameras that see one head (their detection points within ``merge_radius``, as the
-world tracker fuses them) and fits each head on one camera only, the one whose pixel lies
-nearest its principal point (the most nearly overhead view: most of the head's top in sight, the
-farthest from the image border)."""
+# How locate_heads_of_cameras fits the heads of several cameras (LOCATOR_FITS, the scenario's
+# perception_config.locator_fit): "every_camera" fits every detection on its own camera's
+# depth; "best_camera" first groups the detections of different cameras that see one head
+# (their detection points within merge_radius, as the world tracker fuses them) and fits each
+# head on one camera only, the one whose pixel lies nearest its principal point (the most
+# nearly overhead view: most of the head's top in sight, the farthest from the image border).
 
 
 def best_views(
