@@ -124,6 +124,7 @@ def main() -> None:
             velocity_limits=model.arm_velocity_limits,
             acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
             stop_time_s=scenario.ssm.stop_time,
+            stop_deceleration_limits=np.asarray(scenario.stops.deceleration),
             update_period_s=scenario.rates.control_period,
         )
         toppra.append(time.perf_counter() - start)

@@ -41,6 +41,7 @@ def bare_station_rtf(scenario, duration: float) -> float:
         velocity_limits=robot.arm_velocity_limits,
         acceleration_limits=np.asarray(empty.robot_limits.acceleration),
         stop_time_s=empty.ssm.stop_time,
+        stop_deceleration_limits=np.asarray(empty.stops.deceleration),
         update_period_s=empty.rates.control_period,
     )
     trajectory = builder.AddSystem(

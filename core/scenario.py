@@ -186,6 +186,15 @@ class StopRules:
     restart_delay: float = 0.0
     # A stop that begins within this time of the last restart counts as chatter, s.
     chatter_window: float = 1.0
+    # The most each joint may decelerate during a category-2 stop, rad/s^2, UR3 joint order;
+    # each >= robot_limits.acceleration. The stop brakes along the path as hard as the joint
+    # closest to its limit allows. Default: half the slowest mean deceleration of the UR3's
+    # measured category-0 stops (base 3.19 rad/s in 159 ms = 20 rad/s^2, shoulder 21, elbow
+    # 35) on the big joints, twice that on the wrists: a simulated stop no faster than the
+    # real robot's (README "Stops and restarts").
+    deceleration: list[float] = dc.field(
+        default_factory=lambda: [10.0, 10.0, 10.0, 20.0, 20.0, 20.0]
+    )
 
 
 @dc.dataclass

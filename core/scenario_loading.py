@@ -386,6 +386,22 @@ def validate_scenario(
         s.robot_limits.acceleration,
         "must be 6 numbers > 0",
     )
+    deceleration = s.stops.deceleration
+    _require(
+        len(deceleration) == 6 and all(_finite(d) and d > 0 for d in deceleration),
+        source,
+        "stops.deceleration",
+        deceleration,
+        "must be 6 numbers > 0 (rad/s^2)",
+    )
+    _require(
+        all(d >= a for d, a in zip(deceleration, s.robot_limits.acceleration, strict=False)),
+        source,
+        "stops.deceleration",
+        deceleration,
+        f"must be >= robot_limits.acceleration={s.robot_limits.acceleration!r} joint by joint "
+        "(a category-2 stop no gentler than the routine's own speed changes)",
+    )
     r = s.routine
     _require(len(r.home_q) == 6, source, "routine.home_q", r.home_q, "must have 6 joint positions")
     for name in ("pick_xyz", "place_xyz"):

@@ -44,6 +44,7 @@ def add_avoidance_replanner(
         velocity_limits=velocity_limits,
         acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
         stop_time_s=scenario.ssm.stop_time,
+        stop_deceleration_limits=np.asarray(scenario.stops.deceleration),
         update_period_s=scenario.rates.control_period,
     )
     scene = ObstacleScene(

@@ -334,6 +334,7 @@ def make_safety_controller(
         velocity_limits=model.arm_velocity_limits,
         acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
         stop_time_s=scenario.ssm.stop_time,
+        stop_deceleration_limits=np.asarray(scenario.stops.deceleration),
         update_period_s=rates.control_period,
     )
     planner = builder.AddNamedSystem("routine_planner", RoutinePlanner(path=path))

@@ -46,6 +46,10 @@ class PathSpeedLimits:
     jerk: float  # |sigma_dddot| limit, 1/s^3
     full_speed_stop_s: float  # ruckig duration of the stop from steady sigma = 1 to rest
     stopping_time_bound_s: float  # input at 0 -> commanded velocity 0 (see the class docstring)
+    # The category-2 stop's own limits (speed_scale 0), from the joint stop deceleration.
+    stop_velocity: float = math.nan  # |sigma_dot| limit during a stop, 1/s
+    stop_acceleration: float = math.nan  # |sigma_ddot| limit during a stop, 1/s^2
+    stop_jerk: float = math.nan  # |sigma_dddot| limit during a stop, 1/s^3
 
 
 @dataclasses.dataclass(frozen=True, eq=False, repr=False)
@@ -248,6 +252,7 @@ def plan_nominal_path(
     velocity_limits: ArrayLike,
     acceleration_limits: ArrayLike,
     stop_time_s: float = 0.4,
+    stop_deceleration_limits: ArrayLike | None = None,
     update_period_s: float,
     gripper_open_m: float = 0.085,
     gripper_closed_m: float = 0.0,
@@ -277,6 +282,14 @@ def plan_nominal_path(
       then taken from the toppra plan), so the bound does too and a bisection finds it.
       UR3 speed limits with 10/20 rad/s^2, T_s = 0.4 s and 125 Hz give V ~ 3.15/s, A ~ 126/s^2,
       J ~ 1.0e4/s^3, alpha ~ 0.34 on a typical loop; the stop from full speed takes ~0.355 s.
+    - The category-2 stop (speed_scale 0) has limits of its own from the joint stop
+      decelerations d_j (``stop_deceleration_limits``, >= the acceleration limits):
+      V_stop = min_j (d_j - max|q_nom''_j|) / max|q_nom'_j|, and A_stop, J_stop from V_stop with
+      the same ramps, so no joint decelerates faster than d_j during a stop. The
+      ``full_speed_stop_s`` and ``stopping_time_bound_s`` reported are the stop's; alpha is still
+      chosen so that even a stop at the acceleration limits would meet ``stop_time_s``, so the
+      nominal path does not depend on d_j. With d_j = a_j (the default) the stop limits are the
+      transition limits.
 
     Args:
         q_waypoints: K x n joint positions (rad) visited in order. With loop, K >= 3 and the last
@@ -287,6 +300,8 @@ def plan_nominal_path(
         velocity_limits: n joint speed limits (rad/s), > 0.
         acceleration_limits: n joint acceleration limits (rad/s^2), > 0.
         stop_time_s: a stop commanded by speed_scale = 0 reaches standstill within this (s).
+        stop_deceleration_limits: n joint decelerations a category-2 stop may use (rad/s^2),
+            each >= its acceleration limit; None: the acceleration limits.
         update_period_s: period of the path-speed update (s), e.g. 0.008 for 125 Hz.
         gripper_open_m: opening width command when open (m).
         gripper_closed_m: opening width command when closed (m).
@@ -323,6 +338,16 @@ def plan_nominal_path(
         )
     v_max = _positive_vector("velocity_limits", velocity_limits, n)
     a_max = _positive_vector("acceleration_limits", acceleration_limits, n)
+    if stop_deceleration_limits is None:
+        d_max = a_max
+    else:
+        d_max = _positive_vector("stop_deceleration_limits", stop_deceleration_limits, n)
+        if np.any(d_max < a_max):
+            raise ValueError(
+                f"stop_deceleration_limits={d_max.tolist()!r} must be >= "
+                f"acceleration_limits={a_max.tolist()!r} joint by joint: a category-2 stop "
+                "may not be gentler than the path's own speed changes"
+            )
     if not (math.isfinite(dwell_s) and dwell_s >= 0.0):
         raise ValueError(f"dwell_s={dwell_s!r} must be finite and >= 0")
     if not (math.isfinite(update_period_s) and update_period_s > 0.0):
@@ -377,12 +402,22 @@ def plan_nominal_path(
     if np.any(peak > v_max) or np.any(peak_accel > a_max * alpha):
         raise RuntimeError(f"toppra exceeded the limits: {peak!r}, {peak_accel!r}")
     velocity = _sigma_velocity_limit(a_max - peak_accel, peak, dt)
-    limits = _limits_for(velocity, ramp_a, ramp_j, dt)
-    if limits.stopping_time_bound_s > stop_time_s:
+    transition = _limits_for(velocity, ramp_a, ramp_j, dt)
+    if transition.stopping_time_bound_s > stop_time_s:
         raise ValueError(
             f"stop_time_s={stop_time_s!r} cannot be met: the planned path gives a stopping "
-            f"bound of {limits.stopping_time_bound_s:.4f} s"
+            f"bound of {transition.stopping_time_bound_s:.4f} s"
         )
+    # d_j >= a_j, so the stop's limits are at least the transition's: its bound is no longer.
+    stop = _limits_for(_sigma_velocity_limit(d_max - peak_accel, peak, dt), ramp_a, ramp_j, dt)
+    limits = dataclasses.replace(
+        transition,
+        full_speed_stop_s=stop.full_speed_stop_s,
+        stopping_time_bound_s=stop.stopping_time_bound_s,
+        stop_velocity=stop.velocity,
+        stop_acceleration=stop.acceleration,
+        stop_jerk=stop.jerk,
+    )
     breaks = np.concatenate([[0.0], np.cumsum(pieces["durations"])])
     return NominalPath(
         breaks=breaks,

@@ -74,8 +74,11 @@ class SpeedScaledTrajectorySource(LeafSystem):
     acceleration 0) under the active path's `PathSpeedLimits`, which keep the joint velocity and
     acceleration limits during any transition and a stop within the path's ``stop_time_s``.
     Values are clamped to [0, 1] and NaN reads as 0 (stop, the safe side). 0 is a category-2
-    stop: sigma decelerates to 0 along the path, the output holds q_nom(tau) with zero velocity
-    (still powered), and a later positive scale resumes from the same tau.
+    stop: sigma decelerates to 0 along the path under the path's stop limits (each joint within
+    its stop deceleration, see `plan_nominal_path`), the output holds q_nom(tau) with zero
+    velocity (still powered), and a later positive scale resumes from the same tau. A positive
+    scale read during a stop's deceleration solves from the state pulled inside the transition
+    limits: sigma and q stay continuous, the joint acceleration may step down to within them.
 
     **Path input.** A path on ``path`` that differs (by ``uid``) from the last one read is judged
     once, at the next update, against the commanded motion; the command never jumps:
@@ -263,15 +266,11 @@ class SpeedScaledTrajectorySource(LeafSystem):
             sigma_middle = target
         else:
             limits = path.limits
-            trajectory = solve_path_speed(
-                sigma,
-                sigma_dot,
-                sigma_ddot,
-                target,
-                limits.velocity,
-                limits.acceleration,
-                limits.jerk,
-            )
+            if target == 0.0:  # a category-2 stop: the stop deceleration's limits
+                bounds = (limits.stop_velocity, limits.stop_acceleration, limits.stop_jerk)
+            else:
+                bounds = (limits.velocity, limits.acceleration, limits.jerk)
+            trajectory = solve_path_speed(sigma, sigma_dot, sigma_ddot, target, *bounds)
             sigma_middle = trajectory.at_time(0.5 * dt)[0][0]
             if trajectory.duration <= dt:
                 new = (target, 0.0, 0.0)

@@ -71,6 +71,16 @@ BAD = {
         "off the floor",
     ),
     "bad mode": (OPERATOR + "mode: turbo\n", "mode='turbo'", "must be one of"),
+    "stop deceleration count": (
+        OPERATOR + "stops: {deceleration: [20, 20, 20]}\n",
+        "stops.deceleration=[20.0, 20.0, 20.0]",
+        "6 numbers > 0",
+    ),
+    "stop deceleration below the acceleration limits": (
+        OPERATOR + "stops: {deceleration: [20, 20, 20, 10, 20, 20]}\n",
+        "stops.deceleration=[20.0, 20.0, 20.0, 10.0, 20.0, 20.0]",
+        "must be >= robot_limits.acceleration",
+    ),
     "not yaml": ("duration: [1,\n", "line", "not valid YAML"),
 }
 

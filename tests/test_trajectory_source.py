@@ -338,3 +338,64 @@ def test_source_checks_its_path(path):
     source.get_path_input_port().FixValue(context, AbstractValue.Make([1.0, 2.0]))
     with pytest.raises(ValueError, match=re.escape("holds [1.0, 2.0], not a NominalPath")):
         simulator.AdvanceTo(0.1)
+
+
+def _stop_from_full_speed(source, stop_s=0.4):
+    """Commands a stop at stop_s from full speed; returns the output log and the stop time."""
+    out = simulate(source, lambda t: 1.0 if t < stop_s else 0.0, stop_s + 0.6)
+    assert out["path_speed"][out["t"] < stop_s][-1] == 1.0
+    still = (out["t"] >= stop_s) & np.all(out["velocity"] == 0.0, axis=1)
+    return out, out["t"][np.flatnonzero(still)[0]] - stop_s
+
+
+def test_a_higher_stop_deceleration_stops_sooner_and_keeps_its_limit():
+    gentle = make_source()
+    hard_limits = 2.5 * A_MAX
+    hard = make_source(stop_deceleration_limits=hard_limits)
+    # Same nominal path (the stop deceleration does not retime it), other stop limits.
+    np.testing.assert_array_equal(gentle.default_path().breaks, hard.default_path().breaks)
+    limits = hard.default_path().limits
+    assert limits.velocity == gentle.default_path().limits.velocity
+    assert limits.stop_velocity > 2.0 * limits.velocity
+    out_gentle, gentle_s = _stop_from_full_speed(gentle)
+    out_hard, hard_s = _stop_from_full_speed(hard)
+    # Measured: the stop at 2.5x the deceleration takes well under half as long.
+    assert hard_s < 0.5 * gentle_s
+    assert hard_s <= limits.full_speed_stop_s + PERIOD_S <= limits.stopping_time_bound_s
+    # At 0.4 s the base moves at 1.35 rad/s, near its peak of the loop.
+    for out, bound in ((out_gentle, A_MAX), (out_hard, hard_limits)):
+        stopping = out["t"] >= 0.4 - PERIOD_S
+        qdd = np.diff(out["velocity"][stopping], axis=0) / PERIOD_S
+        ratio = np.max(np.abs(qdd) / bound)
+        assert 0.5 < ratio <= 1.0 + 1e-6  # the stop uses its deceleration, never more
+    # The harder stop brakes beyond the acceleration limits the gentle one keeps.
+    qdd_hard = np.diff(out_hard["velocity"][out_hard["t"] >= 0.4 - PERIOD_S], axis=0) / PERIOD_S
+    assert np.max(np.abs(qdd_hard) / A_MAX) > 1.5
+
+
+def test_a_hard_stop_interrupted_by_a_resume_stays_continuous():
+    hard_limits = 3.0 * A_MAX
+    source = make_source(stop_deceleration_limits=hard_limits)
+    rng = np.random.default_rng(7)
+    switch_times = np.cumsum(rng.uniform(0.02, 0.3, size=40))
+    values = rng.choice([0.0, 0.25, 0.5, 1.0], size=switch_times.size)
+
+    def scale_at(t: float) -> float:
+        i = np.searchsorted(switch_times, t, side="right")
+        return 1.0 if i == 0 else float(values[i - 1])
+
+    out = simulate(source, scale_at, float(switch_times[-1]) + 0.5)
+    q, qd = out["position"], out["velocity"]
+    q_nom, qd_nom, _ = nominal(source, out["path_time"])
+    np.testing.assert_allclose(q, q_nom, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(qd, qd_nom * out["path_speed"][:, None], rtol=0, atol=1e-12)
+    assert np.all(np.abs(qd) <= V_MAX * (1 + 1e-9))
+    # Joint accelerations never beyond the stop decelerations, even when a resume cuts a stop.
+    assert np.max(np.abs(np.diff(qd, axis=0)) / PERIOD_S / hard_limits) <= 1 + 1e-6
+
+
+def test_stop_deceleration_below_the_acceleration_limits_is_refused():
+    with pytest.raises(ValueError, match=r"stop_deceleration_limits=\[5\.0.*must be >="):
+        make_path(stop_deceleration_limits=[5.0] + [20.0] * 5)
+    with pytest.raises(ValueError, match="stop_deceleration_limits=.*finite values > 0"):
+        make_path(stop_deceleration_limits=[np.nan] * 6)
