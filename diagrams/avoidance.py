@@ -35,7 +35,8 @@ def add_avoidance_replanner(
     trajectory: LeafSystem,
 ) -> AvoidanceReplanner:
     """Adds the replanner, feeds it the seen states and the source's state, and connects its
-    path to the source's ``path`` input. Exports ``avoidance.counts``; returns the replanner
+    path to the source's ``path`` input. Exports ``avoidance.counts`` and
+    ``avoidance.detour_points`` (the replay's detour polyline); returns the replanner
     (its ``stop_request`` goes to the supervisor)."""
     config = scenario.avoidance_mode
     plan_path = functools.partial(
@@ -80,4 +81,5 @@ def add_avoidance_replanner(
         builder.Connect(trajectory.GetOutputPort(source_name), replanner.GetInputPort(input_name))
     builder.Connect(replanner.GetOutputPort("path"), trajectory.GetInputPort("path"))
     builder.ExportOutput(replanner.GetOutputPort("counts"), "avoidance.counts")
+    builder.ExportOutput(replanner.GetOutputPort("detour_points"), "avoidance.detour_points")
     return replanner

@@ -45,7 +45,11 @@ from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.separation import SeparationMonitor
 from barrierless.systems.supervisor import ModeSupervisor
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
-from barrierless.systems.visualization import ZoneMeshcatVisualizer
+from barrierless.systems.visualization import (
+    AvoidanceMeshcatVisualizer,
+    DynamicZoneMeshcatVisualizer,
+    ZoneMeshcatVisualizer,
+)
 from barrierless.systems.zones import ZoneClassifier
 
 # Names of the VectorLogSinks that `build_cell` adds (see CellDiagram.loggers).
@@ -285,8 +289,11 @@ def _export(builder: DiagramBuilder, station: Diagram, controller: Diagram, sign
         builder.ExportOutput(port, name)
 
 
-def _add_zone_visualizer(builder, meshcat, scenario: Scenario, robot: RobotModel, signals):
-    """Draws the true and the seen operators in Meshcat, coloured by zone, with the rings."""
+def _add_zone_visualizer(
+    builder, meshcat, scenario: Scenario, robot: RobotModel, signals, controller
+):
+    """Draws the true and the seen operators in Meshcat, coloured by zone, with the rings; in
+    the dynamic modes the links' stop zones, in the avoidance mode obstacles and detours."""
     ssm = scenario_ssm(scenario)
     visualizer = builder.AddNamedSystem(
         "zone_visualizer",
@@ -305,6 +312,30 @@ def _add_zone_visualizer(builder, meshcat, scenario: Scenario, robot: RobotModel
         ("zones", "zones"),
     ):
         builder.Connect(signals[signal], visualizer.GetInputPort(port))
+    period = scenario.rates.visualization_period
+    if controller.HasOutputPort("ssm.link_zones"):  # dynamic, dynamic_iso
+        names = controller.GetSubsystemByName("link_clearance").geometry_names()
+        zones = builder.AddNamedSystem(
+            "dynamic_zone_visualizer",
+            DynamicZoneMeshcatVisualizer(meshcat=meshcat, names=names, publish_period=period),
+        )
+        builder.Connect(controller.GetOutputPort("ssm.link_zones"), zones.get_input_port())
+    if controller.HasOutputPort("avoidance.detour_points"):  # avoidance
+        avoidance = builder.AddNamedSystem(
+            "avoidance_visualizer",
+            AvoidanceMeshcatVisualizer(
+                meshcat=meshcat,
+                num_slots=signals["zones"].size(),
+                obstacle_radius=scenario.dynamic_mode.operator_radius
+                + scenario.avoidance_mode.margin,
+                publish_period=period,
+            ),
+        )
+        builder.Connect(signals["seen_states"], avoidance.GetInputPort("seen_states"))
+        builder.Connect(
+            controller.GetOutputPort("avoidance.detour_points"),
+            avoidance.GetInputPort("detour_points"),
+        )
 
 
 def _perception_chain(station, controller, scenario: Scenario, robot: RobotModel):
@@ -375,7 +406,7 @@ def build_cell(
         loggers[name] = LogVectorOutput(signals[name], builder, scenario.rates.log_period)
         loggers[name].set_name(f"log_{name}")
     if meshcat is not None:
-        _add_zone_visualizer(builder, meshcat, scenario, robot, signals)
+        _add_zone_visualizer(builder, meshcat, scenario, robot, signals, controller)
     parts = station_parts(station, scenario)
     cell = CellDiagram(
         diagram=None,  # type: ignore[arg-type]  (set below, after the callback)

@@ -21,7 +21,7 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, add_package_paths
 from barrierless.scenario import Scenario
-from barrierless.systems.link_clearance import LinkClearanceMonitor
+from barrierless.systems.link_clearance import LinkClearanceMonitor, bounding_radius
 from barrierless.systems.seen_operators import SeenOperatorGeometry
 
 
@@ -52,8 +52,9 @@ def add_link_clearance(
 ) -> OutputPort:
     """Adds the controller's robot model, the seen cylinders and the clearance monitor.
 
-    Exports the inputs ``ur3.position_measured`` and ``ur3.velocity_estimated`` and the output
-    ``ssm.link_clearance``; returns the clearance port (for the supervisor).
+    Exports the inputs ``ur3.position_measured`` and ``ur3.velocity_estimated`` and the outputs
+    ``ssm.link_clearance`` and ``ssm.link_zones`` (the replay's spheres); returns the clearance
+    port (for the supervisor).
     """
     scene_graph = builder.AddNamedSystem("model_scene_graph", SceneGraph())
     plant = MultibodyPlant(0.0)
@@ -95,13 +96,19 @@ def add_link_clearance(
     builder.ConnectInput("ur3.position_measured", positions.get_input_port())
     builder.ExportInput(arm_state.get_input_port(1), "ur3.velocity_estimated")
     ssm = scenario.ssm
+    robot_ids = _monitored_geometries(plant, scenario)
+    inspector = scene_graph.model_inspector()
     monitor = builder.AddNamedSystem(
         "link_clearance",
         LinkClearanceMonitor(
             plant=plant,
             arm_position_indices=arm_indices,
             cylinder_ids=seen.geometry_ids,
-            robot_geometry_ids=_monitored_geometries(plant, scenario),
+            robot_geometry_ids=robot_ids,
+            robot_geometry_radii=[bounding_radius(inspector.GetShape(g)) for g in robot_ids],
+            robot_geometry_names=[
+                inspector.GetName(g).replace("::", "/").replace("/", "_") for g in robot_ids
+            ],
             rule="iso" if scenario.mode == "dynamic_iso" else "fixed",
             stop_distance=scenario.dynamic_mode.stop_distance,
             ssm_inputs={
@@ -119,4 +126,5 @@ def add_link_clearance(
     builder.Connect(seen_states, monitor.GetInputPort("seen_states"))
     builder.Connect(arm_state.get_output_port(), monitor.GetInputPort("arm_state"))
     builder.ExportOutput(monitor.GetOutputPort("clearance"), "ssm.link_clearance")
+    builder.ExportOutput(monitor.GetOutputPort("link_zones"), "ssm.link_zones")
     return monitor.GetOutputPort("clearance")

@@ -33,7 +33,7 @@ from pydrake.multibody.tree import BodyIndex, SpatialInertia
 from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
 
-from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, load_cell
+from barrierless.models import GRIPPER_MODEL_NAME, TCP_FRAME_NAME, UR3_MODEL_NAME, load_cell
 
 # Cylinder length: from the seen head top down past the floor (as SeenOperatorGeometry's).
 _LENGTH_M = 2.5
@@ -168,6 +168,9 @@ class ObstacleScene:
                 if plant.get_joint(j).num_positions() > 0
             ]
         )
+        self._tcp = plant.GetFrameByName(
+            TCP_FRAME_NAME, plant.GetModelInstanceByName(GRIPPER_MODEL_NAME)
+        )
         self._lower = plant.GetPositionLowerLimits()[self._arm]
         self._upper = plant.GetPositionUpperLimits()[self._arm]
         self.set_obstacles(None, 0.0)
@@ -225,6 +228,14 @@ class ObstacleScene:
         if not result.is_success():
             return None
         return np.asarray(result.GetSolution(q)[self._arm])
+
+    def tcp_positions(self, q_arm: np.ndarray) -> np.ndarray:
+        """(M, 3) world positions of the gripper's tcp at each of the (M, 6) configurations."""
+        points = []
+        for q in np.atleast_2d(np.asarray(q_arm, dtype=float)):
+            self._plant.SetPositions(self._plant_context, self.full_q(q))
+            points.append(self._tcp.CalcPoseInWorld(self._plant_context).translation())
+        return np.array(points).reshape(-1, 3)
 
     def within_limits(self, q_arm: np.ndarray) -> bool:
         return bool(np.all(q_arm >= self._lower) and np.all(q_arm <= self._upper))

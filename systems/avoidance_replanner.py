@@ -17,6 +17,7 @@ from barrierless.systems.avoidance_planning import (
     blocked_end,
     first_conflict,
     plan_detour,
+    segment_samples,
 )
 from barrierless.systems.nominal_path import NominalPath
 from barrierless.systems.operators import STATE_SIZE
@@ -51,6 +52,9 @@ class ReplannerState:
     # an inflated obstacle), "search" (no way within the budget), "retimed" (the retimed path
     # meets an obstacle over the horizon), "gripper" (stopped during a gripper move).
     last_failure: str = ""
+    # The last detour (its path's uid) and its tcp polyline, world frame, m (for the replay).
+    detour_uid: str = ""
+    detour_xyz: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
 
     def __copy__(self) -> ReplannerState:
         return self
@@ -74,6 +78,7 @@ class AvoidanceReplanner(LeafSystem):
         - path
         - stop_request
         - counts
+        - detour_points
 
     Every ``update_period`` it samples the active path from the trajectory source's
     ``path_time`` over ``horizon`` s of path time (CHECK_STEP_RAD apart) and checks each
@@ -91,6 +96,9 @@ class AvoidanceReplanner(LeafSystem):
     The true operators are never read.
 
     ``counts``: [conflicts, detours, failed plans, wall-clock seconds of the last plan].
+    ``detour_points``: (M, 3) the gripper's tcp along the detour while it is offered or run
+    (the straight joint-space segments between its via configurations, CHECK_STEP_RAD apart),
+    else (0, 3).
     """
 
     def __init__(
@@ -185,6 +193,12 @@ class AvoidanceReplanner(LeafSystem):
         )
         self.DeclareVectorOutputPort("stop_request", BasicVector(1), self._CalcStop, ticket)
         self.DeclareVectorOutputPort("counts", BasicVector(4), self._CalcCounts, ticket)
+        self.DeclareAbstractOutputPort(
+            "detour_points",
+            lambda: AbstractValue.Make(np.zeros((0, 3))),
+            self._CalcDetourPoints,
+            ticket,
+        )
 
     def get_state(self, context: Context) -> ReplannerState:
         return context.get_abstract_state(self._state_index).get_value()
@@ -324,6 +338,7 @@ class AvoidanceReplanner(LeafSystem):
             return failed("search")
         last = len(self._q) - 1
         chain = []
+        drawn = {}
         if np.max(np.abs(q_rest - self._q[target])) > 0.0:
             detour_path = self._plan_path(
                 q_waypoints=detour.q_waypoints,
@@ -331,6 +346,7 @@ class AvoidanceReplanner(LeafSystem):
                 loop=False,
             )
             chain.append((detour_path, (-1,) * (len(detour.q_waypoints) - 1) + (target,)))
+            drawn["detour_uid"] = detour_path.uid
         if target not in (0, last):
             chain.append(self._tails[target])
         chain.append((self._routine, self._routine_labels))
@@ -339,6 +355,13 @@ class AvoidanceReplanner(LeafSystem):
         # at once (the goal is also held against the operators' motion over the horizon).
         if offered.uid == x.active.uid or self.conflict_ahead(offered, 0.0, obstacles):
             return failed("retimed")
+        planning_s = time.perf_counter() - start
+        if drawn:  # the replay's polyline, outside the planning time
+            samples = [
+                segment_samples(a, b)
+                for a, b in zip(detour.q_waypoints[:-1], detour.q_waypoints[1:], strict=True)
+            ]
+            drawn["detour_xyz"] = self._scene.tcp_positions(np.vstack(samples))
         return dataclasses.replace(
             x,
             phase=OFFERED,
@@ -346,7 +369,8 @@ class AvoidanceReplanner(LeafSystem):
             offered_labels=offered_labels,
             queue=tuple(queue),
             detours=x.detours + 1,
-            last_planning_s=time.perf_counter() - start,
+            last_planning_s=planning_s,
+            **drawn,
         )
 
     # ------------------------------------------------------------------ outputs
@@ -360,3 +384,8 @@ class AvoidanceReplanner(LeafSystem):
     def _CalcCounts(self, context: Context, output: BasicVector) -> None:
         x = self.get_state(context)
         output.SetFromVector([x.conflicts, x.detours, x.failures, x.last_planning_s])
+
+    def _CalcDetourPoints(self, context: Context, output: AbstractValue) -> None:
+        x = self.get_state(context)
+        shown = x.detour_uid and x.detour_uid in (x.offered.uid, x.active.uid)
+        output.set_value(x.detour_xyz if shown else np.zeros((0, 3)))

@@ -12,6 +12,14 @@ and each monitored robot geometry, and compares it with the distance the mode re
 Output ``clearance``: [least margin (distance - required) over all pairs, that pair's distance,
 its required distance, its slot, its robot speed toward the operator]. A margin < 0 is a reason
 to stop. A present slot whose position is not finite gives margin -inf (position unknown).
+
+Output ``link_zones`` (for the replay, see
+:class:`~barrierless.systems.visualization.DynamicZoneMeshcatVisualizer`): per monitored
+geometry [x, y, z of its centre in the world, radius of a sphere that holds its stop zone (its
+bounding radius + the required distance of its closest operator, or with nobody seen the
+distance at standstill), 1 if its margin is < 0 else 0]. The margins and required distances are
+those of the last update; the centres are read from the query object when the port is
+evaluated, so a run without a replay pays nothing for it.
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import QueryObject
+from pydrake.geometry import Box, Capsule, Cylinder, QueryObject, Shape, Sphere
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -30,6 +38,25 @@ from barrierless.systems.operators import STATE_SIZE
 CLEARANCE_SIZE = 5
 # Reported when no operator is seen.
 NO_CLEARANCE = (np.inf, np.inf, 0.0, -1.0, 0.0)
+# Per monitored geometry on ``link_zones``: x, y, z, zone radius, violated.
+LINK_ZONE_SIZE = 5
+
+
+def bounding_radius(shape: Shape) -> float:
+    """Radius of the least sphere about a shape's frame origin that holds the shape, m.
+
+    Raises:
+        ValueError: for a shape other than Sphere, Capsule, Cylinder or Box.
+    """
+    if isinstance(shape, Sphere):
+        return float(shape.radius())
+    if isinstance(shape, Capsule):
+        return float(shape.radius() + 0.5 * shape.length())
+    if isinstance(shape, Cylinder):
+        return float(np.hypot(shape.radius(), 0.5 * shape.length()))
+    if isinstance(shape, Box):
+        return float(0.5 * np.linalg.norm([shape.width(), shape.depth(), shape.height()]))
+    raise ValueError(f"shape={shape!r}: no bounding radius for this kind of shape")
 
 
 def protective_distance(speed_toward: float, *, ssm_inputs: dict) -> float:
@@ -57,6 +84,7 @@ class LinkClearanceMonitor(LeafSystem):
         - arm_state
         output_ports:
         - clearance
+        - link_zones
     """
 
     def __init__(
@@ -70,6 +98,8 @@ class LinkClearanceMonitor(LeafSystem):
         stop_distance: float,
         ssm_inputs: dict,
         update_period: float,
+        robot_geometry_radii: Sequence[float] | None = None,
+        robot_geometry_names: Sequence[str] | None = None,
     ):
         """
         Args:
@@ -83,6 +113,10 @@ class LinkClearanceMonitor(LeafSystem):
             ssm_inputs: human_speed, reaction_time, stop_time, intrusion_distance,
                 operator_position_uncertainty, robot_position_uncertainty (for "iso").
             update_period: seconds between evaluations.
+            robot_geometry_radii: bounding radius of each monitored geometry (`bounding_radius`),
+                m, for ``link_zones``; None: 0.
+            robot_geometry_names: a name for each monitored geometry (the replay's); None:
+                ``geometry_<k>``.
         """
         super().__init__()
         if rule not in ("fixed", "iso"):
@@ -106,13 +140,38 @@ class LinkClearanceMonitor(LeafSystem):
             for geometry_id in plant.GetCollisionGeometriesForBody(body):
                 body_of[geometry_id] = body
         self._body_of = {geometry_id: body_of[geometry_id] for geometry_id in self._robot_ids}
+        if robot_geometry_radii is None:
+            robot_geometry_radii = [0.0] * len(self._robot_ids)
+        self._radii = np.asarray(robot_geometry_radii, dtype=float)
+        if self._radii.shape != (len(self._robot_ids),) or not np.all(self._radii >= 0):
+            raise ValueError(
+                f"robot_geometry_radii={robot_geometry_radii!r} must hold one radius >= 0 per "
+                f"monitored geometry ({len(self._robot_ids)})"
+            )
+        if robot_geometry_names is None:
+            robot_geometry_names = [f"geometry_{k}" for k in range(len(self._robot_ids))]
+        self._names = [str(name) for name in robot_geometry_names]
+        if len(self._names) != len(self._robot_ids):
+            raise ValueError(
+                f"robot_geometry_names={robot_geometry_names!r} must name each of the "
+                f"{len(self._robot_ids)} monitored geometries"
+            )
+        # Required distance shown with nobody seen: the fixed distance, or S_p at standstill.
+        self._idle_required = (
+            protective_distance(0.0, ssm_inputs=self._ssm) if rule == "iso" else self._stop_distance
+        )
         n = len(self._cylinders)
+        g = len(self._robot_ids)
         self._query_port = self.DeclareAbstractInputPort(
             "query_object", AbstractValue.Make(QueryObject())
         )
         self._seen_port = self.DeclareVectorInputPort("seen_states", STATE_SIZE * n)
         self._arm_port = self.DeclareVectorInputPort("arm_state", 2 * len(self._arm))
         self._state_index = self.DeclareDiscreteState(np.array(NO_CLEARANCE))
+        # Per geometry: least margin over the slots and that pair's required distance.
+        self._links_index = self.DeclareDiscreteState(
+            np.concatenate([np.full(g, np.inf), np.full(g, self._idle_required)])
+        )
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._Update)
         self.DeclareVectorOutputPort(
             "clearance",
@@ -122,16 +181,36 @@ class LinkClearanceMonitor(LeafSystem):
             ),
             prerequisites_of_calc={self.xd_ticket()},
         )
+        self.DeclareVectorOutputPort(
+            "link_zones",
+            BasicVector(LINK_ZONE_SIZE * g),
+            self._CalcLinkZones,
+            prerequisites_of_calc={self.xd_ticket(), self._query_port.ticket()},
+        )
+
+    def geometry_names(self) -> list[str]:
+        """The monitored geometries' names, in the order of ``link_zones``."""
+        return list(self._names)
 
     def clearance(self, query_object: QueryObject, seen: np.ndarray, arm_state: np.ndarray):
         """[margin, distance, required, slot, speed toward] for one instant (see the class)."""
+        return self.clearance_by_geometry(query_object, seen, arm_state)[0]
+
+    def clearance_by_geometry(
+        self, query_object: QueryObject, seen: np.ndarray, arm_state: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``clearance`` vector, and per monitored geometry the least margin over the
+        seen operators and that pair's required distance."""
+        g = len(self._robot_ids)
+        margins, required_by = np.full(g, np.inf), np.full(g, self._idle_required)
         states = np.asarray(seen).reshape(len(self._cylinders), STATE_SIZE)
         present = states[:, 3] > 0.5
         if not present.any():
-            return np.array(NO_CLEARANCE)
+            return np.array(NO_CLEARANCE), margins, required_by
         for slot in np.flatnonzero(present):
             if not np.all(np.isfinite(states[slot, :3])):
-                return np.array([-np.inf, -np.inf, 0.0, float(slot), 0.0])
+                margins[:] = -np.inf
+                return np.array([-np.inf, -np.inf, 0.0, float(slot), 0.0]), margins, required_by
         if self._rule == "iso":
             q = self._plant.GetPositions(self._scratch)
             v = np.zeros(self._plant.num_velocities())
@@ -143,16 +222,18 @@ class LinkClearanceMonitor(LeafSystem):
         best = np.array(NO_CLEARANCE)
         for slot in np.flatnonzero(present):
             cylinder = self._cylinders[slot]
-            for robot_id in self._robot_ids:
+            for k, robot_id in enumerate(self._robot_ids):
                 result = query_object.ComputeSignedDistancePairClosestPoints(cylinder, robot_id)
                 speed, required = 0.0, self._stop_distance
                 if self._rule == "iso":
                     speed = self._speed_toward(query_object, result, cylinder, robot_id)
                     required = protective_distance(speed, ssm_inputs=self._ssm)
                 margin = result.distance - required
+                if margin < margins[k]:
+                    margins[k], required_by[k] = margin, required
                 if margin < best[0]:
                     best = np.array([margin, result.distance, required, float(slot), speed])
-        return best
+        return best, margins, required_by
 
     def _speed_toward(self, query_object, result, cylinder, robot_id) -> float:
         """Speed of the robot's closest point toward the operator's closest point, m/s."""
@@ -175,9 +256,22 @@ class LinkClearanceMonitor(LeafSystem):
         return float(v_W @ gap / norm)
 
     def _Update(self, context, discrete_state):
-        value = self.clearance(
+        value, margins, required = self.clearance_by_geometry(
             self._query_port.Eval(context),
             self._seen_port.Eval(context),
             self._arm_port.Eval(context),
         )
         discrete_state.set_value(self._state_index, value)
+        discrete_state.set_value(self._links_index, np.concatenate([margins, required]))
+
+    def _CalcLinkZones(self, context, output):
+        query_object = self._query_port.Eval(context)
+        g = len(self._robot_ids)
+        links = context.get_discrete_state(self._links_index).value()
+        margins, required = links[:g], links[g:]
+        zones = np.empty((g, LINK_ZONE_SIZE))
+        for k, robot_id in enumerate(self._robot_ids):
+            zones[k, :3] = query_object.GetPoseInWorld(robot_id).translation()
+        zones[:, 3] = self._radii + required
+        zones[:, 4] = margins < 0.0
+        output.SetFromVector(zones.ravel())

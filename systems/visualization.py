@@ -1,9 +1,11 @@
 """Meshcat drawing of the SSM layer: zone rings, the true operators, and what the safety
-function sees, coloured by zone."""
+function sees, coloured by zone; in the dynamic modes the stop zones around the monitored links,
+in the avoidance mode the obstacles and the detours."""
 
 from collections.abc import Sequence
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
@@ -133,3 +135,149 @@ class ZoneMeshcatVisualizer(LeafSystem):
                         RigidTransform([0, 0, max(height - _SEEN_HEAD_RADIUS, 0.0)]),
                         time_in_recording=t,
                     )
+
+
+# The dynamic modes' zones: translucent spheres, green while clear, red while violated.
+_LINK_ZONE_RGBA = {"clear": (0.1, 0.8, 0.2, 0.18), "violated": (0.9, 0.1, 0.1, 0.35)}
+# The avoidance mode's obstacles (orange columns) and detours (blue polylines of the tcp).
+_OBSTACLE_RGBA = (1.0, 0.55, 0.0, 0.3)
+_OBSTACLE_LENGTH_M = 2.5
+_DETOUR_RGBA = (0.1, 0.3, 1.0, 1.0)
+_DETOUR_LINE_WIDTH = 3.0
+
+
+class DynamicZoneMeshcatVisualizer(LeafSystem):
+    """Draws the dynamic modes' stop zones around the monitored links, coloured by state.
+
+    ``link_zones`` is the :class:`~barrierless.systems.link_clearance.LinkClearanceMonitor`'s
+    output: per monitored geometry its centre, the radius of a sphere holding its stop zone
+    (bounding radius + the required distance, 0.2 m in ``dynamic``, S_p in ``dynamic_iso``) and
+    whether a seen operator violates it. ``/ssm/dynamic_zones/<name>`` is posed at the centre
+    and scaled to the radius every ``publish_period``; of its two unit spheres ``clear``
+    (green) and ``violated`` (red) only the current state's is visible. Transforms and
+    properties carry recording times, so replay.html replays them.
+
+    .. pydrake_system::
+        name: DynamicZoneMeshcatVisualizer
+        input_ports:
+        - link_zones
+    """
+
+    def __init__(self, *, meshcat: Meshcat, names: Sequence[str], publish_period: float):
+        super().__init__()
+        if not publish_period > 0:
+            raise ValueError(f"publish_period={publish_period!r} must be > 0")
+        if not names:
+            raise ValueError(f"names={names!r}: no monitored geometry to draw")
+        self._meshcat = meshcat
+        self._paths = [f"{_PREFIX}/dynamic_zones/{name}" for name in names]
+        self._zones_port = self.DeclareVectorInputPort("link_zones", 5 * len(self._paths))
+        for path in self._paths:
+            for state, rgba in _LINK_ZONE_RGBA.items():
+                meshcat.SetObject(f"{path}/{state}", Sphere(1.0), Rgba(*rgba))
+            meshcat.SetProperty(f"{path}/violated", "visible", False)
+        self.DeclarePeriodicPublishEvent(publish_period, 0.0, self._Publish)
+        self.DeclareForcedPublishEvent(self._Publish)
+
+    def paths(self) -> list[str]:
+        """The Meshcat path of each monitored geometry's zone."""
+        return list(self._paths)
+
+    def _Publish(self, context):
+        t = context.get_time()
+        zones = self._zones_port.Eval(context).reshape(-1, 5)
+        for path, (x, y, z, radius, violated) in zip(self._paths, zones, strict=True):
+            self._meshcat.SetTransform(path, RigidTransform([x, y, z]), time_in_recording=t)
+            self._meshcat.SetProperty(path, "scale", [float(radius)] * 3, time_in_recording=t)
+            self._meshcat.SetProperty(f"{path}/clear", "visible", not violated, time_in_recording=t)
+            self._meshcat.SetProperty(
+                f"{path}/violated", "visible", bool(violated), time_in_recording=t
+            )
+
+
+class AvoidanceMeshcatVisualizer(LeafSystem):
+    """Draws the avoidance mode's obstacles and detours.
+
+    ``/ssm/avoidance/obstacle_j`` is seen slot j as the replanner's obstacle: an orange column
+    of radius ``obstacle_radius`` (seen radius + margin) from the seen height + radius down,
+    visible while the slot holds an operator. Each detour the replanner offers
+    (``detour_points``, the tcp along it) becomes ``/ssm/avoidance/detour_<k>``, a blue
+    polyline shown from the publish that first sees it until the replanner stops offering or
+    running it. Meshcat records no geometry changes, so every detour line is in the recording
+    from its start, hidden until its time; the visualizer remembers which lines it has drawn
+    (Meshcat's side, not simulation state).
+
+    .. pydrake_system::
+        name: AvoidanceMeshcatVisualizer
+        input_ports:
+        - seen_states
+        - detour_points
+    """
+
+    def __init__(
+        self,
+        *,
+        meshcat: Meshcat,
+        num_slots: int,
+        obstacle_radius: float,
+        publish_period: float,
+    ):
+        super().__init__()
+        if not publish_period > 0:
+            raise ValueError(f"publish_period={publish_period!r} must be > 0")
+        if not obstacle_radius > 0:
+            raise ValueError(f"obstacle_radius={obstacle_radius!r} must be > 0")
+        self._meshcat = meshcat
+        self._num_slots = int(num_slots)
+        self._radius = float(obstacle_radius)
+        self._seen_port = self.DeclareVectorInputPort("seen_states", STATE_SIZE * self._num_slots)
+        self._detour_port = self.DeclareAbstractInputPort(
+            "detour_points", AbstractValue.Make(np.zeros((0, 3)))
+        )
+        for j in range(self._num_slots):
+            path = f"{_PREFIX}/avoidance/obstacle_{j}"
+            meshcat.SetObject(
+                path, Cylinder(self._radius, _OBSTACLE_LENGTH_M), Rgba(*_OBSTACLE_RGBA)
+            )
+            meshcat.SetProperty(path, "visible", False)
+        self._detours: list[bytes] = []  # the points of each detour line drawn, in order
+        self._shown = -1  # the detour line visible now, -1: none
+        self.DeclarePeriodicPublishEvent(publish_period, 0.0, self._Publish)
+        self.DeclareForcedPublishEvent(self._Publish)
+
+    def detour_paths(self) -> list[str]:
+        """The Meshcat paths of the detour lines drawn so far."""
+        return [f"{_PREFIX}/avoidance/detour_{k}" for k in range(len(self._detours))]
+
+    def _Publish(self, context):
+        t = context.get_time()
+        seen = self._seen_port.Eval(context).reshape(-1, STATE_SIZE)
+        for j in range(self._num_slots):
+            x, y, height, present = seen[j]
+            path = f"{_PREFIX}/avoidance/obstacle_{j}"
+            shown = bool(present > 0.5 and np.all(np.isfinite([x, y, height])))
+            self._meshcat.SetProperty(path, "visible", shown, time_in_recording=t)
+            if shown:
+                top = height + self._radius
+                self._meshcat.SetTransform(
+                    path,
+                    RigidTransform([x, y, top - 0.5 * _OBSTACLE_LENGTH_M]),
+                    time_in_recording=t,
+                )
+        points = np.asarray(self._detour_port.Eval(context), dtype=float).reshape(-1, 3)
+        index = -1
+        if len(points) >= 2:
+            key = points.tobytes()
+            if key not in self._detours:
+                self._detours.append(key)
+                path = f"{_PREFIX}/avoidance/detour_{len(self._detours) - 1}"
+                self._meshcat.SetLine(path, points.T, _DETOUR_LINE_WIDTH, Rgba(*_DETOUR_RGBA))
+                self._meshcat.SetProperty(path, "visible", False, time_in_recording=0.0)
+            index = self._detours.index(key)
+        if index != self._shown:
+            for k, visible in ((self._shown, False), (index, True)):
+                if k >= 0:
+                    self._meshcat.SetProperty(
+                        f"{_PREFIX}/avoidance/detour_{k}", "visible", visible, time_in_recording=t
+                    )
+            self._shown = index
