@@ -69,6 +69,8 @@ def add_avoidance_replanner(
             velocity_window=config.velocity_window,
             update_period=scenario.rates.control_period,
             seed=scenario.random_seed,
+            keep_out=scene.table_footprint(),
+            body_radius=scenario.dynamic_mode.operator_radius,
         ),
     )
     builder.Connect(seen_states, replanner.GetInputPort("seen_states"))
@@ -77,6 +79,7 @@ def add_avoidance_replanner(
         ("path_speed", "path_speed"),
         ("position", "position_commanded"),
         ("path_switches", "path_switches"),
+        ("rejected_paths", "rejected_paths"),
     ):
         builder.Connect(trajectory.GetOutputPort(source_name), replanner.GetInputPort(input_name))
     builder.Connect(replanner.GetOutputPort("path"), trajectory.GetInputPort("path"))

@@ -158,7 +158,9 @@ class CellDiagram:
             seed: the seed of the depth noise (rendered perception) or of the perception
                 surrogate; None keeps the scenario's ``random_seed``.
             path: the robot's routine for this trial (see ``plan_nominal_path``); None keeps
-                the planned routine. The arm starts at its first point.
+                the planned routine. The arm starts at its first point. In avoidance mode the
+                replanner takes it too (its waypoints are read off the path and the rest of
+                the routine from each planned anew, with the scenario's dwell and limits).
 
         Raises:
             ValueError: an operator entry is invalid, or there are more operators than slots.
@@ -183,6 +185,10 @@ class CellDiagram:
         planner_context = self.planner.GetMyMutableContextFromRoot(context)
         if path is not None:
             self.planner.set_path(planner_context, path)
+            if self.controller.HasSubsystemNamed("avoidance_replanner"):
+                # In avoidance mode the replanner feeds the source: detours rejoin this path.
+                replanner = self.controller.GetSubsystemByName("avoidance_replanner")
+                replanner.set_routine(replanner.GetMyMutableContextFromRoot(context), path)
         path = self.planner.get_path(planner_context)
         plant_context = self.plant.GetMyMutableContextFromRoot(context)
         self.plant.SetPositions(

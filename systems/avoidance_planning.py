@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 from pydrake.geometry import (
+    Box,
     CollisionFilterDeclaration,
     GeometrySet,
     ProximityProperties,
@@ -37,6 +38,8 @@ from barrierless.models import GRIPPER_MODEL_NAME, TCP_FRAME_NAME, UR3_MODEL_NAM
 
 # Cylinder length: from the seen head top down past the floor (as SeenOperatorGeometry's).
 _LENGTH_M = 2.5
+# The cell's table (models/cell.dmd.yaml): predictions stop where a body meets it.
+_TABLE_MODEL_NAME = "table"
 # Where an absent obstacle stands: far below the floor.
 _PARKED = RigidTransform([0.0, 0.0, -100.0])
 # Configurations along a segment are checked at least this close, per joint, rad.
@@ -67,10 +70,48 @@ class Obstacles:
     velocity: np.ndarray
     height: np.ndarray
     present: np.ndarray
+    # (n,) how long each operator may walk on before his body meets the keep-out footprint
+    # (the table), s; None: no limit (see `walk_time_to_keep_out`).
+    walk_limit: np.ndarray | None = None
 
     def at(self, t: float) -> np.ndarray:
-        """(n, 2) positions predicted ``t`` seconds ahead along the velocities."""
-        return self.xy + self.velocity * float(t)
+        """(n, 2) positions predicted ``t`` seconds ahead along the velocities, each stopping
+        where his body meets the keep-out footprint (nobody walks through the table)."""
+        if self.walk_limit is None:
+            return self.xy + self.velocity * float(t)
+        return self.xy + self.velocity * np.minimum(float(t), self.walk_limit)[:, None]
+
+
+def distance_to_rectangle(p_xy: np.ndarray, rect: tuple) -> np.ndarray:
+    """Horizontal distance from points (..., 2) to a rectangle (x_min, x_max, y_min, y_max)."""
+    p = np.asarray(p_xy, dtype=float)
+    x_min, x_max, y_min, y_max = rect
+    dx = np.maximum(np.maximum(x_min - p[..., 0], p[..., 0] - x_max), 0.0)
+    dy = np.maximum(np.maximum(y_min - p[..., 1], p[..., 1] - y_max), 0.0)
+    return np.hypot(dx, dy)
+
+
+def walk_time_to_keep_out(
+    xy: np.ndarray,
+    velocity: np.ndarray,
+    *,
+    rect: tuple,
+    body_radius: float,
+    span_s: float,
+    step_s: float = 0.01,
+) -> np.ndarray:
+    """(n,) time until each body (radius body_radius) walking straight on at its velocity
+    would overlap the rectangle, s (step_s resolution, rounded down; inf beyond span_s). A body
+    that overlaps it already, or stands still, may not walk on: 0 / inf."""
+    times = np.arange(0.0, span_s + 0.5 * step_s, step_s)
+    points = xy[:, None, :] + velocity[:, None, :] * times[None, :, None]
+    inside = distance_to_rectangle(points, rect) < body_radius
+    limit = np.full(len(xy), np.inf)
+    for i in range(len(xy)):
+        hits = np.flatnonzero(inside[i])
+        if hits.size and np.any(velocity[i]):
+            limit[i] = times[max(hits[0] - 1, 0)]
+    return limit
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,6 +219,32 @@ class ObstacleScene:
     @property
     def num_slots(self) -> int:
         return self._n
+
+    def table_footprint(self) -> tuple | None:
+        """(x_min, x_max, y_min, y_max) of the cell's table (its collision boxes, world
+        frame) in this model, m; None if the cell has no model named ``table``."""
+        if not self._plant.HasModelInstanceNamed(_TABLE_MODEL_NAME):
+            return None
+        inspector = self._scene_graph.model_inspector()
+        query = self._scene_graph.get_query_output_port().Eval(self._scene_context)
+        corners = []
+        instance = self._plant.GetModelInstanceByName(_TABLE_MODEL_NAME)
+        for index in self._plant.GetBodyIndices(instance):
+            for g in self._plant.GetCollisionGeometriesForBody(self._plant.get_body(index)):
+                shape = inspector.GetShape(g)
+                if not isinstance(shape, Box):
+                    continue
+                X_WG = query.GetPoseInWorld(g)
+                half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
+                for signs in np.array(np.meshgrid(*[[-1, 1]] * 3)).T.reshape(-1, 3):
+                    corners.append((X_WG @ (signs * half))[:2])
+        if not corners:
+            return None
+        corners = np.array(corners)
+        return (
+            *map(float, (corners[:, 0].min(), corners[:, 0].max())),
+            *map(float, (corners[:, 1].min(), corners[:, 1].max())),
+        )
 
     @property
     def radius(self) -> float:

@@ -227,7 +227,12 @@ def test_operator_velocity_is_measured_over_the_window_and_keeps_the_noise_down(
         replanner = build_cell(scenario).controller.GetSubsystemByName("avoidance_replanner")
         simulator = Simulator(replanner)
         context = simulator.get_mutable_context()
-        for name, value in (("path_time", [0.0]), ("path_speed", [1.0]), ("path_switches", [0.0])):
+        for name, value in (
+            ("path_time", [0.0]),
+            ("path_speed", [1.0]),
+            ("path_switches", [0.0]),
+            ("rejected_paths", [0.0]),
+        ):
             replanner.GetInputPort(name).FixValue(context, value)
         replanner.GetInputPort("position_commanded").FixValue(context, np.zeros(6))
         rng = np.random.default_rng(0)
