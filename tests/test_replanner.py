@@ -181,3 +181,19 @@ def test_a_person_who_stands_still_is_predicted_to_stand_still(cell):
         bench.set(seen_states=[0.3, -1.0, 1.75, 1.0])
         bench.simulator.AdvanceTo((k + 1) * frame)
     np.testing.assert_array_equal(bench.state.velocity, 0.0)
+
+
+def test_a_walker_stopping_at_the_tables_edge_is_no_conflict():
+    # Bob's approach in two_operators: toward the pick at 1.1 m/s, stopping at the table's
+    # edge. Predicted straight on he would stand in the table, over the pick.
+    text = (
+        "{mode: avoidance, perception: ground_truth, duration: 6, operators: [{name: bob, "
+        "height: 1.85, body_radius: 0.24, path: [{xy: [0.3, -2.6], speed: 1.1}, "
+        "{xy: [0.3, -0.68], pause: 3.0}]}]}"
+    )
+    runner = TrialRunner(build_cell(load_scenario(None, scenario_text=text)))
+    log = runner.run()
+    replanner = runner.cell.controller.GetSubsystemByName("avoidance_replanner")
+    x = replanner.get_state(replanner.GetMyContextFromRoot(runner.simulator.get_context()))
+    assert np.min(np.hypot(*(log.operator_states[:, 0, :2] - [0.3, -0.68]).T)) < 1e-6
+    assert (x.conflicts, x.failures, log.stop_count) == (0, 0, 0)
