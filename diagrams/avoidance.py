@@ -35,7 +35,8 @@ def add_avoidance_replanner(
     trajectory: LeafSystem,
 ) -> AvoidanceReplanner:
     """Adds the replanner, feeds it the seen states and the source's state, and connects its
-    path to the source's ``path`` input. Exports ``avoidance.counts``; returns the replanner
+    path to the source's ``path`` input. Exports ``avoidance.counts`` and
+    ``avoidance.detour_points`` (the replay's detour polyline); returns the replanner
     (its ``stop_request`` goes to the supervisor)."""
     config = scenario.avoidance_mode
     plan_path = functools.partial(
@@ -44,6 +45,7 @@ def add_avoidance_replanner(
         velocity_limits=velocity_limits,
         acceleration_limits=np.asarray(scenario.robot_limits.acceleration),
         stop_time_s=scenario.ssm.stop_time,
+        stop_deceleration_limits=np.asarray(scenario.stops.deceleration),
         update_period_s=scenario.rates.control_period,
     )
     scene = ObstacleScene(
@@ -67,6 +69,8 @@ def add_avoidance_replanner(
             velocity_window=config.velocity_window,
             update_period=scenario.rates.control_period,
             seed=scenario.random_seed,
+            keep_out=scene.table_footprint(),
+            body_radius=scenario.dynamic_mode.operator_radius,
         ),
     )
     builder.Connect(seen_states, replanner.GetInputPort("seen_states"))
@@ -75,8 +79,10 @@ def add_avoidance_replanner(
         ("path_speed", "path_speed"),
         ("position", "position_commanded"),
         ("path_switches", "path_switches"),
+        ("rejected_paths", "rejected_paths"),
     ):
         builder.Connect(trajectory.GetOutputPort(source_name), replanner.GetInputPort(input_name))
     builder.Connect(replanner.GetOutputPort("path"), trajectory.GetInputPort("path"))
     builder.ExportOutput(replanner.GetOutputPort("counts"), "avoidance.counts")
+    builder.ExportOutput(replanner.GetOutputPort("detour_points"), "avoidance.detour_points")
     return replanner
