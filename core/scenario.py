@@ -400,9 +400,8 @@ class DetectorConfig:
     # systems/head_suppression.py). 0.14 m is the smallest adult head breadth (ANSUR II): two
     # heads cannot be closer. 0 turns it off.
     min_head_separation: float = 0.14
-    # Robot self-filter: a detection whose pixel sees a point within this distance of the
-    # robot's surface (arm and gripper, posed from ur3.position_measured in the controller's
-    # own model) is not a head (systems/robot_self_filter.py; one-camera chain). 0 turns it off.
+    # Robot self-filter: a detection whose pixel sees a point this close to the arm or gripper
+    # (posed from ur3.position_measured) is dropped (systems/robot_self_filter.py). 0: off.
     robot_margin: float = 0.03
 
 
@@ -471,9 +470,8 @@ class PerceptionConfig:
     # How tracks are formed: "auto" (SORT in the image with one camera, the world tracker with
     # several) or "world" (the world tracker, with its lost-track rule, for any camera count).
     fusion: str = "auto"
-    # Several cameras: "every_camera" fits each camera's view of a head (the world tracker
-    # merges them), "best_camera" fits a head seen by several cameras once, on the camera that
-    # sees it most directly from above (cheaper; README "Several cameras").
+    # Several cameras: "every_camera" fits each camera's view of a head, "best_camera" only the
+    # most overhead one (cheaper; README "Several cameras").
     locator_fit: str = "every_camera"
     world_tracker: WorldTrackerConfig = dc.field(default_factory=WorldTrackerConfig)
     # With perception "surrogate": the rendered chain's error statistics (package:// or a path),
