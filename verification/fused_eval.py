@@ -5,9 +5,6 @@ records them, and their evaluation (the metrics are `verification.fused_metrics`
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
-import os
 import pathlib
 
 import numpy as np
@@ -20,7 +17,6 @@ from barrierless.diagrams.fused_perception import cell_geometry
 from barrierless.diagrams.safety_controller import robot_model, uses_world_tracker
 from barrierless.diagrams.simulate import simulate
 from barrierless.diagrams.station import label_port_name
-from barrierless.models import resolve_weights_path
 from barrierless.scenario import (
     Operator,
     PathPoint,
@@ -29,7 +25,6 @@ from barrierless.scenario import (
     scenario_ssm,
     scene_cameras,
 )
-from barrierless.scenario_loading import scenario_to_yaml
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.world_tracker import HEAD_COLUMNS, WORLD_TRACK_COLUMNS, CellGeometry
 from barrierless.verification.fused_metrics import (
@@ -45,9 +40,11 @@ from barrierless.verification.perception_eval import (
     _PROBE_DELAY,
     MIN_OPERATOR_GAP_M,
     _walk,
+    cached_json,
     evaluate_recordings,
     head_views,
     operator_bodies_of,
+    recording_key,
 )
 from barrierless.verification.zone_metrics import detection_metrics
 
@@ -342,26 +339,14 @@ def fused_recording_cached(
     """:func:`record_fused_perception`, kept in the JSON file `cache` (as
     `perception_eval.recording_cached`: read back when the scenario and the detector weights
     are the same; a change of code is not seen)."""
-    weights = resolve_weights_path(scenario.perception_config.detector.weights)
-    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
-    key = f"{scenario_to_yaml(scenario)}\n# detector weights sha256 {digest}\n# fused\n"
-    if family != "training":
-        key += f"# operators drawn by the {family} family\n"
-    if cache.exists():
-        try:
-            data = json.loads(cache.read_text())
-            if data.get("scenario") == key:
-                return [fused_frame_from_json(f) for f in data["frames"]]
-        except (ValueError, KeyError, TypeError):
-            pass  # unreadable or from an older layout: simulate again and overwrite
-    frames = record_fused_perception(scenario, progress=progress, family=family)
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    partial = cache.with_name(cache.name + f".{os.getpid()}.partial")
-    partial.write_text(
-        json.dumps({"scenario": key, "frames": [fused_frame_to_json(f) for f in frames]})
+    return cached_json(
+        cache,
+        key=recording_key(scenario, family, "# fused\n"),
+        field="frames",
+        simulate=lambda: record_fused_perception(scenario, progress=progress, family=family),
+        to_json=fused_frame_to_json,
+        from_json=fused_frame_from_json,
     )
-    os.replace(partial, cache)
-    return frames
 
 
 def evaluate_fused_recordings(

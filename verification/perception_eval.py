@@ -453,26 +453,43 @@ def recording_cached(
     (an interrupted multi-recording evaluation resumes where it stopped). The file is written
     atomically. A change of code is not seen: delete the folder after one."""
 
+    return cached_json(
+        cache,
+        key=recording_key(scenario, family),
+        field="records",
+        simulate=lambda: record_perception(scenario, progress=progress, family=family),
+        to_json=record_to_json,
+        from_json=record_from_json,
+    )
+
+
+def recording_key(scenario: Scenario, family: str, tag: str = "") -> str:
+    """What a cached recording must match: the scenario, the detector weights' SHA-256, the
+    family that drew the operators and a ``tag`` naming the kind of recording."""
     weights = resolve_weights_path(scenario.perception_config.detector.weights)
     digest = hashlib.sha256(weights.read_bytes()).hexdigest()
-    key = f"{scenario_to_yaml(scenario)}\n# detector weights sha256 {digest}\n"
+    key = f"{scenario_to_yaml(scenario)}\n# detector weights sha256 {digest}\n{tag}"
     if family != "training":
         key += f"# operators drawn by the {family} family\n"
+    return key
+
+
+def cached_json(cache: pathlib.Path, *, key: str, field: str, simulate, to_json, from_json) -> list:
+    """The items of the JSON file ``cache`` when its ``scenario`` entry equals ``key``; else
+    ``simulate()``'s, written there atomically (``{"scenario": key, field: [to_json(item)]}``)."""
     if cache.exists():
         try:
             data = json.loads(cache.read_text())
             if data.get("scenario") == key:
-                return [record_from_json(r) for r in data["records"]]
+                return [from_json(item) for item in data[field]]
         except (ValueError, KeyError, TypeError):
             pass  # unreadable or from an older layout: simulate again and overwrite
-    records = record_perception(scenario, progress=progress, family=family)
+    items = simulate()
     cache.parent.mkdir(parents=True, exist_ok=True)
     partial = cache.with_name(cache.name + f".{os.getpid()}.partial")
-    partial.write_text(
-        json.dumps({"scenario": key, "records": [record_to_json(r) for r in records]})
-    )
+    partial.write_text(json.dumps({"scenario": key, field: [to_json(item) for item in items]}))
     os.replace(partial, cache)
-    return records
+    return items
 
 
 def markdown_table(metrics: dict) -> str:
