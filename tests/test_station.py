@@ -67,7 +67,9 @@ def test_safety_controller_reads_no_simulation_only_output(perception):
     assert not any(is_simulation_only(name) for name in inputs)
     assert set(STATION_INPUTS) <= _output_names(controller)
     if perception == "rendered":
-        assert inputs == {camera_port_name(scenario.camera.name)}
+        # The camera, and the measured joints for the robot self-filter (a real arm's output).
+        assert inputs == {camera_port_name(scenario.camera.name), "ur3.position_measured"}
+        assert "ur3.position_measured" in STATION_OUTPUTS
     else:
         # The ground-truth stand-in for perception is an input of its own name.
         assert inputs == {GROUND_TRUTH_INPUT}
