@@ -2,8 +2,9 @@
 of an instant, world-frame heads per camera, one tracker in world coordinates.
 
     camera_<name>.depth_image_16u (each camera) -> head_detector (one batched CNN call; or the
-    geometric detector, or the CNN OR the geometric one, per camera) -> one_head_per_person_<k> (per camera, as in the one-camera
-    chain; unless detector.min_head_separation is 0) -> head_locator (ellipsoid fit per camera,
+    geometric detector, or the CNN OR the geometric one, per camera) -> robot_self_filter_<k>
+    and one_head_per_person_<k> (per camera, as in the one-camera chain; unless
+    detector.robot_margin / min_head_separation is 0) -> head_locator (ellipsoid fit per camera,
     world frame) -> world_tracker (fusion, identities, lost-track rule) -> operator_states
 
 The detector and the locator are computed from the images (cached per new frame-set); the
@@ -18,13 +19,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 
-from barrierless.diagrams.station import camera_port_name
+from barrierless.diagrams.station import POSITION_MEASURED, camera_port_name
 from barrierless.scenario import Scenario, camera_rate, protective_radius, scene_cameras
 from barrierless.systems.combined_head_detector import CombinedHeadDetector
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_locator import HeadLocator
 from barrierless.systems.head_suppression import OneHeadPerPerson
 from barrierless.systems.pinhole import camera_intrinsics
+from barrierless.systems.robot_self_filter import RobotSelfFilter
 from barrierless.systems.world_tracker import CameraFootprint, CellGeometry, WorldTracker
 
 if TYPE_CHECKING:  # the controller's robot model; imported for the annotation only
@@ -111,8 +113,11 @@ def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotMode
     ]
 
 
-def add_fused_perception(builder: DiagramBuilder, scenario: Scenario, model: RobotModel):
-    """Adds the fused chain and exports its camera inputs and monitoring outputs.
+def add_fused_perception(
+    builder: DiagramBuilder, scenario: Scenario, model: RobotModel, exported: set[str]
+):
+    """Adds the fused chain and exports its camera inputs and monitoring outputs; with the
+    robot self-filter on, also the input ``ur3.position_measured`` (added to ``exported``).
 
     Returns:
         (the operator_states output port, its slot count).
@@ -145,8 +150,27 @@ def add_fused_perception(builder: DiagramBuilder, scenario: Scenario, model: Rob
         name = camera_port_name(camera.name)
         builder.ExportInput(depth_input, name)
         builder.ConnectInput(name, locator.GetInputPort(f"depth_image_16u_{k}"))
+        K, X_WC = model.camera_poses[camera.name]
+        if config.detector.robot_margin > 0:
+            self_filter = builder.AddNamedSystem(
+                f"robot_self_filter_{k}",
+                RobotSelfFilter(
+                    K=K,
+                    X_WC=X_WC,
+                    directives_url=scenario.directives_file,
+                    margin_m=config.detector.robot_margin,
+                ),
+            )
+            builder.Connect(detections, self_filter.GetInputPort("detections"))
+            builder.ConnectInput(name, self_filter.GetInputPort("depth_image_16u"))
+            measured = self_filter.GetInputPort(POSITION_MEASURED)
+            if POSITION_MEASURED in exported:
+                builder.ConnectInput(POSITION_MEASURED, measured)
+            else:
+                builder.ExportInput(measured, POSITION_MEASURED)
+                exported.add(POSITION_MEASURED)
+            detections = self_filter.GetOutputPort("detections")
         if config.detector.min_head_separation > 0:
-            K, X_WC = model.camera_poses[camera.name]
             one_head = builder.AddNamedSystem(
                 f"one_head_per_person_{k}",
                 OneHeadPerPerson(

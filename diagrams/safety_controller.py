@@ -41,7 +41,12 @@ from barrierless.diagrams.avoidance import add_avoidance_replanner
 from barrierless.diagrams.dynamic_zones import add_link_clearance
 from barrierless.diagrams.fused_perception import add_fused_perception
 from barrierless.diagrams.routine import plan_routine_waypoints
-from barrierless.diagrams.station import camera_port_name, scenario_cameras, station_cameras
+from barrierless.diagrams.station import (
+    POSITION_MEASURED,
+    camera_port_name,
+    scenario_cameras,
+    station_cameras,
+)
 from barrierless.models import (
     ROBOT_BASE_BODY_NAME,
     UR3_MODEL_NAME,
@@ -67,7 +72,6 @@ from barrierless.systems.zones import ZoneClassifier
 
 SAFETY_CONTROLLER_NAME = "safety_controller"
 GROUND_TRUTH_INPUT = "perception.ground_truth"
-MEASURED_POSITIONS_INPUT = "ur3.position_measured"
 MONITOR_OUTPUTS = (
     "ssm.seen_states",
     "ssm.zones",
@@ -172,7 +176,7 @@ def _add_rendered_perception(
     exports beside the cameras' are added to ``exported``. Returns the seen-states output port.
     """
     if uses_world_tracker(scenario):
-        return add_fused_perception(builder, scenario, model)
+        return add_fused_perception(builder, scenario, model, exported)
     config = scenario.perception_config
     (camera,) = station_cameras(scenario)
     K, X_WC = model.camera_poses[camera.name]
@@ -207,10 +211,8 @@ def _add_rendered_perception(
         )
         builder.Connect(detections, self_filter.GetInputPort("detections"))
         builder.ConnectInput(depth_input, self_filter.GetInputPort("depth_image_16u"))
-        builder.ExportInput(
-            self_filter.GetInputPort(MEASURED_POSITIONS_INPUT), MEASURED_POSITIONS_INPUT
-        )
-        exported.add(MEASURED_POSITIONS_INPUT)
+        builder.ExportInput(self_filter.GetInputPort(POSITION_MEASURED), POSITION_MEASURED)
+        exported.add(POSITION_MEASURED)
         detections = self_filter.GetOutputPort("detections")
     if config.detector.min_head_separation > 0:
         one_head = builder.AddNamedSystem(
@@ -355,7 +357,7 @@ def make_safety_controller(
             scenario,
             seen_states,
             num_slots,
-            positions_exported=MEASURED_POSITIONS_INPUT in exported,
+            positions_exported=POSITION_MEASURED in exported,
         )
         builder.Connect(clearance, supervisor.GetInputPort("clearance"))
     path = plan_nominal_path(

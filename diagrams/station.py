@@ -79,7 +79,8 @@ STATION_NAME = "station"
 # The inputs a real UR3 (servoJ-like joint command) and a real gripper take.
 STATION_INPUTS = ("ur3.position_commanded", "ur3.velocity_commanded", "gripper.opening_commanded")
 # The outputs a real UR3 and gripper offer (cameras add camera_port_name(name)).
-STATION_OUTPUTS = ("ur3.position_measured", "ur3.velocity_estimated", "gripper.opening_measured")
+POSITION_MEASURED = "ur3.position_measured"
+STATION_OUTPUTS = (POSITION_MEASURED, "ur3.velocity_estimated", "gripper.opening_measured")
 # Outputs that only a simulation has: the judge's and the evaluation's, never the safety
 # function's (a test checks that the safety controller takes none of them).
 SIMULATION_ONLY_OUTPUTS = ("query_object", "operators.true_states")

@@ -114,3 +114,28 @@ def test_bad_margins_are_refused():
         RobotSelfFilter(K=np.eye(3), X_WC=None, directives_url=CELL_DIRECTIVES_URL, margin_m=0.0)
     with pytest.raises(ValueError, match=r"perception_config\.detector\.robot_margin.*0\.5"):
         load_scenario(scenario_text="{perception_config: {detector: {robot_margin: 0.5}}}")
+
+
+@pytest.mark.parametrize("scenario_name", ["two_operators", "covered_cell"])
+def test_every_camera_chain_has_the_filter_and_reads_the_measured_joints(scenario_name):
+    """One filter per camera (the one-camera chain and the fused chain of five cameras), fed
+    by the controller's input ``ur3.position_measured``; ``robot_margin: 0`` removes them."""
+    from barrierless.diagrams.safety_controller import make_safety_controller
+    from barrierless.scenario import scene_cameras
+
+    def build(text=""):
+        scenario = load_scenario(scenario_name, scenario_text=text)
+        controller = make_safety_controller(scenario)
+        names = {s.get_name() for s in controller.GetSystems()}
+        inputs = {
+            controller.get_input_port(i).get_name() for i in range(controller.num_input_ports())
+        }
+        return scenario, names, inputs
+
+    scenario, names, inputs = build()
+    filters = {n for n in names if n.startswith("robot_self_filter")}
+    assert len(filters) == len(scene_cameras(scenario)), filters
+    assert "ur3.position_measured" in inputs
+    _, names, inputs = build("{perception_config: {detector: {robot_margin: 0}}}")
+    assert not any(n.startswith("robot_self_filter") for n in names)
+    assert "ur3.position_measured" not in inputs
