@@ -51,10 +51,8 @@ class RobotModelGeometry:
         self._context = self._diagram.CreateDefaultContext()
         self._plant_context = self._plant.GetMyMutableContextFromRoot(self._context)
         self._sg_context = self._scene_graph.GetMyContextFromRoot(self._context)
-        arm = self._plant.GetModelInstanceByName(UR3_MODEL_NAME)
-        self._arm = arm
-        self.num_arm_positions = self._plant.num_positions(arm)
-        inspector = self._scene_graph.model_inspector()
+        self._arm = self._plant.GetModelInstanceByName(UR3_MODEL_NAME)
+        self.num_arm_positions = self._plant.num_positions(self._arm)
         self._robot_ids = set()
         for model in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME):
             instance = self._plant.GetModelInstanceByName(model)
@@ -63,7 +61,6 @@ class RobotModelGeometry:
                 self._robot_ids.update(self._plant.GetCollisionGeometriesForBody(body))
         if not self._robot_ids:
             raise ValueError(f"{directives_url!r}: the robot has no collision geometry")
-        del inspector
 
     def distances(self, q_arm: np.ndarray, points_W: np.ndarray, threshold: float) -> np.ndarray:
         """Signed distance of each point to the nearest robot geometry, capped at ``threshold``
