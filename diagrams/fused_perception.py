@@ -113,6 +113,56 @@ def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotMode
     ]
 
 
+def add_detection_stages(
+    builder: DiagramBuilder,
+    scenario: Scenario,
+    *,
+    K: np.ndarray,
+    X_WC,
+    detections,
+    depth_input: str,
+    exported: set[str],
+    suffix: str = "",
+):
+    """Adds one camera's stages between its detector and the tracking: the robot self-filter
+    (``robot_self_filter<suffix>``, unless ``detector.robot_margin`` is 0) and one head per
+    person (``one_head_per_person<suffix>``, unless ``detector.min_head_separation`` is 0).
+
+    Both read the camera's exported depth input ``depth_input``; the filter reads the
+    controller input ``ur3.position_measured``, exported here the first time (then in
+    ``exported``). Returns the detections output port after the stages.
+    """
+    config = scenario.perception_config.detector
+    if config.robot_margin > 0:
+        self_filter = builder.AddNamedSystem(
+            f"robot_self_filter{suffix}",
+            RobotSelfFilter(
+                K=K,
+                X_WC=X_WC,
+                directives_url=scenario.directives_file,
+                margin_m=config.robot_margin,
+            ),
+        )
+        builder.Connect(detections, self_filter.GetInputPort("detections"))
+        builder.ConnectInput(depth_input, self_filter.GetInputPort("depth_image_16u"))
+        measured = self_filter.GetInputPort(POSITION_MEASURED)
+        if POSITION_MEASURED in exported:
+            builder.ConnectInput(POSITION_MEASURED, measured)
+        else:
+            builder.ExportInput(measured, POSITION_MEASURED)
+            exported.add(POSITION_MEASURED)
+        detections = self_filter.GetOutputPort("detections")
+    if config.min_head_separation > 0:
+        one_head = builder.AddNamedSystem(
+            f"one_head_per_person{suffix}",
+            OneHeadPerPerson(K=K, X_WC=X_WC, min_separation_m=config.min_head_separation),
+        )
+        builder.Connect(detections, one_head.GetInputPort("detections"))
+        builder.ConnectInput(depth_input, one_head.GetInputPort("depth_image_16u"))
+        detections = one_head.GetOutputPort("detections")
+    return detections
+
+
 def add_fused_perception(
     builder: DiagramBuilder, scenario: Scenario, model: RobotModel, exported: set[str]
 ):
@@ -151,35 +201,16 @@ def add_fused_perception(
         builder.ExportInput(depth_input, name)
         builder.ConnectInput(name, locator.GetInputPort(f"depth_image_16u_{k}"))
         K, X_WC = model.camera_poses[camera.name]
-        if config.detector.robot_margin > 0:
-            self_filter = builder.AddNamedSystem(
-                f"robot_self_filter_{k}",
-                RobotSelfFilter(
-                    K=K,
-                    X_WC=X_WC,
-                    directives_url=scenario.directives_file,
-                    margin_m=config.detector.robot_margin,
-                ),
-            )
-            builder.Connect(detections, self_filter.GetInputPort("detections"))
-            builder.ConnectInput(name, self_filter.GetInputPort("depth_image_16u"))
-            measured = self_filter.GetInputPort(POSITION_MEASURED)
-            if POSITION_MEASURED in exported:
-                builder.ConnectInput(POSITION_MEASURED, measured)
-            else:
-                builder.ExportInput(measured, POSITION_MEASURED)
-                exported.add(POSITION_MEASURED)
-            detections = self_filter.GetOutputPort("detections")
-        if config.detector.min_head_separation > 0:
-            one_head = builder.AddNamedSystem(
-                f"one_head_per_person_{k}",
-                OneHeadPerPerson(
-                    K=K, X_WC=X_WC, min_separation_m=config.detector.min_head_separation
-                ),
-            )
-            builder.Connect(detections, one_head.GetInputPort("detections"))
-            builder.ConnectInput(name, one_head.GetInputPort("depth_image_16u"))
-            detections = one_head.GetOutputPort("detections")
+        detections = add_detection_stages(
+            builder,
+            scenario,
+            K=K,
+            X_WC=X_WC,
+            detections=detections,
+            depth_input=name,
+            exported=exported,
+            suffix=f"_{k}",
+        )
         builder.Connect(detections, locator.GetInputPort(f"detections_{k}"))
     builder.Connect(locator.GetOutputPort("heads"), tracker.GetInputPort("heads"))
     builder.ExportOutput(locator.GetOutputPort("heads"), "perception.heads")

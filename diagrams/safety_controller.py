@@ -39,7 +39,7 @@ from pydrake.systems.primitives import ZeroOrderHold
 
 from barrierless.diagrams.avoidance import add_avoidance_replanner
 from barrierless.diagrams.dynamic_zones import add_link_clearance
-from barrierless.diagrams.fused_perception import add_fused_perception
+from barrierless.diagrams.fused_perception import add_detection_stages, add_fused_perception
 from barrierless.diagrams.routine import plan_routine_waypoints
 from barrierless.diagrams.station import (
     POSITION_MEASURED,
@@ -57,13 +57,11 @@ from barrierless.scenario import Scenario, camera_rate, scenario_ssm, scene_came
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
 from barrierless.systems.combined_head_detector import CombinedHeadDetector
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
-from barrierless.systems.head_suppression import OneHeadPerPerson
 from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import PerceptionSurrogate, SurrogateStatistics
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.position_estimator import PositionEstimator
-from barrierless.systems.robot_self_filter import RobotSelfFilter
 from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.supervisor import ModeSupervisor
 from barrierless.systems.tracker import SortTracker
@@ -198,30 +196,15 @@ def _add_rendered_perception(
     detector = builder.AddNamedSystem("head_detector", head_detector)
     depth_input = camera_port_name(camera.name)
     builder.ExportInput(detector.GetInputPort("depth_image_16u"), depth_input)
-    detections = detector.GetOutputPort("detections")
-    if config.detector.robot_margin > 0:
-        self_filter = builder.AddNamedSystem(
-            "robot_self_filter",
-            RobotSelfFilter(
-                K=K,
-                X_WC=X_WC,
-                directives_url=scenario.directives_file,
-                margin_m=config.detector.robot_margin,
-            ),
-        )
-        builder.Connect(detections, self_filter.GetInputPort("detections"))
-        builder.ConnectInput(depth_input, self_filter.GetInputPort("depth_image_16u"))
-        builder.ExportInput(self_filter.GetInputPort(POSITION_MEASURED), POSITION_MEASURED)
-        exported.add(POSITION_MEASURED)
-        detections = self_filter.GetOutputPort("detections")
-    if config.detector.min_head_separation > 0:
-        one_head = builder.AddNamedSystem(
-            "one_head_per_person",
-            OneHeadPerPerson(K=K, X_WC=X_WC, min_separation_m=config.detector.min_head_separation),
-        )
-        builder.Connect(detections, one_head.GetInputPort("detections"))
-        builder.ConnectInput(depth_input, one_head.GetInputPort("depth_image_16u"))
-        detections = one_head.GetOutputPort("detections")
+    detections = add_detection_stages(
+        builder,
+        scenario,
+        K=K,
+        X_WC=X_WC,
+        detections=detector.GetOutputPort("detections"),
+        depth_input=depth_input,
+        exported=exported,
+    )
     period = 1.0 / camera.fps
     offset = camera.capture_offset + config.processing_latency
     tracker = builder.AddNamedSystem(
