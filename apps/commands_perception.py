@@ -188,9 +188,9 @@ def cmd_evaluate(args) -> int:
     if base is not None and uses_world_tracker(base):
         return cmd_evaluate_fused(args, base)
     # Deferred: torch and the simulator.
+    from barrierless.verification.evaluation_scenarios import make_evaluation_scenario
     from barrierless.verification.perception_eval import (
         evaluate_recordings,
-        make_evaluation_scenario,
         markdown_table,
         recording_cached,
         write_zone_report,

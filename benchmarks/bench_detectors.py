@@ -36,10 +36,10 @@ from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.head_geometry import ray_point_at_height
 from barrierless.systems.head_suppression import suppress_duplicate_heads
 from barrierless.verification.detection_metrics import MATCH_MIN_PX, match_detections
+from barrierless.verification.evaluation_scenarios import make_evaluation_scenario
 from barrierless.verification.perception_eval import (
     add_depth_grabber,
     add_perception_probe,
-    make_evaluation_scenario,
     operator_bodies_of,
 )
 

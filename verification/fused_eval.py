@@ -27,6 +27,12 @@ from barrierless.scenario import (
 )
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.world_tracker import HEAD_COLUMNS, WORLD_TRACK_COLUMNS, CellGeometry
+from barrierless.verification.evaluation_scenarios import (
+    HEAD_RADIUS_RANGE_M,
+    MIN_OPERATOR_GAP_M,
+    draw_duties,
+    place_operators,
+)
 from barrierless.verification.fused_metrics import (
     FusedFrame,
     ZoneGeometry,
@@ -38,8 +44,6 @@ from barrierless.verification.fused_metrics import (
 )
 from barrierless.verification.perception_eval import (
     _PROBE_DELAY,
-    MIN_OPERATOR_GAP_M,
-    _walk,
     cached_json,
     evaluate_recordings,
     head_views,
@@ -48,8 +52,6 @@ from barrierless.verification.perception_eval import (
 )
 from barrierless.verification.zone_metrics import detection_metrics
 
-# Head radii of the generated operators, m (as the one-camera recordings).
-_HEAD_RADIUS_RANGE_M = (0.10, 0.12)
 # Green targets lie this far beyond S_b at most, m.
 _GREEN_DEPTH_M = 0.35
 # Step along a path segment at which it is checked (table clearance, view), m.
@@ -144,7 +146,7 @@ def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Ope
         name=name,
         height=height,
         body_radius=radius,
-        head_radius=float(rng.uniform(*_HEAD_RADIUS_RANGE_M)),
+        head_radius=float(rng.uniform(*HEAD_RADIUS_RANGE_M)),
         start_time=float(window[0]),
         path=path,
     )
@@ -155,7 +157,7 @@ def make_covered_evaluation_scenario(*, seed: int, frames: int, base: Scenario) 
     1 to 3 operators walk all round the robot through green, yellow and red zones, from one
     camera's view into the next (drawn from `seed`).
 
-    As :func:`barrierless.verification.perception_eval.make_evaluation_scenario`, but the
+    As :func:`barrierless.verification.evaluation_scenarios.make_evaluation_scenario`, but the
     halves are the floor's x < 0 and x > 0 sides (each at every bearing on its side), so that
     people pass under several cameras: one operator per half at a time, a third takes over the
     left half half-way; targets are drawn until the straight walk to them clears the table and
@@ -181,42 +183,15 @@ def make_covered_evaluation_scenario(*, seed: int, frames: int, base: Scenario) 
     half_gap = 0.24 + MIN_OPERATOR_GAP_M / 2
     halves = {"left": (-1.0, half_gap), "right": (1.0, half_gap)}
     park_y = float(cell.p_WBase_xy[1]) - 3.3
-    count = int(rng.integers(1, 4))
-    if duration < 12.0:
-        count = min(count, 2)
-    duties = [("left", (-0.40, park_y), (float(rng.uniform(0.0, 2.0)), duration))]
-    if count >= 2:
-        duties.append(("right", (0.40, park_y), (float(rng.uniform(0.0, 4.0)), duration)))
-    if count == 3:
-        duties[0] = ("left", (-0.40, park_y), (duties[0][2][0], duration / 2))
-        duties.append(("left", (-0.95, park_y), (duration / 2 + 3.0, duration)))
-    times = np.arange(0.0, duration + 1e-9, 0.05)
-    operators: list[Operator] = []
-    walks: list[np.ndarray] = []
-    for i, (half, park, window) in enumerate(duties):
-        for _ in range(200):
-            operator = _draw_covered_operator(
-                rng,
-                name=f"op{i}",
-                half=halves[half],
-                bands=bands,
-                park=park,
-                window=window,
-                cell=cell,
-            )
-            if operator is None:
-                continue
-            xy = _walk(operator, times)
-            if all(
-                np.min(np.linalg.norm(xy - other_xy, axis=1))
-                >= operator.body_radius + other.body_radius + MIN_OPERATOR_GAP_M
-                for other_xy, other in zip(walks, operators, strict=True)
-            ):
-                operators.append(operator)
-                walks.append(xy)
-                break
-        else:
-            raise RuntimeError(f"seed {seed}: could not place operator {i} clear of the others")
+    operators = place_operators(
+        draw_duties(rng, duration, park_y),
+        duration=duration,
+        attempts=200,
+        seed=seed,
+        draw=lambda name, half, park, window: _draw_covered_operator(
+            rng, name=name, half=halves[half], bands=bands, park=park, window=window, cell=cell
+        ),
+    )
     return dataclasses.replace(scenario, operators=operators, duration=duration, random_seed=seed)
 
 

@@ -15,13 +15,10 @@ from pydrake.systems.sensors import ImageDepth16U, ImageLabel16I
 
 from barrierless.diagrams.simulate import simulate
 from barrierless.models import resolve_weights_path
-from barrierless.scenario import Operator, PathPoint, Scenario, scenario_ssm, scene_cameras
-from barrierless.scenario_loading import load_scenario, scenario_to_yaml
-from barrierless.systems.operators import FIRST_OPERATOR_LABEL, STATE_SIZE, WalkingPath
+from barrierless.scenario import Scenario, scenario_ssm, scene_cameras
+from barrierless.scenario_loading import scenario_to_yaml
+from barrierless.systems.operators import FIRST_OPERATOR_LABEL, STATE_SIZE
 from barrierless.systems.pinhole import (
-    camera_pose,
-    deproject_pixels,
-    intrinsic_matrix,
     project_points,
 )
 from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
@@ -43,151 +40,12 @@ from barrierless.verification.zone_metrics import (
 )
 from barrierless.zone_names import ZONE_NAMES, classify_distances
 
-# Least gap between two operators' bodies in a generated recording, m.
-MIN_OPERATOR_GAP_M = 0.05
-# Head radii of the generated operators, m. The estimator assumes one radius for every head
-# (PerceptionConfig.head_radius, 0.11 m); real heads differ, so the recordings do too.
-HEAD_RADIUS_RANGE_M = (0.10, 0.12)
 # A little after the tracker's update, so the probe sees the frame it processed.
 _PROBE_DELAY = 1.0 / 1024
 
 
 def _zone_names(d: np.ndarray, S_a: float, S_b: float) -> list[str]:
     return [ZONE_NAMES[int(z)] for z in classify_distances(d, S_a=S_a, S_b=S_b)]
-
-
-def visible_region_xy(scenario: Scenario, head_height: float, *, margin_px: int = 40) -> np.ndarray:
-    """Corners (4, 2) of the floor-plane region whose points, at `head_height`, the camera sees
-    (the image shrunk by `margin_px`)."""
-    camera = scenario.camera
-    K = intrinsic_matrix(camera)
-    X_WC = camera_pose(camera)  # the default camera hangs on the world frame
-    corners = np.array(
-        [
-            [margin_px, margin_px],
-            [camera.width - margin_px, margin_px],
-            [camera.width - margin_px, camera.height - margin_px],
-            [margin_px, camera.height - margin_px],
-        ],
-        dtype=float,
-    )
-    depth = X_WC.translation()[2] - head_height  # camera looks straight down
-    return deproject_pixels(K, X_WC, corners, np.full(4, depth))[:, 0:2]
-
-
-def _draw_point(rng, lo, hi, band: tuple[float, float], radius: float) -> list[float]:
-    """A point in the box [lo, hi] whose base distance lies inside `band` and whose body (of
-    `radius`) clears the 1.2 m x 0.8 m table centred under the base."""
-    for _ in range(5000):
-        xy = rng.uniform(lo, hi)
-        d = float(np.hypot(*xy))
-        clear_of_table = abs(xy[0]) > 0.6 + radius or abs(xy[1]) > 0.4 + radius
-        if band[0] + 0.05 < d <= band[1] - 0.02 and clear_of_table:
-            return [float(xy[0]), float(xy[1])]
-    raise RuntimeError(f"no point with a base distance in {band} is in view of the camera")
-
-
-def _walk(operator: Operator, times: np.ndarray) -> np.ndarray:
-    path = WalkingPath.from_waypoints(
-        xy=[p.xy for p in operator.path],
-        speeds=[p.speed for p in operator.path],
-        pauses=[p.pause for p in operator.path],
-        start_time=operator.start_time,
-    )
-    return np.array([path.position(t) for t in times])
-
-
-def _draw_operator(rng, *, name, lo, hi, bands, park, window) -> Operator:
-    """An operator who walks in from `park` (out of view) at window[0], visits green, yellow,
-    red, yellow ... targets inside the box [lo, hi] until window[1], and walks back to `park`."""
-    radius = float(rng.uniform(0.18, 0.24))
-    path = [PathPoint(xy=list(park), speed=float(rng.uniform(0.8, 1.6)))]
-    t = window[0]
-    order = ("green", "yellow", "red", "yellow")
-    while t < window[1]:
-        for zone in order:
-            xy = _draw_point(rng, lo, hi, bands[zone], radius)
-            t += float(np.hypot(*np.subtract(xy, path[-1].xy))) / path[-1].speed
-            point = PathPoint(
-                xy=xy,
-                speed=float(rng.uniform(0.6, 1.6)),
-                pause=float(rng.choice([0.0, 0.0, 0.5, 1.0])),
-            )
-            t += point.pause
-            path.append(point)
-            if t >= window[1]:
-                break
-    path.append(PathPoint(xy=list(park)))
-    return Operator(
-        name=name,
-        height=float(rng.uniform(1.55, 1.95)),
-        body_radius=radius,
-        head_radius=float(rng.uniform(*HEAD_RADIUS_RANGE_M)),
-        start_time=float(window[0]),
-        path=path,
-    )
-
-
-def make_evaluation_scenario(*, seed: int, frames: int, base: Scenario | None = None) -> Scenario:
-    """A rendered-perception scenario of `frames` camera frames: 1 to 3 operators walking, in view
-    of the camera, through green, yellow and red zones (drawn from `seed`).
-
-    People do not walk through one another: the view is split into a left and a right half
-    (|x| >= body radius + gap/2 each side), one operator per half at a time; a third operator
-    takes over the left half from the first half-way through the recording. Every path is
-    checked, and redrawn if two bodies ever come closer than MIN_OPERATOR_GAP_M. Operators keep
-    clear of the table, visit targets in each zone in turn with pauses, and wait out of view
-    when not on duty; heights 1.55-1.95 m, body radii 0.18-0.24 m, head radii
-    HEAD_RADIUS_RANGE_M, speeds 0.6-1.6 m/s.
-    """
-    scenario = dataclasses.replace(base or load_scenario(None), perception="rendered")
-    rng = np.random.default_rng([seed, 20261214])
-    ssm = scenario_ssm(scenario)
-    duration = frames / scenario.camera.fps
-    region = visible_region_xy(scenario, 1.95)
-    lo, hi = region.min(axis=0), region.max(axis=0)
-    bands = {"red": (0.0, ssm.S_a_m), "yellow": (ssm.S_a_m, ssm.S_b_m), "green": (ssm.S_b_m, 9.0)}
-    half_gap = 0.24 + MIN_OPERATOR_GAP_M / 2
-    halves = {
-        "left": (np.array([lo[0], lo[1]]), np.array([-half_gap, hi[1]])),
-        "right": (np.array([half_gap, lo[1]]), np.array([hi[0], hi[1]])),
-    }
-    park_y = lo[1] - 0.9  # out of view, beyond the image's far edge
-    count = int(rng.integers(1, 4))
-    if duration < 12.0:  # too short for the left half to change hands
-        count = min(count, 2)
-    duties = [("left", (-0.40, park_y), (float(rng.uniform(0.0, 2.0)), duration))]
-    if count >= 2:
-        duties.append(("right", (0.40, park_y), (float(rng.uniform(0.0, 4.0)), duration)))
-    if count == 3:  # the left half changes hands half-way
-        duties[0] = ("left", (-0.40, park_y), (duties[0][2][0], duration / 2))
-        duties.append(("left", (-0.95, park_y), (duration / 2 + 3.0, duration)))
-    times = np.arange(0.0, duration + 1e-9, 0.05)
-    operators: list[Operator] = []
-    walks: list[np.ndarray] = []
-    for i, (half, park, window) in enumerate(duties):
-        for _ in range(500):
-            operator = _draw_operator(
-                rng,
-                name=f"op{i}",
-                lo=halves[half][0],
-                hi=halves[half][1],
-                bands=bands,
-                park=park,
-                window=window,
-            )
-            xy = _walk(operator, times)
-            if all(
-                np.min(np.linalg.norm(xy - other_xy, axis=1))
-                >= operator.body_radius + other.body_radius + MIN_OPERATOR_GAP_M
-                for other_xy, other in zip(walks, operators, strict=True)
-            ):
-                operators.append(operator)
-                walks.append(xy)
-                break
-        else:
-            raise RuntimeError(f"seed {seed}: could not place operator {i} clear of the others")
-    return dataclasses.replace(scenario, operators=operators, duration=duration, random_seed=seed)
 
 
 def head_views(
