@@ -9,6 +9,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def distance_to_rectangle(p_xy: np.ndarray, rect: tuple) -> np.ndarray:
+    """Horizontal distance from points (..., 2) to a rectangle (x_min, x_max, y_min, y_max); 0 inside it."""
+    p = np.asarray(p_xy, dtype=float)
+    x_min, x_max, y_min, y_max = rect
+    dx = np.maximum(np.maximum(x_min - p[..., 0], p[..., 0] - x_max), 0.0)
+    dy = np.maximum(np.maximum(y_min - p[..., 1], p[..., 1] - y_max), 0.0)
+    return np.hypot(dx, dy)
+
+
 def guard_segments(guards) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """(start, end, guard index) of every straight piece of every guard's polyline."""
     pieces = []

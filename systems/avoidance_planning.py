@@ -34,6 +34,7 @@ from pydrake.multibody.tree import BodyIndex, SpatialInertia
 from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
 
+from barrierless.guards import distance_to_rectangle
 from barrierless.models import GRIPPER_MODEL_NAME, TCP_FRAME_NAME, UR3_MODEL_NAME, load_cell
 
 # Cylinder length: from the seen head top down past the floor (as SeenOperatorGeometry's).
@@ -80,15 +81,6 @@ class Obstacles:
         if self.walk_limit is None:
             return self.xy + self.velocity * float(t)
         return self.xy + self.velocity * np.minimum(float(t), self.walk_limit)[:, None]
-
-
-def distance_to_rectangle(p_xy: np.ndarray, rect: tuple) -> np.ndarray:
-    """Horizontal distance from points (..., 2) to a rectangle (x_min, x_max, y_min, y_max)."""
-    p = np.asarray(p_xy, dtype=float)
-    x_min, x_max, y_min, y_max = rect
-    dx = np.maximum(np.maximum(x_min - p[..., 0], p[..., 0] - x_max), 0.0)
-    dy = np.maximum(np.maximum(y_min - p[..., 1], p[..., 1] - y_max), 0.0)
-    return np.hypot(dx, dy)
 
 
 def walk_time_to_keep_out(

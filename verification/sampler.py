@@ -33,6 +33,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from barrierless.guards import distance_to_rectangle
 from barrierless.scenario import Operator, PathPoint, Scenario
 from barrierless.scenario_loading import MODELS_DIR, read_floor_bounds
 
@@ -70,15 +71,6 @@ def keep_out_footprint(scenario: Scenario) -> tuple:
     """The footprint nobody walks into: ``verification.keep_out``, else the table top."""
     keep_out = scenario.verification.keep_out
     return tuple(float(v) for v in keep_out) if keep_out else table_footprint()
-
-
-def distance_to_rectangle(p_xy: np.ndarray, rect: tuple) -> np.ndarray:
-    """Horizontal distance from points (..., 2) to a rectangle (0 inside it)."""
-    p = np.asarray(p_xy, dtype=float)
-    x_min, x_max, y_min, y_max = rect
-    dx = np.maximum(np.maximum(x_min - p[..., 0], p[..., 0] - x_max), 0.0)
-    dy = np.maximum(np.maximum(y_min - p[..., 1], p[..., 1] - y_max), 0.0)
-    return np.hypot(dx, dy)
 
 
 def walk_until_contact(
