@@ -3,10 +3,10 @@ short closed-loop evaluation of two rendered cameras."""
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform, RollPitchYaw
+from test_fused_perception import TWO_CAMERAS  # the walker from the south camera into the north
+from test_world_tracker import CELL  # the same two cameras, straight down, as footprints
 
 from barrierless.scenario import WorldTrackerConfig
-from barrierless.systems.world_tracker import CameraFootprint, CellGeometry
 from barrierless.verification.fused_metrics import (
     FusedFrame,
     ZoneGeometry,
@@ -21,23 +21,7 @@ from barrierless.verification.perception_eval import evaluate_recordings
 from barrierless.verification.zone_metrics import tracking_metrics, zone_pairs
 
 DT = 1.0 / 30
-K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
 GEOMETRY = ZoneGeometry(p_WBase_xy=np.zeros(2), S_a=0.8, S_b=1.55)
-
-
-def _footprint(x, y):
-    X_WC = RigidTransform(RollPitchYaw(np.pi, 0, 0), [x, y, 3.45])
-    return CameraFootprint(K=K, X_WC=X_WC, width=640, height=480, border_px=(8, 8, 4, 4))
-
-
-# Two straight-down cameras side by side along y: at 1.75 m y in [-1.38, 0.18] and [-0.18, 1.38].
-CELL = CellGeometry(
-    p_WBase_xy=np.zeros(2),
-    protective_radius=1.55,
-    human_speed=1.6,
-    head_radius=0.11,
-    footprints=(_footprint(0.0, -0.6), _footprint(0.0, 0.6)),
-)
 
 
 def _frame(t, people, seen, heads, tracks):
@@ -159,27 +143,6 @@ def test_a_fused_frame_survives_json():
     assert back.time == frame.time
     with pytest.raises(ValueError):
         fused_frame_from_json({**fused_frame_to_json(frame), "heads": [[1.0, 2.0]]})
-
-
-# test_fused_perception's two cameras: the walker passes beside the table from the south
-# camera's view into the north one's.
-TWO_CAMERAS = """
-perception: rendered
-duration: 3.0
-coverage: {allow_blind_regions: true}
-cameras:
-- config: {name: south, X_PB: {base_frame: world, translation: [0, -0.6, 3.45],
-           rotation: !Rpy {deg: [180, 0, 0]}}}
-- config: {name: north, X_PB: {base_frame: world, translation: [0, 0.6, 3.45],
-           rotation: !Rpy {deg: [180, 0, 0]}}}
-operators:
-- name: walker
-  height: 1.75
-  body_radius: 0.2
-  path:
-  - {xy: [0.85, -1.25], speed: 1.2}
-  - {xy: [0.85, 1.25]}
-"""
 
 
 def test_closed_loop_evaluation_of_two_cameras_per_camera_and_fused():
