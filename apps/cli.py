@@ -297,6 +297,14 @@ def make_parser() -> argparse.ArgumentParser:
         help="height of the robot base above the floor, m (default 0.75: the table); "
         "height_m in tracks.csv is measured from the floor",
     )
+    perceive.add_argument(
+        "--joints",
+        metavar="FILE",
+        help="CSV of the arm's joint positions per frame, header file,q0,q1,q2,q3,q4,q5 (the "
+        "PNG's name, radians base to wrist 3): runs the robot self-filter, which drops "
+        "detections on the arm or gripper of the scenario's cell model (without it, a "
+        "detection on the arm is reported as a head)",
+    )
     _add_scenario_args(perceive, default=None)
     perceive.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_threads_arg(perceive)

@@ -119,6 +119,8 @@ def cmd_perceive(args) -> int:
         config=scenario.perception_config,
         base_height=args.base_height,
         progress=not args.quiet,
+        joints_file=pathlib.Path(args.joints) if args.joints else None,
+        directives_url=scenario.directives_file,
     )
     for skip in summary["skipped"]:
         print(f"skipped frame {skip['frame']} ({skip['file']}): {skip['reason']}", file=sys.stderr)
@@ -130,6 +132,10 @@ def cmd_perceive(args) -> int:
     )
     print(f"  track rows per zone: {per_zone}")
     print(f"  median ms per frame: {stages}")
+    if summary["robot_filter"] is not None:
+        print(f"  detections on the robot dropped: {summary['robot_filter']['dropped_on_robot']}")
+    elif not args.joints:
+        print("  no robot self-filter (no --joints): a detection on the arm is reported as a head")
     print(f"  wrote {summary['tracks_csv']}")
     return 0
 

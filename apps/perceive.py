@@ -26,6 +26,7 @@ from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.head_suppression import suppress_duplicate_heads
 from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
 from barrierless.systems.position_estimator import PositionEstimator
+from barrierless.systems.robot_self_filter import RobotModelGeometry, points_on_robot
 from barrierless.systems.tracker import TrackerState, reported_tracks, sort_step
 from barrierless.zone_names import ZONE_NAMES, classify_distances
 
@@ -65,7 +66,9 @@ class OfflineChain:
     """Detector -> SORT -> position estimator -> zone classifier, frame by frame.
 
     ``head_model`` is the estimator's (:class:`PositionEstimator`): "ellipsoid" (default) or
-    "sphere" (the reference the benchmarks compare against).
+    "sphere" (the reference the benchmarks compare against). With ``robot`` (the controller's
+    model of the cell) and ``X_WC_robot`` (the camera's pose in that model's world), the robot
+    self-filter runs after the detector, posed by the joint positions each frame is given.
     """
 
     def __init__(
@@ -77,7 +80,13 @@ class OfflineChain:
         ssm: SsmResult,
         config: PerceptionConfig,
         head_model: str = "ellipsoid",
+        robot: RobotModelGeometry | None = None,
+        X_WC_robot: RigidTransform | None = None,
     ):
+        if (robot is None) != (X_WC_robot is None):
+            raise ValueError("robot and X_WC_robot go together")
+        self._robot, self._X_WC_robot = robot, X_WC_robot
+        self.dropped_on_robot = 0
         self._camera = camera
         self._K = intrinsic_matrix(camera)
         self._X_RC = X_RC
@@ -110,10 +119,25 @@ class OfflineChain:
         )
         self._memory = self._estimator.initial_memory()
 
-    def detect(self, depth_mm: np.ndarray) -> np.ndarray:
-        """The detector's (K, 3) ``[u, v, score]`` of one frame, one head per person (unless
-        ``detector.min_head_separation`` is 0)."""
+    def detect(self, depth_mm: np.ndarray, q_arm: np.ndarray | None = None) -> np.ndarray:
+        """The detector's (K, 3) ``[u, v, score]`` of one frame, without those on the robot
+        (when the chain has its model; ``q_arm`` is then the arm's joint positions at the
+        frame) and one head per person (unless ``detector.min_head_separation`` is 0)."""
         detections = self._raw_detect(depth_mm)
+        if self._robot is not None:
+            if q_arm is None:
+                raise ValueError("this chain filters the robot: give the frame's q_arm")
+            on_robot = points_on_robot(
+                detections,
+                depth_mm,
+                self._K,
+                self._X_WC_robot,
+                q_arm,
+                self._robot,
+                margin_m=self._config.detector.robot_margin,
+            )
+            self.dropped_on_robot += int(on_robot.sum())
+            detections = detections[~on_robot]
         separation = self._config.detector.min_head_separation
         if separation > 0:
             detections = suppress_duplicate_heads(
@@ -121,14 +145,19 @@ class OfflineChain:
             )
         return detections
 
-    def process(self, depth_mm: np.ndarray, detections: np.ndarray | None = None) -> ChainOutput:
+    def process(
+        self,
+        depth_mm: np.ndarray,
+        detections: np.ndarray | None = None,
+        q_arm: np.ndarray | None = None,
+    ) -> ChainOutput:
         """Runs one frame through every stage; with ``detections`` given (this chain's
         :meth:`detect` of the frame, e.g. shared between chains that differ after the
         detector) the detector is not run again and its time counts as 0."""
         seconds = {}
         t0 = time.perf_counter()
         if detections is None:
-            detections = self.detect(depth_mm)
+            detections = self.detect(depth_mm, q_arm)
         t1 = time.perf_counter()
         self._tracker_state = sort_step(
             self._tracker_state, detections, self._dt, self._config.tracker
@@ -166,6 +195,63 @@ def read_depth_png(path: pathlib.Path, *, width: int, height: int) -> tuple[np.n
     return image, ""
 
 
+JOINT_COLUMNS = ("q0", "q1", "q2", "q3", "q4", "q5")
+
+
+def read_joints_csv(path: pathlib.Path, frame_names: list[str]) -> dict[str, np.ndarray]:
+    """The arm's joint positions per frame from a CSV with the header ``file,q0,...,q5`` (the
+    PNG's name, then the six UR3 joint positions in radians, base to wrist 3, as the robot
+    measured them when the frame was taken).
+
+    Raises:
+        ScenarioError: no such file, a missing column, a value that is not a finite number, a
+            file named twice, or a frame of ``frame_names`` without a row (named).
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ScenarioError(str(path), "joints", str(path), "no such file")
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in ("file", *JOINT_COLUMNS) if c not in (reader.fieldnames or [])]
+        if missing:
+            raise ScenarioError(
+                str(path),
+                "header",
+                ",".join(reader.fieldnames or []),
+                f"lacks {', '.join(missing)}",
+            )
+        joints = {}
+        for line, row in enumerate(reader, start=2):
+            try:
+                q = np.array([float(row[c]) for c in JOINT_COLUMNS])
+            except (TypeError, ValueError):
+                bad = next(c for c in JOINT_COLUMNS if not _is_number(row[c]))
+                raise ScenarioError(
+                    f"{path}:{line}", bad, row[bad], "must be a number (radians)"
+                ) from None
+            if not np.isfinite(q).all():
+                bad = JOINT_COLUMNS[int(np.argmin(np.isfinite(q)))]
+                raise ScenarioError(f"{path}:{line}", bad, row[bad], "must be finite")
+            if row["file"] in joints:
+                raise ScenarioError(f"{path}:{line}", "file", row["file"], "named twice")
+            joints[row["file"]] = q
+    lacking = [name for name in frame_names if name not in joints]
+    if lacking:
+        more = f" and {len(lacking) - 3} more" if len(lacking) > 3 else ""
+        raise ScenarioError(
+            str(path), "file", ", ".join(lacking[:3]) + more, "no joint positions for these frames"
+        )
+    return joints
+
+
+def _is_number(text) -> bool:
+    try:
+        float(text)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 def perceive_folder(
     *,
     frames_dir: pathlib.Path,
@@ -175,6 +261,8 @@ def perceive_folder(
     config: PerceptionConfig,
     base_height: float = 0.75,
     progress: bool = True,
+    joints_file: pathlib.Path | None = None,
+    directives_url: str | None = None,
 ) -> dict:
     """Runs the chain over ``frames_dir/*.png`` (sorted by name) and writes out_dir/tracks.csv.
 
@@ -183,9 +271,13 @@ def perceive_folder(
     base), zone, predicted (1 = coasting through missed detections). Frames that cannot be
     read, or have the wrong dtype or size, are reported and skipped.
 
+    With ``joints_file`` (:func:`read_joints_csv`) the robot self-filter runs: a detection on
+    the arm or the gripper of the cell model ``directives_url``, posed by the frame's joint
+    positions, is dropped (unless ``detector.robot_margin`` is 0).
+
     Returns:
         A summary: frame counts, skipped frames with reasons, track count, rows per zone,
-        median seconds per stage.
+        median seconds per stage, and with joints the detections dropped on the robot.
     """
     camera = load_camera_file(camera_file)
     frames_dir = pathlib.Path(frames_dir)
@@ -199,7 +291,23 @@ def perceive_folder(
     # Work in the frame F under the base, on the floor: x, y as in the base frame, z from the
     # floor (heights are standing heights).
     X_FC = RigidTransform([0.0, 0.0, float(base_height)]) @ camera_pose(camera)
-    chain = OfflineChain(camera=camera, X_RC=X_FC, p_RBase_xy=[0.0, 0.0], ssm=ssm, config=config)
+    joints, robot, X_WC_robot = None, None, None
+    if joints_file is not None:
+        joints = read_joints_csv(joints_file, [p.name for p in paths])
+        if config.detector.robot_margin > 0:
+            from barrierless.models import CELL_DIRECTIVES_URL
+
+            robot = RobotModelGeometry(directives_url or CELL_DIRECTIVES_URL)
+            X_WC_robot = robot.X_WBase @ camera_pose(camera)
+    chain = OfflineChain(
+        camera=camera,
+        X_RC=X_FC,
+        p_RBase_xy=[0.0, 0.0],
+        ssm=ssm,
+        config=config,
+        robot=robot,
+        X_WC_robot=X_WC_robot,
+    )
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     skipped, timings, track_ids = [], {stage: [] for stage in STAGES}, set()
@@ -215,7 +323,7 @@ def perceive_folder(
             if depth is None:
                 skipped.append({"frame": index, "file": path.name, "reason": why})
                 continue
-            result = chain.process(depth)
+            result = chain.process(depth, q_arm=None if joints is None else joints[path.name])
             for stage in STAGES:
                 timings[stage].append(result.seconds[stage])
             for estimate, zone in zip(result.estimates, result.zones, strict=True):
@@ -243,4 +351,9 @@ def perceive_folder(
             s: 1000 * float(np.median(v)) if v else float("nan") for s, v in timings.items()
         },
         "tracks_csv": str(out_dir / "tracks.csv"),
+        "robot_filter": (
+            {"joints": str(joints_file), "dropped_on_robot": chain.dropped_on_robot}
+            if robot is not None
+            else None
+        ),
     }

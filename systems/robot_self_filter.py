@@ -17,8 +17,9 @@ then the separation is already below any protective distance, and every stop has
 asked for by the zones; a head seen beside, below or above the arm stays. A head hidden under
 the arm is not seen by any detector. A detection without depth around its pixel is kept (the
 cautious side). The filter does nothing for the perception surrogate (which never reports
-the robot) and cannot run in `perceive` (no joint positions); it needs the controller's model
-to match the real robot, as the dynamic modes do.
+the robot); in `perceive` it runs when the recording comes with the arm's joint positions
+(``--joints``). It needs the controller's model to match the real robot, as the dynamic modes
+do.
 
 :class:`RobotSelfFilter` is the LeafSystem between the detector and one head per person.
 """
@@ -61,6 +62,9 @@ class RobotModelGeometry:
                 self._robot_ids.update(self._plant.GetCollisionGeometriesForBody(body))
         if not self._robot_ids:
             raise ValueError(f"{directives_url!r}: the robot has no collision geometry")
+        base = self._plant.GetFrameByName("base_link", self._arm)
+        self.X_WBase = base.CalcPoseInWorld(self._plant_context)
+        """The arm's base in the model's world (the floor under it)."""
 
     def distances(self, q_arm: np.ndarray, points_W: np.ndarray, threshold: float) -> np.ndarray:
         """Signed distance of each point to the nearest robot geometry, capped at ``threshold``

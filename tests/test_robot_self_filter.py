@@ -139,3 +139,121 @@ def test_every_camera_chain_has_the_filter_and_reads_the_measured_joints(scenari
     _, names, inputs = build("{perception_config: {detector: {robot_margin: 0}}}")
     assert not any(n.startswith("robot_self_filter") for n in names)
     assert "ur3.position_measured" not in inputs
+
+
+def _arm_and_head_frame(frames):
+    """The first rendered frame that shows both the arm and a head, with one interior pixel
+    of each as detection rows."""
+    K, rendered = frames
+    arm_labels = np.array(sorted(robot_labels()))
+    rng = np.random.default_rng(3)
+    for depth, labels, X_WC, q in rendered:
+        arm = _interior_pixels(np.isin(labels, arm_labels), depth, rng, 1)
+        head = _interior_pixels(labels >= FIRST_HEAD_LABEL, depth, rng, 1)
+        if len(arm) and len(head):
+            return depth, X_WC, q, arm, head
+    raise AssertionError("no frame with both the arm and a head in view")
+
+
+def test_offline_chain_filters_the_robot_with_the_frames_joints(frames, robot):
+    """`perceive`'s chain: with the cell model and the frame's joints the detection on the arm
+    is dropped and the head kept; without the model both stay; joints are then required."""
+    from barrierless.apps.perceive import OfflineChain
+    from barrierless.scenario import scenario_ssm
+
+    depth, X_WC, q, arm, head = _arm_and_head_frame(frames)
+    scenario = load_scenario(
+        scenario_text="{perception_config: {detector: {min_head_separation: 0}}}"
+    )
+    common = dict(
+        camera=default_camera(),
+        X_RC=X_WC,
+        p_RBase_xy=[0.0, 0.0],
+        ssm=scenario_ssm(scenario),
+        config=scenario.perception_config,
+    )
+    filtered = OfflineChain(**common, robot=robot, X_WC_robot=X_WC)
+    plain = OfflineChain(**common)
+    for chain in (filtered, plain):
+        chain._raw_detect = lambda _depth: np.vstack([arm, head])
+    np.testing.assert_array_equal(filtered.detect(depth, q), head)
+    assert filtered.dropped_on_robot == 1
+    np.testing.assert_array_equal(plain.detect(depth), np.vstack([arm, head]))
+    with pytest.raises(ValueError, match="q_arm"):
+        filtered.detect(depth)
+
+
+def test_perceive_folder_runs_the_filter_from_a_joints_file(frames, tmp_path, monkeypatch):
+    """End to end through `perceive_folder`: frames as PNG, the camera file in the robot base
+    frame, the joints CSV; a detector that fires on the arm and a head in every frame."""
+    from pydrake.common.schema import Transform
+    from pydrake.common.yaml import yaml_dump_typed
+
+    import barrierless.apps.perceive as perceive
+    from barrierless.scenario import scenario_ssm
+
+    depth, X_WC, q, arm, head = _arm_and_head_frame(frames)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(folder / f"f{k}.png"), depth)
+    camera = default_camera()
+    _, depth_camera = camera.MakeCameras()
+    X_BaseBody = (
+        RobotModelGeometry(CELL_DIRECTIVES_URL).X_WBase.inverse()
+        @ X_WC
+        @ depth_camera.core().sensor_pose_in_camera_body().inverse()
+    )
+    camera.X_PB = Transform(X_BaseBody)
+    camera_file = tmp_path / "camera.yaml"
+    camera_file.write_text(yaml_dump_typed(camera))
+    joints_file = tmp_path / "joints.csv"
+    joints_file.write_text(
+        "file,q0,q1,q2,q3,q4,q5\n"
+        + "".join(f"f{k}.png," + ",".join(f"{v:.12g}" for v in q) + "\n" for k in range(3))
+    )
+
+    class FiresOnTheArm:
+        def detect(self, _depth, _threshold):
+            return np.vstack([arm, head])
+
+    monkeypatch.setattr(
+        perceive.HeadDetectorModel, "load", staticmethod(lambda _w: FiresOnTheArm())
+    )
+    scenario = load_scenario()
+    kwargs = dict(
+        frames_dir=folder,
+        camera_file=camera_file,
+        ssm=scenario_ssm(scenario),
+        config=scenario.perception_config,
+        progress=False,
+    )
+    summary = perceive.perceive_folder(out_dir=tmp_path / "with", joints_file=joints_file, **kwargs)
+    assert summary["robot_filter"]["dropped_on_robot"] == 3
+    assert summary["tracks"] == 1
+    without = perceive.perceive_folder(out_dir=tmp_path / "without", **kwargs)
+    assert without["robot_filter"] is None
+
+
+@pytest.mark.parametrize(
+    "text, field, value",
+    [
+        ("file,q0,q1,q2,q3,q4\nf0.png,0,0,0,0,0\n", "header", "q5"),
+        ("file,q0,q1,q2,q3,q4,q5\nf0.png,0,0,x,0,0,0\n", "q2", "x"),
+        ("file,q0,q1,q2,q3,q4,q5\nf0.png,0,0,0,0,0,nan\n", "q5", "nan"),
+        ("file,q0,q1,q2,q3,q4,q5\nf0.png,0,0,0,0,0,0\nf0.png,0,0,0,0,0,0\n", "file", "twice"),
+        ("file,q0,q1,q2,q3,q4,q5\nf0.png,0,0,0,0,0,0\n", "file", "f1.png"),
+    ],
+)
+def test_bad_joints_files_are_refused_naming_the_field(tmp_path, text, field, value):
+    from barrierless.apps.perceive import read_joints_csv
+    from barrierless.scenario import ScenarioError
+
+    path = tmp_path / "joints.csv"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as caught:
+        read_joints_csv(path, ["f0.png", "f1.png"])
+    assert "joints.csv" in str(caught.value)
+    assert field in str(caught.value) and value in str(caught.value), str(caught.value)
+    with pytest.raises(ScenarioError, match="no such file"):
+        read_joints_csv(tmp_path / "none.csv", ["f0.png"])
