@@ -9,6 +9,11 @@ Kolmogorov-Smirnov test. The rendered runs dominate the time (about 1.5x slower 
 on this 2-core machine).
 
     python benchmarks/compare_surrogate.py [--trials 16] [--duration 8] [--seed 0]
+        [--scenario covered_cell --bearings -180 180]
+
+With ``--scenario covered_cell`` (five cameras) both runs use the fused chain: rendered, the
+cameras, batched CNN, locator and world tracker; surrogate, the fused surrogate's heads and
+the same world tracker.
 """
 
 import argparse
@@ -26,12 +31,13 @@ from barrierless.scenario import Operator, PathPoint
 from barrierless.scenario_loading import load_scenario
 
 
-def draw_walkers(count: int, seed: int) -> list[Operator]:
-    """Walkers from 2.6 m out, bearings -150..-30 deg (the camera's side), to the table's edge."""
+def draw_walkers(count: int, seed: int, bearings_deg=(-150.0, -30.0)) -> list[Operator]:
+    """Walkers from 2.6 m out, bearings uniform over ``bearings_deg`` (default -150..-30 deg,
+    the default camera's side), to the table's edge."""
     rng = np.random.default_rng(seed)
     walkers = []
     for k in range(count):
-        bearing = math.radians(rng.uniform(-150.0, -30.0))
+        bearing = math.radians(rng.uniform(*bearings_deg))
         direction = np.array([math.cos(bearing), math.sin(bearing)])
         speed = float(rng.uniform(1.2, 1.8))
         start, end = 2.6 * direction, 0.72 * direction
@@ -59,12 +65,23 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=8.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    parser.add_argument(
+        "--scenario", default=None, help="the cell (default: the built-in default cell)"
+    )
+    parser.add_argument(
+        "--bearings",
+        type=float,
+        nargs=2,
+        default=(-150.0, -30.0),
+        metavar=("LOW", "HIGH"),
+        help="walkers' bearings, deg (default -150 -30: the default camera's side)",
+    )
     args = parser.parse_args()
-    walkers = draw_walkers(args.trials, args.seed)
+    walkers = draw_walkers(args.trials, args.seed, tuple(args.bearings))
     results = {}
     for perception in ("surrogate", "rendered"):
         scenario = load_scenario(
-            None, scenario_text=f"{{perception: {perception}, duration: {args.duration}}}"
+            args.scenario, scenario_text=f"{{perception: {perception}, duration: {args.duration}}}"
         )
         scenario = dataclasses.replace(scenario, operators=walkers[:1])
         runner = TrialRunner(build_cell(scenario))
@@ -77,7 +94,10 @@ def main() -> None:
         }
     s, r = (np.array(results[p]["min_separation_m"]) for p in ("surrogate", "rendered"))
     test = ks_2samp(s, r)
-    print(f"{args.trials} trials of {args.duration:g} s, default cell, walkers on the seen side:")
+    print(
+        f"{args.trials} trials of {args.duration:g} s, {args.scenario or 'default cell'}, "
+        f"walkers from bearings {args.bearings[0]:g}..{args.bearings[1]:g} deg:"
+    )
     print("  trial  rendered  surrogate  diff (m)  stops r/s")
     for k in range(args.trials):
         print(

@@ -18,13 +18,18 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ZeroOrderHold
 
 from barrierless.diagrams.station import POSITION_MEASURED, camera_port_name
+from barrierless.models import resolve_weights_path
 from barrierless.scenario import Scenario, camera_rate, protective_radius, scene_cameras
 from barrierless.systems.combined_head_detector import CombinedHeadDetector
+from barrierless.systems.fused_surrogate import SurrogateHeads
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_locator import HeadLocator
 from barrierless.systems.head_suppression import OneHeadPerPerson
+from barrierless.systems.operators import STATE_SIZE
+from barrierless.systems.perception_surrogate import SurrogateStatistics
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.robot_self_filter import RobotSelfFilter
 from barrierless.systems.world_tracker import CameraFootprint, CellGeometry, WorldTracker
@@ -216,3 +221,51 @@ def add_fused_perception(
     builder.ExportOutput(locator.GetOutputPort("heads"), "perception.heads")
     builder.ExportOutput(tracker.GetOutputPort("tracks"), "perception.tracks")
     return tracker.GetOutputPort("operator_states"), config.max_operators
+
+
+def add_fused_perception_surrogate(
+    builder: DiagramBuilder, scenario: Scenario, model: RobotModel, num_operators: int
+):
+    """The fused chain's stand-in: true states held at each capture -> :class:`SurrogateHeads`
+    (named ``perception_surrogate``, its seed set per trial) -> the same WorldTracker as the
+    rendered fused chain.
+
+    Returns:
+        (the true-states input port to export, the operator_states output port, its slots).
+    """
+    config = scenario.perception_config
+    fps, capture_offset = camera_rate(scenario)
+    cell = cell_geometry(scenario, model)
+    at_capture = builder.AddNamedSystem(
+        "truth_at_capture",
+        ZeroOrderHold(1.0 / fps, STATE_SIZE * num_operators, capture_offset),
+    )
+    heads = builder.AddNamedSystem(
+        "perception_surrogate",
+        SurrogateHeads(
+            statistics=SurrogateStatistics.load(resolve_weights_path(config.surrogate)),
+            num_operators=num_operators,
+            cameras=list(cell.footprints),
+            head_radius=config.head_radius,
+            period=1.0 / fps,
+            capture_offset=capture_offset,
+            seed=scenario.random_seed,
+        ),
+    )
+    tracker = builder.AddNamedSystem(
+        "world_tracker",
+        WorldTracker(
+            config=config.world_tracker,
+            cell=cell,
+            max_operators=config.max_operators,
+            period=1.0 / fps,
+            offset=capture_offset + config.processing_latency,
+        ),
+    )
+    builder.Connect(at_capture.get_output_port(), heads.GetInputPort("true_states"))
+    builder.Connect(heads.GetOutputPort("heads"), tracker.GetInputPort("heads"))
+    return (
+        at_capture.get_input_port(),
+        tracker.GetOutputPort("operator_states"),
+        config.max_operators,
+    )

@@ -39,7 +39,11 @@ from pydrake.systems.primitives import ZeroOrderHold
 
 from barrierless.diagrams.avoidance import add_avoidance_replanner
 from barrierless.diagrams.dynamic_zones import add_link_clearance
-from barrierless.diagrams.fused_perception import add_detection_stages, add_fused_perception
+from barrierless.diagrams.fused_perception import (
+    add_detection_stages,
+    add_fused_perception,
+    add_fused_perception_surrogate,
+)
 from barrierless.diagrams.routine import plan_routine_waypoints
 from barrierless.diagrams.station import (
     POSITION_MEASURED,
@@ -233,11 +237,19 @@ def _add_rendered_perception(
 def _add_perception_surrogate(
     builder: DiagramBuilder, scenario: Scenario, model: RobotModel, num_operators: int
 ):
-    """The rendered chain's stand-in: true states sampled at each capture -> PerceptionSurrogate.
+    """The rendered chain's stand-in: true states sampled at each capture -> PerceptionSurrogate;
+    for the fused chain (several cameras, or ``fusion: world``) its own stand-in
+    (:func:`add_fused_perception_surrogate`).
 
     Returns the seen-states output port and its slot count.
     """
     config = scenario.perception_config
+    if uses_world_tracker(scenario):
+        true_states, seen, slots = add_fused_perception_surrogate(
+            builder, scenario, model, num_operators
+        )
+        builder.ExportInput(true_states, GROUND_TRUTH_INPUT)
+        return seen, slots
     camera = scenario_cameras(scenario)[0]
     K, X_WC = model.camera_poses[camera.name]
     intrinsics = camera_intrinsics(camera)

@@ -1,0 +1,156 @@
+"""The perception surrogate of a cell with several cameras: world heads for the real tracker.
+
+The fused chain (:mod:`barrierless.diagrams.fused_perception`) renders every camera, detects,
+filters and locates heads in the world, and one :class:`~barrierless.systems.world_tracker.
+WorldTracker` makes tracks of them (fusion, hand-overs, the lost-track rule). Its surrogate
+replaces only what costs: :class:`SurrogateHeads` draws, from the true operator states, the world
+heads the locator would give, and the *same* WorldTracker tracks them. So fusion, identities,
+holding a lost person and the edge rule are the real code's, not a model of it.
+
+Per frame-set and per camera, with the one-camera statistics of ``fit-surrogate``
+(:class:`~barrierless.systems.perception_surrogate.SurrogateStatistics`):
+
+- a head is detected by a camera with the probability its visibility in *that* camera's image
+  gives (the share of its disc inside the valid depth area, its distance from that area's
+  edge); out of a camera's view, never. Draws are independent per camera; occlusion is not
+  modelled (as in the one-camera surrogate);
+- each detection is a head at the true position plus the fitted horizontal bias and Gaussian
+  error, and the true crown height plus the fitted height bias and error, drawn per camera;
+  the world tracker averages the cameras that see one person, as it averages the locator's.
+
+Randomness: frame-set k draws from ``SeedSequence([seed, k])``, the seed a numeric parameter
+(:meth:`SurrogateHeads.set_seed`), so a trial replays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from barrierless.systems.operators import STATE_SIZE
+from barrierless.systems.perception_surrogate import SurrogateStatistics, head_visibility
+from barrierless.systems.pinhole import camera_from_world, check_intrinsics, project_with
+from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
+
+# A frame-set's index from the time it is read (between its capture and the next one).
+_FRAME_EPS = 1e-9
+
+
+class SurrogateHeads(LeafSystem):
+    """World heads as the fused chain's locator gives them, drawn from the truth.
+
+    .. pydrake_system::
+        name: SurrogateHeads
+        input_ports:
+        - true_states
+        output_ports:
+        - heads
+
+    ``true_states``: STATE_SIZE per true operator (x, y, head-top height, present), held from
+    the latest capture. ``heads``: (M, 8) :data:`HEAD_COLUMNS` rows of the frame-set captured
+    last (``camera`` the camera's index, ``u, v`` the true head centre's pixel, ``score`` 1).
+    The output is a function of the input, the time (which frame-set) and the seed: it holds
+    no state, so a tracker that updates at any instant between two captures reads the heads of
+    the earlier one.
+    """
+
+    def __init__(
+        self,
+        *,
+        statistics: SurrogateStatistics,
+        num_operators: int,
+        cameras: list[CameraFootprint],
+        head_radius: float,
+        period: float,
+        capture_offset: float,
+        seed: int = 0,
+    ):
+        super().__init__()
+        if not period > 0:
+            raise ValueError(f"period={period!r} must be > 0")
+        if not cameras:
+            raise ValueError("cameras is empty: the fused surrogate needs at least one")
+        if not head_radius > 0:
+            raise ValueError(f"head_radius={head_radius!r} must be > 0")
+        self._stats = statistics
+        self._n = int(num_operators)
+        self._cameras = [
+            (
+                check_intrinsics(c.K),
+                camera_from_world(c.X_WC),
+                c.X_WC.inverse(),
+                (int(c.width), int(c.height)),
+                list(c.border_px),
+            )
+            for c in cameras
+        ]
+        self._head_radius = float(head_radius)
+        self._period = float(period)
+        self._capture_offset = float(capture_offset)
+        self._bias = np.asarray(statistics.horizontal_bias_m, dtype=float)
+        self._chol = np.linalg.cholesky(
+            np.asarray(statistics.horizontal_covariance_m2) + 1e-18 * np.eye(2)
+        )
+        self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
+        self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self.DeclareAbstractOutputPort(
+            "heads", lambda: AbstractValue.Make(np.zeros((0, len(HEAD_COLUMNS)))), self._CalcHeads
+        )
+
+    @property
+    def num_cameras(self) -> int:
+        return len(self._cameras)
+
+    def set_seed(self, context: Context, seed: int) -> None:
+        """Sets the seed of the per-frame-set generators in this system's Context."""
+        if int(seed) != seed or seed < 0:
+            raise ValueError(f"seed={seed!r} must be an integer >= 0")
+        context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
+
+    def get_seed(self, context: Context) -> int:
+        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
+
+    def frame_index(self, t: float) -> int:
+        """The frame-set captured last at time t (0 before the first capture)."""
+        return max(int(np.floor((t - self._capture_offset) / self._period + _FRAME_EPS)), 0)
+
+    def heads_of(self, truth: np.ndarray, seed: int, frame: int) -> np.ndarray:
+        """The (M, 8) heads of frame-set ``frame`` for the true states (n, STATE_SIZE)."""
+        truth = np.asarray(truth, dtype=float).reshape(self._n, STATE_SIZE)
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, frame])))
+        draws = rng.random((self._n, len(self._cameras)))
+        noise = rng.standard_normal((self._n, len(self._cameras), 3))
+        present = truth[:, 3] > 0.5
+        rows = []
+        if not present.any():
+            return np.zeros((0, len(HEAD_COLUMNS)))
+        centres = truth[:, :3].copy()  # head centres: a head radius below the head's top
+        centres[:, 2] -= self._head_radius
+        for c, (K, T_CW, X_CW, (width, height), border) in enumerate(self._cameras):
+            uv = project_with(K, T_CW, centres)
+            depth = X_CW.multiply(centres.T)[2]
+            radius_px = K[0, 0] * self._head_radius / np.maximum(depth, 1e-6)
+            visible, edge = head_visibility(
+                uv, radius_px, width=width, height=height, border_px=border
+            )
+            visible = np.where(depth > 0, visible, 0.0)
+            seen = present & (draws[:, c] < self._stats.probability(visible, edge))
+            for i in np.flatnonzero(seen):
+                xy = truth[i, :2] + self._bias + self._chol @ noise[i, c, :2]
+                crown = (
+                    truth[i, 2]
+                    + self._stats.height_bias_m
+                    + self._stats.height_sigma_m * noise[i, c, 2]
+                )
+                rows.append([xy[0], xy[1], crown, 1.0, float(c), uv[i, 0], uv[i, 1], 1.0])
+        return np.array(rows, dtype=float).reshape(-1, len(HEAD_COLUMNS))
+
+    def _CalcHeads(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(
+            self.heads_of(
+                self._true_port.Eval(context),
+                self.get_seed(context),
+                self.frame_index(context.get_time()),
+            )
+        )
