@@ -239,6 +239,13 @@ def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> 
     print(
         f"head position error: mean {100 * e['mean']:.2f} cm, 95th percentile {100 * e['p95']:.2f} cm"
     )
+    split = e.get("per_person")
+    if split and split["people"]:
+        print(
+            f"  of it, a constant offset per person: mean {100 * split['offset_mean']:.2f} cm, "
+            f"max {100 * split['offset_max']:.2f} cm over {split['people']} people; "
+            f"frame-to-frame spread about it: mean {100 * split['spread_mean']:.2f} cm"
+        )
     print(
         f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}, {args.family} family), "
         f"{metrics['frames']} frames, {metrics['pairs']} frame-operator pairs; report in {out}/"

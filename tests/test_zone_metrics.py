@@ -9,6 +9,7 @@ from barrierless.verification.zone_metrics import (
     detection_metrics,
     lower_confidence_bound,
     per_zone_metrics,
+    position_error_split,
     position_errors,
     record_from_json,
     record_to_json,
@@ -166,3 +167,22 @@ def test_records_survive_a_json_round_trip():
     del data["true_height"], data["track_height"]
     old = record_from_json(data)
     assert old.true_height is None and old.track_height is None
+
+
+def test_the_head_error_splits_into_an_offset_per_person_and_its_spread():
+    """Person 0 is seen 2 cm east of the truth every frame; person 1 alternates 1 mm north and
+    south of it: offsets 2 cm and 0, spreads 0 and 1 mm."""
+    frames = []
+    for k in range(4):
+        truth = [[1.0 + 0.1 * k, 0.0], [-1.0, 0.5]]
+        dy = 0.001 if k % 2 else -0.001
+        seen = [[1.02 + 0.1 * k, 0.0], [-1.0, 0.5 + dy]]
+        frames.append(frame(truth, ["yellow"] * 2, [True, True], seen, ["yellow"] * 2))
+    split = position_error_split([frames])
+    assert split["people"] == 2
+    assert split["offset_max"] == pytest.approx(0.02)
+    assert split["offset_mean"] == pytest.approx(0.01)
+    assert split["spread_mean"] == pytest.approx(0.0005)
+    # Per recording: the same operator index in another recording is another person.
+    assert position_error_split([frames, frames])["people"] == 4
+    assert position_error_split([[]])["people"] == 0

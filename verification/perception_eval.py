@@ -31,6 +31,7 @@ from barrierless.verification.zone_metrics import (
     confusion_matrix,
     detection_metrics,
     per_zone_metrics,
+    position_error_split,
     position_errors,
     record_from_json,
     record_to_json,
@@ -285,6 +286,7 @@ def evaluate_recordings(
             "p95": float(np.percentile(errors, 95)) if errors.size else float("nan"),
             "max": float(errors.max()) if errors.size else float("nan"),
             "samples": int(errors.size),
+            "per_person": position_error_split(recordings),
         },
     }
     if len(recordings) > 1:

@@ -185,6 +185,45 @@ def position_errors(records: list[FrameRecord]) -> np.ndarray:
     return np.asarray(errors)
 
 
+def position_error_split(recordings: list[list[FrameRecord]]) -> dict[str, float]:
+    """How much of the horizontal head error is a constant offset per person and how much
+    varies from frame to frame.
+
+    Per person (operator index within a recording), over the frames where a track is matched to
+    him in view: the offset is the mean error vector, the spread the mean distance of each
+    frame's error from it. Returns the mean, 95th percentile and max of the offsets' lengths,
+    the mean spread (each over people), and the people counted.
+    """
+    offsets, spreads = [], []
+    for records in recordings:
+        vectors: dict[int, list[np.ndarray]] = {}
+        for r in records:
+            for i, j in match_tracks(r):
+                if r.in_view[i]:
+                    vectors.setdefault(int(i), []).append(r.track_xy[j] - r.true_xy[i])
+        for errors in vectors.values():
+            e = np.asarray(errors, dtype=float)
+            offset = e.mean(axis=0)
+            offsets.append(float(np.linalg.norm(offset)))
+            spreads.append(float(np.linalg.norm(e - offset, axis=1).mean()))
+    if not offsets:
+        nan = float("nan")
+        return {
+            "offset_mean": nan,
+            "offset_p95": nan,
+            "offset_max": nan,
+            "spread_mean": nan,
+            "people": 0,
+        }
+    return {
+        "offset_mean": float(np.mean(offsets)),
+        "offset_p95": float(np.percentile(offsets, 95)),
+        "offset_max": float(np.max(offsets)),
+        "spread_mean": float(np.mean(spreads)),
+        "people": len(offsets),
+    }
+
+
 def tracking_metrics(records: list[FrameRecord]) -> dict[str, float]:
     """MOTA, IDF1 and identity switches (motmetrics) over in-view operators and all tracks,
     horizontal distance in metres, matches beyond MATCH_RADIUS_M not allowed."""
