@@ -152,6 +152,35 @@ def test_never_reports_the_robot_on_the_scene_generators_frames():
     assert wanted >= 20 and found / wanted >= 0.5, (found, wanted)
 
 
+def test_with_the_robot_self_filter_the_robot_is_never_reported():
+    """The chain as the cell runs it: the baseline, then the robot self-filter posed from the
+    rendered joints. The baseline alone takes a link for a head in frame 17 (the strict xfail
+    above); the filter drops it, and no detection on the arm or gripper is left in 30 frames."""
+    from barrierless.learning.scenes import SceneGenerator
+    from barrierless.learning.validation import robot_labels
+    from barrierless.models import CELL_DIRECTIVES_URL
+    from barrierless.scenario import DepthNoise, default_camera
+    from barrierless.systems.robot_self_filter import RobotModelGeometry, points_on_robot
+
+    generator = SceneGenerator(default_camera(), DepthNoise())
+    robot = RobotModelGeometry(CELL_DIRECTIVES_URL)
+    arm = np.array(sorted(robot_labels()))
+    on_arm_raw = reported_on_arm = arm_pixels = 0
+    for i in range(30):
+        depth, _, _, labels, X_WC = generator.frame(np.random.default_rng([4242, i]), True)
+        q = generator.plant.GetPositions(generator.plant_context, generator.arm).copy()
+        detections = detect_heads_geometric(depth, generator.K, X_WC)
+        dropped = points_on_robot(detections, depth, generator.K, X_WC, q, robot)
+        arm_pixels += int(np.isin(labels, arm).sum())
+        for (u, v, _), drop in zip(detections, dropped, strict=True):
+            patch = labels[int(v) - 2 : int(v) + 3, int(u) - 2 : int(u) + 3]
+            if np.isin(patch, arm).mean() > 0.5:
+                on_arm_raw += 1
+                reported_on_arm += not drop
+    assert arm_pixels > 30 * 2000  # the arm is in view
+    assert reported_on_arm == 0, (on_arm_raw, reported_on_arm)
+
+
 def test_the_cell_with_the_geometric_detector_sees_every_head(three_people_records):
     from barrierless.verification.zone_metrics import detection_metrics
 
