@@ -575,5 +575,17 @@ def validate_scenario(
 
 
 def scenario_to_yaml(scenario: Scenario) -> str:
-    """The scenario as YAML text (what a run actually used), loadable again with load_scenario."""
-    return yaml_dump_typed(scenario)
+    """The scenario as YAML text (what a run actually used), loadable again with load_scenario.
+
+    With ``cameras`` the unused single-camera fields (their defaults) are left out: the loader
+    refuses a text that gives both."""
+    text = yaml_dump_typed(scenario)
+    if not scenario.cameras:
+        return text
+    kept, skipping = [], False
+    for line in text.splitlines(keepends=True):
+        if line[:1] not in (" ", "\t", "\n", "#", "-") and line.strip():
+            skipping = line.split(":", 1)[0] in _SINGLE_CAMERA_FIELDS
+        if not skipping:
+            kept.append(line)
+    return "".join(kept)

@@ -31,8 +31,11 @@ def test_override_text_replaces_fields():
     assert scenario_ssm(changed).S_a_m < scenario_ssm(base).S_a_m
 
 
-def test_dumped_scenario_loads_back(tmp_path):
-    scenario = load_scenario("two_operators", scenario_text="{duration: 2.5}")
+@pytest.mark.parametrize("name", ["two_operators", "covered_cell"])
+def test_dumped_scenario_loads_back(tmp_path, name):
+    """As `simulate` writes scenario.yaml and `verify` keeps its spec; with several cameras the
+    unused single-camera fields are left out (the loader refuses both at once)."""
+    scenario = load_scenario(name, scenario_text="{duration: 2.5}")
     path = tmp_path / "as_run.yaml"
     path.write_text(scenario_to_yaml(scenario))
     assert scenario_to_yaml(load_scenario(str(path))) == scenario_to_yaml(scenario)

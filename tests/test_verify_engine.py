@@ -42,6 +42,18 @@ def test_a_trial_is_the_same_alone_or_inside_a_batch(tmp_path):
     assert len({json.dumps(r["walkers"]) for r in batch}) == 4
 
 
+def test_a_cell_with_several_cameras_verifies_through_the_fused_surrogate(tmp_path):
+    """covered_cell (five cameras): the spec's YAML loads back, and a trial replays alone."""
+    scenario = load_scenario(
+        "covered_cell", scenario_text="{perception: surrogate, station: {arm: kinematic}}"
+    )
+    spec = RunSpec.from_scenario(scenario, seed=3, duration=2.0, name="covered")
+    assert len(spec.scenario().cameras) == 5
+    batch = run_verification(spec, tmp_path / "run", trials=2, progress=False)
+    engine.forget_cells()
+    assert _without_timing([run_trial(spec, 1)]) == _without_timing([batch[1]])
+
+
 def test_resume_equals_an_uninterrupted_run(tmp_path):
     spec = _spec()
     whole = run_verification(spec, tmp_path / "whole", trials=5, progress=False)
