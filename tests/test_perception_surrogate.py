@@ -367,3 +367,41 @@ def test_head_visibility_equals_the_point_by_point_count():
     assert (visible == 1.0).sum() > 100 and (visible == 0.0).sum() > 100
     assert ((visible > 0) & (visible < 1)).sum() > 100
     assert head_visibility(np.zeros((0, 2)), np.zeros(0), **size)[0].shape == (0,)
+
+
+def test_surrogate_and_rendered_agree_on_a_small_batch():
+    """Issue 9's check, in small (benchmarks/compare_surrogate.py runs 16): walkers straight at
+    the table from the side the default camera sees, each trial run with the rendered chain and
+    with the surrogate, the same seed: the same stops, the least separations within 2 cm (the
+    surrogate's horizontal error is millimetres; a stop a frame apart moves the arm by about
+    a centimetre)."""
+    from barrierless.diagrams.cell import build_cell
+    from barrierless.diagrams.simulate import TrialRunner
+    from barrierless.scenario import Operator, PathPoint
+
+    walkers = []
+    for k, (bearing, speed) in enumerate([(-115.0, 1.6), (-70.0, 1.3)]):
+        direction = np.array([np.cos(np.radians(bearing)), np.sin(np.radians(bearing))])
+        walkers.append(
+            Operator(
+                name=f"walker_{k}",
+                height=1.75,
+                body_radius=0.22,
+                start_time=0.3,
+                path=[
+                    PathPoint(xy=(2.2 * direction).tolist(), speed=speed),
+                    PathPoint(xy=(0.72 * direction).tolist(), pause=3.0),
+                ],
+            )
+        )
+    results = {}
+    for perception in ("rendered", "surrogate"):
+        scenario = load_scenario(scenario_text=f"{{perception: {perception}, duration: 2.5}}")
+        runner = TrialRunner(build_cell(dataclasses.replace(scenario, operators=walkers[:1])))
+        logs = [runner.run(operators=[w], seed=1000 + k) for k, w in enumerate(walkers)]
+        results[perception] = [(log.min_separation, log.stop_count) for log in logs]
+    for (rendered, rendered_stops), (surrogate, surrogate_stops) in zip(
+        results["rendered"], results["surrogate"], strict=True
+    ):
+        assert rendered_stops == surrogate_stops >= 1
+        assert abs(rendered - surrogate) < 0.02, results
