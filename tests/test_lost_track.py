@@ -5,6 +5,9 @@ The one default camera sees only the -y side of the base. The walker comes up be
 from -y, is last seen in red near y = 0 and stands on, unseen, in the blind +y side (truly in
 yellow). SORT in the image (fusion "auto") drops him after max_age frames: nobody is seen and
 the arm would resume beside him. The world tracker (fusion "world") holds him in red.
+
+The same with an occluder: a tall screen between the camera and the walker hides him inside
+the protective area, and the coverage check sees that shadow as blind.
 """
 
 import numpy as np
@@ -87,3 +90,65 @@ def test_the_world_tracker_holds_him_in_his_last_zone_until_the_timeout(world_lo
     gone = log.times > t_lost + timeout + 0.05
     assert gone.sum() > 10 and np.all(log.zones[gone] == int(Zone.NONE))
     assert log.times[_gone(log)] == pytest.approx(t_lost + timeout, abs=0.1)
+
+
+# An occluder: a 2.5 m screen beside the walker's path, between him and the camera. He is seen
+# in yellow, walks on behind it toward the table (hidden from the camera, truly still in
+# yellow) and stands there.
+BEHIND_A_SCREEN = """
+perception: rendered
+random_seed: 3
+coverage: {allow_blind_regions: true}
+guards:
+- {name: screen, points: [[0.45, -1.1], [0.45, -0.75]], height: 2.5}
+operators:
+- name: walker
+  height: 1.6
+  body_radius: 0.18
+  path:
+  - {xy: [0.7, -1.4], speed: 1.0, pause: 0.5}
+  - {xy: [0.7, -0.85], pause: 4.0}
+"""
+
+
+def test_a_person_hidden_by_an_occluder_is_held_until_the_timeout():
+    def run(fusion, duration):
+        return simulate(
+            scenario=load_scenario(
+                scenario_text=BEHIND_A_SCREEN
+                + f"perception_config: {{fusion: {fusion}}}\nduration: {duration}"
+            )
+        )
+
+    sort = run("auto", 1.8)
+    k = _gone(sort)
+    assert sort.times[k] < 1.4 and all(_true_zone(sort, j) == 1 for j in range(k, len(sort.times)))
+    world = run("world", 3.2)
+    # SORT reported him max_age frames past his last detection: he was lost at about t_lost.
+    config = world.scenario.perception_config
+    t_lost = sort.times[k] - config.tracker.max_age / world.scenario.camera.fps
+    assert _true_zone(world, int(np.searchsorted(world.times, t_lost))) == 1
+    released = world.times[_gone(world)]
+    assert released == pytest.approx(t_lost + config.world_tracker.lost_timeout, abs=0.15)
+    held = (world.times > t_lost + 0.1) & (world.times < released - 0.05)
+    assert held.sum() > 200
+    # Held, never less cautious than the truth (yellow); its prediction walks on toward the
+    # robot into red, and the arm stops for him.
+    seen = world.zones[held].max(axis=1)
+    assert np.all(seen >= int(Zone.YELLOW))
+    assert (seen == int(Zone.RED)).any() and np.all(world.speed_scale[held][seen == 2] == 0.0)
+    # The screen's shadow is blind to the coverage check as well (it renders the cell with its
+    # guards): where he stands is seen without the screen and not with it, so `simulate`
+    # would refuse this cell without the opt-out.
+    from barrierless.verification.coverage import compute_coverage
+
+    def seen_where_he_stands(text):
+        result = compute_coverage(
+            load_scenario(scenario_text=text), heights_m=[1.6], grid_step_m=0.05
+        )
+        i = int(np.argmin(np.abs(result.ys_m + 0.85)))
+        j = int(np.argmin(np.abs(result.xs_m - 0.7)))
+        return bool(result.covered[0, i, j])
+
+    assert not seen_where_he_stands(BEHIND_A_SCREEN)
+    assert seen_where_he_stands(BEHIND_A_SCREEN.replace("height: 2.5", "height: 0.3"))
