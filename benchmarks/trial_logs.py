@@ -1,0 +1,104 @@
+"""Every log array and verdict of a few verification trials, saved or compared bit for bit.
+
+A change meant to make trials cheaper must leave their outputs as they were. This runs the
+engine's trials (``engine.run_trial``'s draw and cell, the log before judgement) for the
+perception x arm configurations below and trials ``0 .. --trials - 1`` of each (1-3 operators
+as the sampler draws them), and either saves every array of each log and its verdict (``save``)
+or compares them with a saved file (``compare``: exit status 1 on any difference, listed).
+
+    python benchmarks/trial_logs.py save FILE.npz [--trials 6] [--duration 5] [--seed 0]
+    python benchmarks/trial_logs.py compare FILE.npz [same options]
+
+Run ``save`` at the commit before the change and ``compare`` after it, with the same options.
+"""
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+CONFIGURATIONS = {
+    "surrogate_kinematic": "{perception: surrogate, station: {arm: kinematic}}",
+    "ground_truth_kinematic": "{perception: ground_truth, station: {arm: kinematic}}",
+    "surrogate_dynamic": "{perception: surrogate, station: {arm: dynamic}}",
+    "ground_truth_dynamic": "{perception: ground_truth, station: {arm: dynamic}}",
+}
+
+
+def trial_logs(trials: int, duration: float, seed: int) -> dict[str, np.ndarray]:
+    """Name -> array: every log array, and the verdict as JSON text, of every trial."""
+    from barrierless.scenario_loading import load_scenario
+    from barrierless.verification import engine
+    from barrierless.verification.judgement import judge_trial
+
+    arrays: dict[str, np.ndarray] = {}
+    for name, text in CONFIGURATIONS.items():
+        spec = engine.RunSpec.from_scenario(
+            load_scenario("two_operators", scenario_text=text), seed=seed, duration=duration
+        )
+        for index in range(trials):
+            one = engine.worker_cell(spec.scenario_yaml, slots=1)
+            trial = engine.draw_trial(
+                spec, index, routine_period=one.routine_period, p_base_xy=one.p_WBase[:2]
+            )
+            worker = engine.worker_cell(spec.scenario_yaml, slots=len(trial.operators))
+            log = worker.runner.run(
+                operators=trial.operators, seed=trial.noise_seed, duration=spec.duration
+            )
+            prefix = f"{name}/{index}/"
+            for key, value in log.arrays().items():
+                arrays[prefix + key] = value
+            arrays[prefix + "min_separation"] = np.array(log.min_separation)
+            arrays[prefix + "stop_count"] = np.array(log.stop_count)
+            verdict = judge_trial(log, p_WBase=worker.p_WBase)
+            arrays[prefix + "verdict"] = np.array(json.dumps(engine._json_ready(verdict)))
+            print(f"{name} trial {index}: {len(trial.operators)} operator(s)", flush=True)
+        engine.forget_cells()
+    return arrays
+
+
+def _differences(saved: dict, now: dict) -> list[str]:
+    found = [f"{key}: missing now" for key in saved if key not in now]
+    found += [f"{key}: not saved" for key in now if key not in saved]
+    for key in saved.keys() & now.keys():
+        a, b = np.asarray(saved[key]), np.asarray(now[key])
+        same = a.shape == b.shape and a.dtype == b.dtype
+        # Bit for bit (NaNs in the same places compare equal).
+        if same and a.dtype.kind == "f":
+            same = a.tobytes() == b.tobytes()
+        elif same:
+            same = bool(np.array_equal(a, b))
+        if not same:
+            found.append(f"{key}: differs")
+    return sorted(found)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("mode", choices=["save", "compare"])
+    parser.add_argument("file")
+    parser.add_argument("--trials", type=int, default=6)
+    parser.add_argument("--duration", type=float, default=5.0, help="simulated s per trial")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    if args.trials < 1:
+        parser.error(f"--trials={args.trials} must be >= 1")
+    now = trial_logs(args.trials, args.duration, args.seed)
+    if args.mode == "save":
+        np.savez(args.file, **now)
+        print(f"saved {len(now)} arrays to {args.file}")
+        return
+    with np.load(args.file) as saved_file:
+        saved = {key: saved_file[key] for key in saved_file.files}
+    found = _differences(saved, now)
+    print(f"{len(now)} arrays compared with {args.file}: {len(found)} differ")
+    for line in found:
+        print("  " + line)
+    sys.exit(1 if found else 0)
+
+
+if __name__ == "__main__":
+    main()
