@@ -14,7 +14,6 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from barrierless.systems.bounding import (
     bounding_segment,
     inverse_squared_lengths,
-    point_segment_distances,
     sphere_of,
 )
 
@@ -71,9 +70,11 @@ class _Layout:
 
     frames: list  # the frames whose poses are read, world frame excluded
     point_frames: np.ndarray  # per bounding point, its row in the pose stack
-    points_F: np.ndarray  # (K, 4, 1) homogeneous robot centres, operator segment starts, ends
+    # (K, 4, 1) homogeneous robot centres, operator segment starts and directions (end - start,
+    # a direction: 0 as its fourth coordinate), in their frames.
+    points_F: np.ndarray
     pair_radii: np.ndarray  # (operator geometries, robot geometries): the sum; inf: unbounded
-    inverse_length2: np.ndarray  # 1 / squared length of each operator segment (0: a point)
+    inverse_length2: np.ndarray  # (M, 1, 1): 1 / squared length of each operator segment (0: point)
 
     def __copy__(self) -> _Layout:
         return self
@@ -195,25 +196,36 @@ class SeparationMonitor(LeafSystem):
             layout = context.get_abstract_state(self._layout_index).get_value()
         if layout is None:
             layout = self._layout_of(query_object.inspector())
-        poses = [query_object.GetPoseInWorld(frame).GetAsMatrix34() for frame in layout.frames]
+        pose = query_object.GetPoseInWorld
+        poses = [pose(frame).GetAsMatrix34() for frame in layout.frames]
         poses.append(_WORLD_POSE)  # the world frame's row, last
         points = (np.array(poses)[layout.point_frames] @ layout.points_F)[:, :, 0]
         n, m = len(self._robot_ids), len(self._operator_ids)
-        bounds = point_segment_distances(
-            points[:n], points[n : n + m], points[n + m :], layout.inverse_length2
-        )
+        # Each robot sphere's centre against each operator segment (start, direction): the
+        # arithmetic of point_segment_distances, in fewer numpy calls.
+        offset = points[None, :n] - points[n : n + m, None]
+        direction = points[n + m :]
+        t = offset @ direction[:, :, None]
+        t *= layout.inverse_length2
+        np.maximum(np.minimum(t, 1.0, out=t), 0.0, out=t)
+        offset -= t * direction[:, None]
+        offset *= offset
+        bounds = np.sqrt(np.add.reduce(offset, axis=2))
         bounds -= layout.pair_radii
-        bounds = np.where(bounds > 0.0, bounds - _BOUND_SLACK_M, -np.inf).ravel()
-        order = np.argsort(bounds, kind="stable").tolist()
+        # Overlapping bounds (and NaN) as 0: always queried (below), first in the order.
+        np.fmax(bounds, 0.0, out=bounds)
+        bounds = bounds.ravel()
+        order = bounds.argsort(kind="stable").tolist()
         bounds = bounds.tolist()
+        distance = query_object.ComputeSignedDistancePairClosestPoints
+        operator_ids, robot_ids = self._operator_ids, self._robot_ids
         best, best_k, queries = NO_PAIR_DISTANCE, -1, 0
         for k in order:
-            if bounds[k] > best:
+            bound = bounds[k]
+            if bound > 0.0 and bound - _BOUND_SLACK_M > best:
                 break
             row, column = divmod(k, n)
-            d = query_object.ComputeSignedDistancePairClosestPoints(
-                self._operator_ids[row], self._robot_ids[column]
-            ).distance
+            d = distance(operator_ids[row], robot_ids[column]).distance
             queries += 1
             if d < best or (d == best and k < best_k):
                 best, best_k = d, k
@@ -251,17 +263,24 @@ class SeparationMonitor(LeafSystem):
             starts.append(a)
             ends.append(b)
             operator_radii.append(radius)
-        world_row, n_points = len(frames), len(centres) + 2 * len(starts)
+        world_row = len(frames)
         point_frames = np.array(rows + operator_rows + operator_rows, dtype=int)
         point_frames[point_frames < 0] = world_row
+        directions = (np.array(ends) - np.array(starts)).reshape(-1, 3)
+        homogeneous = np.array([1.0] * (len(centres) + len(starts)) + [0.0] * len(starts))
         return _Layout(
             frames=frames,
             point_frames=point_frames,
             points_F=np.column_stack(
-                [np.array(centres + starts + ends, dtype=float).reshape(-1, 3), np.ones(n_points)]
+                [
+                    np.concatenate(
+                        [np.array(centres + starts, dtype=float).reshape(-1, 3), directions]
+                    ),
+                    homogeneous,
+                ]
             )[:, :, None],
             pair_radii=np.add.outer(operator_radii, robot_radii),
-            inverse_length2=inverse_squared_lengths(np.array(ends) - np.array(starts)),
+            inverse_length2=inverse_squared_lengths(directions)[:, None, None],
         )
 
     def _StoreBounds(self, context, state):
