@@ -23,10 +23,6 @@ NO_PAIR_DISTANCE = np.inf
 # exact to far better than this); bounds that overlap are not trusted at all (always queried).
 _BOUND_SLACK_M = 1.0e-3
 _WORLD_POSE = np.eye(3, 4)
-# Below this many pairs the pair loop is as fast as the broad phase, whose fixed cost is reading
-# every frame's pose (measured: one operator against the UR3 and gripper's 13 geometries, 26
-# pairs, costs both about the same; two operators, 52 pairs, the broad phase about half).
-BROAD_PHASE_MIN_PAIRS = 40
 
 
 class Separation(NamedTuple):
@@ -93,8 +89,7 @@ class SeparationMonitor(LeafSystem):
     safety function: it sees the true geometry.
 
     The result is exactly that of the pair-by-pair loop (:func:`brute_force_separation`, the
-    reference), found with fewer queries (for :data:`BROAD_PHASE_MIN_PAIRS` pairs or more;
-    fewer are looped over): a broad phase bounds each robot geometry by a sphere
+    reference), found with fewer queries: a broad phase bounds each robot geometry by a sphere
     and each operator geometry by a swept sphere (see ``bounding``), giving a lower bound per
     pair; the pairs are queried exactly in increasing bound order until the next bound exceeds
     the least distance found. Ties go to the first pair in the reference's order. Pairs whose
@@ -169,11 +164,11 @@ class SeparationMonitor(LeafSystem):
         return list(self._pairs)
 
     def current_separation(self, query_object: QueryObject, context=None) -> tuple[float, int]:
-        """(least signed distance, operator index) over all pairs, for this query object: by
-        :meth:`search` (see it for ``context``), or by the pair loop for fewer than
-        :data:`BROAD_PHASE_MIN_PAIRS` pairs (the same result either way)."""
-        if len(self._pairs) < BROAD_PHASE_MIN_PAIRS:
-            return brute_force_separation(query_object, self._pairs)
+        """(least signed distance, operator index) over all pairs, for this query object, by
+        :meth:`search` (see it for ``context``; the pair loop's result). The broad phase pays
+        from one operator on: with the UR3 and gripper's 13 geometries, its 26 pairs cost
+        385 k instructions by the search (11 pose reads, 2 exact queries) against 444 k by the
+        pair loop."""
         found = self.search(query_object, context)
         return found.distance, found.operator
 

@@ -118,6 +118,20 @@ def test_broad_phase_equals_the_pair_loop_on_random_poses():
     assert queries < pairs / 3  # it does prune
 
 
+def test_broad_phase_equals_the_pair_loop_with_one_operator():
+    # The monitor searches from one operator on (no pair loop below some pair count).
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        scene = _Scene(rng, robot_frames=6, operators=1)
+        for step in range(100):
+            scene.pose("robot", [_random_pose(rng, 0.6) for _ in scene.frames["robot"]])
+            scene.pose("operator", [_random_pose(rng, 1.5 * (1.0 - step / 100) + 0.05)])
+            query = scene.query()
+            assert scene.monitor.current_separation(query) == brute_force_separation(
+                query, scene.monitor.pairs
+            ), step
+
+
 def test_a_tie_goes_to_the_first_operator_as_in_the_pair_loop():
     rng = np.random.default_rng(3)
     scene = _Scene(rng, robot_frames=2, operators=2)
