@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -9,7 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from barrierless.systems.operators import STATE_SIZE
-from barrierless.zone_names import Zone, classify_distances
+from barrierless.zone_names import Zone
 
 ZONE_COLORS_RGBA: dict[Zone, tuple[float, float, float, float]] = {
     Zone.GREEN: (0.1, 0.7, 0.2, 1.0),
@@ -52,60 +53,63 @@ class ZoneClassifier(LeafSystem):
             raise ValueError(f"zone boundaries S_a={S_a!r}, S_b={S_b!r} must satisfy 0 < S_a < S_b")
         self._n = num_slots
         self._p_WBase_xy = np.asarray(p_WBase_xy, dtype=float).reshape(2)
+        self._base_xy = tuple(self._p_WBase_xy.tolist())
         self._S_a = float(S_a)
         self._S_b = float(S_b)
         self._states_port = self.DeclareVectorInputPort("operator_states", STATE_SIZE * num_slots)
         # The outputs depend on the input alone (not on time): cached between input changes.
         on_input = {self.input_port_ticket(self._states_port.get_index())}
-        # The three outputs share one evaluation of the distances per input change.
-        self._distances_cache = self.DeclareCacheEntry(
-            "distances per slot, nan for an empty slot",
+        # The three outputs share one evaluation per input change: (zones, distances, closest).
+        self._outputs_cache = self.DeclareCacheEntry(
+            "zones, distances and closest operator",
             ValueProducer(
-                allocate=lambda: AbstractValue.Make(np.zeros(num_slots)),
-                calc=lambda context, value: value.set_value(self._compute_distances(context)),
+                allocate=lambda: AbstractValue.Make(([], [], [])),
+                calc=lambda context, value: value.set_value(self._compute_outputs(context)),
             ),
             on_input,
         )
-        self.DeclareVectorOutputPort(
-            "zones", BasicVector(num_slots), self._CalcZones, prerequisites_of_calc=on_input
-        )
-        self.DeclareVectorOutputPort(
-            "distances", BasicVector(num_slots), self._CalcDistances, prerequisites_of_calc=on_input
-        )
-        self.DeclareVectorOutputPort(
-            "closest", BasicVector(3), self._CalcClosest, prerequisites_of_calc=on_input
-        )
+        for name, size, k in (
+            ("zones", num_slots, 0),
+            ("distances", num_slots, 1),
+            ("closest", 3, 2),
+        ):
+            self.DeclareVectorOutputPort(
+                name,
+                BasicVector(size),
+                lambda context, output, k=k: output.SetFromVector(
+                    self._outputs_cache.Eval(context)[k]
+                ),
+                prerequisites_of_calc=on_input,
+            )
 
     @property
     def boundaries(self) -> tuple[float, float]:
         """(S_a, S_b), metres."""
         return self._S_a, self._S_b
 
-    def _distances(self, context) -> np.ndarray:
-        return self._distances_cache.Eval(context)
-
-    def _compute_distances(self, context) -> np.ndarray:
-        states = self._states_port.Eval(context).reshape(self._n, STATE_SIZE)
-        d = np.linalg.norm(states[:, 0:2] - self._p_WBase_xy, axis=1)
-        # A present operator whose position is unknown could be anywhere: at the base, red.
-        d[~np.isfinite(d)] = 0.0
-        d[states[:, 3] < 0.5] = np.nan
-        return d
-
-    def _CalcZones(self, context, output):
-        output.SetFromVector(
-            classify_distances(self._distances(context), S_a=self._S_a, S_b=self._S_b)
-        )
-
-    def _CalcDistances(self, context, output):
-        d = self._distances(context)
-        output.SetFromVector(np.where(np.isnan(d), NO_OPERATOR_DISTANCE, d))
-
-    def _CalcClosest(self, context, output):
-        d = self._distances(context)
-        if self._n == 0 or np.all(np.isnan(d)):
-            output.SetFromVector([NO_OPERATOR_DISTANCE, float(Zone.GREEN), -1.0])
-            return
-        i = int(np.nanargmin(d))
-        zone = classify_distances(d[i : i + 1], S_a=self._S_a, S_b=self._S_b)[0]
-        output.SetFromVector([d[i], float(zone), float(i)])
+    def _compute_outputs(self, context) -> tuple[list, list, list]:
+        """(zones, distances, closest) as the outputs give them, in Python floats: a handful of
+        values, for which numpy's per-call cost is many times the arithmetic (the operations of
+        ``np.linalg.norm`` and ``classify_distances``, in the same order; tests/
+        test_zones_supervisor.py holds them equal to those bit for bit)."""
+        states = self._states_port.Eval(context).tolist()
+        base_x, base_y = self._base_xy
+        S_a, S_b = self._S_a, self._S_b
+        zones, distances = [], []
+        closest = [NO_OPERATOR_DISTANCE, float(Zone.GREEN), -1.0]
+        for i in range(self._n):
+            x, y, _, present = states[STATE_SIZE * i : STATE_SIZE * (i + 1)]
+            if present < 0.5:
+                zones.append(float(Zone.NONE))
+                distances.append(NO_OPERATOR_DISTANCE)
+                continue
+            dx, dy = x - base_x, y - base_y
+            d = math.sqrt(dx * dx + dy * dy)  # np.linalg.norm's sum of squares, in order
+            if not math.isfinite(d):
+                d = 0.0  # a present operator whose position is unknown: at the base, red
+            zone = float(Zone.RED if d <= S_a else Zone.YELLOW if d <= S_b else Zone.GREEN)
+            zones.append(zone)
+            distances.append(d)
+            if closest[2] < 0.0 or d < closest[0]:
+                closest = [d, zone, float(i)]
+        return zones, distances, closest

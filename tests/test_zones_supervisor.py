@@ -6,7 +6,8 @@ from pydrake.systems.analysis import Simulator
 
 from barrierless.ssm import compute_ssm
 from barrierless.systems.supervisor import ModeSupervisor, static_mode_speed_scale
-from barrierless.systems.zones import Zone, ZoneClassifier, classify_distances
+from barrierless.systems.zones import NO_OPERATOR_DISTANCE, Zone, ZoneClassifier
+from barrierless.zone_names import classify_distances
 
 SSM = compute_ssm(
     human_speed=1.6,
@@ -48,6 +49,39 @@ def _classifier_outputs(states, p_base=(0.1, -0.2)):
         classifier.GetOutputPort("distances").Eval(context),
         classifier.GetOutputPort("closest").Eval(context),
     )
+
+
+def _numpy_reference(states, p_base):
+    """The classifier's outputs by numpy (its former implementation, the reference)."""
+    states = np.asarray(states, float).reshape(-1, 4)
+    d = np.linalg.norm(states[:, 0:2] - np.asarray(p_base), axis=1)
+    d[~np.isfinite(d)] = 0.0
+    d[states[:, 3] < 0.5] = np.nan
+    zones = classify_distances(d, S_a=S_a, S_b=S_b)
+    distances = np.where(np.isnan(d), NO_OPERATOR_DISTANCE, d)
+    if np.all(np.isnan(d)):
+        return zones, distances, [NO_OPERATOR_DISTANCE, float(Zone.GREEN), -1.0]
+    i = int(np.nanargmin(d))
+    return zones, distances, [d[i], classify_distances(d[i : i + 1], S_a=S_a, S_b=S_b)[0], i]
+
+
+def test_classifier_equals_the_numpy_reference_bit_for_bit():
+    rng = np.random.default_rng(4)
+    p_base = (0.1234567, -0.2345678)
+    special = [np.nan, np.inf, -np.inf, 0.1234567, S_a, S_b]
+    for _ in range(300):
+        n = int(rng.integers(1, 5))
+        states = rng.uniform(-3.0, 3.0, (n, 4))
+        states[:, 3] = rng.choice([0.0, 1.0, 0.49, 0.5, np.nan], n)
+        for i in range(n):
+            if rng.random() < 0.2:
+                states[i, int(rng.integers(2))] = rng.choice(special)
+        if rng.random() < 0.2:
+            states[-1] = states[0]  # a tie for the closest
+        got = [np.asarray(v) for v in _classifier_outputs(states, p_base)]
+        want = [np.asarray(v, float) for v in _numpy_reference(states, p_base)]
+        for g, w in zip(got, want, strict=True):
+            assert g.tobytes() == w.tobytes(), (states, got, want)
 
 
 def test_classifier_measures_from_the_base_horizontally():
