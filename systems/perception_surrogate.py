@@ -23,6 +23,7 @@ parameter in the Context (:meth:`PerceptionSurrogate.set_seed`), so any trial re
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import functools
 import json
@@ -92,6 +93,28 @@ class SurrogateStatistics:
         i = np.minimum(np.maximum(i, 0), len(visibility_edges) - 2)
         j = np.minimum(np.maximum(j, 0), len(border_edges) - 2)
         return np.where(visibility > 0.0, table[i, j], 0.0)
+
+    def probability_of(self, visibility: list[float], border_px: list[float]) -> list[float]:
+        """:meth:`probability` for a few heads as Python floats (its lookups, by bisection:
+        numpy's per-call cost is many times a handful of lookups; the same values, NaN
+        included, tests/test_perception_surrogate.py)."""
+        visibility_edges, border_edges, table = self._lists
+        last_i, last_j = len(visibility_edges) - 2, len(border_edges) - 2
+        found = []
+        for v, b in zip(visibility, border_px, strict=True):
+            if not v > 0.0:
+                found.append(0.0)
+                continue
+            i = min(max(bisect.bisect_right(visibility_edges, v) - 1, 0), last_i)
+            j = min(max(bisect.bisect_right(border_edges, b) - 1, 0), last_j)
+            found.append(table[i][j])
+        return found
+
+    @functools.cached_property
+    def _lists(self) -> tuple[list, list, list]:
+        """The bin edges and the probability table as lists of floats (made once)."""
+        visibility_edges, border_edges, table = self._arrays
+        return visibility_edges.tolist(), border_edges.tolist(), table.astype(float).tolist()
 
     @functools.cached_property
     def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -358,4 +381,5 @@ class PerceptionSurrogate(LeafSystem):
             uv, radius_px, width=self._size[0], height=self._size[1], border_px=self._border
         )
         visible = np.where(depth > 0, visible, 0.0)
-        return present & (draws < self._stats.probability(visible, border))
+        probability = self._stats.probability_of(visible.tolist(), border.tolist())
+        return present & (draws < probability)

@@ -232,6 +232,29 @@ def test_the_cell_runs_with_the_shipped_surrogate_and_stops_in_red():
     assert red.any() and np.all(log.protective_stop[red] == 1.0)
 
 
+def test_probability_of_a_few_heads_equals_the_array_lookup():
+    from barrierless.models import MODELS_DIR
+
+    rng = np.random.default_rng(2)
+    for name in ("perception_surrogate.json", "perception_surrogate_heldout.json"):
+        stats = SurrogateStatistics.load(MODELS_DIR / name)
+        edges_v, edges_b = list(stats.visibility_edges), list(stats.border_edges_px)
+        # Random values, the bin edges themselves, beyond both ends, and NaN.
+        special_v = [*edges_v, -0.5, 0.0, 1.5, np.nan]
+        special_b = [*edges_b, -3.0, 0.0, 1e6, np.nan]
+        for _ in range(400):
+            n = int(rng.integers(1, 5))
+            visibility = np.where(
+                rng.random(n) < 0.5, rng.uniform(-0.2, 1.2, n), rng.choice(special_v, n)
+            )
+            border = np.where(
+                rng.random(n) < 0.5, rng.uniform(-5.0, 400.0, n), rng.choice(special_b, n)
+            )
+            want = stats.probability(visibility, border)
+            got = np.array(stats.probability_of(visibility.tolist(), border.tolist()))
+            assert got.tobytes() == want.tobytes(), (visibility, border, got, want)
+
+
 def test_the_shipped_statistics_load_and_the_heldout_ones_see_worse():
     """The two shipped fits: the rendered chain on the training family's operators, and on the
     held-out family's mesh people (a fit of measured errors, heights included)."""
