@@ -103,6 +103,9 @@ class NominalPath:
         object.__setattr__(self, "durations", durations)
         # The breaks as floats, for locate's bisection (faster than np.searchsorted on a scalar).
         object.__setattr__(self, "_break_list", self.breaks.tolist())
+        # Per piece, its rows as float lists, for position_velocity at every update.
+        rows = zip(self.q0.tolist(), self.v0.tolist(), self.a.tolist(), strict=True)
+        object.__setattr__(self, "_piece_rows", list(rows))
         digest.update(repr((self.limits, self.update_period_s, self.loop)).encode())
         object.__setattr__(self, "uid", digest.hexdigest())
 
@@ -160,13 +163,21 @@ class NominalPath:
         """True where a path with loop=False holds: tau >= T."""
         return not self.loop and tau >= self.breaks[-1]
 
-    def position_velocity(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
-        """Returns (q_nom(tau), q_nom'(tau)); exactly (q_end, 0) where the path holds."""
+    def position_velocity(self, tau: float, speed: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Returns (q_nom(tau), q_nom'(tau) * speed); exactly (q_end, 0) where the path holds.
+
+        Computed joint by joint in Python floats (six joints: numpy's per-call cost is many
+        times the arithmetic), the operations of the array expressions ``q0 + (v0 + 0.5 * a *
+        dt) * dt`` and ``(v0 + a * dt) * speed`` in the same order, so the same values
+        (tests/test_nominal_path.py)."""
         if self.at_end(tau):
             return self.q_end, np.zeros_like(self.q_end)
         i, dt = self.locate(tau)
-        a = self.a[i]
-        return self.q0[i] + (self.v0[i] + 0.5 * a * dt) * dt, self.v0[i] + a * dt
+        q0, v0, a = self._piece_rows[i]
+        joints = range(len(q0))
+        q = [q0[k] + (v0[k] + 0.5 * a[k] * dt) * dt for k in joints]
+        qd = [(v0[k] + a[k] * dt) * speed for k in joints]  # x * 1.0 is x, bit for bit
+        return np.array(q), np.array(qd)
 
     def eval(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Evaluates the path at path time tau (see `locate`).

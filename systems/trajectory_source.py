@@ -347,8 +347,8 @@ class SpeedScaledTrajectorySource(LeafSystem):
         x = context.get_discrete_state(self._path_speed_index).value()
         tau, sigma = float(x[_TAU]), float(x[_SIGMA])
         path = self.get_path_state(context).active
-        q, qd = path.position_velocity(tau)
-        value.set_value((tau, sigma, path, q, qd * sigma))
+        q, qd = path.position_velocity(tau, speed=sigma)
+        value.set_value((tau, sigma, path, q, qd))
 
     def _position_velocity(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
         return self._motion_cache.Eval(context)[3:]

@@ -51,6 +51,27 @@ def test_uid_tells_paths_apart_and_copies_share(routine):
     assert "loop=True" in repr(routine) and len(repr(routine)) < 120
 
 
+def test_position_velocity_equals_the_array_expressions_bit_for_bit(routine):
+    rng = np.random.default_rng(8)
+    holding = make_path(loop=False)
+    taus = np.r_[rng.uniform(-1.0, 2.5 * routine.duration, 600), routine.breaks, -0.0]
+    speeds = np.r_[1.0, 0.0, rng.uniform(0.0, 1.0, 5)]
+    for path in (routine, holding):
+        for tau in taus:
+            for speed in speeds:
+                q, qd = path.position_velocity(float(tau), speed=float(speed))
+                if path.at_end(tau):
+                    want_q, want_qd = path.q_end, np.zeros(6)
+                else:
+                    i, dt = path.locate(tau)
+                    # The array expressions the float loop replaces (numpy, element by element).
+                    want_q = path.q0[i] + (path.v0[i] + 0.5 * path.a[i] * dt) * dt
+                    want_qd = path.v0[i] + path.a[i] * dt
+                    if speed != 1.0:
+                        want_qd = want_qd * speed
+                assert q.tobytes() == want_q.tobytes() and qd.tobytes() == want_qd.tobytes()
+
+
 def test_eval_matches_piecewise_quadratic(routine):
     taus = np.linspace(0.0, 2.0 * routine.duration, 997)
     for tau in taus:
