@@ -106,6 +106,10 @@ class NominalPath:
         # Per piece, its rows as float lists, for position_velocity at every update.
         rows = zip(self.q0.tolist(), self.v0.tolist(), self.a.tolist(), strict=True)
         object.__setattr__(self, "_piece_rows", list(rows))
+        rows = zip(
+            durations.tolist(), self.width_from.tolist(), self.width_to.tolist(), strict=True
+        )
+        object.__setattr__(self, "_gripper_rows", list(rows))
         digest.update(repr((self.limits, self.update_period_s, self.loop)).encode())
         object.__setattr__(self, "uid", digest.hexdigest())
 
@@ -170,9 +174,18 @@ class NominalPath:
         times the arithmetic), the operations of the array expressions ``q0 + (v0 + 0.5 * a *
         dt) * dt`` and ``(v0 + a * dt) * speed`` in the same order, so the same values
         (tests/test_nominal_path.py)."""
+        return self._position_velocity(tau, *self.locate(tau), speed)
+
+    def motion(self, tau: float, speed: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
+        """(:meth:`position_velocity`, :meth:`gripper_opening`) at tau, with one :meth:`locate`."""
+        i, dt = self.locate(tau)
+        return (*self._position_velocity(tau, i, dt, speed), self._opening(i, dt))
+
+    def _position_velocity(
+        self, tau: float, i: int, dt: float, speed: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         if self.at_end(tau):
             return self.q_end, np.zeros_like(self.q_end)
-        i, dt = self.locate(tau)
         q0, v0, a = self._piece_rows[i]
         joints = range(len(q0))
         q = [q0[k] + (v0[k] + 0.5 * a[k] * dt) * dt for k in joints]
@@ -195,10 +208,16 @@ class NominalPath:
 
     def gripper_opening(self, tau: float) -> float:
         """Gripper opening command at tau (m), blended with minimum jerk across a dwell."""
-        i, dt = self.locate(tau)
-        f = min(max(dt / self.durations[i], 0.0), 1.0)
+        return self._opening(*self.locate(tau))
+
+    def _opening(self, i: int, dt: float) -> float:
+        # Python floats (the values of the former numpy scalars); a piece of zero duration
+        # divides as numpy does (nan or inf, not ZeroDivisionError).
+        duration, width_from, width_to = self._gripper_rows[i]
+        f = dt / duration if duration != 0.0 else float(np.divide(dt, duration))
+        f = min(max(f, 0.0), 1.0)
         blend = f * f * f * (10.0 + f * (-15.0 + 6.0 * f))  # minimum jerk, 0 -> 1
-        return float(self.width_from[i] + (self.width_to[i] - self.width_from[i]) * blend)
+        return width_from + (width_to - width_from) * blend
 
     def gripper_closed(self, tau: float) -> float:
         """Gripper state at tau (0/1); it switches on arrival at the waypoint."""

@@ -169,13 +169,13 @@ class SpeedScaledTrajectorySource(LeafSystem):
         )
         self.DeclareInitializationUnrestrictedUpdateEvent(self._AdoptInputPath)
         on_state = {self.xd_ticket(), self.xa_ticket()}
-        # (tau, sigma, active path, q, qdot commanded), computed once per update for all the
-        # outputs.
+        # (tau, sigma, active path, q, qdot commanded, gripper opening), computed once per update
+        # for all the outputs.
         self._motion_cache = self.DeclareCacheEntry(
-            "path time, path speed, active path, commanded position and velocity",
+            "path time, path speed, active path, commanded position, velocity and opening",
             ValueProducer(
                 allocate=lambda: AbstractValue.Make(
-                    (0.0, 0.0, default_path, np.zeros(n), np.zeros(n))
+                    (0.0, 0.0, default_path, np.zeros(n), np.zeros(n), 0.0)
                 ),
                 calc=self._CalcMotion,
             ),
@@ -347,11 +347,11 @@ class SpeedScaledTrajectorySource(LeafSystem):
         x = context.get_discrete_state(self._path_speed_index).value()
         tau, sigma = float(x[_TAU]), float(x[_SIGMA])
         path = self.get_path_state(context).active
-        q, qd = path.position_velocity(tau, speed=sigma)
-        value.set_value((tau, sigma, path, q, qd))
+        q, qd, opening = path.motion(tau, speed=sigma)
+        value.set_value((tau, sigma, path, q, qd, opening))
 
     def _position_velocity(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        return self._motion_cache.Eval(context)[3:]
+        return self._motion_cache.Eval(context)[3:5]
 
     def _CalcPosition(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._position_velocity(context)[0])
@@ -364,8 +364,7 @@ class SpeedScaledTrajectorySource(LeafSystem):
         output.SetFromVector(np.concatenate([q, qd]))
 
     def _CalcGripperOpening(self, context: Context, output: BasicVector) -> None:
-        tau, _, path = self._tau_sigma_path(context)
-        output.SetAtIndex(0, path.gripper_opening(tau))
+        output.SetAtIndex(0, self._motion_cache.Eval(context)[5])
 
     def _CalcGripperClosed(self, context: Context, output: BasicVector) -> None:
         tau, _, path = self._tau_sigma_path(context)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import re
 
 import numpy as np
@@ -51,7 +52,7 @@ def test_uid_tells_paths_apart_and_copies_share(routine):
     assert "loop=True" in repr(routine) and len(repr(routine)) < 120
 
 
-def test_position_velocity_equals_the_array_expressions_bit_for_bit(routine):
+def test_position_velocity_and_opening_equal_the_numpy_expressions_bit_for_bit(routine):
     rng = np.random.default_rng(8)
     holding = make_path(loop=False)
     taus = np.r_[rng.uniform(-1.0, 2.5 * routine.duration, 600), routine.breaks, -0.0]
@@ -70,6 +71,15 @@ def test_position_velocity_equals_the_array_expressions_bit_for_bit(routine):
                     if speed != 1.0:
                         want_qd = want_qd * speed
                 assert q.tobytes() == want_q.tobytes() and qd.tobytes() == want_qd.tobytes()
+                m_q, m_qd, opening = path.motion(float(tau), speed=float(speed))
+                assert m_q.tobytes() == q.tobytes() and m_qd.tobytes() == qd.tobytes()
+                # The opening as numpy scalars computed it (the former implementation).
+                i, dt = path.locate(tau)
+                f = min(max(dt / path.durations[i], 0.0), 1.0)
+                blend = f * f * f * (10.0 + f * (-15.0 + 6.0 * f))
+                want = float(path.width_from[i] + (path.width_to[i] - path.width_from[i]) * blend)
+                assert opening == path.gripper_opening(tau) == want
+                assert math.copysign(1.0, opening) == math.copysign(1.0, want)
 
 
 def test_eval_matches_piecewise_quadratic(routine):
