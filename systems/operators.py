@@ -438,11 +438,11 @@ def _parts(shape: OperatorShape) -> list[tuple[str, Shape, RigidTransform]]:
 
 
 def _states_at(trial: OperatorTrial, t: float) -> np.ndarray:
-    values = np.zeros(STATE_SIZE * len(trial.shapes))
+    values = []  # floats, one array at the end (numpy's per-slot slice assignment costs more)
     for i, (shape, path) in enumerate(zip(trial.shapes, trial.paths, strict=True)):
         if path is None:
             x, y, present = PARKED_XY[0] + 10.0 * i, PARKED_XY[1], 0.0
         else:
             (x, y), present = path.position_xy(t), 1.0
-        values[STATE_SIZE * i : STATE_SIZE * (i + 1)] = [x, y, shape.height, present]
-    return values
+        values += [x, y, shape.height, present]
+    return np.array(values, dtype=float)

@@ -287,5 +287,7 @@ class SeparationMonitor(LeafSystem):
     def _Update(self, context, discrete_state):
         query_object = self._query_port.Eval(context)
         current, index = self.current_separation(query_object, context)
-        old_min = context.get_discrete_state(self._state_index).value()[1]
-        discrete_state.set_value(self._state_index, [current, min(old_min, current), index])
+        old_min = context.get_discrete_state(self._state_index).GetAtIndex(1)
+        discrete_state.set_value(
+            self._state_index, np.array([current, min(old_min, current), index], dtype=float)
+        )
