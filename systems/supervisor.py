@@ -137,7 +137,8 @@ class ModeSupervisor(LeafSystem):
             cause = cause or not (margin >= 0.0)  # NaN is a cause too
         if self._request_port is not None:
             cause = cause or float(self._request_port.Eval(context)[0]) != 0.0
-        x = context.get_discrete_state(self._state_index).value().copy()
+        # Python floats (seven values: numpy's per-element cost is many times the arithmetic).
+        x = context.get_discrete_state(self._state_index).value().tolist()
         t = context.get_time()
         if cause:
             if not x[_STOP]:
@@ -152,7 +153,7 @@ class ModeSupervisor(LeafSystem):
                 x[_RESTARTS] += 1
                 x[_LAST_RESTART] = t
         x[_SCALE] = 0.0 if x[_STOP] else self._scales[int(Zone.RED) if zone is None else zone]
-        discrete_state.set_value(self._state_index, x)
+        discrete_state.set_value(self._state_index, np.array(x))
 
     def _value(self, context, k: int) -> float:
-        return context.get_discrete_state(self._state_index).value()[k]
+        return context.get_discrete_state(self._state_index).GetAtIndex(k)
