@@ -25,7 +25,7 @@ from pydrake.geometry import (
     Sphere,
 )
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 # Values per operator in the `operator_states` vector: x, y (head centre, world frame),
 # height (top of head above the floor) and present (1 = seen / in the cell, 0 = empty slot).
@@ -251,12 +251,8 @@ class OperatorMotion(LeafSystem):
             self._CalcFramePoses,
             prerequisites_of_calc={self.xd_ticket()},
         )
-        self._states_port = self.DeclareVectorOutputPort(
-            "operator_states",
-            BasicVector(STATE_SIZE * num_slots),
-            self._CalcStates,
-            prerequisites_of_calc={self.xd_ticket()},
-        )
+        # The state itself, copied by Drake (no Python callback).
+        self._states_port = self.DeclareStateOutputPort("operator_states", self._state_index)
 
     @property
     def source_id(self):
@@ -393,9 +389,6 @@ class OperatorMotion(LeafSystem):
             p_WF[:2] = states[STATE_SIZE * i : STATE_SIZE * i + 2]
             X_WF.set_translation(p_WF)
             poses.set_value(frame_id, X_WF)
-
-    def _CalcStates(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._state_index).value())
 
 
 def _lerp(t: float, times: list, values: list, j: int) -> float:

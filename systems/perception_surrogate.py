@@ -293,14 +293,8 @@ class PerceptionSurrogate(LeafSystem):
         self._tracks_index = self.DeclareDiscreteState(np.tile(_NEW_TRACK, self._n))
         self._states_index = self.DeclareDiscreteState(np.zeros(STATE_SIZE * self._slots))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, self._offset, self._Update)
-        self.DeclareVectorOutputPort(
-            "operator_states",
-            STATE_SIZE * self._slots,
-            lambda context, output: output.SetFromVector(
-                context.get_discrete_state(self._states_index).value()
-            ),
-            prerequisites_of_calc={self.xd_ticket()},
-        )
+        # The state itself, copied by Drake (no Python callback).
+        self.DeclareStateOutputPort("operator_states", self._states_index)
 
     def set_seed(self, context: Context, seed: int) -> None:
         """Sets the seed of the per-frame generators in this system's Context."""

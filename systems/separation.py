@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject, SceneGraphInspector
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from barrierless.systems.bounding import (
     bounding_segment,
@@ -144,14 +144,8 @@ class SeparationMonitor(LeafSystem):
         self._layout_index = self.DeclareAbstractState(AbstractValue.Make(None))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._StoreBounds)
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._Update)
-        self.DeclareVectorOutputPort(
-            "separation",
-            BasicVector(3),
-            lambda context, output: output.SetFromVector(
-                context.get_discrete_state(self._state_index).value()
-            ),
-            prerequisites_of_calc={self.xd_ticket()},
-        )
+        # The state itself, copied by Drake (no Python callback).
+        self.DeclareStateOutputPort("separation", self._state_index)
 
     @property
     def num_pairs(self) -> int:
