@@ -111,11 +111,16 @@ class ModeSupervisor(LeafSystem):
         )
         initial = np.array([green_scale, 0.0, 0.0, 0.0, 0.0, 0.0, -np.inf])
         self._state_index = self.DeclareDiscreteState(initial)
+        # The speed scale and the stop flag, which every step reads, also as groups of their own
+        # (written with the state, the same values): state output ports, copied by Drake with
+        # no Python callback.
+        self._scale_index = self.DeclareDiscreteState(initial[_SCALE : _SCALE + 1])
+        self._stop_index = self.DeclareDiscreteState(initial[_STOP : _STOP + 1])
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._Update)
+        self.DeclareStateOutputPort("speed_scale", self._scale_index)
+        self.DeclareStateOutputPort("protective_stop", self._stop_index)
         ticket = {self.xd_ticket()}
         for name, k in (
-            ("speed_scale", _SCALE),
-            ("protective_stop", _STOP),
             ("stop_count", _STOP_COUNT),
             ("restart_count", _RESTARTS),
             ("chatter_count", _CHATTER),
@@ -154,6 +159,8 @@ class ModeSupervisor(LeafSystem):
                 x[_LAST_RESTART] = t
         x[_SCALE] = 0.0 if x[_STOP] else self._scales[int(Zone.RED) if zone is None else zone]
         discrete_state.set_value(self._state_index, np.array(x))
+        discrete_state.set_value(self._scale_index, np.array(x[_SCALE : _SCALE + 1]))
+        discrete_state.set_value(self._stop_index, np.array(x[_STOP : _STOP + 1]))
 
     def _value(self, context, k: int) -> float:
         return context.get_discrete_state(self._state_index).GetAtIndex(k)
