@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import re
 
 import numpy as np
@@ -49,6 +50,36 @@ def test_uid_tells_paths_apart_and_copies_share(routine):
     with pytest.raises(ValueError, match="read-only"):
         routine.q0[0, 0] = 1.0
     assert "loop=True" in repr(routine) and len(repr(routine)) < 120
+
+
+def test_position_velocity_and_opening_equal_the_numpy_expressions_bit_for_bit(routine):
+    rng = np.random.default_rng(8)
+    holding = make_path(loop=False)
+    taus = np.r_[rng.uniform(-1.0, 2.5 * routine.duration, 600), routine.breaks, -0.0]
+    speeds = np.r_[1.0, 0.0, rng.uniform(0.0, 1.0, 5)]
+    for path in (routine, holding):
+        for tau in taus:
+            for speed in speeds:
+                q, qd = path.position_velocity(float(tau), speed=float(speed))
+                if path.at_end(tau):
+                    want_q, want_qd = path.q_end, np.zeros(6)
+                else:
+                    i, dt = path.locate(tau)
+                    # The array expressions the float loop replaces (numpy, element by element).
+                    want_q = path.q0[i] + (path.v0[i] + 0.5 * path.a[i] * dt) * dt
+                    want_qd = path.v0[i] + path.a[i] * dt
+                    if speed != 1.0:
+                        want_qd = want_qd * speed
+                assert q.tobytes() == want_q.tobytes() and qd.tobytes() == want_qd.tobytes()
+                m_q, m_qd, opening = path.motion(float(tau), speed=float(speed))
+                assert m_q.tobytes() == q.tobytes() and m_qd.tobytes() == qd.tobytes()
+                # The opening as numpy scalars computed it (the former implementation).
+                i, dt = path.locate(tau)
+                f = min(max(dt / path.durations[i], 0.0), 1.0)
+                blend = f * f * f * (10.0 + f * (-15.0 + 6.0 * f))
+                want = float(path.width_from[i] + (path.width_to[i] - path.width_from[i]) * blend)
+                assert opening == path.gripper_opening(tau) == want
+                assert math.copysign(1.0, opening) == math.copysign(1.0, want)
 
 
 def test_eval_matches_piecewise_quadratic(routine):
