@@ -14,9 +14,11 @@ Per frame-set and per camera, with the one-camera statistics of ``fit-surrogate`
   gives (the share of its disc inside the valid depth area, its distance from that area's
   edge); out of a camera's view, never. Draws are independent per camera; occlusion is not
   modelled (as in the one-camera surrogate);
-- each detection is a head at the true position plus the fitted horizontal bias and Gaussian
-  error, and the true crown height plus the fitted height bias and error, drawn per camera;
-  the world tracker averages the cameras that see one person, as it averages the locator's.
+- each detection is a head at the true position plus the fitted horizontal bias, the
+  person's constant offset (where the statistics have one; the same for every camera) and a
+  Gaussian error drawn per camera and frame-set, and the true crown height plus the fitted
+  height bias and error; the world tracker averages the cameras that see one person, as it
+  averages the locator's.
 
 Randomness: frame-set k draws from ``SeedSequence([seed, k])``, the seed a numeric parameter
 (:meth:`SurrogateHeads.set_seed`), so a trial replays.
@@ -29,7 +31,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from barrierless.systems.operators import STATE_SIZE
-from barrierless.systems.perception_surrogate import SurrogateStatistics, head_visibility
+from barrierless.systems.perception_surrogate import (
+    SurrogateStatistics,
+    head_visibility,
+    person_offsets,
+)
 from barrierless.systems.pinhole import camera_from_world, check_intrinsics, project_with
 from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
 
@@ -92,6 +98,7 @@ class SurrogateHeads(LeafSystem):
         self._chol = np.linalg.cholesky(
             np.asarray(statistics.horizontal_covariance_m2) + 1e-18 * np.eye(2)
         )
+        self._offsets_of_seed: dict[int, np.ndarray | None] = {}
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
         self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
         self.DeclareAbstractOutputPort(
@@ -125,6 +132,9 @@ class SurrogateHeads(LeafSystem):
         rows = []
         if not present.any():
             return np.zeros((0, len(HEAD_COLUMNS)))
+        if seed not in self._offsets_of_seed:
+            self._offsets_of_seed[seed] = person_offsets(self._stats, seed, self._n)
+        offsets = self._offsets_of_seed[seed]
         centres = truth[:, :3].copy()  # head centres: a head radius below the head's top
         centres[:, 2] -= self._head_radius
         for c, (K, T_CW, X_CW, (width, height), border) in enumerate(self._cameras):
@@ -138,6 +148,8 @@ class SurrogateHeads(LeafSystem):
             seen = present & (draws[:, c] < self._stats.probability(visible, edge))
             for i in np.flatnonzero(seen):
                 xy = truth[i, :2] + self._bias + self._chol @ noise[i, c, :2]
+                if offsets is not None:
+                    xy = xy + offsets[i]
                 crown = (
                     truth[i, 2]
                     + self._stats.height_bias_m

@@ -15,7 +15,11 @@ states, with error statistics fitted on recordings of the rendered chain
   constant-velocity prediction through up to ``max_age`` missed frames, then dropped (the
   tracker's own settings, from the scenario).
 - **Errors**: a detected head is reported at its true position plus a Gaussian horizontal error
-  (fitted bias and covariance) and a Gaussian height error (fitted bias and sigma).
+  (fitted bias and covariance) and a Gaussian height error (fitted bias and sigma). The
+  horizontal error may have a part that is constant per person (fitted
+  ``horizontal_offset_covariance_m2``: hair, headwear and head pitch move one person's fitted
+  centre the same way in every frame), drawn once per person and trial, and a part drawn per
+  frame (``horizontal_covariance_m2``).
 
 Randomness: frame k draws from ``np.random.default_rng([seed, k])``, the seed a numeric
 parameter in the Context (:meth:`PerceptionSurrogate.set_seed`), so any trial replays.
@@ -51,12 +55,15 @@ class SurrogateStatistics:
         detection_probability: (len(visibility_edges) - 1, len(border_edges_px) - 1)
             probabilities that the detector finds a head in a frame.
         horizontal_bias_m: mean [x, y] error of a reported head, m.
-        horizontal_covariance_m2: 2 x 2 covariance of that error, m^2.
+        horizontal_covariance_m2: 2 x 2 covariance of that error from frame to frame, m^2.
         height_bias_m: mean height error, m.
         height_sigma_m: standard deviation of the height error, m.
         source: what the statistics were fitted on.
         frames: camera frames in the fit.
         heads: frame-head pairs in the fit.
+        horizontal_offset_covariance_m2: 2 x 2 covariance of the constant per-person part of
+            the error (between people), m^2; zero (the default, and fits made before it
+            existed): every frame's error independent.
     """
 
     visibility_edges: tuple[float, ...]
@@ -69,6 +76,10 @@ class SurrogateStatistics:
     source: str = ""
     frames: int = 0
     heads: int = 0
+    horizontal_offset_covariance_m2: tuple[tuple[float, float], tuple[float, float]] = (
+        (0.0, 0.0),
+        (0.0, 0.0),
+    )
 
     def __post_init__(self):
         p = np.asarray(self.detection_probability, dtype=float)
@@ -78,8 +89,10 @@ class SurrogateStatistics:
         if not np.all((p >= 0.0) & (p <= 1.0)):
             raise ValueError(f"detection_probability={p.tolist()!r} must lie in [0, 1]")
         cov = np.asarray(self.horizontal_covariance_m2, dtype=float)
-        if cov.shape != (2, 2) or np.any(np.linalg.eigvalsh((cov + cov.T) / 2) < -1e-15):
-            raise ValueError(f"horizontal_covariance_m2={cov.tolist()!r} must be a 2x2 covariance")
+        for name in ("horizontal_covariance_m2", "horizontal_offset_covariance_m2"):
+            cov = np.asarray(getattr(self, name), dtype=float)
+            if cov.shape != (2, 2) or np.any(np.linalg.eigvalsh((cov + cov.T) / 2) < -1e-15):
+                raise ValueError(f"{name}={cov.tolist()!r} must be a 2x2 covariance")
         if not self.height_sigma_m >= 0.0:
             raise ValueError(f"height_sigma_m={self.height_sigma_m!r} must be >= 0")
 
@@ -146,6 +159,10 @@ class SurrogateStatistics:
             data["detection_probability"] = tuple(map(tuple, data["detection_probability"]))
             data["horizontal_bias_m"] = tuple(data["horizontal_bias_m"])
             data["horizontal_covariance_m2"] = tuple(map(tuple, data["horizontal_covariance_m2"]))
+            if "horizontal_offset_covariance_m2" in data:
+                data["horizontal_offset_covariance_m2"] = tuple(
+                    map(tuple, data["horizontal_offset_covariance_m2"])
+                )
             return SurrogateStatistics(**data)
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as error:
             raise ValueError(f"{source or 'surrogate statistics'}: {error}") from error
@@ -156,6 +173,18 @@ class SurrogateStatistics:
         if not path.is_file():
             raise ValueError(f"perception surrogate statistics {str(path)!r} do not exist")
         return SurrogateStatistics.from_json(path.read_text(), source=str(path))
+
+
+def person_offsets(statistics: SurrogateStatistics, seed: int, count: int) -> np.ndarray | None:
+    """The constant per-person part of the horizontal error of a trial's ``count`` people,
+    (count, 2) m, drawn from ``SeedSequence(seed, spawn_key=(1,))`` (a stream apart from the
+    frames' ``SeedSequence([seed, frame])``); None when the statistics have none."""
+    cov = np.asarray(statistics.horizontal_offset_covariance_m2, dtype=float)
+    if not np.any(cov):
+        return None
+    chol = np.linalg.cholesky(cov + 1e-18 * np.eye(2))
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(1,)))
+    return rng.standard_normal((count, 2)) @ chol.T
 
 
 def head_visibility(
@@ -282,6 +311,8 @@ class PerceptionSurrogate(LeafSystem):
         self._period = float(period)
         self._offset = float(offset)
         self._horizontal_bias = np.asarray(statistics.horizontal_bias_m, dtype=float)
+        # Per-person offsets by seed: a pure function of the seed, kept between frames.
+        self._offsets_of_seed: dict[int, np.ndarray | None] = {}
         # Camera from world, once (as project_points and RigidTransform.inverse compute it).
         self._T_CW = camera_from_world(X_WC)
         self._X_CW = X_WC.inverse()
@@ -323,11 +354,15 @@ class PerceptionSurrogate(LeafSystem):
         period = self._period
         used = {int(track[_SLOT]) for track in tracks if track[_SLOT] >= 0}
         out = [0.0] * (STATE_SIZE * self._slots)
+        if seed not in self._offsets_of_seed:
+            self._offsets_of_seed[seed] = person_offsets(self._stats, seed, self._n)
+        offsets = self._offsets_of_seed[seed]
         for i, track in enumerate(tracks):
             if detected[i]:
-                x, y = (
-                    truth[i, :2] + self._horizontal_bias + self._cov_chol @ noise[i, :2]
-                ).tolist()
+                xy = truth[i, :2] + self._horizontal_bias + self._cov_chol @ noise[i, :2]
+                if offsets is not None:
+                    xy = xy + offsets[i]
+                x, y = xy.tolist()
                 if track[_HAS_XY] and track[_MISSES] == 0:
                     track[_VX] = (x - track[_X]) / period
                     track[_VY] = (y - track[_Y]) / period

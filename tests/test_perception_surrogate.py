@@ -1,6 +1,7 @@
 """The perception surrogate: visibility, track logic, seeds, the fit, and the cell with it."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -255,9 +256,10 @@ def test_probability_of_a_few_heads_equals_the_array_lookup():
             assert got.tobytes() == want.tobytes(), (visibility, border, got, want)
 
 
-def test_the_shipped_statistics_load_and_the_heldout_ones_see_worse():
+def test_the_shipped_statistics_load_and_the_heldout_ones_err_more():
     """The two shipped fits: the rendered chain on the training family's operators, and on the
-    held-out family's mesh people (a fit of measured errors, heights included)."""
+    held-out family's mesh people (a fit of measured errors, heights included, with a constant
+    offset per person). Both see a fully visible head; the held-out fit errs more."""
     from barrierless.models import MODELS_DIR
 
     training = SurrogateStatistics.load(MODELS_DIR / "perception_surrogate.json")
@@ -265,10 +267,13 @@ def test_the_shipped_statistics_load_and_the_heldout_ones_see_worse():
     # A fully visible head far from the depth edge.
     p_training = training.probability(np.array([1.0]), np.array([200.0]))[0]
     p_heldout = heldout.probability(np.array([1.0]), np.array([200.0]))[0]
-    assert p_training > 0.99 and 0.8 < p_heldout < p_training, (p_training, p_heldout)
+    assert p_training > 0.99 and p_heldout > 0.99, (p_training, p_heldout)
     assert heldout.height_sigma_m > 0 and "not measured" not in heldout.source
-    sigma = np.sqrt(np.diag(heldout.horizontal_covariance_m2))
-    assert (sigma > np.sqrt(np.diag(training.horizontal_covariance_m2))).all()
+    total = np.add(heldout.horizontal_covariance_m2, heldout.horizontal_offset_covariance_m2)
+    assert (np.sqrt(np.diag(total)) > np.sqrt(np.diag(training.horizontal_covariance_m2))).all()
+    # Most of the held-out error is the person's constant offset (hair, headwear).
+    offset = np.sqrt(np.diag(heldout.horizontal_offset_covariance_m2))
+    assert (offset > np.sqrt(np.diag(heldout.horizontal_covariance_m2))).all()
 
 
 def _reference_update(system, context):
@@ -291,6 +296,9 @@ def _reference_update(system, context):
     for i, track in enumerate(tracks):
         if detected[i]:
             xy = truth[i, :2] + system._horizontal_bias + system._cov_chol @ noise[i, :2]
+            offsets = module.person_offsets(system._stats, seed, n)
+            if offsets is not None:  # the person's constant part, drawn from the seed
+                xy = xy + offsets[i]
             if track[module._HAS_XY] and track[module._MISSES] == 0:
                 track[VX : VY + 1] = (xy - track[X : Y + 1]) / system._period
             track[X : Y + 1] = xy
@@ -428,3 +436,46 @@ def test_surrogate_and_rendered_agree_on_a_small_batch():
     ):
         assert rendered_stops == surrogate_stops >= 1
         assert abs(rendered - surrogate) < 0.02, results
+
+
+def test_the_fit_splits_the_error_into_a_constant_offset_per_person_and_frame_noise():
+    """Six people (recordings of one operator each) with constant offsets of +-1 cm and 1 mm of
+    frame-to-frame noise: the offsets' covariance and the frame noise come apart."""
+    rng = np.random.default_rng(3)
+    offsets = [(0.01, 0.0), (-0.01, 0.0), (0.0, 0.01), (0.0, -0.01), (0.01, 0.01), (-0.01, -0.01)]
+    recordings = [
+        [
+            _record((320.0, 240.0), True, track_xy=np.add(o, 0.001 * rng.standard_normal(2)))
+            for _ in range(300)
+        ]
+        for o in offsets
+    ]
+    stats = fit_surrogate(recordings, width=640, height=480, border_px=[8, 8, 4, 4])
+    frame = np.asarray(stats.horizontal_covariance_m2)
+    between = np.asarray(stats.horizontal_offset_covariance_m2)
+    np.testing.assert_allclose(np.sqrt(np.diag(frame)), [0.001, 0.001], rtol=0.1)
+    np.testing.assert_allclose(between, np.cov(np.array(offsets).T), atol=2e-6)
+    # Round trip through JSON; a file from before the split loads with no offsets.
+    assert SurrogateStatistics.from_json(stats.to_json()) == stats
+    old = json.loads(stats.to_json())
+    del old["horizontal_offset_covariance_m2"]
+    assert not np.any(
+        SurrogateStatistics.from_json(json.dumps(old)).horizontal_offset_covariance_m2
+    )
+
+
+def test_a_persons_offset_holds_for_the_whole_trial_and_comes_from_the_seed():
+    stats = dataclasses.replace(
+        _stats(1.0), horizontal_offset_covariance_m2=((1e-4, 0.0), (0.0, 1e-4))
+    )
+    _, a = _run(stats, IN_VIEW, duration=1.0, seed=1)
+    _, b = _run(stats, IN_VIEW, duration=1.0, seed=1)
+    _, c = _run(stats, IN_VIEW, duration=1.0, seed=2)
+    np.testing.assert_array_equal(a, b)
+    seen = a[:, 0, 3] > 0.5
+    error = a[seen, 0, :2] - np.array(IN_VIEW)
+    # No frame noise in these statistics (but the 1e-9 m of the Cholesky guard): the same
+    # offset in every frame, about a centimetre.
+    np.testing.assert_allclose(error, np.tile(error[0], (len(error), 1)), atol=1e-7)
+    assert 1e-4 < np.linalg.norm(error[0]) < 0.05
+    assert not np.allclose(c[c[:, 0, 3] > 0.5, 0, :2] - np.array(IN_VIEW), error[0])

@@ -6,7 +6,11 @@ and true operator the fit computes the head disc's visible share inside the vali
 its distance from the area's edge, as the surrogate does, and counts whether the detector put a
 detection on the head (within half its radius, at least 4 px). The reported positions of matched,
 measured (not coasting) tracks give the horizontal error and, where the records carry heights
-(recordings made since they do), the height error (head top, estimated minus true).
+(recordings made since they do), the height error (head top, estimated minus true). The
+horizontal error is split into a constant part per person (a true operator of one recording:
+the mean of his errors) and the rest: the spread of those means about the overall bias is
+``horizontal_offset_covariance_m2``, that of each error about its person's mean
+``horizontal_covariance_m2``.
 """
 
 from __future__ import annotations
@@ -73,9 +77,9 @@ def fit_surrogate(
     """
     shape = (len(VISIBILITY_EDGES) - 1, len(BORDER_EDGES_PX) - 1)
     seen, count = np.zeros(shape), np.zeros(shape)
-    errors, measured_heights = [], []
+    errors, measured_heights, person_of_error = [], [], []
     frames = heads = 0
-    for records in recordings:
+    for k, records in enumerate(recordings):
         for record in records:
             frames += 1
             n = len(record.true_xy)
@@ -98,6 +102,7 @@ def fit_surrogate(
             for i, j in match_tracks(record):
                 if not record.track_predicted[j]:
                     errors.append(record.track_xy[j] - record.true_xy[i])
+                    person_of_error.append((k, int(i)))
                     if record.true_height is not None and record.track_height is not None:
                         measured_heights.append(record.track_height[j] - record.true_height[i])
     probability = (seen + 0.5) / (count + 1.0)
@@ -107,7 +112,7 @@ def fit_surrogate(
         probability[a, count[a] == 0] = pooled
     errors = np.asarray(errors).reshape(-1, 2)
     bias = errors.mean(axis=0) if len(errors) else np.zeros(2)
-    cov = np.cov(errors.T) if len(errors) > 2 else np.zeros((2, 2))
+    cov, offset_cov = _split_horizontal_error(errors, person_of_error)
     if height_errors is None and len(measured_heights) > 1:
         height_errors = np.asarray(measured_heights)
     if height_errors is not None and len(height_errors) > 1:
@@ -126,4 +131,18 @@ def fit_surrogate(
         source=source,
         frames=frames,
         heads=heads,
+        horizontal_offset_covariance_m2=tuple(map(tuple, np.asarray(offset_cov).tolist())),
     )
+
+
+def _split_horizontal_error(errors: np.ndarray, person: list) -> tuple[np.ndarray, np.ndarray]:
+    """(frame-to-frame covariance about each person's mean, covariance of the people's means);
+    with fewer than two people the whole error counts as frame to frame."""
+    if len(errors) <= 2:
+        return np.zeros((2, 2)), np.zeros((2, 2))
+    keys = sorted(set(person))
+    index = np.array([keys.index(p) for p in person])
+    means = np.array([errors[index == n].mean(axis=0) for n in range(len(keys))])
+    if len(keys) < 2:
+        return np.cov(errors.T), np.zeros((2, 2))
+    return np.cov((errors - means[index]).T), np.cov(means.T)
