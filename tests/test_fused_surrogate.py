@@ -4,7 +4,7 @@ tracker (fusion, hand-overs, the lost-track rule)."""
 import numpy as np
 import pytest
 from test_fused_perception import TWO_CAMERAS
-from test_lost_track import WALK, _last_move, _true_zone
+from test_lost_track import WALK, assert_held_in_his_last_zone
 
 from barrierless.diagrams.fused_perception import cell_geometry
 from barrierless.diagrams.safety_controller import make_safety_controller, robot_model
@@ -106,13 +106,4 @@ def test_the_lost_track_rule_holds_with_the_surrogate_as_with_the_rendered_chain
         scenario_text=WALK + "perception: surrogate\nperception_config: {fusion: world}\n"
         "duration: 4.2"
     )
-    log = simulate(scenario=scenario)
-    timeout = scenario.perception_config.world_tracker.lost_timeout
-    k = _last_move(log)
-    t_lost, zone = log.times[k], int(log.zones[k].max())
-    assert zone >= int(Zone.YELLOW)
-    held = (log.times > t_lost) & (log.times < t_lost + timeout - 0.05)
-    assert held.sum() > 200
-    seen = log.zones[held].max(axis=1)
-    assert np.all(seen >= zone)
-    assert all(z >= _true_zone(log, j) for z, j in zip(seen, np.flatnonzero(held), strict=True))
+    assert_held_in_his_last_zone(simulate(scenario=scenario))

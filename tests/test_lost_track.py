@@ -73,8 +73,10 @@ def world_log():
     return _run("world", 4.2)
 
 
-def test_the_world_tracker_holds_him_in_his_last_zone_until_the_timeout(world_log):
-    log = world_log
+def assert_held_in_his_last_zone(log):
+    """The walker of WALK, lost at his last seen move in yellow or red, is reported in that zone
+    or a more cautious one, and never less cautious than the truth, until just before the
+    timeout. Returns (the time he was lost, that zone, the held samples)."""
     timeout = log.scenario.perception_config.world_tracker.lost_timeout
     k = _last_move(log)
     t_lost, zone = log.times[k], int(log.zones[k].max())
@@ -85,6 +87,13 @@ def test_the_world_tracker_holds_him_in_his_last_zone_until_the_timeout(world_lo
     assert np.all(seen >= zone)
     # Never less cautious than the truth (he stands in yellow, unseen).
     assert all(z >= _true_zone(log, j) for z, j in zip(seen, np.flatnonzero(held), strict=True))
+    return t_lost, zone, held
+
+
+def test_the_world_tracker_holds_him_in_his_last_zone_until_the_timeout(world_log):
+    log = world_log
+    timeout = log.scenario.perception_config.world_tracker.lost_timeout
+    t_lost, zone, held = assert_held_in_his_last_zone(log)
     if zone == int(Zone.RED):
         assert np.all(log.speed_scale[held] == 0.0)
     gone = log.times > t_lost + timeout + 0.05
