@@ -98,7 +98,7 @@ class SurrogateHeads(LeafSystem):
         self._chol = np.linalg.cholesky(
             np.asarray(statistics.horizontal_covariance_m2) + 1e-18 * np.eye(2)
         )
-        self._offsets_of_seed: dict[int, np.ndarray | None] = {}
+        self._offsets_of_seed: dict[int, np.ndarray | None] = {}  # the latest seed's only
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
         self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
         self.DeclareAbstractOutputPort(
@@ -133,7 +133,7 @@ class SurrogateHeads(LeafSystem):
         if not present.any():
             return np.zeros((0, len(HEAD_COLUMNS)))
         if seed not in self._offsets_of_seed:
-            self._offsets_of_seed[seed] = person_offsets(self._stats, seed, self._n)
+            self._offsets_of_seed = {seed: person_offsets(self._stats, seed, self._n)}
         offsets = self._offsets_of_seed[seed]
         centres = truth[:, :3].copy()  # head centres: a head radius below the head's top
         centres[:, 2] -= self._head_radius

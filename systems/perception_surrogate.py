@@ -312,7 +312,7 @@ class PerceptionSurrogate(LeafSystem):
         self._offset = float(offset)
         self._horizontal_bias = np.asarray(statistics.horizontal_bias_m, dtype=float)
         # Per-person offsets by seed: a pure function of the seed, kept between frames.
-        self._offsets_of_seed: dict[int, np.ndarray | None] = {}
+        self._offsets_of_seed: dict[int, np.ndarray | None] = {}  # the latest seed's only
         # Camera from world, once (as project_points and RigidTransform.inverse compute it).
         self._T_CW = camera_from_world(X_WC)
         self._X_CW = X_WC.inverse()
@@ -355,7 +355,7 @@ class PerceptionSurrogate(LeafSystem):
         used = {int(track[_SLOT]) for track in tracks if track[_SLOT] >= 0}
         out = [0.0] * (STATE_SIZE * self._slots)
         if seed not in self._offsets_of_seed:
-            self._offsets_of_seed[seed] = person_offsets(self._stats, seed, self._n)
+            self._offsets_of_seed = {seed: person_offsets(self._stats, seed, self._n)}
         offsets = self._offsets_of_seed[seed]
         for i, track in enumerate(tracks):
             if detected[i]:
