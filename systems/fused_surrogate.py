@@ -21,17 +21,18 @@ Per frame-set and per camera, with the one-camera statistics of ``fit-surrogate`
   averages the locator's.
 
 Randomness: frame-set k draws from ``SeedSequence([seed, k])``, the seed a numeric parameter
-(:meth:`SurrogateHeads.set_seed`), so a trial replays.
+(``set_seed``), so a trial replays.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import Context
 
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import (
+    SeededSystem,
     SurrogateStatistics,
     head_visibility,
     person_offsets,
@@ -43,7 +44,7 @@ from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
 _FRAME_EPS = 1e-9
 
 
-class SurrogateHeads(LeafSystem):
+class SurrogateHeads(SeededSystem):
     """World heads as the fused chain's locator gives them, drawn from the truth.
 
     .. pydrake_system::
@@ -100,7 +101,7 @@ class SurrogateHeads(LeafSystem):
         )
         self._offsets_of_seed: dict[int, np.ndarray | None] = {}  # the latest seed's only
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
-        self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self._declare_seed(seed)
         self.DeclareAbstractOutputPort(
             "heads", lambda: AbstractValue.Make(np.zeros((0, len(HEAD_COLUMNS)))), self._CalcHeads
         )
@@ -108,15 +109,6 @@ class SurrogateHeads(LeafSystem):
     @property
     def num_cameras(self) -> int:
         return len(self._cameras)
-
-    def set_seed(self, context: Context, seed: int) -> None:
-        """Sets the seed of the per-frame-set generators in this system's Context."""
-        if int(seed) != seed or seed < 0:
-            raise ValueError(f"seed={seed!r} must be an integer >= 0")
-        context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
-
-    def get_seed(self, context: Context) -> int:
-        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
 
     def frame_index(self, t: float) -> int:
         """The frame-set captured last at time t (0 before the first capture)."""

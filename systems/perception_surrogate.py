@@ -253,7 +253,24 @@ _NEW_TRACK = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 _NEW_TRACK_VALUES = _NEW_TRACK.tolist()
 
 
-class PerceptionSurrogate(LeafSystem):
+class SeededSystem(LeafSystem):
+    """A LeafSystem whose random draws come from a seed held as a numeric parameter of its
+    Context (:meth:`set_seed`), so that a trial replays from its seed."""
+
+    def _declare_seed(self, seed: int) -> None:
+        self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
+
+    def set_seed(self, context: Context, seed: int) -> None:
+        """Sets the seed of this system's random draws in its Context."""
+        if int(seed) != seed or seed < 0:
+            raise ValueError(f"seed={seed!r} must be an integer >= 0")
+        context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
+
+    def get_seed(self, context: Context) -> int:
+        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
+
+
+class PerceptionSurrogate(SeededSystem):
     """The rendered chain's ``operator_states`` from the true ones (see the module docstring).
 
     .. pydrake_system::
@@ -320,21 +337,12 @@ class PerceptionSurrogate(LeafSystem):
             np.asarray(statistics.horizontal_covariance_m2) + 1e-18 * np.eye(2)
         )
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
-        self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self._declare_seed(seed)
         self._tracks_index = self.DeclareDiscreteState(np.tile(_NEW_TRACK, self._n))
         self._states_index = self.DeclareDiscreteState(np.zeros(STATE_SIZE * self._slots))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, self._offset, self._Update)
         # The state itself, copied by Drake (no Python callback).
         self.DeclareStateOutputPort("operator_states", self._states_index)
-
-    def set_seed(self, context: Context, seed: int) -> None:
-        """Sets the seed of the per-frame generators in this system's Context."""
-        if int(seed) != seed or seed < 0:
-            raise ValueError(f"seed={seed!r} must be an integer >= 0")
-        context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
-
-    def get_seed(self, context: Context) -> int:
-        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
 
     def _Update(self, context, state):
         seed = self.get_seed(context)
