@@ -65,6 +65,20 @@ def _walk(operator: Operator, times: np.ndarray) -> np.ndarray:
     return np.array([path.position(t) for t in times])
 
 
+def walk_on(rng, path: list[PathPoint], xy, t: float) -> float:
+    """Appends a walk to ``xy`` to ``path`` (its speed 0.6-1.6 m/s and pause 0 / 0.5 / 1 s drawn
+    from ``rng``) and returns the time ``t`` advanced by the walk there (at the previous
+    point's speed) and the pause."""
+    t += float(np.hypot(*np.subtract(xy, path[-1].xy))) / path[-1].speed
+    point = PathPoint(
+        xy=xy,
+        speed=float(rng.uniform(0.6, 1.6)),
+        pause=float(rng.choice([0.0, 0.0, 0.5, 1.0])),
+    )
+    path.append(point)
+    return t + point.pause
+
+
 def _draw_operator(rng, *, name, lo, hi, bands, park, window) -> Operator:
     """An operator who walks in from `park` (out of view) at window[0], visits green, yellow,
     red, yellow ... targets inside the box [lo, hi] until window[1], and walks back to `park`."""
@@ -74,15 +88,7 @@ def _draw_operator(rng, *, name, lo, hi, bands, park, window) -> Operator:
     order = ("green", "yellow", "red", "yellow")
     while t < window[1]:
         for zone in order:
-            xy = _draw_point(rng, lo, hi, bands[zone], radius)
-            t += float(np.hypot(*np.subtract(xy, path[-1].xy))) / path[-1].speed
-            point = PathPoint(
-                xy=xy,
-                speed=float(rng.uniform(0.6, 1.6)),
-                pause=float(rng.choice([0.0, 0.0, 0.5, 1.0])),
-            )
-            t += point.pause
-            path.append(point)
+            t = walk_on(rng, path, _draw_point(rng, lo, hi, bands[zone], radius), t)
             if t >= window[1]:
                 break
     path.append(PathPoint(xy=list(park)))

@@ -32,6 +32,7 @@ from barrierless.verification.evaluation_scenarios import (
     MIN_OPERATOR_GAP_M,
     draw_duties,
     place_operators,
+    walk_on,
 )
 from barrierless.verification.fused_metrics import (
     FusedFrame,
@@ -109,17 +110,6 @@ def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Ope
     order = ("green", "yellow", "red", "yellow")
     draw = dict(sign=sign, x_min=x_min, radius=radius, height=height, cell=cell)
 
-    def add(xy):
-        nonlocal t
-        t += float(np.hypot(*np.subtract(xy, path[-1].xy))) / path[-1].speed
-        point = PathPoint(
-            xy=xy,
-            speed=float(rng.uniform(0.6, 1.6)),
-            pause=float(rng.choice([0.0, 0.0, 0.5, 1.0])),
-        )
-        t += point.pause
-        path.append(point)
-
     while t < window[1]:
         for zone in order:
             start = None if len(path) == 1 else path[-1].xy  # entered from out of view
@@ -130,12 +120,12 @@ def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Ope
                 detour = _draw_target(rng, band=bands["yellow"], start=start, **draw)
                 if detour is None:
                     return None
-                add(detour)
+                t = walk_on(rng, path, detour, t)
                 start = detour
                 xy = _draw_target(rng, band=bands[zone], start=start, **draw)
             if xy is None:
                 return None
-            add(xy)
+            t = walk_on(rng, path, xy, t)
             if t >= window[1]:
                 break
     if not _clear_of_table(_segment(path[-1].xy, park), radius).all():
