@@ -67,25 +67,34 @@ def test_statistics_check_their_shape_and_round_trip_through_json(tmp_path):
         SurrogateStatistics.load(tmp_path / "missing.json")
 
 
-def _run(stats, walker_xy, *, duration=1.0, seed=0, min_hits=2, max_age=3, velocity=(0, 0)):
-    """One operator (head top 1.75 m) standing at / moving from walker_xy, seen by the surrogate."""
+def _default_camera_surrogate(stats, **settings) -> PerceptionSurrogate:
+    """A PerceptionSurrogate behind the default cell's camera (640 x 480, the Kinect border
+    band, head radius 0.11 m, the camera period); ``settings`` give the rest."""
     scenario = load_scenario(None)
     K, X_WC = robot_model(scenario).camera_poses[scenario.camera.name]
+    return PerceptionSurrogate(
+        statistics=stats,
+        K=K,
+        X_WC=X_WC,
+        width=640,
+        height=480,
+        border_px=[8, 8, 4, 4],
+        head_radius=0.11,
+        period=PERIOD,
+        **settings,
+    )
+
+
+def _run(stats, walker_xy, *, duration=1.0, seed=0, min_hits=2, max_age=3, velocity=(0, 0)):
+    """One operator (head top 1.75 m) standing at / moving from walker_xy, seen by the surrogate."""
     builder = DiagramBuilder()
     surrogate = builder.AddSystem(
-        PerceptionSurrogate(
-            statistics=stats,
+        _default_camera_surrogate(
+            stats,
             num_operators=1,
             max_operators=3,
-            K=K,
-            X_WC=X_WC,
-            width=640,
-            height=480,
-            border_px=[8, 8, 4, 4],
-            head_radius=0.11,
             min_hits=min_hits,
             max_age=max_age,
-            period=PERIOD,
             offset=0.0,
             seed=seed,
         )
@@ -337,21 +346,12 @@ def test_the_frame_update_equals_the_numpy_reference_bit_for_bit():
     the reference's exactly."""
     from barrierless.models import MODELS_DIR
 
-    scenario = load_scenario(None)
-    K, X_WC = robot_model(scenario).camera_poses[scenario.camera.name]
-    system = PerceptionSurrogate(
-        statistics=SurrogateStatistics.load(MODELS_DIR / "perception_surrogate_heldout.json"),
+    system = _default_camera_surrogate(
+        SurrogateStatistics.load(MODELS_DIR / "perception_surrogate_heldout.json"),
         num_operators=3,
         max_operators=2,
-        K=K,
-        X_WC=X_WC,
-        width=640,
-        height=480,
-        border_px=[8, 8, 4, 4],
-        head_radius=0.11,
         min_hits=2,
         max_age=3,
-        period=PERIOD,
         offset=0.01,
         seed=5,
     )

@@ -140,8 +140,8 @@ def _split_horizontal_error(errors: np.ndarray, person: list) -> tuple[np.ndarra
     with fewer than two people the whole error counts as frame to frame."""
     if len(errors) <= 2:
         return np.zeros((2, 2)), np.zeros((2, 2))
-    keys = sorted(set(person))
-    index = np.array([keys.index(p) for p in person])
+    keys = {p: n for n, p in enumerate(sorted(set(person)))}
+    index = np.array([keys[p] for p in person])
     means = np.array([errors[index == n].mean(axis=0) for n in range(len(keys))])
     if len(keys) < 2:
         return np.cov(errors.T), np.zeros((2, 2))
