@@ -178,6 +178,8 @@ def test_with_the_robot_self_filter_the_robot_is_never_reported():
                 on_arm_raw += 1
                 reported_on_arm += not drop
     assert arm_pixels > 30 * 2000  # the arm is in view
+    # The baseline did fire on the arm (so the filter was exercised), and nothing of it is left.
+    assert on_arm_raw >= 1
     assert reported_on_arm == 0, (on_arm_raw, reported_on_arm)
 
 
