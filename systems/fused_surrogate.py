@@ -55,7 +55,7 @@ class SurrogateHeads(SeededSystem):
         - heads
 
     ``true_states``: STATE_SIZE per true operator (x, y, head-top height, present), held from
-    the latest capture. ``heads``: (M, 8) :data:`HEAD_COLUMNS` rows of the frame-set captured
+    the latest capture. ``heads``: (M, 9) :data:`HEAD_COLUMNS` rows of the frame-set captured
     last (``camera`` the camera's index, ``u, v`` the true head centre's pixel, ``score`` 1).
     The output is a function of the input, the time (which frame-set) and the seed: it holds
     no state, so a tracker that updates at any instant between two captures reads the heads of
@@ -115,7 +115,7 @@ class SurrogateHeads(SeededSystem):
         return max(int(np.floor((t - self._capture_offset) / self._period + _FRAME_EPS)), 0)
 
     def heads_of(self, truth: np.ndarray, seed: int, frame: int) -> np.ndarray:
-        """The (M, 8) heads of frame-set ``frame`` for the true states (n, STATE_SIZE)."""
+        """The (M, 9) heads of frame-set ``frame`` for the true states (n, STATE_SIZE)."""
         truth = np.asarray(truth, dtype=float).reshape(self._n, STATE_SIZE)
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, frame])))
         draws = rng.random((self._n, len(self._cameras)))
@@ -147,7 +147,7 @@ class SurrogateHeads(SeededSystem):
                     + self._stats.height_bias_m
                     + self._stats.height_sigma_m * noise[i, c, 2]
                 )
-                rows.append([xy[0], xy[1], crown, 1.0, float(c), uv[i, 0], uv[i, 1], 1.0])
+                rows.append([xy[0], xy[1], crown, 1.0, float(c), uv[i, 0], uv[i, 1], 1.0, 1.0])
         return np.array(rows, dtype=float).reshape(-1, len(HEAD_COLUMNS))
 
     def _CalcHeads(self, context: Context, output: AbstractValue) -> None:

@@ -63,7 +63,8 @@ def locate_heads(
         fit: the detections' ellipsoid fit when already done (:func:`locate_heads_of_cameras`).
 
     Returns:
-        (K, 8) rows of :data:`barrierless.systems.world_tracker.HEAD_COLUMNS`.
+        (K, 9) rows of :data:`barrierless.systems.world_tracker.HEAD_COLUMNS`; ``head_shaped``
+        where the crown was read and the ellipsoid fit accepted.
     """
     detections = np.asarray(detections, dtype=float).reshape(-1, 3)
     heads = np.zeros((len(detections), len(HEAD_COLUMNS)))
@@ -87,6 +88,8 @@ def locate_heads(
         heads[i, 0:2] = p[:2] if p is not None else X_WC.translation()[:2]
         heads[i, 2] = nominal_height
     heads[:, 3] = measured
+    if fit is not None:
+        heads[:, 8] = measured & fit.fitted
     return heads
 
 
@@ -175,7 +178,7 @@ def locate_heads_of_cameras(
 
     With ``fit="best_camera"`` (:data:`LOCATOR_FITS`) each head is fitted on one camera only
     (:func:`best_views`); the other cameras' rows of that head carry its result (position,
-    crown, measured), so the world tracker fuses them to exactly it while still knowing every
+    crown, measured, head_shaped), so the world tracker fuses them to exactly it while still knowing every
     camera that saw the head. A head whose chosen fit gives no measured crown is fitted on its
     other cameras too (a second batch), as with ``every_camera``.
 
@@ -189,7 +192,7 @@ def locate_heads_of_cameras(
         merge_radius: m, the grouping distance of ``best_camera`` (the world tracker's).
 
     Returns:
-        (M, 8) :data:`HEAD_COLUMNS` of all cameras, camera by camera.
+        (M, 9) :data:`HEAD_COLUMNS` of all cameras, camera by camera.
     """
     if fit not in LOCATOR_FITS:
         raise ValueError(f"fit={fit!r} must be one of {LOCATOR_FITS}")
@@ -214,6 +217,7 @@ def locate_heads_of_cameras(
         members = np.flatnonzero(flat_group == g)
         source = members[flat_chosen[members]][0]
         heads[members, 0:4] = heads[source, 0:4]
+        heads[members, 8] = heads[source, 8]
     return heads
 
 
@@ -276,7 +280,7 @@ class HeadLocator(LeafSystem):
         - heads
 
     ``detections_<k>``: (K, 3) [u, v, score] of camera k. ``depth_image_16u_<k>``: its
-    ImageDepth16U. ``heads``: (M, 8) :data:`HEAD_COLUMNS` of all cameras, camera by camera.
+    ImageDepth16U. ``heads``: (M, 9) :data:`HEAD_COLUMNS` of all cameras, camera by camera.
     """
 
     def __init__(

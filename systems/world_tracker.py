@@ -25,8 +25,12 @@ Per frame-set (one instant, every camera):
    Outside the protective area it is deleted after ``max_age`` missed frames; inside, it is
    *held* until it is seen again or ``lost_timeout`` seconds after it was last seen.
 
-Reported (``min_hits`` matches in total), each track keeps its ``operator_states`` slot while it
-lives (:func:`barrierless.systems.position_estimator.assign_slots`).
+Reported (``min_hits`` matches in total, not all of them on something that is not head-shaped:
+:func:`is_confirmed`), each track keeps its ``operator_states`` slot while it lives
+(:func:`barrierless.systems.position_estimator.assign_slots`). The head-shape condition keeps
+a detector's persistent false positive off a carried box from becoming a person: the box's top
+gives a crown, but no upright head ellipsoid fits it, in any frame, while a real head fits in
+some frame of some camera (a head without depth counts as a head: nothing says otherwise).
 """
 
 from __future__ import annotations
@@ -45,8 +49,10 @@ from barrierless.scenario import WorldTrackerConfig
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import EMPTY_SLOT, NOMINAL_HEIGHT, assign_slots
 
-# Columns of the world heads array (M, 8) of all cameras of one instant.
-HEAD_COLUMNS = ("x", "y", "height", "measured", "camera", "u", "v", "score")
+# Columns of the world heads array (M, 9) of all cameras of one instant. ``measured``: the depth
+# gave the head's crown; ``head_shaped``: that depth also fitted an upright head ellipsoid (a
+# measured head that is not head-shaped is a crown read off something flat or boxy).
+HEAD_COLUMNS = ("x", "y", "height", "measured", "camera", "u", "v", "score", "head_shaped")
 # Columns of the reported world tracks array (N, 8).
 WORLD_TRACK_COLUMNS = ("track_id", "x", "y", "height", "predicted", "held", "vx", "vy")
 # Measurement matrix: the filter observes [x, y] of [x, y, vx, vy].
@@ -104,6 +110,8 @@ class WorldTrack:
         height: last measured crown height, m (NaN: never measured).
         seen_xy: where the track was last matched, m.
         cameras: cameras that saw it in its latest matched frame (a sorted tuple of indices).
+        not_head_shaped: every match so far was a measured head whose depth fitted no head
+            shape (see :func:`is_confirmed`).
     """
 
     id: int
@@ -114,6 +122,7 @@ class WorldTrack:
     height: float = float("nan")
     seen_xy: np.ndarray | None = None
     cameras: tuple[int, ...] = ()
+    not_head_shaped: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,11 +190,12 @@ def fuse_heads(heads: np.ndarray, merge_radius: float) -> list[dict]:
     """Groups the heads of all cameras of one instant into one measurement per person.
 
     Args:
-        heads: (M, 8) rows of :data:`HEAD_COLUMNS`.
+        heads: (M, 9) rows of :data:`HEAD_COLUMNS`.
         merge_radius: heads of different cameras closer than this are one person, m.
 
     Returns:
         One dict per group: ``xy`` (2,), ``height`` (NaN if no depth was read), ``measured``,
+        ``not_head_shaped`` (some camera read its crown and none fitted a head shape to it),
         ``cameras`` (sorted tuple) and ``rows`` (indices into ``heads``).
     """
     heads = _as_heads(heads)
@@ -215,6 +225,7 @@ def fuse_heads(heads: np.ndarray, merge_radius: float) -> list[dict]:
                 "xy": heads[used, :2].mean(axis=0),
                 "height": float(heads[read, 2].mean()) if len(read) else float("nan"),
                 "measured": bool(len(read)),
+                "not_head_shaped": bool(len(read)) and not bool((heads[rows, 8] > 0.5).any()),
                 "cameras": tuple(sorted({int(c) for c in heads[rows, 4]})),
                 "rows": rows,
             }
@@ -269,7 +280,7 @@ def world_step(
 
     Args:
         state: before the frame (not modified).
-        heads: (M, 8) world heads of every camera of this instant.
+        heads: (M, 9) world heads of every camera of this instant.
         dt: time since the previous frame-set, s.
         config: the tracker settings.
         cell: the base, the protective area, v_h and the cameras' footprints.
@@ -339,6 +350,7 @@ def world_step(
             height=m["height"] if m["measured"] else track.height,
             seen_xy=np.asarray(m["xy"], dtype=float).copy(),
             cameras=m["cameras"],
+            not_head_shaped=track.not_head_shaped and m["not_head_shaped"],
         )
         matched_measurements.add(k)
 
@@ -354,6 +366,7 @@ def world_step(
                 height=m["height"],
                 seen_xy=np.asarray(m["xy"], dtype=float).copy(),
                 cameras=m["cameras"],
+                not_head_shaped=m["not_head_shaped"],
             )
         )
         next_id += 1
@@ -363,12 +376,20 @@ def world_step(
         missed = track.time_since_update
         if missed <= config.max_age:
             kept.append(track)
-        elif track.hits >= config.min_hits and _inside(reported_xy(track, cell), cell):
+        elif is_confirmed(track, config) and _inside(reported_xy(track, cell), cell):
             if missed * dt <= config.lost_timeout:
                 kept.append(track)
-    ids = np.array([t.id for t in kept if t.hits >= config.min_hits], dtype=np.int64)
+    ids = np.array([t.id for t in kept if is_confirmed(t, config)], dtype=np.int64)
     slot_ids = assign_slots(state.slot_ids, ids)
     return WorldTrackerState(tracks=kept, next_id=next_id, slot_ids=slot_ids)
+
+
+def is_confirmed(track: WorldTrack, config: WorldTrackerConfig) -> bool:
+    """Whether a track is reported: ``min_hits`` matches, not all of them crowns read off
+    surfaces that fit no head (a carried box, a flat object at head height: the detector
+    fired, the depth says it is not a head). A head without depth counts for it (nothing says
+    it is not one), and one head-shaped match confirms a track for good."""
+    return track.hits >= config.min_hits and not track.not_head_shaped
 
 
 def _initial_covariance(config: WorldTrackerConfig, dt: float) -> np.ndarray:
@@ -385,7 +406,7 @@ def reported_world_tracks(
     the last measured crown height (the nominal height if never measured)."""
     rows = []
     for t in state.tracks:
-        if t.hits < config.min_hits:
+        if not is_confirmed(t, config):
             continue
         x, y = reported_xy(t, cell)
         height = t.height if np.isfinite(t.height) else NOMINAL_HEIGHT
@@ -420,7 +441,7 @@ class WorldTracker(LeafSystem):
         - operator_states
         - tracks
 
-    ``heads``: (M, 8) :data:`HEAD_COLUMNS`. ``operator_states``: STATE_SIZE values per slot
+    ``heads``: (M, 9) :data:`HEAD_COLUMNS`. ``operator_states``: STATE_SIZE values per slot
     [x, y, height, present], world frame. ``tracks``: (N, 8) :data:`WORLD_TRACK_COLUMNS`.
     """
 

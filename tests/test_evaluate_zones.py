@@ -161,7 +161,7 @@ def test_a_cell_with_several_cameras_is_evaluated_per_camera_and_fused(
                     true_uv=np.tile([320.0, 240.0], (cameras, 1, 1)),
                     visible_fraction=visible,
                     radius_px=np.full((cameras, 1), 35.0),
-                    heads=np.array([[1.0, -0.5, 1.75, 1.0, c, 320.0, 240.0, 0.9]]),
+                    heads=np.array([[1.0, -0.5, 1.75, 1.0, c, 320.0, 240.0, 0.9, 1.0]]),
                     tracks=np.array([[0, 1.0, -0.5, 1.75, 0, 0, 0, 0]], dtype=float),
                 )
             )

@@ -36,8 +36,8 @@ def _frame(t, people, seen, heads, tracks):
         visible_fraction=np.array(seen, dtype=float).reshape(len(seen), n),
         radius_px=np.full((len(seen), n), 35.0),
         heads=np.array(
-            [[x, y, 1.75, 1.0, c, 320.0, 240.0, 0.9] for x, y, c in heads], dtype=float
-        ).reshape(-1, 8),
+            [[x, y, 1.75, 1.0, c, 320.0, 240.0, 0.9, 1.0] for x, y, c in heads], dtype=float
+        ).reshape(-1, 9),
         tracks=np.array(
             [[i, x, y, 1.75, 0.0, 0.0, 0.0, 0.0] for i, x, y in tracks], dtype=float
         ).reshape(-1, 8),

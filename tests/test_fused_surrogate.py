@@ -12,6 +12,7 @@ from barrierless.diagrams.simulate import simulate
 from barrierless.scenario_loading import load_scenario
 from barrierless.systems.fused_surrogate import SurrogateHeads
 from barrierless.systems.perception_surrogate import SurrogateStatistics
+from barrierless.systems.world_tracker import HEAD_COLUMNS
 from barrierless.verification.metrics import summarize
 from barrierless.zone_names import Zone
 
@@ -50,12 +51,13 @@ def test_each_camera_that_sees_a_head_reports_it():
     heads = system.heads_of(truth, seed=0, frame=0)
     assert sorted(heads[:, 4].tolist()) == [0.0, 0.0, 1.0]
     np.testing.assert_array_equal(heads[:, 3], 1.0)
+    np.testing.assert_array_equal(heads[:, 8], 1.0)  # its heads are heads
     by_camera = {(round(x, 6), round(y, 6), c) for x, y, _, _, c, *_ in heads.tolist()}
     assert by_camera == {(0.85, 0.0, 0.0), (0.85, 0.0, 1.0), (0.85, -1.0, 0.0)}
     assert sorted(heads[:, 2].tolist()) == [1.70, 1.75, 1.75]
     absent = truth.copy()
     absent[:, 3] = 0.0
-    assert system.heads_of(absent, seed=0, frame=0).shape == (0, 8)
+    assert system.heads_of(absent, seed=0, frame=0).shape == (0, len(HEAD_COLUMNS))
 
 
 def test_a_frame_set_replays_from_seed_and_index_and_the_output_reads_the_last_capture():

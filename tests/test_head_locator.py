@@ -118,3 +118,32 @@ def test_bad_fit_settings_are_refused_quoting_the_value():
         HeadLocator(cameras=CAMERAS, head_radius=0.11, fit="best_camera", merge_radius=0.0)
     with pytest.raises(ValueError, match="fit='all'"):
         HeadLocator(cameras=CAMERAS, head_radius=0.11, fit="all")
+
+
+def test_a_flat_box_top_at_head_height_is_measured_but_not_head_shaped():
+    """A carried box (a 0.3 m square top at 1.45 m) fires the detector in the held-out family:
+    its crown is read, but no upright head ellipsoid fits it; the heads beside it fit."""
+    frames, detections = _scene()
+    K_0, X_WC = CAMERAS[0]
+    depth_m = render_ellipsoids(
+        K_0, X_WC, [(np.array([x, y, crown - AXES[2]]), AXES, 0.4) for x, y, crown in HEADS]
+    )
+    corners = project_points(K_0, X_WC, np.array([[-0.6, -0.75, 1.45], [-0.3, -0.45, 1.45]]))
+    (u0, v0), (u1, v1) = np.sort(np.round(corners).astype(int), axis=0)
+    depth_m[v0:v1, u0:u1] = 3.45 - 1.45
+    frame = apply_kinect_noise(
+        depth_m,
+        noise=DepthNoise(border_px=[0, 0, 0, 0]),
+        focal_px=525.0,
+        rng=np.random.default_rng(5),
+    )
+    box = project_points(K_0, X_WC, np.array([[-0.45, -0.6, 1.45 - AXES[2]]]))
+    rows = np.vstack([detections[0], np.column_stack([box, [0.9]])])
+    heads = locate_heads_of_cameras(
+        [frame, frames[1]], CAMERAS, [rows, detections[1]], head_radius=0.11
+    )
+    on_box = np.linalg.norm(heads[:, :2] - [-0.45, -0.6], axis=1) < 0.1
+    assert on_box.sum() == 1
+    assert heads[on_box, 3] == 1.0 and abs(heads[on_box, 2][0] - 1.45) < 0.02  # the crown read
+    assert heads[on_box, 8] == 0.0  # ... off no head
+    np.testing.assert_array_equal(heads[~on_box, 8], 1.0)

@@ -40,8 +40,8 @@ CELL = CellGeometry(
 )
 
 
-def _head(x, y, camera, height=1.75, measured=True):
-    return [x, y, height, float(measured), camera, 320.0, 240.0, 0.9]
+def _head(x, y, camera, height=1.75, measured=True, head_shaped=True):
+    return [x, y, height, float(measured), camera, 320.0, 240.0, 0.9, float(head_shaped)]
 
 
 def _run(frames, state=None, config=CONFIG, cell=CELL):
@@ -153,4 +153,28 @@ def test_bad_heads_are_refused():
     with pytest.raises(ValueError, match="heads must have shape"):
         world_step(WorldTrackerState(), np.zeros((1, 3)), DT, CONFIG, CELL)
     with pytest.raises(ValueError, match="dt=0"):
-        world_step(WorldTrackerState(), np.zeros((0, 8)), 0, CONFIG, CELL)
+        world_step(WorldTrackerState(), np.zeros((0, len(HEAD_COLUMNS))), 0, CONFIG, CELL)
+
+
+def test_a_detection_that_is_never_head_shaped_never_becomes_a_person():
+    """A carried box 0.5 m in front of a person, fired on by one camera in every frame: its
+    crown is read, its shape is no head's. The person is one track, the box none."""
+    frames = [
+        [_head(0.4 + 0.01 * t, 0.0, 0), _head(0.9 + 0.01 * t, 0.2, 0, 1.45, head_shaped=False)]
+        for t in range(60)
+    ]
+    _, history = _run(frames)
+    assert all(len(t) == 1 for t in history[CONFIG.min_hits :]), [len(t) for t in history]
+    assert abs(history[-1][0, 1] - (0.4 + 0.59)) < 1e-9
+
+
+def test_one_head_shaped_match_confirms_a_track_and_a_head_without_depth_counts():
+    # A head first seen at an image border (its fit refused), then fitted once.
+    refused = [[_head(0.5, 0.0, 0, head_shaped=False)] for _ in range(10)]
+    fitted = [[_head(0.5, 0.0, 0)]]
+    _, history = _run(refused + fitted + refused)
+    assert [len(t) for t in history] == [0] * 10 + [1] * 11
+    # No depth at all (a dark head the Kinect cannot read): nothing says it is not a head.
+    unread = [[_head(0.5, 0.0, 0, measured=False, head_shaped=False)] for _ in range(10)]
+    _, history = _run(unread)
+    assert len(history[-1]) == 1

@@ -78,7 +78,7 @@ class FusedFrame:
         true_uv: (C, N, 2) each head's projected centre in each camera, px.
         visible_fraction: (C, N) visible share of each head disc in each camera's labels.
         radius_px: (C, N) projected head radius in each camera, px.
-        heads: (M, 8) world heads of every camera (HEAD_COLUMNS of the world tracker).
+        heads: (M, 9) world heads of every camera (HEAD_COLUMNS of the world tracker).
         tracks: (T, 8) the fused tracker's reported tracks (WORLD_TRACK_COLUMNS).
     """
 
