@@ -49,8 +49,10 @@ def _add_scenario_args(parser: argparse.ArgumentParser, *, default: str | None) 
         "--scenario",
         default=default,
         metavar="NAME_OR_FILE",
-        help="a shipped scenario name (one_operator, two_operators, worst_case_approach, fenced_cell) or a "
-        f"YAML file (default: {default or 'the built-in defaults'})",
+        help="a shipped scenario name (one_operator, two_operators, worst_case_approach, "
+        "covered_cell, fenced_cell, one_camera) or a YAML file (default: "
+        f"{default or 'the built-in defaults: the default cell, five ceiling cameras'}); "
+        "one_camera is the paper's one-camera cell",
     )
     parser.add_argument(
         "--scenario_text",
@@ -318,15 +320,17 @@ def make_parser() -> argparse.ArgumentParser:
         "yellow -> speed command -> joint speed) and stop time (red signal -> standstill), with "
         "--people 1,2 and --changes N, stage by stage from the person's true boundary crossing "
         "(capture wait, processing, supervisor cycle, robot); writes DIR/timing.json and prints "
-        "the table beside the paper's 35.6 / 53.5 ms and 63.7 / 76.2 ms. evaluate zones: simulate a synthetic recording (1 to 3 operators walking "
+        "the table beside the paper's 35.6 / 53.5 ms and 63.7 / 76.2 ms (the paper's cell: "
+        "--scenario one_camera). evaluate zones: simulate a synthetic recording (1 to 3 operators walking "
         "through all zones under the camera, drawn from SEED) with the rendered perception "
         "chain and score it against the scene's ground truth: per-zone accuracy, precision, "
         "recall and F-score beside the paper's Table IV, detector precision/recall, MOTA, IDF1 "
         "and head position error. With --recordings N, seeds SEED .. SEED+N-1 are pooled (and "
         "95 % lower confidence bounds given); each recording is kept in DIR/recordings/, so an "
         "interrupted run resumes, and a second process given the same DIR and a later SEED "
-        "shares the work. A scenario with several cameras (cameras: [...], e.g. --scenario "
-        "covered_cell) is evaluated on the fused chain: operators walk all round the robot, from "
+        "shares the work. The paper's experiment (one camera, SORT): --scenario one_camera. A "
+        "scenario with several cameras (the default cell, or cameras: [...]) is evaluated on "
+        "the fused chain: operators walk all round the robot, from "
         "one camera's view into the next; the zone table is given fused and per camera (each "
         "camera's detections and its own tracks against the heads in its view), with MOTA, IDF1 "
         "and the identity switches at hand-overs between cameras (DIR/fused_table.md, "

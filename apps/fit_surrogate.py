@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pathlib
 
-from barrierless.scenario import Scenario
+from barrierless.scenario import Scenario, scene_cameras
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.verification.surrogate_fit import fit_surrogate, load_recordings
 
@@ -21,12 +21,13 @@ def fit_surrogate_command(*, folders: list[str], out: pathlib.Path, scenario: Sc
         A summary: frames, heads, the detection probability table, the position error.
     """
     recordings = [r for folder in folders for r in load_recordings(folder)]
-    intrinsics = camera_intrinsics(scenario.camera)
+    camera = scene_cameras(scenario)[0]  # the recordings' camera (one-camera recordings)
+    intrinsics = camera_intrinsics(camera.config)
     statistics = fit_surrogate(
         recordings,
         width=intrinsics.width(),
         height=intrinsics.height(),
-        border_px=scenario.depth_noise.border_px,
+        border_px=camera.depth_noise.border_px,
         source=f"{len(recordings)} evaluate-zones recordings in {', '.join(folders)}",
     )
     out.parent.mkdir(parents=True, exist_ok=True)

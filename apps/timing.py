@@ -8,7 +8,7 @@ import math
 import pathlib
 
 from barrierless.diagrams.simulate import simulate
-from barrierless.scenario import Scenario
+from barrierless.scenario import Scenario, camera_rate
 from barrierless.verification.timing import (
     PAPER,
     measure_timing,
@@ -27,12 +27,8 @@ def run_timing(
             dataclasses.replace(base, perception=perception), people=count, changes=changes
         )
         log = simulate(scenario=scenario, progress=True)
-        camera = scenario.camera
-        results = measure_timing(
-            log,
-            capture_period=1.0 / camera.fps,
-            capture_offset=camera.capture_offset,
-        )
+        fps, capture_offset = camera_rate(scenario)
+        results = measure_timing(log, capture_period=1.0 / fps, capture_offset=capture_offset)
         report["runs"][str(count)] = {
             "summary": summarize_timing(results),
             "changes": results,

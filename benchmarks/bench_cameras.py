@@ -61,7 +61,7 @@ MATCH_RADIUS_M = 0.5
 
 
 def scenario_with(frames: int, spread: bool):
-    base = load_scenario(None)
+    base = load_scenario(None, scenario_text="{cameras: []}")  # one camera; the layouts below
     operators = []
     for i, (x, y) in enumerate(SPOTS):
         sway = [PathPoint(xy=[x + dx, y], speed=0.3) for dx in (0.0, 0.1) * 40]

@@ -31,7 +31,7 @@ SPOTS = [(-0.45, -0.75), (0.45, -0.75), (-0.45, -1.30), (0.45, -1.30), (0.0, -1.
 
 def scenario_with(num_operators: int, frames: int):
     """`num_operators` people in view, each swaying 10 cm to and fro at 0.3 m/s."""
-    base = load_scenario(None)
+    base = load_scenario(None, scenario_text="{cameras: []}")  # the one-camera chain
     operators = []
     for i, (x, y) in enumerate(SPOTS[:num_operators]):
         sway = [PathPoint(xy=[x + dx, y], speed=0.3) for dx in (0.0, 0.1) * 40]

@@ -37,7 +37,8 @@ from barrierless.verification.judgement import judge_trial
 def _scenario(arm: str, perception: str = "ground_truth"):
     return load_scenario(
         "two_operators",
-        scenario_text=f"{{perception: {perception}, station: {{arm: {arm}}}}}",
+        # The one-camera cell (its one-camera surrogate), as the README's figures were measured.
+        scenario_text=f"{{perception: {perception}, cameras: [], station: {{arm: {arm}}}}}",
     )
 
 

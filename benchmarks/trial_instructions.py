@@ -23,7 +23,8 @@ import subprocess
 import sys
 import tempfile
 
-DEFAULT_TEXT = "{perception: surrogate, station: {arm: kinematic}}"
+# The one-camera cell, as the README's figures were measured (the default cell has five).
+DEFAULT_TEXT = "{perception: surrogate, cameras: [], station: {arm: kinematic}}"
 _HELPER_C = """
 #include <valgrind/callgrind.h>
 void instrumentation_on(void) { CALLGRIND_START_INSTRUMENTATION; }

@@ -19,9 +19,9 @@ import sys
 import numpy as np
 
 CONFIGURATIONS = {
-    "surrogate_kinematic": "{perception: surrogate, station: {arm: kinematic}}",
+    "surrogate_kinematic": "{perception: surrogate, cameras: [], station: {arm: kinematic}}",
     "ground_truth_kinematic": "{perception: ground_truth, station: {arm: kinematic}}",
-    "surrogate_dynamic": "{perception: surrogate, station: {arm: dynamic}}",
+    "surrogate_dynamic": "{perception: surrogate, cameras: [], station: {arm: dynamic}}",
     "ground_truth_dynamic": "{perception: ground_truth, station: {arm: dynamic}}",
 }
 

@@ -10,12 +10,10 @@ directly below the robot base, +z up.
 import dataclasses as dc
 import math
 
-import numpy as np
-from pydrake.common.schema import Rotation, Transform
-from pydrake.math import RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.sensors import CameraConfig
 
+from barrierless.camera_layouts import covered_cell_cameras, default_camera
 from barrierless.ssm import SsmResult, compute_ssm
 
 MODES = ("static", "dynamic", "dynamic_iso", "avoidance")
@@ -306,42 +304,6 @@ class VerificationConfig:
     keep_out: list[float] = dc.field(default_factory=list)
 
 
-def default_camera() -> CameraConfig:
-    """The paper's Kinect v1 geometry, placed so that heads in all three zones are in view.
-
-    640 x 480 at 30 Hz, fx = fy = 525 px, principal point at the image centre, 3.45 m above the
-    floor looking straight down. At head height (1.75 m) the image covers about 2.07 m x 1.55 m,
-    so a camera centred over the robot base could never see a head in the green zone: the
-    camera sits 1.0 m off the base along -y with the image's long (u) axis along world +y,
-    covering y in [-2.03, 0.03] m and x in [-0.78, 0.78] m at head height: red, yellow and the
-    inner green zone on the -y side of the table. The pose is the `camera` frame of
-    models/cell.dmd.yaml (tests/test_models.py checks that the two agree).
-    """
-    return CameraConfig(
-        width=640,
-        height=480,
-        focal=CameraConfig.FocalLength(x=525.0, y=525.0),
-        center_x=319.5,
-        center_y=239.5,
-        clipping_near=0.1,
-        clipping_far=10.0,
-        z_near=0.1,
-        z_far=10.0,
-        X_PB=Transform(
-            base_frame="world",
-            translation=[0.0, -1.0, 3.45],
-            rotation=Rotation(RollPitchYaw(np.deg2rad([180.0, 0.0, 90.0]))),
-        ),
-        renderer_name="vtk",
-        renderer_class="RenderEngineVtk",
-        name="overhead_camera",
-        fps=30.0,
-        rgb=False,
-        depth=True,
-        label=True,
-    )
-
-
 @dc.dataclass
 class DepthNoise:
     """Kinect v1-like depth error model applied to the rendered depth (SI units)."""
@@ -516,13 +478,14 @@ class Scenario:
     # "surrogate" (the rendered chain's output drawn from the truth with the error statistics of
     # perception_config.surrogate: for Monte Carlo, tens of times cheaper than rendering).
     perception: str = "ground_truth"
-    # The overhead depth camera (Drake's CameraConfig schema), for a cell with one camera.
+    # The one camera of a one-camera cell (Drake's CameraConfig schema) and its depth errors: a
+    # file that sets either (and not `cameras`) runs that cell, `cameras` then being empty.
     camera: CameraConfig = dc.field(default_factory=default_camera)
-    # The camera's depth error model, for a cell with one camera.
     depth_noise: DepthNoise = dc.field(default_factory=DepthNoise)
-    # Several cameras, each with its own depth error model. When given, `camera` and
-    # `depth_noise` must not be (a file that sets both is refused); empty: the one `camera`.
-    cameras: list[SceneCamera] = dc.field(default_factory=list)
+    # The cameras, each with its own depth error model (a file setting both these and `camera` or
+    # `depth_noise` is refused). Default: the default cell's five ceiling Kinects, which see the
+    # whole protective area (README "Coverage"); `cameras: []`: the one `camera`.
+    cameras: list[SceneCamera] = dc.field(default_factory=lambda: default_cameras())
     # Detector, tracker and estimator settings.
     perception_config: PerceptionConfig = dc.field(default_factory=PerceptionConfig)
     # Periods.
@@ -554,6 +517,12 @@ class ScenarioError(ValueError):
         self.value = value
         self.problem = problem
         super().__init__(f"{source}: {field}={value!r}: {problem}")
+
+
+def default_cameras() -> list[SceneCamera]:
+    """The default cell's cameras (:func:`barrierless.camera_layouts.covered_cell_cameras`),
+    each with the default depth error model."""
+    return [SceneCamera(config=config) for config in covered_cell_cameras()]
 
 
 def scene_cameras(scenario: Scenario) -> list[SceneCamera]:

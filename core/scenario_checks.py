@@ -6,7 +6,16 @@ import math
 import pathlib
 import xml.etree.ElementTree as ET
 
-from barrierless.scenario import FUSIONS, LOCATOR_FITS, Scenario, ScenarioError
+from pydrake.common.yaml import yaml_dump_typed
+
+from barrierless.scenario import (
+    FUSIONS,
+    LOCATOR_FITS,
+    DepthNoise,
+    Scenario,
+    ScenarioError,
+    default_camera,
+)
 
 # The models folder: beside core/ in the repository (and an editable install), inside the
 # barrierless package in a wheel. Found by path, not by importing barrierless.models (a layer up).
@@ -176,6 +185,9 @@ def _validate_depth_noise(noise, source: str, where: str) -> None:
     )
 
 
+_DEFAULT_CAMERA_YAML = yaml_dump_typed(default_camera())
+
+
 def validate_cameras(s: Scenario, source: str) -> None:
     """The cameras: one `camera`, or `cameras` with unique names, one common rate and offset."""
     if not s.cameras:
@@ -185,6 +197,25 @@ def validate_cameras(s: Scenario, source: str) -> None:
         )
         _validate_depth_noise(s.depth_noise, source, "depth_noise")
         return
+    # A scenario built in code with a `camera` (or `depth_noise`) of its own but the default
+    # cameras left in place would silently run the five: refuse it (files cannot: the loader
+    # empties `cameras` when a file sets either).
+    _require(
+        yaml_dump_typed(s.camera) == _DEFAULT_CAMERA_YAML,
+        source,
+        "camera",
+        s.camera.name,
+        "is set, but so are cameras (the default cell's, unless given): set cameras=[] for the "
+        "one-camera cell, or give each camera in cameras",
+    )
+    _require(
+        s.depth_noise == DepthNoise(),
+        source,
+        "depth_noise",
+        s.depth_noise,
+        "is set, but so are cameras: set cameras=[] for the one-camera cell, or give each "
+        "camera in cameras its depth_noise",
+    )
     names = {}
     first = s.cameras[0].config
     for i, entry in enumerate(s.cameras):

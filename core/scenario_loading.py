@@ -238,6 +238,9 @@ def load_scenario(
             scenario = _drake_load(scenario_text, scenario, text_source)
         source = text_source
     _check_camera_fields(camera_fields, source)
+    if "cameras" not in camera_fields and camera_fields:
+        # A file or override that sets `camera` or `depth_noise` runs the one-camera cell.
+        scenario = dc.replace(scenario, cameras=[])
     if check:
         validate_scenario(scenario, source=source)
     return scenario

@@ -5,7 +5,7 @@ import pytest
 # Three people standing under the cell's camera in red, yellow and green (heights 1.55, 1.95
 # and 1.75 m), as scenario override text for `one_operator`; the detector kind is filled in.
 THREE_PEOPLE_TEXT = (
-    "{{perception: rendered, duration: 0.5, random_seed: 31337,"
+    "{{perception: rendered, cameras: [], duration: 0.5, random_seed: 31337,"
     " perception_config: {{detector: {{kind: {kind}}}}}, operators: ["
     "{{name: a, height: 1.55, path: [{{xy: [0.30, -0.70]}}]}},"
     "{{name: b, height: 1.95, path: [{{xy: [-0.40, -1.20]}}]}},"

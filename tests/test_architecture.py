@@ -17,5 +17,5 @@ def test_committed_architecture_figure_matches_the_built_cell():
         "and commit docs/architecture.dot and docs/architecture.png"
     )
     # The picture shows every port of the hardware seam.
-    for port in ("ur3.position_commanded", "camera_overhead_camera.depth_image_16u"):
+    for port in ("ur3.position_commanded", "camera_east.depth_image_16u", "world_tracker"):
         assert port in committed

@@ -4,6 +4,12 @@
 with ``barrierless simulate`` at the commit it names, before the cell was split into station and
 safety controller (issue 7). A change that alters the cell's behaviour fails here; a change meant
 to alter it must record the figures anew and say why in its commit.
+
+The figures were recorded on the one-camera cell, the default cell then. The default cell has
+five ceiling cameras now; ground-truth runs do not depend on the cameras, and the rendered one
+(`two_operators`) runs on the one camera it was recorded with (`ONE_CAMERA`), so the lock still
+holds the one-camera chain (detector, SORT, estimator) to its behaviour. The five-camera
+`two_operators` is `make demo`'s run (README, Scenarios).
 """
 
 from __future__ import annotations
@@ -20,6 +26,9 @@ from barrierless.verification.metrics import summarize
 REFERENCE = json.loads(
     (pathlib.Path(__file__).parent / "data" / "shipped_summaries.json").read_text()
 )["scenarios"]
+# Scenario overrides that run a shipped scenario on the cell its figures were recorded on.
+ONE_CAMERA = "{cameras: [], coverage: {allow_blind_regions: true}}"
+RECORDED_ON = {"two_operators": ONE_CAMERA}
 # One log sample (1/128 s): a stop time or a zone time may move by a sample when the same
 # motion is computed in another order; anything larger is a change of behaviour.
 LOG_PERIOD_S = 1.0 / 128.0
@@ -28,7 +37,7 @@ LOG_PERIOD_S = 1.0 / 128.0
 @pytest.mark.parametrize("name", sorted(REFERENCE))
 def test_shipped_scenario_behaves_as_recorded(name):
     expected = REFERENCE[name]
-    log = simulate(scenario=load_scenario(name))
+    log = simulate(scenario=load_scenario(name, scenario_text=RECORDED_ON.get(name, "")))
     log.scenario_name = name
     got = summarize(log)
 

@@ -1,11 +1,13 @@
 """Several cameras: the `cameras` list, its validation, and the station's ports and noise."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from barrierless.diagrams.station import camera_port_name, make_station, scenario_cameras
 from barrierless.scenario import ScenarioError, scene_cameras
-from barrierless.scenario_loading import load_scenario
+from barrierless.scenario_loading import load_scenario, validate_scenario
 
 TWO = """
 perception: rendered
@@ -29,9 +31,28 @@ def test_cameras_list_loads_with_its_own_depth_noise():
 
 
 def test_single_camera_block_still_works():
-    scenario = load_scenario("one_operator")
+    scenario = load_scenario("one_camera")
     (entry,) = scene_cameras(scenario)
     assert entry.config is scenario.camera and entry.depth_noise is scenario.depth_noise
+    # A file that sets `camera` or `depth_noise` (and not `cameras`) runs the one-camera cell.
+    for text in ("{camera: {fps: 15}}", "{depth_noise: {enabled: false}}"):
+        (entry,) = scene_cameras(load_scenario(None, scenario_text=text))
+    assert not entry.depth_noise.enabled
+
+
+def test_the_default_cell_has_the_five_ceiling_cameras_that_cover_it():
+    names = [entry.config.name for entry in scene_cameras(load_scenario(None))]
+    assert names == ["east", "north_east", "north_west", "west", "south"]
+    assert scene_cameras(load_scenario("two_operators"))[0].config.name == "east"
+
+
+def test_a_scenario_built_in_code_with_a_camera_and_the_default_cameras_is_refused():
+    scenario = dataclasses.replace(load_scenario(None), camera=load_scenario("one_camera").camera)
+    validate_scenario(scenario)  # the default camera: nothing is lost
+    scenario.camera.fps = 15.0
+    with pytest.raises(ScenarioError, match="camera='overhead_camera': is set, but so are cameras"):
+        validate_scenario(scenario)
+    validate_scenario(dataclasses.replace(scenario, cameras=[]))
 
 
 @pytest.mark.parametrize(

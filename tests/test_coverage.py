@@ -80,8 +80,8 @@ def test_region_polygons_outline_a_square():
     assert xy[:, 1].min() == pytest.approx(0.15) and xy[:, 1].max() == pytest.approx(0.45)
 
 
-def test_the_default_cell_is_blind_on_the_side_its_camera_does_not_see():
-    scenario = load_scenario(None)
+def test_the_one_camera_cell_is_blind_on_the_side_its_camera_does_not_see():
+    scenario = load_scenario("one_camera")
     result = compute_coverage(scenario, heights_m=np.array([1.0, 1.75]), grid_step_m=0.05)
     assert result.radius_m == pytest.approx(max(1.54943, protective_radius(scenario)))
     fractions = result.covered_fraction()
@@ -103,6 +103,8 @@ def test_coverage_command_writes_json_and_png(tmp_path):
             "-m",
             "barrierless.apps",
             "coverage",
+            "--scenario",
+            "one_camera",
             "--out",
             str(tmp_path),
             "--heights",
@@ -174,13 +176,13 @@ def _simulate(scenario_path, out):
 
 def test_simulate_refuses_a_blind_cell_and_flags_an_allowed_one(tmp_path):
     blind = tmp_path / "blind.yaml"
-    blind.write_text("duration: 0.5\n")
+    blind.write_text("duration: 0.5\ncameras: []\n")  # the one-camera cell
     run = _simulate(blind, tmp_path / "out")
     assert run.returncode == 2
     assert run.stderr.count("\n") == 1 and "blind regions that people can reach" in run.stderr
     assert not (tmp_path / "out").exists()
     allowed = tmp_path / "allowed.yaml"
-    allowed.write_text("duration: 0.5\ncoverage: {allow_blind_regions: true}\n")
+    allowed.write_text("duration: 0.5\ncameras: []\ncoverage: {allow_blind_regions: true}\n")
     run = _simulate(allowed, tmp_path / "out")
     assert run.returncode == 0, run.stderr
     assert run.stdout.splitlines()[0].startswith("RUN WITH BLIND REGIONS")

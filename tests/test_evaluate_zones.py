@@ -40,6 +40,10 @@ def _records(scenario):
     return records
 
 
+# The paper's experiment runs on the one-camera cell (the default cell has five cameras).
+ONE_CAMERA = ("--scenario", "one_camera")
+
+
 @pytest.fixture
 def fake_recorder(monkeypatch):
     calls = []
@@ -56,7 +60,17 @@ def fake_recorder(monkeypatch):
 
 def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, capsys):
     out = tmp_path / "zones"
-    argv = ["evaluate", "zones", "--frames", "20", "--seed", "300", "--recordings", "3"]
+    argv = [
+        "evaluate",
+        "zones",
+        *ONE_CAMERA,
+        "--frames",
+        "20",
+        "--seed",
+        "300",
+        "--recordings",
+        "3",
+    ]
     assert cli.main([*argv, "--out", str(out), "--quiet"]) == 0
     assert fake_recorder == [300, 301, 302]
     zones = json.loads((out / "zone_metrics.json").read_text())
@@ -99,7 +113,17 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
     del fake_recorder[4:]
     # A kept recording of other settings (here: frames) or an unreadable one is recomputed.
     (out / "recordings" / "seed_301.json").write_text("{not json")
-    argv = ["evaluate", "zones", "--frames", "10", "--seed", "300", "--recordings", "2"]
+    argv = [
+        "evaluate",
+        "zones",
+        *ONE_CAMERA,
+        "--frames",
+        "10",
+        "--seed",
+        "300",
+        "--recordings",
+        "2",
+    ]
     assert cli.main([*argv, "--out", str(out), "--quiet"]) == 0
     assert fake_recorder[4:] == [300, 301]
     assert "2 recording(s) (seeds 300..301, training family)" in capsys.readouterr().out
@@ -107,7 +131,18 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
 
 def test_heldout_family_is_recorded_apart(tmp_path, fake_recorder, capsys):
     out = tmp_path / "zones"
-    argv = ["evaluate", "zones", "--frames", "20", "--seed", "300", "--out", str(out), "--quiet"]
+    argv = [
+        "evaluate",
+        "zones",
+        *ONE_CAMERA,
+        "--frames",
+        "20",
+        "--seed",
+        "300",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert cli.main([*argv, "--family", "heldout"]) == 0
     assert fake_recorder == [("heldout", 300)]
     assert (out / "recordings" / "heldout_seed_300.json").is_file()
@@ -125,7 +160,12 @@ def test_heldout_family_is_recorded_apart(tmp_path, fake_recorder, capsys):
 def test_training_seeds_and_bad_counts_are_refused(tmp_path, fake_recorder, capsys):
     out = str(tmp_path / "zones")
     # The shipped detector was trained on data seeds 1 and 2: seeds 0..2 include them.
-    assert cli.main(["evaluate", "zones", "--seed", "0", "--recordings", "3", "--out", out]) == 2
+    assert (
+        cli.main(
+            ["evaluate", "zones", *ONE_CAMERA, "--seed", "0", "--recordings", "3", "--out", out]
+        )
+        == 2
+    )
     assert "seed" in capsys.readouterr().err
     assert cli.main(["evaluate", "zones", "--recordings", "0", "--out", out]) == 2
     assert "recordings" in capsys.readouterr().err

@@ -31,10 +31,11 @@ operators:
 
 def test_the_controller_picks_its_chain_by_camera_count():
     two = load_scenario(scenario_text=TWO_CAMERAS)
-    one = load_scenario("one_operator", scenario_text="{perception: rendered}")
+    one = load_scenario("one_camera")
     assert uses_world_tracker(two) and not uses_world_tracker(one)
+    assert uses_world_tracker(load_scenario(None))  # the default cell: five cameras
     assert uses_world_tracker(
-        load_scenario("one_operator", scenario_text="{perception_config: {fusion: world}}")
+        load_scenario("one_camera", scenario_text="{perception_config: {fusion: world}}")
     )
     fused = make_safety_controller(two)
     inputs = {fused.get_input_port(i).get_name() for i in range(fused.num_input_ports())}

@@ -86,7 +86,7 @@ def test_a_scenario_with_several_cameras_gets_the_fused_surrogate():
     assert isinstance(controller.GetSubsystemByName("perception_surrogate"), SurrogateHeads)
     assert controller.HasSubsystemNamed("world_tracker")
     one = make_safety_controller(
-        load_scenario("one_operator", scenario_text="{perception: surrogate}")
+        load_scenario("one_camera", scenario_text="{perception: surrogate}")
     )
     assert not one.HasSubsystemNamed("world_tracker")
 

@@ -194,7 +194,7 @@ def test_closed_loop_cell_renders_heldout_operators():
 
     scenario = load_scenario(
         "one_operator",
-        scenario_text="{perception: rendered, duration: 0.2, random_seed: 5, operators: ["
+        scenario_text="{perception: rendered, cameras: [], duration: 0.2, random_seed: 5, operators: ["
         "{name: a, height: 1.70, path: [{xy: [0.30, -1.00]}]}]}",
     )
     records = record_perception(scenario, family="heldout")

@@ -19,6 +19,7 @@ from barrierless.zone_names import Zone
 
 WALK = """
 perception: rendered
+cameras: []
 duration: 3.5
 random_seed: 3
 coverage: {allow_blind_regions: true}
@@ -106,6 +107,7 @@ def test_the_world_tracker_holds_him_in_his_last_zone_until_the_timeout(world_lo
 # yellow) and stands there.
 BEHIND_A_SCREEN = """
 perception: rendered
+cameras: []
 random_seed: 3
 coverage: {allow_blind_regions: true}
 guards:

@@ -17,7 +17,9 @@ from barrierless.verification.metrics import summarize
 
 
 def test_operator_walking_into_red_stops_the_robot_through_the_camera():
-    scenario = load_scenario("one_operator", scenario_text="{perception: rendered, duration: 4.5}")
+    scenario = load_scenario(
+        "one_operator", scenario_text="{perception: rendered, cameras: [], duration: 4.5}"
+    )
     log = simulate(scenario=scenario)
     summary = summarize(log)
     # The camera chain saw the operator come in, and the robot stopped for red.
@@ -57,7 +59,7 @@ def recorded_frames(tmp_path_factory):
     # The last 12 frames (0.90-1.27 s) are a real sequence through yellow into red.
     scenario = load_scenario(
         "one_operator",
-        scenario_text="{perception: rendered, duration: 1.3, operators: [{name: alice, "
+        scenario_text="{perception: rendered, cameras: [], duration: 1.3, operators: [{name: alice, "
         f"start_time: 0.0, path: [{{xy: {START.tolist()}, speed: {WALK_SPEED}}}, "
         f"{{xy: {END.tolist()}}}]}}]}}",
     )

@@ -68,9 +68,9 @@ def test_statistics_check_their_shape_and_round_trip_through_json(tmp_path):
 
 
 def _default_camera_surrogate(stats, **settings) -> PerceptionSurrogate:
-    """A PerceptionSurrogate behind the default cell's camera (640 x 480, the Kinect border
+    """A PerceptionSurrogate behind the one-camera cell's camera (640 x 480, the Kinect border
     band, head radius 0.11 m, the camera period); ``settings`` give the rest."""
-    scenario = load_scenario(None)
+    scenario = load_scenario("one_camera")
     K, X_WC = robot_model(scenario).camera_poses[scenario.camera.name]
     return PerceptionSurrogate(
         statistics=stats,
@@ -138,7 +138,7 @@ def test_out_of_view_or_never_detected_is_never_reported():
 def test_a_track_coasts_for_max_age_frames_after_its_head_leaves_the_view():
     # Walks towards +y at 1 m/s from the table's edge on the seen side and leaves the image.
     t, states = _run(_stats(1.0), (0.0, -0.4), duration=1.5, velocity=(0.0, 1.0), max_age=3)
-    scenario = load_scenario(None)
+    scenario = load_scenario("one_camera")
     K, X_WC = robot_model(scenario).camera_poses[scenario.camera.name]
     head = np.column_stack([np.zeros_like(t), -0.4 + t, np.full_like(t, 1.75 - 0.11)])
     depth = X_WC.inverse().multiply(head.T)[2]
@@ -234,7 +234,9 @@ def test_the_fit_measures_the_height_error_where_records_carry_heights():
 
 
 def test_the_cell_runs_with_the_shipped_surrogate_and_stops_in_red():
-    scenario = load_scenario("one_operator", scenario_text="{perception: surrogate, duration: 8}")
+    scenario = load_scenario(
+        "one_operator", scenario_text="{perception: surrogate, cameras: [], duration: 8}"
+    )
     log = simulate(scenario=scenario)
     assert (log.seen_states[:, :, 3] > 0.5).any()
     assert log.stop_count >= 1
@@ -427,7 +429,9 @@ def test_surrogate_and_rendered_agree_on_a_small_batch():
         )
     results = {}
     for perception in ("rendered", "surrogate"):
-        scenario = load_scenario(scenario_text=f"{{perception: {perception}, duration: 2.5}}")
+        scenario = load_scenario(
+            "one_camera", scenario_text=f"{{perception: {perception}, duration: 2.5}}"
+        )
         runner = TrialRunner(build_cell(dataclasses.replace(scenario, operators=walkers[:1])))
         logs = [runner.run(operators=[w], seed=1000 + k) for k, w in enumerate(walkers)]
         results[perception] = [(log.min_separation, log.stop_count) for log in logs]

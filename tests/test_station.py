@@ -23,9 +23,10 @@ from barrierless.diagrams.station import (
     label_port_name,
     make_station,
 )
+from barrierless.scenario import scene_cameras
 from barrierless.scenario_loading import load_scenario
 
-RENDERED = "{perception: rendered}"
+RENDERED = "{perception: rendered, cameras: []}"
 GROUND_TRUTH = "{perception: ground_truth}"
 
 
@@ -67,8 +68,10 @@ def test_safety_controller_reads_no_simulation_only_output(perception):
     assert not any(is_simulation_only(name) for name in inputs)
     assert set(STATION_INPUTS) <= _output_names(controller)
     if perception == "rendered":
-        # The camera, and the measured joints for the robot self-filter (a real arm's output).
-        assert inputs == {camera_port_name(scenario.camera.name), "ur3.position_measured"}
+        # Every camera (the default cell's five), and the measured joints for the robot
+        # self-filter (a real arm's output).
+        cameras = {camera_port_name(c.config.name) for c in scene_cameras(scenario)}
+        assert len(cameras) == 5 and inputs == cameras | {"ur3.position_measured"}
         assert "ur3.position_measured" in STATION_OUTPUTS
     else:
         # The ground-truth stand-in for perception is an input of its own name.
@@ -130,13 +133,13 @@ def _record_frames(scenario, times):
 
 def test_unchanged_safety_controller_runs_against_a_stand_in_station():
     # A person stands at the table's edge (0.72 m from the base: red) in the camera's view.
-    person = (
-        "{perception: rendered, operators: [{name: p, height: 1.75, path: [{xy: [0.25, -0.68]}]}]}"
-    )
+    person = "{perception: rendered, cameras: [], operators: [{name: p, height: 1.75, path: [{xy: [0.25, -0.68]}]}]}"
     scenario = load_scenario("one_operator", scenario_text=person)
     period = 1.0 / scenario.camera.fps
     empty = _record_frames(
-        load_scenario("one_operator", scenario_text="{perception: rendered, operators: []}"),
+        load_scenario(
+            "one_operator", scenario_text="{perception: rendered, cameras: [], operators: []}"
+        ),
         [2 * period],
     )[0]
     seen = _record_frames(scenario, [2 * period, 3 * period, 4 * period])

@@ -11,7 +11,7 @@ from barrierless.diagrams.simulate import simulate
 from barrierless.scenario_loading import load_scenario
 from barrierless.verification.timing import measure_timing, timing_scenario
 
-BASE = "{perception: surrogate, coverage: {allow_blind_regions: true}}"
+BASE = "{perception: surrogate, cameras: [], coverage: {allow_blind_regions: true}}"
 
 
 @pytest.fixture(scope="module")

@@ -83,7 +83,7 @@ def test_a_trial_operator_is_validated_as_a_scenario_operator():
 
 
 def test_a_trial_seed_reaches_the_camera_noise_and_a_reset_restores_the_scenario_seed():
-    scenario = load_scenario("one_operator", scenario_text="{perception: rendered}")
+    scenario = load_scenario("one_operator", scenario_text="{perception: rendered, cameras: []}")
     cell = build_cell(scenario)
     (camera,) = station_parts(cell.station, scenario).camera_models.values()
     context = cell.diagram.CreateDefaultContext()

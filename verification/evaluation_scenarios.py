@@ -114,7 +114,13 @@ def make_evaluation_scenario(*, seed: int, frames: int, base: Scenario | None = 
     when not on duty; heights 1.55-1.95 m, body radii 0.18-0.24 m, head radii
     HEAD_RADIUS_RANGE_M, speeds 0.6-1.6 m/s.
     """
-    scenario = dataclasses.replace(base or load_scenario(None), perception="rendered")
+    scenario = dataclasses.replace(base or load_scenario("one_camera"), perception="rendered")
+    if scenario.cameras:
+        raise ValueError(
+            "the one-camera recordings need a one-camera cell (e.g. the one_camera scenario, or "
+            f"cameras: []); got {len(scenario.cameras)} cameras: record a cell with several "
+            "with verification.fused_eval.make_covered_evaluation_scenario"
+        )
     rng = np.random.default_rng([seed, 20261214])
     ssm = scenario_ssm(scenario)
     duration = frames / scenario.camera.fps

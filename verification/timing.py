@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from barrierless.scenario import Operator, PathPoint, Scenario, scenario_ssm
+from barrierless.scenario import Operator, PathPoint, Scenario, camera_rate, scenario_ssm
 from barrierless.zone_names import Zone
 
 PAPER = {
@@ -50,13 +50,13 @@ def timing_scenario(base: Scenario, *, people: int, changes: int, seed: int = 0)
     if changes < 2 or changes % 2:
         raise ValueError(f"changes={changes!r} must be an even number >= 2")
     ssm = scenario_ssm(base)
-    # Straight in and out along -y, under the default camera.
+    # Straight in and out along -y, under the one-camera cell's camera (seen in the default cell too).
     green, yellow, red = ssm.S_b_m + 0.35, ssm.S_b_m - 0.35, max(ssm.S_a_m - 0.15, 0.62)
     speed = 1.0
     rng = np.random.default_rng(seed)
 
     def pause() -> float:
-        return 1.2 + float(rng.uniform(0.0, 1.0 / base.camera.fps))
+        return 1.2 + float(rng.uniform(0.0, 1.0 / camera_rate(base)[0]))
 
     path = [PathPoint(xy=[0.0, -green], speed=speed, pause=pause())]
     for _ in range(changes // 2):  # green -> yellow -> green: two reaction changes

@@ -1,4 +1,4 @@
-# The default cell's one overhead camera, with fences on every side it does not see.
+# The one-camera cell (the paper's one overhead Kinect), with fences on every side it does not see.
 #
 # The camera hangs 1 m off the base along -y and sees whole heads of every height from 1.0 m to
 # 1.95 m only in a corridor on that side (|x| < 0.71 m at 1.95 m, see `barrierless coverage`).
@@ -7,6 +7,8 @@
 # where the camera sees them. `barrierless coverage --scenario fenced_cell --out DIR` finds no
 # hole (blind and reachable) at any head height.
 mode: static
+# The one camera (`camera`, its default pose) instead of the default cell's five.
+cameras: []
 duration: 12.0
 random_seed: 4
 guards:

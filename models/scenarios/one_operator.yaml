@@ -1,12 +1,8 @@
-# One operator walks in under the camera from the green zone, through yellow into red,
+# One operator walks in from the green zone, through yellow into red,
 # stands 2 s beside the table and walks back out: green -> yellow -> red -> yellow -> green.
-# The path stays inside the default camera's view at head height (y in [-2.0, 0], |x| < 0.75).
+# The default cell: its five ceiling cameras see the whole protective area.
 # Fields not given here take the defaults of barrierless.scenario.Scenario.
 mode: static
-# The one-camera cell is blind on the +y side and beside the table (see `barrierless coverage`):
-# this scenario runs anyway, as an experiment, and its report says so first. fenced_cell.yaml
-# closes the blind sides with fences.
-coverage: {allow_blind_regions: true}
 duration: 12.0
 random_seed: 1
 operators:

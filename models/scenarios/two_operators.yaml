@@ -1,14 +1,11 @@
-# Two operators under the camera. Bob crosses in front of the robot through yellow and steps
+# Two operators in the default cell (five ceiling cameras, fused). Bob crosses in front of the robot through yellow and steps
 # back into green; Alice then walks into red (the robot stops) and leaves; Bob comes back
 # for a second pass into red. The closest operator decides the speed.
-# Each operator crosses green -> yellow -> red and back out; the paths stay inside the
-# default camera's view at head height (y in [-2.0, 0], |x| < 0.75) except where they start.
+# Each operator crosses green -> yellow -> red and back out on the -y side; the paths also stay
+# inside the one-camera cell's view at head height (y in [-2.0, 0], |x| < 0.75) except where they
+# start, so `--scenario_text "{cameras: []}"` runs the same walk through that cell's one camera.
 mode: static
-# The one-camera cell is blind on the +y side and beside the table (see `barrierless coverage`):
-# this scenario runs anyway, as an experiment, and its report says so first. fenced_cell.yaml
-# closes the blind sides with fences.
-coverage: {allow_blind_regions: true}
-# Seen through the overhead depth camera, the CNN head detector, SORT and the estimator.
+# Seen through the five depth cameras, the CNN head detector and the world tracker.
 perception: rendered
 duration: 20.0
 random_seed: 2

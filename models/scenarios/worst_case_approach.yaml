@@ -5,10 +5,7 @@
 # the base axis (deep in red) for 1.5 s and walks back out.
 # Zones: green -> yellow -> red -> yellow -> green.
 mode: static
-# The one-camera cell is blind on the +y side and beside the table (see `barrierless coverage`):
-# this scenario runs anyway, as an experiment, and its report says so first. fenced_cell.yaml
-# closes the blind sides with fences.
-coverage: {allow_blind_regions: true}
+# The default cell: its five ceiling cameras see the whole protective area.
 duration: 6.0
 random_seed: 3
 routine:
