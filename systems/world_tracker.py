@@ -25,12 +25,13 @@ Per frame-set (one instant, every camera):
    Outside the protective area it is deleted after ``max_age`` missed frames; inside, it is
    *held* until it is seen again or ``lost_timeout`` seconds after it was last seen.
 
-Reported (``min_hits`` matches in total, not all of them on something that is not head-shaped:
+Reported (``min_hits`` matches that were not on something the depth says is no head:
 :func:`is_confirmed`), each track keeps its ``operator_states`` slot while it lives
 (:func:`barrierless.systems.position_estimator.assign_slots`). The head-shape condition keeps
-a detector's persistent false positive off a carried box from becoming a person: the box's top
-gives a crown, but no upright head ellipsoid fits it, in any frame, while a real head fits in
-some frame of some camera (a head without depth counts as a head: nothing says otherwise).
+a detector's false positive off a carried box from becoming a person: the box's top gives a
+crown, but the upright head ellipsoid fit refuses it in most frames, while a real head fits in
+nearly every frame of some camera (a head without depth counts as a head: nothing says
+otherwise).
 """
 
 from __future__ import annotations
@@ -110,8 +111,8 @@ class WorldTrack:
         height: last measured crown height, m (NaN: never measured).
         seen_xy: where the track was last matched, m.
         cameras: cameras that saw it in its latest matched frame (a sorted tuple of indices).
-        not_head_shaped: every match so far was a measured head whose depth fitted no head
-            shape (see :func:`is_confirmed`).
+        head_hits: matches that were not a measured head whose depth fitted no head shape
+            (see :func:`is_confirmed`).
     """
 
     id: int
@@ -122,7 +123,7 @@ class WorldTrack:
     height: float = float("nan")
     seen_xy: np.ndarray | None = None
     cameras: tuple[int, ...] = ()
-    not_head_shaped: bool = False
+    head_hits: int = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -350,7 +351,7 @@ def world_step(
             height=m["height"] if m["measured"] else track.height,
             seen_xy=np.asarray(m["xy"], dtype=float).copy(),
             cameras=m["cameras"],
-            not_head_shaped=track.not_head_shaped and m["not_head_shaped"],
+            head_hits=track.head_hits + (0 if m["not_head_shaped"] else 1),
         )
         matched_measurements.add(k)
 
@@ -366,7 +367,7 @@ def world_step(
                 height=m["height"],
                 seen_xy=np.asarray(m["xy"], dtype=float).copy(),
                 cameras=m["cameras"],
-                not_head_shaped=m["not_head_shaped"],
+                head_hits=0 if m["not_head_shaped"] else 1,
             )
         )
         next_id += 1
@@ -385,11 +386,11 @@ def world_step(
 
 
 def is_confirmed(track: WorldTrack, config: WorldTrackerConfig) -> bool:
-    """Whether a track is reported: ``min_hits`` matches, not all of them crowns read off
-    surfaces that fit no head (a carried box, a flat object at head height: the detector
-    fired, the depth says it is not a head). A head without depth counts for it (nothing says
-    it is not one), and one head-shaped match confirms a track for good."""
-    return track.hits >= config.min_hits and not track.not_head_shaped
+    """Whether a track is reported: ``min_hits`` matches that were not crowns read off surfaces
+    that fit no head (a carried box, a flat object at head height: the detector fired, the depth
+    says it is not a head). A head without depth counts (nothing says it is not one); once
+    confirmed, a track stays so while it lives."""
+    return track.head_hits >= config.min_hits
 
 
 def _initial_covariance(config: WorldTrackerConfig, dt: float) -> np.ndarray:

@@ -168,12 +168,18 @@ def test_a_detection_that_is_never_head_shaped_never_becomes_a_person():
     assert abs(history[-1][0, 1] - (0.4 + 0.59)) < 1e-9
 
 
-def test_one_head_shaped_match_confirms_a_track_and_a_head_without_depth_counts():
-    # A head first seen at an image border (its fit refused), then fitted once.
+def test_min_hits_head_shaped_matches_confirm_a_track_and_a_head_without_depth_counts():
+    # A head first seen at an image border (its fit refused), then fitted twice: reported from
+    # the second fitted frame on, its later refused frames included.
     refused = [[_head(0.5, 0.0, 0, head_shaped=False)] for _ in range(10)]
     fitted = [[_head(0.5, 0.0, 0)]]
-    _, history = _run(refused + fitted + refused)
-    assert [len(t) for t in history] == [0] * 10 + [1] * 11
+    _, history = _run(refused + fitted + refused[:3] + fitted + refused)
+    assert [len(t) for t in history] == [0] * 14 + [1] * 11
+    # A box whose fit is accepted once in a while: fitted once in these 9 frames, never
+    # reported. (A longer carry with a second accepted fit would be: the rule is a count.)
+    box = [[_head(0.5, 0.0, 0, head_shaped=k % 5 == 4)] for k in range(9)]
+    _, history = _run(box)
+    assert [len(t) for t in history] == [0] * 9
     # No depth at all (a dark head the Kinect cannot read): nothing says it is not a head.
     unread = [[_head(0.5, 0.0, 0, measured=False, head_shaped=False)] for _ in range(10)]
     _, history = _run(unread)
