@@ -12,6 +12,7 @@ from barrierless.apps.commands import (
     cmd_simulate,
     cmd_zones,
 )
+from barrierless.apps.commands_common import BlindCellError
 from barrierless.apps.commands_perception import (
     cmd_evaluate,
     cmd_fit_surrogate,
@@ -389,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ScenarioError as e:
+    except (ScenarioError, BlindCellError) as e:
         print(f"barrierless: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -11,7 +11,7 @@ import sys
 
 from pydrake.geometry import Meshcat
 
-from barrierless.apps.commands_common import load_scenario_args, prepare_detector
+from barrierless.apps.commands_common import coverage_warning, load_scenario_args, prepare_detector
 from barrierless.scenario import scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
@@ -90,20 +90,11 @@ def cmd_simulate(args) -> int:
     # Deferred: the cell's modules take seconds to import; `zones`, `risk` and `--help` do
     # not need them.
     from barrierless.diagrams.simulate import simulate
+    from barrierless.verification.report import write_report
 
     # Safe by construction: a cell with blind regions people can reach is refused, unless the
     # scenario says it is an experiment; then every report says so first.
-    from barrierless.verification.coverage import coverage_verdict
-    from barrierless.verification.report import write_report
-
-    verdict = coverage_verdict(scenario, source=name)
-    warning = ""
-    if verdict and not scenario.coverage.allow_blind_regions:
-        print(f"barrierless: error: {verdict}", file=sys.stderr)
-        return 2
-    if verdict:
-        warning = f"RUN WITH BLIND REGIONS (coverage.allow_blind_regions): {verdict}"
-        print(warning)
+    warning = coverage_warning(scenario, name)
 
     meshcat = None
     if not args.no_replay or args.meshcat:

@@ -7,6 +7,29 @@ from barrierless.scenario import ScenarioError
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path
 
 
+class BlindCellError(Exception):
+    """A cell whose protective area has holes (blind, reachable), run without the experiment
+    opt-out: the command refuses it (exit status 2, the one-line verdict)."""
+
+
+def coverage_warning(scenario, name: str) -> str:
+    """Safe by construction, for every command that runs a cell as a safety claim (simulate,
+    verify, falsify): "" for a cell without holes; for one with holes that declares itself an
+    experiment (coverage.allow_blind_regions), the warning its output and its report open with
+    (printed here); otherwise BlindCellError."""
+    # Deferred: the coverage check builds and renders the cell (seconds).
+    from barrierless.verification.coverage import coverage_verdict
+
+    verdict = coverage_verdict(scenario, source=name)
+    if not verdict:
+        return ""
+    if not scenario.coverage.allow_blind_regions:
+        raise BlindCellError(verdict)
+    warning = f"RUN WITH BLIND REGIONS (coverage.allow_blind_regions): {verdict}"
+    print(warning, flush=True)
+    return warning
+
+
 def load_scenario_args(args):
     """The scenario of the command line's --scenario and --scenario_text."""
     return load_scenario(args.scenario, scenario_text=args.scenario_text)

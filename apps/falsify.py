@@ -7,6 +7,7 @@ import dataclasses
 import json
 import pathlib
 
+from barrierless.apps.commands_common import coverage_warning
 from barrierless.apps.verify import scenario_from_args
 from barrierless.scenario import MODES, ScenarioError
 from barrierless.scenario_loading import resolve_scenario_path, scenario_to_yaml
@@ -101,6 +102,7 @@ def cmd_falsify(args) -> int:
         if getattr(args, name) < 1:
             raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
     scenario = scenario_from_args(args)
+    warning = coverage_warning(scenario, resolve_scenario_path(args.scenario).stem)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spec = engine.RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
@@ -142,9 +144,10 @@ def cmd_falsify(args) -> int:
     meshcat = Meshcat()
     log = simulate(scenario=worst, meshcat=meshcat)
     log.scenario_name = "worst_case"
-    summary = write_report(log, out / "worst_case", meshcat=meshcat)
+    summary = write_report(log, out / "worst_case", meshcat=meshcat, warning=warning)
     verdict = judge_trial(log, p_WBase=worker.p_WBase)
-    found = {
+    found = {"warning": warning} if warning else {}
+    found |= {
         "scenario": resolve_scenario_path(args.scenario).stem,
         "note": "chosen samples, not i.i.d.: no probability bound follows from them",
         "parameters": dict(zip(PARAMETERS, result.best_x.tolist(), strict=True)),
@@ -176,6 +179,8 @@ def cmd_size_zones(args) -> int:
     if not args.tolerance > 0:
         raise ScenarioError("command line", "tolerance", args.tolerance, "must be > 0")
     scenario = scenario_from_args(args)
+    name = resolve_scenario_path(args.scenario).stem
+    warning = coverage_warning(scenario, name)
     out = pathlib.Path(args.out)
 
     def step(s):
@@ -195,7 +200,18 @@ def cmd_size_zones(args) -> int:
         workers=args.workers,
         progress=not args.quiet,
     )
-    result["scenario"] = resolve_scenario_path(args.scenario).stem
+    result["scenario"] = name
+    if warning:
+        result = {"warning": warning} | result
+    if result["C_m"] is not None:
+        # Larger zones widen the protective area: do the cameras still see all of it?
+        sized = dataclasses.replace(
+            scenario, ssm=dataclasses.replace(scenario.ssm, intrusion_distance=result["C_m"])
+        )
+        from barrierless.verification.coverage import coverage_verdict
+
+        verdict = coverage_verdict(sized, source=f"{name} with C = {result['C_m']:.3f} m")
+        result["coverage_at_C"] = verdict or "no blind region people can reach"
     out.mkdir(parents=True, exist_ok=True)
     (out / "size_zones.json").write_text(json.dumps(result, indent=2) + "\n")
     if result["C_m"] is None:
@@ -206,4 +222,5 @@ def cmd_size_zones(args) -> int:
         f"{result['S_b_m']:.3f} m): 0 moving contacts in {args.trials} trials, violation "
         f"probability <= {result['violation_rate_upper_95']:.2e} (95 %)"
     )
+    print(f"  coverage with these zones: {result['coverage_at_C']}")
     return 0

@@ -9,6 +9,7 @@ import pathlib
 import signal
 import sys
 
+from barrierless.apps.commands_common import coverage_warning
 from barrierless.scenario import MODES, ScenarioError
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 
@@ -199,6 +200,7 @@ def cmd_verify(args) -> int:
 
     scenario = scenario_from_args(args)
     name = resolve_scenario_path(args.scenario).stem
+    warning = coverage_warning(scenario, name)  # a blind cell: refused, or said first
     spec = RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration, name=name)
     out = pathlib.Path(args.out)
     client = None
@@ -234,7 +236,8 @@ def cmd_verify(args) -> int:
         signal.signal(signal.SIGTERM, previous)
         if client is not None:
             client.close()
-    header = {
+    header = {"warning": warning} if warning else {}
+    header |= {
         "scenario": name,
         "mode": scenario.mode,
         "perception": scenario.perception,

@@ -87,3 +87,21 @@ def test_falsify_command_finds_moving_contact_in_the_worst_case_cell(tmp_path):
     assert (out / "worst_case" / "replay.html").stat().st_size > 0
     replay = load_scenario(str(out / "worst_case.yaml"))
     assert len(replay.operators) == 1
+
+
+def test_size_zones_says_whether_the_cameras_see_the_protective_area_its_zones_need(
+    monkeypatch, tmp_path, capsys
+):
+    """Larger zones widen the protective area: at C = 0.9 m (radius 2.45 m) the default
+    cell's five cameras no longer see all of it, and size-zones says so beside the C."""
+
+    def sized(scenario, **_kwargs):
+        return {"C_m": 0.9, "S_a_m": 1.7, "S_b_m": 2.45, "violation_rate_upper_95": 0.01}
+
+    monkeypatch.setattr(sizing, "size_zones", sized)
+    argv = ["size-zones", "--mode", "static", "--scenario", "two_operators"]
+    assert main([*argv, "--out", str(tmp_path), "--quiet"]) == 0
+    result = json.loads((tmp_path / "size_zones.json").read_text())
+    assert "blind regions that people can reach" in result["coverage_at_C"]
+    assert "C = 0.900 m" in result["coverage_at_C"]
+    assert "coverage with these zones" in capsys.readouterr().out

@@ -5,7 +5,11 @@
 # the base axis (deep in red) for 1.5 s and walks back out.
 # Zones: green -> yellow -> red -> yellow -> green.
 mode: static
-# The default cell: its five ceiling cameras see the whole protective area.
+# The default cell, but its arm stretched out over the table's -y edge at the routine's start
+# hides a 0.05 m^2 patch of floor beside the table from the cameras at crouching height (1.0 m
+# head tops; `barrierless coverage --scenario worst_case_approach`): the scenario runs as an
+# experiment, and its report says so first.
+coverage: {allow_blind_regions: true}
 duration: 6.0
 random_seed: 3
 routine:
