@@ -9,14 +9,18 @@ Per frame-set (one instant, every camera):
 1. **Fuse**: the world-frame heads of all cameras (:data:`HEAD_COLUMNS`, from
    :class:`barrierless.systems.head_locator.HeadLocator`) are grouped: a head of one camera
    joins the nearest group within ``merge_radius`` that holds no head of that camera yet. A
-   group is one measurement: the mean position and crown height of its heads whose depth was
-   read (of all its heads when none was), and the set of cameras that saw it.
+   group is one measurement: the mean crown height of its heads whose depth was read, the mean
+   position of its head-shaped heads (of those whose depth was read when none is, of all its
+   heads when none was), and the set of cameras that saw it.
 2. **Predict** every track with a constant-velocity Kalman filter (state ``[x, y, vx, vy]``,
    m and m/s, white-noise acceleration ``acceleration_sigma``).
 3. **Associate** (Hungarian, scipy) measurements with tracks: a track missed for at most
    ``max_age`` frames is matched within ``gating`` of its prediction; a *held* track (see
    below) within ``gating + human_speed * time lost`` of where it was last seen, except that a
-   measurement at the edge of the covered area revives it only within ``gating``.
+   measurement at the edge of the covered area revives it only within ``gating``. Where tracks
+   outnumber the measurements they could take, followed reported tracks come first, held ones
+   second and tracks not reported yet last (as DeepSORT's matching cascade puts confirmed
+   tracks first).
 4. **Update** matched tracks (the reported position of a matched track is its measurement,
    not the filter's posterior, as in :mod:`barrierless.systems.tracker`); unmatched
    measurements start new tracks.
@@ -220,7 +224,9 @@ def fuse_heads(heads: np.ndarray, merge_radius: float) -> list[dict]:
     for members in groups:
         rows = np.array(sorted(members))
         read = rows[heads[rows, 3] > 0.5]
-        used = read if len(read) else rows
+        shaped = read[heads[read, 8] > 0.5]
+        # Placed where the best reads put it: head-shaped fits, else crowns, else rays.
+        used = shaped if len(shaped) else read if len(read) else rows
         measurements.append(
             {
                 "xy": heads[used, :2].mean(axis=0),
@@ -320,7 +326,9 @@ def world_step(
             if not held:
                 d = float(np.linalg.norm(track.mean[:2] - m["xy"]))
                 if d <= config.gating:
-                    cost[i, k] = d
+                    # A track not yet reported comes last: a person already followed keeps
+                    # his measurement against a duplicate started beside him.
+                    cost[i, k] = d if is_confirmed(track, config) else d + 2 * config.gating
                 continue
             d = float(np.linalg.norm(track.seen_xy - m["xy"]))
             reach = config.gating + cell.human_speed * track.time_since_update * dt

@@ -184,3 +184,26 @@ def test_min_hits_head_shaped_matches_confirm_a_track_and_a_head_without_depth_c
     unread = [[_head(0.5, 0.0, 0, measured=False, head_shaped=False)] for _ in range(10)]
     _, history = _run(unread)
     assert len(history[-1]) == 1
+
+
+def test_a_group_is_placed_at_its_head_shaped_heads():
+    # Camera 1's fit was refused (a head cut by its image border): its crown-start position
+    # is 6 cm off; camera 0 fitted the head.
+    (m,) = fuse_heads(
+        np.array([_head(-0.40, 0.90, 0), _head(-0.34, 0.91, 1, 1.56, head_shaped=False)]), 0.2
+    )
+    np.testing.assert_allclose(m["xy"], [-0.40, 0.90])
+    assert m["height"] == pytest.approx((1.75 + 1.56) / 2) and not m["not_head_shaped"]
+
+
+def test_a_followed_person_keeps_his_measurement_against_a_duplicate_started_beside_him():
+    """One camera fires twice on one person for a frame (a second detection 12 cm off, no
+    depth: it counts as a head); the next frame's one head lies nearer the duplicate's start
+    than the person's track. The person's track takes it: no identity switch, and the
+    duplicate is never reported."""
+    steady = [[_head(0.5, 0.0, 0)] for _ in range(5)]
+    twice = [[_head(0.5, 0.0, 0), _head(0.62, 0.0, 0, measured=False, head_shaped=False)]]
+    after = [[_head(0.58, 0.0, 0)] for _ in range(15)]
+    _, history = _run(steady + twice + after)
+    ids = {int(i) for tracks in history for i in tracks[:, 0]}
+    assert ids == {0}, ids
