@@ -44,6 +44,11 @@ def _records(scenario):
 ONE_CAMERA = ("--scenario", "one_camera")
 
 
+def zones_argv(*options: str) -> list[str]:
+    """`evaluate zones` on the one-camera cell with these options."""
+    return ["evaluate", "zones", *ONE_CAMERA, *options]
+
+
 @pytest.fixture
 def fake_recorder(monkeypatch):
     calls = []
@@ -60,17 +65,7 @@ def fake_recorder(monkeypatch):
 
 def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, capsys):
     out = tmp_path / "zones"
-    argv = [
-        "evaluate",
-        "zones",
-        *ONE_CAMERA,
-        "--frames",
-        "20",
-        "--seed",
-        "300",
-        "--recordings",
-        "3",
-    ]
+    argv = zones_argv("--frames", "20", "--seed", "300", "--recordings", "3")
     assert cli.main([*argv, "--out", str(out), "--quiet"]) == 0
     assert fake_recorder == [300, 301, 302]
     zones = json.loads((out / "zone_metrics.json").read_text())
@@ -113,17 +108,7 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
     del fake_recorder[4:]
     # A kept recording of other settings (here: frames) or an unreadable one is recomputed.
     (out / "recordings" / "seed_301.json").write_text("{not json")
-    argv = [
-        "evaluate",
-        "zones",
-        *ONE_CAMERA,
-        "--frames",
-        "10",
-        "--seed",
-        "300",
-        "--recordings",
-        "2",
-    ]
+    argv = zones_argv("--frames", "10", "--seed", "300", "--recordings", "2")
     assert cli.main([*argv, "--out", str(out), "--quiet"]) == 0
     assert fake_recorder[4:] == [300, 301]
     assert "2 recording(s) (seeds 300..301, training family)" in capsys.readouterr().out
@@ -131,18 +116,7 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
 
 def test_heldout_family_is_recorded_apart(tmp_path, fake_recorder, capsys):
     out = tmp_path / "zones"
-    argv = [
-        "evaluate",
-        "zones",
-        *ONE_CAMERA,
-        "--frames",
-        "20",
-        "--seed",
-        "300",
-        "--out",
-        str(out),
-        "--quiet",
-    ]
+    argv = zones_argv("--frames", "20", "--seed", "300", "--out", str(out), "--quiet")
     assert cli.main([*argv, "--family", "heldout"]) == 0
     assert fake_recorder == [("heldout", 300)]
     assert (out / "recordings" / "heldout_seed_300.json").is_file()
@@ -160,12 +134,7 @@ def test_heldout_family_is_recorded_apart(tmp_path, fake_recorder, capsys):
 def test_training_seeds_and_bad_counts_are_refused(tmp_path, fake_recorder, capsys):
     out = str(tmp_path / "zones")
     # The shipped detector was trained on data seeds 1 and 2: seeds 0..2 include them.
-    assert (
-        cli.main(
-            ["evaluate", "zones", *ONE_CAMERA, "--seed", "0", "--recordings", "3", "--out", out]
-        )
-        == 2
-    )
+    assert cli.main(zones_argv("--seed", "0", "--recordings", "3", "--out", out)) == 2
     assert "seed" in capsys.readouterr().err
     assert cli.main(["evaluate", "zones", "--recordings", "0", "--out", out]) == 2
     assert "recordings" in capsys.readouterr().err
