@@ -12,6 +12,18 @@ from pydrake.common.schema import Rotation, Transform
 from pydrake.math import RollPitchYaw
 from pydrake.systems.sensors import CameraConfig
 
+CEILING_HEIGHT_M = 3.45
+
+
+def looking_down_from(x: float, y: float, *, yaw_deg: float) -> Transform:
+    """A camera body pose on the world frame, CEILING_HEIGHT_M above (x, y), looking straight
+    down, its image's u axis turned by yaw_deg about the vertical."""
+    return Transform(
+        base_frame="world",
+        translation=[x, y, CEILING_HEIGHT_M],
+        rotation=Rotation(RollPitchYaw(np.deg2rad([180.0, 0.0, yaw_deg]))),
+    )
+
 
 def default_camera() -> CameraConfig:
     """The paper's Kinect v1 geometry, placed so that heads in all three zones are in view.
@@ -34,11 +46,7 @@ def default_camera() -> CameraConfig:
         clipping_far=10.0,
         z_near=0.1,
         z_far=10.0,
-        X_PB=Transform(
-            base_frame="world",
-            translation=[0.0, -1.0, 3.45],
-            rotation=Rotation(RollPitchYaw(np.deg2rad([180.0, 0.0, 90.0]))),
-        ),
+        X_PB=looking_down_from(0.0, -1.0, yaw_deg=90.0),
         renderer_name="vtk",
         renderer_class="RenderEngineVtk",
         name="overhead_camera",
@@ -62,7 +70,6 @@ COVERED_CELL_LAYOUT = (
     ("west", -0.93, -0.56, 90.0),
     ("south", 0.00, -0.87, 90.0),
 )
-CEILING_HEIGHT_M = 3.45
 
 
 def covered_cell_cameras() -> list[CameraConfig]:
@@ -71,10 +78,6 @@ def covered_cell_cameras() -> list[CameraConfig]:
     for name, x, y, yaw in COVERED_CELL_LAYOUT:
         camera = default_camera()
         camera.name = name
-        camera.X_PB = Transform(
-            base_frame="world",
-            translation=[x, y, CEILING_HEIGHT_M],
-            rotation=Rotation(RollPitchYaw(np.deg2rad([180.0, 0.0, yaw]))),
-        )
+        camera.X_PB = looking_down_from(x, y, yaw_deg=yaw)
         cameras.append(camera)
     return cameras
