@@ -14,9 +14,9 @@ class BlindCellError(Exception):
 
 def coverage_warning(scenario, name: str) -> str:
     """Safe by construction, for every command that runs a cell as a safety claim (simulate,
-    verify, falsify): "" for a cell without holes; for one with holes that declares itself an
-    experiment (coverage.allow_blind_regions), the warning its output and its report open with
-    (printed here); otherwise BlindCellError."""
+    verify, falsify, size-zones): "" for a cell without holes; for one with holes that declares
+    itself an experiment (coverage.allow_blind_regions), the warning its output and its report
+    open with (printed here); otherwise BlindCellError."""
     # Deferred: the coverage check builds and renders the cell (seconds).
     from barrierless.verification.coverage import coverage_verdict
 
