@@ -188,3 +188,18 @@ def test_simulate_refuses_a_blind_cell_and_flags_an_allowed_one(tmp_path):
     assert run.stdout.splitlines()[0].startswith("RUN WITH BLIND REGIONS")
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert next(iter(summary)) == "warning" and "blind regions" in summary["warning"]
+
+
+def test_the_coverage_is_the_cells_whichever_arm_model_runs_it():
+    """worst_case_approach's outstretched arm hides a patch at 1.0 m from the default cell's
+    cameras; the kinematic arm (posed by its own source, not the plant) must see it too."""
+    holes = [
+        compute_coverage(
+            load_scenario("worst_case_approach", scenario_text=f"{{station: {{arm: {arm}}}}}"),
+            heights_m=np.array([1.0]),
+            grid_step_m=0.05,
+        ).holes()
+        for arm in ("dynamic", "kinematic")
+    ]
+    assert holes[0].any()
+    np.testing.assert_array_equal(holes[0], holes[1])

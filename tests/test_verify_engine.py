@@ -236,7 +236,10 @@ def test_trials_log_at_the_control_period_and_judge_the_separation_as_at_1_128_s
 def test_verify_refuses_a_blind_cell_and_says_first_that_an_experiment_ran_blind(tmp_path, capsys):
     """The one-camera cell is blind on its +y side: verify refuses it, like simulate, unless it
     declares itself an experiment; then the output and verification.json open with that."""
-    one_camera = "{cameras: [], perception: ground_truth, station: {arm: kinematic}}"
+    one_camera = (
+        "{cameras: [], perception: ground_truth, station: {arm: kinematic}, "
+        "coverage: {allow_blind_regions: false}}"  # worst_case_approach declares the opt-out
+    )
     argv = ["verify", "--scenario", "worst_case_approach", "--trials", "1", "--seed", "5"]
     argv += ["--duration", "1.0", "--quiet"]
     out = tmp_path / "blind"
@@ -244,12 +247,13 @@ def test_verify_refuses_a_blind_cell_and_says_first_that_an_experiment_ran_blind
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "blind regions that people can reach" in err
     assert not (out / "verification.json").exists()
-    allowed = one_camera[:-1] + ", coverage: {allow_blind_regions: true}}"
+    allowed = one_camera.replace("false", "true")
     assert main([*argv, "--scenario_text", allowed, "--out", str(out)]) == 0
     assert capsys.readouterr().out.startswith("RUN WITH BLIND REGIONS")
     summary = json.loads((out / "verification.json").read_text())
     assert next(iter(summary)) == "warning" and "blind regions" in summary["warning"]
-    # The default cell (five cameras) has no hole: no warning.
+    # The default cell (five cameras) with the default routine has no hole: no warning.
     covered = tmp_path / "covered"
+    argv[2] = "one_operator"
     assert main([*argv, "--scenario_text", FAST, "--out", str(covered)]) == 0
     assert "warning" not in json.loads((covered / "verification.json").read_text())

@@ -106,7 +106,14 @@ class CoverageResult:
 
 def camera_views(scenario: Scenario) -> list[CameraView]:
     """Renders each camera's perfect depth of the empty cell, the arm at its routine's start."""
-    empty = dataclasses.replace(scenario, operators=[], perception="rendered")
+    # The dynamic arm's plant carries the arm's pose to the renderer (the kinematic arm's is
+    # posed by its own source): the coverage is the cell's, whichever arm model runs it.
+    empty = dataclasses.replace(
+        scenario,
+        operators=[],
+        perception="rendered",
+        station=dataclasses.replace(scenario.station, arm="dynamic"),
+    )
     model = robot_model(empty)
     station = make_station(empty)
     context = station.CreateDefaultContext()
