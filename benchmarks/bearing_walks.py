@@ -6,7 +6,7 @@ walks back; one trial per bearing in 15 degree steps, on one built cell (TrialRu
 bearing: the seen and the true zone sequence of the closest operator, the stops, the least
 separation and whether a contact happened while the arm moved.
 
-    python benchmarks/bearing_walks.py [--scenario covered_cell] [--step 15] [--duration 5.5]
+    python benchmarks/bearing_walks.py [--scenario covered_cell] [--step 15] [--duration 6.5]
         [--scenario_text TEXT] [--out FILE.json]
 """
 
@@ -54,7 +54,7 @@ def main() -> None:
     parser.add_argument("--scenario", default="covered_cell")
     parser.add_argument("--scenario_text", default="")
     parser.add_argument("--step", type=float, default=15.0)
-    parser.add_argument("--duration", type=float, default=5.5)
+    parser.add_argument("--duration", type=float, default=6.5)
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     scenario = load_scenario(args.scenario, scenario_text=args.scenario_text)
