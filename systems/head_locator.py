@@ -178,9 +178,9 @@ def locate_heads_of_cameras(
 
     With ``fit="best_camera"`` (:data:`LOCATOR_FITS`) each head is fitted on one camera only
     (:func:`best_views`); the other cameras' rows of that head carry its result (position,
-    crown, measured, head_shaped), so the world tracker fuses them to exactly it while still knowing every
-    camera that saw the head. A head whose chosen fit gives no measured crown is fitted on its
-    other cameras too (a second batch), as with ``every_camera``.
+    crown, measured, head_shaped), so the world tracker fuses them to exactly it while still
+    knowing every camera that saw the head. A head whose chosen fit gives no measured crown is
+    fitted on its other cameras too (a second batch), as with ``every_camera``.
 
     Args:
         frames: per camera, its (H, W) uint16 depth, mm.
