@@ -38,9 +38,11 @@ def test_single_camera_block_still_works():
     for text in ("{camera: {fps: 15}}", "{depth_noise: {enabled: false}}"):
         (entry,) = scene_cameras(load_scenario(None, scenario_text=text))
     assert not entry.depth_noise.enabled
+    (entry,) = scene_cameras(load_scenario("fenced_cell"))  # the one camera, fenced
+    assert entry.config.name == "overhead_camera"
 
 
-def test_the_default_cell_has_the_five_ceiling_cameras_that_cover_it():
+def test_the_default_cell_has_the_five_ceiling_cameras():
     names = [entry.config.name for entry in scene_cameras(load_scenario(None))]
     assert names == ["east", "north_east", "north_west", "west", "south"]
     assert scene_cameras(load_scenario("two_operators"))[0].config.name == "east"
