@@ -1,8 +1,10 @@
-"""The shipped covered cell: the fewest straight-down ceiling cameras that leave no hole."""
+"""The default cell (covered_cell walks in it): the fewest straight-down ceiling cameras that leave
+no hole, and its chain end to end."""
 
 import numpy as np
 
 from barrierless.diagrams.safety_controller import uses_world_tracker
+from barrierless.diagrams.simulate import simulate
 from barrierless.scenario import scene_cameras
 from barrierless.scenario_loading import load_scenario
 from barrierless.verification.coverage import (
@@ -10,6 +12,8 @@ from barrierless.verification.coverage import (
     coverage_verdict,
     straight_down_camera_lower_bound,
 )
+from barrierless.verification.metrics import summarize
+from barrierless.zone_names import Zone
 
 
 def test_covered_cell_has_no_hole_at_any_head_height():
@@ -39,3 +43,17 @@ def test_covered_cell_uses_the_fewest_cameras_the_boundary_allows():
         fewer.cameras = [c for i, c in enumerate(fewer.cameras) if i != k]
         result = compute_coverage(fewer, heights_m=np.array([tallest]), grid_step_m=0.04)
         assert result.holes().any(), f"without camera {k}"
+
+
+def test_the_default_cell_sees_a_walker_through_its_five_cameras_and_stops_in_red():
+    """The default chain end to end (rendered, five cameras, world tracker): one_operator's walk
+    into red is seen zone for zone as it truly is, and the arm is stopped while he is in red."""
+    scenario = load_scenario("one_operator", scenario_text="{perception: rendered, duration: 5.5}")
+    assert len(scenario.cameras) == 5
+    log = simulate(scenario=scenario)
+    summary = summarize(log)
+    assert summary["closest_zone_sequence"] == ["green", "yellow", "red", "yellow"]
+    assert summary["closest_zone_sequence"] == summary["closest_zone_sequence_true"]
+    assert summary["stops"] == 1 and not summary["contact_while_moving"]
+    red = log.closest[:, 1] == int(Zone.RED)
+    assert red.any() and np.all(log.protective_stop[red] == 1.0)
