@@ -179,8 +179,9 @@ def locate_heads_of_cameras(
     With ``fit="best_camera"`` (:data:`LOCATOR_FITS`) each head is fitted on one camera only
     (:func:`best_views`); the other cameras' rows of that head carry its result (position,
     crown, measured, head_shaped), so the world tracker fuses them to exactly it while still
-    knowing every camera that saw the head. A head whose chosen fit gives no measured crown is
-    fitted on its other cameras too (a second batch), as with ``every_camera``.
+    knowing every camera that saw the head. A head whose chosen fit gives no measured crown, or
+    no head shape, is fitted on its other cameras too (a second batch), as with
+    ``every_camera``.
 
     Args:
         frames: per camera, its (H, W) uint16 depth, mm.
@@ -206,9 +207,11 @@ def locate_heads_of_cameras(
     # heads are camera by camera, each camera's detections in order: flatten the masks alike.
     flat_group = np.concatenate([group_of[c] for c in range(len(cameras))] or [np.zeros(0, int)])
     flat_chosen = np.concatenate([chosen[c] for c in range(len(cameras))] or [np.zeros(0, bool)])
-    failed = {int(g) for g in flat_group[flat_chosen & (heads[:, 3] < 0.5)]}
+    failed = {int(g) for g in flat_group[flat_chosen & (heads[:, 8] < 0.5)]}
     if failed:
-        # The chosen view gave no crown: fit the head's other views as every_camera would.
+        # The chosen view gave no crown, or one that fits no head (the world tracker's
+        # head-shape rule needs every view's say then): fit the head's other views as
+        # every_camera would.
         retry = [np.isin(group_of[c], list(failed)) & ~chosen[c] for c in range(len(cameras))]
         again = _locate(frames, cameras, detections, head_radius, params, only=retry)
         flat_retry = np.concatenate(retry)

@@ -93,6 +93,26 @@ def test_a_chosen_view_without_a_crown_falls_back_to_the_other_camera():
     assert np.linalg.norm(best[len(detections[0]) + other, :2] - HEADS[0][:2]) < 0.01
 
 
+def test_a_chosen_view_that_fits_no_head_falls_back_to_the_other_camera():
+    frames, detections = _scene()
+    # Camera 0 sees the shared head as a flat top (a hat's board, say): its crown is read, its
+    # fit refused; camera 1's own fit decides whether the head is head-shaped.
+    pixel = project_points(*CAMERAS[0], np.array([[*HEADS[0][:2], HEADS[0][2] - 0.115]]))[0]
+    row = int(np.argmin(np.hypot(*(detections[0][:, :2] - pixel).T)))
+    u, v = np.round(detections[0][row, :2]).astype(int)
+    flat = frames[0].copy()
+    flat[v - 45 : v + 45, u - 45 : u + 45] = round((3.45 - HEADS[0][2]) * 1000)
+    frames = [flat, frames[1]]
+    chosen, group_of = best_views(frames, CAMERAS, detections, merge_radius=0.2)
+    other = int(np.flatnonzero(group_of[1] == group_of[0][row])[0])
+    assert chosen[0][row] and not chosen[1][other]
+    best = locate_heads_of_cameras(frames, CAMERAS, detections, head_radius=0.11, fit="best_camera")
+    every = locate_heads_of_cameras(frames, CAMERAS, detections, head_radius=0.11)
+    assert best[row, 3] == 1.0 and best[row, 8] == 0.0  # crown read, no head shape
+    assert best[len(detections[0]) + other, 8] == 1.0  # camera 1 fitted it
+    np.testing.assert_allclose(best, every, atol=1e-9)
+
+
 def test_a_camera_without_detections_changes_nothing():
     frames, detections = _scene()
     # A third camera (the first one's pose) that detects nothing this instant.
