@@ -375,6 +375,14 @@ def make_parser() -> argparse.ArgumentParser:
         "anthropometric mesh bodies, never used for training (default training). Use one "
         "--out per family: the report is written there",
     )
+    evaluate.add_argument(
+        "--walks",
+        choices=["halves", "crossing"],
+        default="halves",
+        help="zones on a cell with several cameras: how the operators walk, 'halves' each on "
+        "his own side of the floor (x < 0 or x > 0), 'crossing' each all round the robot, so "
+        "that people pass one another (default halves)",
+    )
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_threads_arg(evaluate)

@@ -188,11 +188,19 @@ def cmd_evaluate(args) -> int:
         raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
     if args.recordings < 1:
         raise ScenarioError("command line", "recordings", args.recordings, "must be >= 1")
-    base = load_scenario_args(args) if args.scenario or args.scenario_text else None
+    base = load_scenario_args(args)  # no --scenario: the default cell (five cameras, fused)
     from barrierless.diagrams.safety_controller import uses_world_tracker  # deferred: drake
 
-    if base is not None and uses_world_tracker(base):
+    if uses_world_tracker(base):
         return cmd_evaluate_fused(args, base)
+    if args.walks != "halves":
+        raise ScenarioError(
+            "command line",
+            "walks",
+            args.walks,
+            "the one-camera recordings walk on halves only (crossing needs a cell with several "
+            "cameras, e.g. the default one)",
+        )
     # Deferred: torch and the simulator.
     from barrierless.verification.evaluation_scenarios import make_evaluation_scenario
     from barrierless.verification.perception_eval import (
@@ -265,7 +273,8 @@ def cmd_evaluate_fused(args, base) -> int:
 
     seeds = list(range(args.seed, args.seed + args.recordings))
     scenarios = [
-        make_covered_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds
+        make_covered_evaluation_scenario(seed=s, frames=args.frames, base=base, walks=args.walks)
+        for s in seeds
     ]
     prepare_detector(args, scenarios[0])
     _check_evaluation_seeds(args, scenarios[0], seeds)
@@ -277,6 +286,8 @@ def cmd_evaluate_fused(args, base) -> int:
                 f"recording {k + 1}/{len(seeds)}: seed {seed}, {len(scenario.operators)} operators"
             )
         prefix = "fused_" if args.family == "training" else f"fused_{args.family}_"
+        if args.walks != "halves":
+            prefix += f"{args.walks}_"
         recordings.append(
             fused_recording_cached(
                 scenario,

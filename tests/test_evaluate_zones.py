@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from barrierless.apps import cli
+from barrierless.scenario_loading import load_scenario
 from barrierless.verification import perception_eval
 from barrierless.verification.zone_metrics import FrameRecord
 
@@ -195,3 +196,34 @@ def test_a_cell_with_several_cameras_is_evaluated_per_camera_and_fused(
     assert "| fused | 40 |" in capsys.readouterr().out
     # Resumed from the kept recordings: nothing is simulated again.
     assert cli.main(argv) == 0 and calls == [300, 301]
+
+
+def test_crossing_walks_cross_the_floor_and_keep_the_bodies_apart():
+    from barrierless.verification.evaluation_scenarios import MIN_OPERATOR_GAP_M, _walk
+    from barrierless.verification.fused_eval import make_covered_evaluation_scenario
+
+    base = load_scenario("covered_cell")
+    times = np.arange(0.0, 20.0, 0.05)
+    for walks in ("halves", "crossing"):
+        sides = []
+        for seed in (460, 461, 462):
+            scenario = make_covered_evaluation_scenario(
+                seed=seed, frames=600, base=base, walks=walks
+            )
+            xy = [_walk(o, times) for o in scenario.operators]
+            for i in range(len(xy)):
+                sides.append({float(np.sign(p.xy[0])) for p in scenario.operators[i].path[1:-1]})
+                for j in range(i):
+                    gap = np.min(np.linalg.norm(xy[i] - xy[j], axis=1))
+                    radii = scenario.operators[i].body_radius + scenario.operators[j].body_radius
+                    assert gap >= radii + MIN_OPERATOR_GAP_M - 1e-9
+        both = sum(len(s) == 2 for s in sides)
+        # On halves every target of a walk lies on its own side (the exit round the table's end
+        # stays on it); crossing walks visit both.
+        assert both == 0 if walks == "halves" else both >= len(sides) - 1, (walks, sides)
+
+
+def test_crossing_walks_need_a_cell_with_several_cameras(tmp_path, capsys):
+    out = str(tmp_path / "zones")
+    assert cli.main(zones_argv("--walks", "crossing", "--out", out)) == 2
+    assert "walks='crossing'" in capsys.readouterr().err

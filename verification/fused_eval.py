@@ -81,10 +81,14 @@ def _seen(cell: CellGeometry, xy: np.ndarray, height: float) -> np.ndarray:
 
 
 def _draw_target(rng, *, sign, x_min, band, start, radius, height, cell, tries=300):
-    """A point of the distance ``band`` on one side of the floor that a body of ``radius``
-    walks to straight from ``start`` (None: the table's side) clear of the table, seen by some
-    camera all along at head ``height``; None if ``tries`` draws find none."""
+    """A point of the distance ``band`` on one side of the floor (``sign``; None: either, drawn
+    per try) that a body of ``radius`` walks to straight from ``start`` (None: the table's side)
+    clear of the table, seen by some camera all along at head ``height``; None if ``tries``
+    draws find none."""
+    either = sign is None
     for _ in range(tries):
+        if either:
+            sign = float(rng.choice([-1.0, 1.0]))
         bearing = rng.uniform(-np.pi / 2, np.pi / 2)
         d = rng.uniform(band[0] + 0.05, band[1] - 0.02)
         xy = cell.p_WBase_xy + d * np.array([sign * np.cos(bearing), np.sin(bearing)])
@@ -129,8 +133,9 @@ def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Ope
             if t >= window[1]:
                 break
     if not _clear_of_table(_segment(path[-1].xy, park), radius).all():
-        # Out round the table's end first, then back to the park.
-        path.append(PathPoint(xy=[sign * 1.3, path[-1].xy[1]], speed=path[-1].speed))
+        # Out round the table's end first (on the side he is on), then back to the park.
+        side = sign if sign is not None else float(np.sign(path[-1].xy[0] - cell.p_WBase_xy[0]))
+        path.append(PathPoint(xy=[side * 1.3, path[-1].xy[1]], speed=path[-1].speed))
     path.append(PathPoint(xy=list(park)))
     return Operator(
         name=name,
@@ -142,7 +147,15 @@ def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Ope
     )
 
 
-def make_covered_evaluation_scenario(*, seed: int, frames: int, base: Scenario) -> Scenario:
+# How the multi-camera recordings' operators walk: "halves" (each on his own side of the floor,
+# x < 0 or x > 0) or "crossing" (each anywhere round the robot, targets drawn on either side:
+# people pass one another, closer than on the halves, and under one another's cameras).
+COVERED_WALKS = ("halves", "crossing")
+
+
+def make_covered_evaluation_scenario(
+    *, seed: int, frames: int, base: Scenario, walks: str = "halves"
+) -> Scenario:
     """A rendered-perception recording of `frames` frame-sets on a cell with several cameras:
     1 to 3 operators walk all round the robot through green, yellow and red zones, from one
     camera's view into the next (drawn from `seed`).
@@ -153,7 +166,11 @@ def make_covered_evaluation_scenario(*, seed: int, frames: int, base: Scenario) 
     left half half-way; targets are drawn until the straight walk to them clears the table and
     stays where some camera gives depth at the operator's head height; green targets lie at
     most 0.35 m beyond S_b. People start and end parked out of view, 3.3 m south of the base.
+    With ``walks="crossing"`` (:data:`COVERED_WALKS`) every target is drawn on either side, so
+    people cross the floor and pass one another (their bodies still keep MIN_OPERATOR_GAP_M).
     """
+    if walks not in COVERED_WALKS:
+        raise ValueError(f"walks={walks!r} must be one of {COVERED_WALKS}")
     if len(scene_cameras(base)) < 2 and not uses_world_tracker(base):
         raise ValueError(
             "the multi-camera recordings need a scenario with several cameras (cameras: [...]) "
@@ -172,6 +189,8 @@ def make_covered_evaluation_scenario(*, seed: int, frames: int, base: Scenario) 
     }
     half_gap = 0.24 + MIN_OPERATOR_GAP_M / 2
     halves = {"left": (-1.0, half_gap), "right": (1.0, half_gap)}
+    if walks == "crossing":
+        halves = {"left": (None, 0.0), "right": (None, 0.0)}
     park_y = float(cell.p_WBase_xy[1]) - 3.3
     operators = place_operators(
         draw_duties(rng, duration, park_y),
