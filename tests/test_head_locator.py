@@ -68,48 +68,52 @@ def test_best_camera_fits_each_head_once_on_the_camera_nearest_overhead():
     np.testing.assert_allclose(best[alone], every[alone], atol=1e-9)
 
 
-def test_a_chosen_view_without_a_crown_falls_back_to_the_other_camera():
-    frames, detections = _scene()
-    # Camera 0 loses the shared head's depth but for the one pixel of its detection: the
-    # detection still has a point (so both cameras' detections are one head, camera 0 chosen),
-    # but too little depth for a start, so camera 1's own fit is used.
+def _shared_head_on_camera_0(detections):
+    """Camera 0's detection row of the head both cameras see, and its pixel (u, v)."""
     pixel = project_points(*CAMERAS[0], np.array([[*HEADS[0][:2], HEADS[0][2] - 0.115]]))[0]
     row = int(np.argmin(np.hypot(*(detections[0][:, :2] - pixel).T)))
-    u, v = np.round(detections[0][row, :2]).astype(int)
-    holed = frames[0].copy()
-    kept = holed[v, u]
-    holed[v - 40 : v + 40, u - 40 : u + 40] = 0
-    holed[v, u] = kept
-    frames = [holed, frames[1]]
+    return row, np.round(detections[0][row, :2]).astype(int)
+
+
+def _best_and_every_with_camera_0_chosen(frames, detections, row):
+    """best_camera's and every_camera's heads, after checking that camera 0's view of the
+    shared head is the chosen one; and camera 1's row of that head among them."""
     chosen, group_of = best_views(frames, CAMERAS, detections, merge_radius=0.2)
     other = int(np.flatnonzero(group_of[1] == group_of[0][row])[0])
     assert chosen[0][row] and not chosen[1][other]
     best = locate_heads_of_cameras(frames, CAMERAS, detections, head_radius=0.11, fit="best_camera")
     every = locate_heads_of_cameras(frames, CAMERAS, detections, head_radius=0.11)
+    return best, every, len(detections[0]) + other
+
+
+def test_a_chosen_view_without_a_crown_falls_back_to_the_other_camera():
+    frames, detections = _scene()
+    # Camera 0 loses the shared head's depth but for the one pixel of its detection: the
+    # detection still has a point (so both cameras' detections are one head, camera 0 chosen),
+    # but too little depth for a start, so camera 1's own fit is used.
+    row, (u, v) = _shared_head_on_camera_0(detections)
+    holed = frames[0].copy()
+    kept = holed[v, u]
+    holed[v - 40 : v + 40, u - 40 : u + 40] = 0
+    holed[v, u] = kept
+    best, every, other = _best_and_every_with_camera_0_chosen([holed, frames[1]], detections, row)
     # Camera 0's row of that head is not measured (ray at the nominal height), camera 1's is
     # its own fit, as every_camera gives them: the world tracker fuses them to camera 1's fit.
     assert best[row, 3] == 0.0
     np.testing.assert_allclose(best, every, atol=1e-9)
-    assert np.linalg.norm(best[len(detections[0]) + other, :2] - HEADS[0][:2]) < 0.01
+    assert np.linalg.norm(best[other, :2] - HEADS[0][:2]) < 0.01
 
 
 def test_a_chosen_view_that_fits_no_head_falls_back_to_the_other_camera():
     frames, detections = _scene()
     # Camera 0 sees the shared head as a flat top (a hat's board, say): its crown is read, its
     # fit refused; camera 1's own fit decides whether the head is head-shaped.
-    pixel = project_points(*CAMERAS[0], np.array([[*HEADS[0][:2], HEADS[0][2] - 0.115]]))[0]
-    row = int(np.argmin(np.hypot(*(detections[0][:, :2] - pixel).T)))
-    u, v = np.round(detections[0][row, :2]).astype(int)
+    row, (u, v) = _shared_head_on_camera_0(detections)
     flat = frames[0].copy()
     flat[v - 45 : v + 45, u - 45 : u + 45] = round((3.45 - HEADS[0][2]) * 1000)
-    frames = [flat, frames[1]]
-    chosen, group_of = best_views(frames, CAMERAS, detections, merge_radius=0.2)
-    other = int(np.flatnonzero(group_of[1] == group_of[0][row])[0])
-    assert chosen[0][row] and not chosen[1][other]
-    best = locate_heads_of_cameras(frames, CAMERAS, detections, head_radius=0.11, fit="best_camera")
-    every = locate_heads_of_cameras(frames, CAMERAS, detections, head_radius=0.11)
+    best, every, other = _best_and_every_with_camera_0_chosen([flat, frames[1]], detections, row)
     assert best[row, 3] == 1.0 and best[row, 8] == 0.0  # crown read, no head shape
-    assert best[len(detections[0]) + other, 8] == 1.0  # camera 1 fitted it
+    assert best[other, 8] == 1.0  # camera 1 fitted it
     np.testing.assert_allclose(best, every, atol=1e-9)
 
 
