@@ -32,10 +32,10 @@ from pydrake.systems.framework import Context
 
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import (
+    PersonOffsets,
     SeededSystem,
     SurrogateStatistics,
     head_visibility,
-    person_offsets,
 )
 from barrierless.systems.pinhole import camera_from_world, check_intrinsics, project_with
 from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
@@ -99,7 +99,7 @@ class SurrogateHeads(SeededSystem):
         self._chol = np.linalg.cholesky(
             np.asarray(statistics.horizontal_covariance_m2) + 1e-18 * np.eye(2)
         )
-        self._offsets_of_seed: dict[int, np.ndarray | None] = {}  # the latest seed's only
+        self._offsets = PersonOffsets(statistics, self._n)
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
         self._declare_seed(seed)
         self.DeclareAbstractOutputPort(
@@ -124,9 +124,7 @@ class SurrogateHeads(SeededSystem):
         rows = []
         if not present.any():
             return np.zeros((0, len(HEAD_COLUMNS)))
-        if seed not in self._offsets_of_seed:
-            self._offsets_of_seed = {seed: person_offsets(self._stats, seed, self._n)}
-        offsets = self._offsets_of_seed[seed]
+        offsets = self._offsets(seed)
         centres = truth[:, :3].copy()  # head centres: a head radius below the head's top
         centres[:, 2] -= self._head_radius
         for c, (K, T_CW, X_CW, (width, height), border) in enumerate(self._cameras):

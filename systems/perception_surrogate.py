@@ -187,6 +187,22 @@ def person_offsets(statistics: SurrogateStatistics, seed: int, count: int) -> np
     return rng.standard_normal((count, 2)) @ chol.T
 
 
+class PersonOffsets:
+    """:func:`person_offsets` of one statistics and head count, kept for the latest seed (a
+    pure function of the seed: a trial's frames all read the same draw)."""
+
+    def __init__(self, statistics: SurrogateStatistics, count: int):
+        self._statistics, self._count = statistics, int(count)
+        self._seed: int | None = None
+        self._offsets: np.ndarray | None = None
+
+    def __call__(self, seed: int) -> np.ndarray | None:
+        if seed != self._seed:
+            self._seed = seed
+            self._offsets = person_offsets(self._statistics, seed, self._count)
+        return self._offsets
+
+
 def head_visibility(
     uv: np.ndarray, radius_px: np.ndarray, *, width: int, height: int, border_px
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -328,8 +344,7 @@ class PerceptionSurrogate(SeededSystem):
         self._period = float(period)
         self._offset = float(offset)
         self._horizontal_bias = np.asarray(statistics.horizontal_bias_m, dtype=float)
-        # Per-person offsets by seed: a pure function of the seed, kept between frames.
-        self._offsets_of_seed: dict[int, np.ndarray | None] = {}  # the latest seed's only
+        self._offsets = PersonOffsets(statistics, self._n)
         # Camera from world, once (as project_points and RigidTransform.inverse compute it).
         self._T_CW = camera_from_world(X_WC)
         self._X_CW = X_WC.inverse()
@@ -362,9 +377,7 @@ class PerceptionSurrogate(SeededSystem):
         period = self._period
         used = {int(track[_SLOT]) for track in tracks if track[_SLOT] >= 0}
         out = [0.0] * (STATE_SIZE * self._slots)
-        if seed not in self._offsets_of_seed:
-            self._offsets_of_seed = {seed: person_offsets(self._stats, seed, self._n)}
-        offsets = self._offsets_of_seed[seed]
+        offsets = self._offsets(seed)
         for i, track in enumerate(tracks):
             if detected[i]:
                 xy = truth[i, :2] + self._horizontal_bias + self._cov_chol @ noise[i, :2]
