@@ -141,8 +141,8 @@ def _split_horizontal_error(errors: np.ndarray, person: list) -> tuple[np.ndarra
     if len(errors) <= 2:
         return np.zeros((2, 2)), np.zeros((2, 2))
     keys = {p: n for n, p in enumerate(sorted(set(person)))}
-    index = np.array([keys[p] for p in person])
-    means = np.array([errors[index == n].mean(axis=0) for n in range(len(keys))])
     if len(keys) < 2:
         return np.cov(errors.T), np.zeros((2, 2))
+    index = np.array([keys[p] for p in person])
+    means = np.array([errors[index == n].mean(axis=0) for n in range(len(keys))])
     return np.cov((errors - means[index]).T), np.cov(means.T)
