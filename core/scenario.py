@@ -414,6 +414,10 @@ class WorldTrackerConfig:
     lost_timeout: float = 2.0
     # A detection this close to the edge of what the cameras see may be a new person, m.
     entry_margin: float = 0.3
+    # A track that started inside the covered area (not within entry_margin of its edge) is held
+    # when lost only once it has been followed this long, s: a person walks in past the edge, a
+    # detector's brief false positive inside does not.
+    interior_hold_after: float = 0.5
 
 
 @dc.dataclass

@@ -280,7 +280,7 @@ def validate_world_tracker(s: Scenario, source: str) -> None:
     for name in ("merge_radius", "gating", "measurement_sigma", "acceleration_sigma"):
         value = getattr(w, name)
         _require(_finite(value) and value > 0, source, f"{where}.{name}", value, "must be > 0")
-    for name in ("lost_timeout", "entry_margin"):
+    for name in ("lost_timeout", "entry_margin", "interior_hold_after"):
         value = getattr(w, name)
         _require(_finite(value) and value >= 0, source, f"{where}.{name}", value, "must be >= 0")
     _require(w.max_age >= 0, source, f"{where}.max_age", w.max_age, "must be >= 0")

@@ -117,6 +117,8 @@ class WorldTrack:
         cameras: cameras that saw it in its latest matched frame (a sorted tuple of indices).
         head_hits: matches that were not a measured head whose depth fitted no head shape
             (see :func:`is_confirmed`).
+        entered: it started at the edge of the covered area (:func:`at_edge`), where a person
+            walks in; a track that started inside may be a false positive (see :func:`holds`).
     """
 
     id: int
@@ -128,6 +130,7 @@ class WorldTrack:
     seen_xy: np.ndarray | None = None
     cameras: tuple[int, ...] = ()
     head_hits: int = 1
+    entered: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,7 +173,7 @@ def validate_world_tracker_config(config: WorldTrackerConfig) -> None:
         value = getattr(config, name)
         if not value > 0:
             raise ValueError(f"{name}={value!r} must be > 0")
-    for name in ("lost_timeout", "entry_margin"):
+    for name in ("lost_timeout", "entry_margin", "interior_hold_after"):
         value = getattr(config, name)
         if not value >= 0:
             raise ValueError(f"{name}={value!r} must be >= 0")
@@ -376,6 +379,7 @@ def world_step(
                 seen_xy=np.asarray(m["xy"], dtype=float).copy(),
                 cameras=m["cameras"],
                 head_hits=0 if m["not_head_shaped"] else 1,
+                entered=edge[k],
             )
         )
         next_id += 1
@@ -385,7 +389,7 @@ def world_step(
         missed = track.time_since_update
         if missed <= config.max_age:
             kept.append(track)
-        elif is_confirmed(track, config) and _inside(reported_xy(track, cell), cell):
+        elif holds(track, config, dt) and _inside(reported_xy(track, cell), cell):
             if missed * dt <= config.lost_timeout:
                 kept.append(track)
     ids = np.array([t.id for t in kept if is_confirmed(t, config)], dtype=np.int64)
@@ -399,6 +403,18 @@ def is_confirmed(track: WorldTrack, config: WorldTrackerConfig) -> bool:
     says it is not a head). A head without depth counts (nothing says it is not one); once
     confirmed, a track stays so while it lives."""
     return track.head_hits >= config.min_hits
+
+
+def holds(track: WorldTrack, config: WorldTrackerConfig, dt: float) -> bool:
+    """Whether the lost-track rule may hold this track once it is lost inside the protective
+    area: it is reported, and it either walked in (started at the edge of the covered area) or
+    has been followed for ``interior_hold_after`` seconds. A track that started inside the
+    covered area and was seen only briefly is what a detector's false positive looks like (a
+    raised hand or a carried box for a few frames); a person there has walked in past the edge,
+    so his track was started there, or is followed as long as he stands up to be seen."""
+    if not is_confirmed(track, config):
+        return False
+    return track.entered or track.hits * dt >= config.interior_hold_after - 1e-9
 
 
 def _initial_covariance(config: WorldTrackerConfig, dt: float) -> np.ndarray:

@@ -14,12 +14,15 @@ from barrierless.systems.world_tracker import (
     WorldTrackerState,
     at_edge,
     fuse_heads,
+    holds,
     reported_world_tracks,
     world_step,
 )
 
 DT = 1.0 / 30
 CONFIG = WorldTrackerConfig()
+# Frames a track that started inside the covered area must be followed before it may be held.
+FOLLOWED = int(np.ceil(CONFIG.interior_hold_after / DT))
 K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
 
 
@@ -109,10 +112,12 @@ def _distance(tracks):
 
 @pytest.mark.parametrize("walk", [(0.0, -1.5), (0.0, 1.5), (1.5, 0.0)])
 def test_a_track_lost_inside_the_area_keeps_its_zone_or_a_more_cautious_one(walk):
-    # Walking at 1.5 m/s in some direction, then never seen again (occluded).
+    # Followed standing, then walking at 1.5 m/s in some direction, then never seen again
+    # (occluded).
     velocity = np.array(walk)
     start = np.array([0.2, -1.0])
-    seen = [[_head(*(start + velocity * k * DT), 0)] for k in range(10)]
+    standing = [[_head(*start, 0)] for _ in range(FOLLOWED)]
+    seen = standing + [[_head(*(start + velocity * k * DT), 0)] for k in range(10)]
     state, history = _run(seen)
     last_distance = _distance(history[-1])[0]
     lost_frames = int(CONFIG.lost_timeout / DT)
@@ -132,7 +137,7 @@ def test_a_track_lost_outside_the_area_is_deleted_after_max_age():
 
 
 def test_a_held_track_is_revived_inside_the_area_but_a_head_at_the_edge_is_a_new_person():
-    seen = [[_head(0.6, -0.3, 0)] for _ in range(5)]
+    seen = [[_head(0.6, -0.3, 0)] for _ in range(FOLLOWED)]
     state, _ = _run(seen)
     state, _ = _run([[]] * 30, state=state)  # 1 s lost: held
     # 0.5 m away, well inside the views: the same person.
@@ -143,10 +148,34 @@ def test_a_held_track_is_revived_inside_the_area_but_a_head_at_the_edge_is_a_new
     edge_xy = (1.0, -0.6)
     assert at_edge(np.array(edge_xy), 1.75, CELL, CONFIG.entry_margin)
     assert not at_edge(np.array([0.6, 0.2]), 1.75, CELL, CONFIG.entry_margin)
-    state_far, _ = _run([[_head(0.5, -0.4, 0)] for _ in range(5)])
+    state_far, _ = _run([[_head(0.5, -0.4, 0)] for _ in range(FOLLOWED)])
     state_far, _ = _run([[]] * 30, state=state_far)
     _, newcomer = _run([[_head(*edge_xy, 0)]] * 2, state=state_far)
     assert set(newcomer[-1][:, 0].astype(int)) == {0, 1}
+
+
+def test_a_brief_track_started_inside_is_not_held_but_one_that_walked_in_is():
+    """A false positive inside the covered area (a raised hand, a carried box: a few frames)
+    is reported while seen and dropped after max_age when lost; a person who walked in past
+    the edge is held however briefly he was seen, and one followed inside for
+    interior_hold_after is held too."""
+    brief = [[_head(0.6, -0.3, 0)] for _ in range(3)]
+    state, seen = _run(brief)
+    assert len(seen[-1]) == 1 and not state.tracks[0].entered
+    assert not holds(state.tracks[0], CONFIG, DT)
+    _, lost = _run([[]] * (CONFIG.max_age + 1), state=state)
+    assert len(lost[CONFIG.max_age - 1]) == 1 and len(lost[-1]) == 0
+    # Walking in from beyond the camera's edge (y = -1.38 at 1.64 m), 3 frames seen.
+    walked_in = [[_head(0.3, -1.3 + 1.5 * k * DT, 0)] for k in range(3)]
+    state, _ = _run(walked_in)
+    assert state.tracks[0].entered and holds(state.tracks[0], CONFIG, DT)
+    _, lost = _run([[]] * 30, state=state)
+    assert len(lost[-1]) == 1 and lost[-1][0, 5] == 1.0  # held
+    # Started inside, followed for interior_hold_after: held.
+    state, _ = _run([[_head(0.6, -0.3, 0)] for _ in range(FOLLOWED)])
+    assert not state.tracks[0].entered and holds(state.tracks[0], CONFIG, DT)
+    _, lost = _run([[]] * 30, state=state)
+    assert len(lost[-1]) == 1
 
 
 def test_bad_heads_are_refused():
