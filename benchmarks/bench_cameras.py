@@ -12,8 +12,8 @@ camera's. Target (issue "See the whole protective area"): 4 cameras <= 2.5 x 1 c
 
 The world heads run both ways of `systems.head_locator.LOCATOR_FITS` on the same detections
 (the detector and one-head stages run once per camera count and count in both totals):
-``every_camera`` (the chain's default: every detection fitted on its camera) and
-``best_camera`` (each head fitted on the one camera that sees it most nearly overhead), each
+``every_camera`` (every detection fitted on its camera) and ``best_camera`` (the chain's
+default: each head fitted on the one camera that sees it most nearly overhead), each
 with its own world tracker; the fused tracks' horizontal error against the true head positions
 (matched tracks within 0.5 m, coasting ones left out) is printed for both, so that no accuracy is
 traded silently.

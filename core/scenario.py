@@ -436,9 +436,10 @@ class PerceptionConfig:
     # How tracks are formed: "auto" (SORT in the image with one camera, the world tracker with
     # several) or "world" (the world tracker, with its lost-track rule, for any camera count).
     fusion: str = "auto"
-    # Several cameras: "every_camera" fits each camera's view of a head, "best_camera" only the
-    # most overhead one (cheaper; README "Several cameras").
-    locator_fit: str = "every_camera"
+    # Several cameras: "best_camera" fits each head on its most overhead view only (falling back
+    # to the others where that fit is refused), "every_camera" fits each camera's view (the
+    # tracker averages them; costlier, as accurate; README "Several cameras").
+    locator_fit: str = "best_camera"
     world_tracker: WorldTrackerConfig = dc.field(default_factory=WorldTrackerConfig)
     # With perception "surrogate": the rendered chain's error statistics (package:// or a path),
     # fitted by `barrierless fit-surrogate` on evaluate-zones recordings.

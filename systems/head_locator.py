@@ -8,9 +8,10 @@ pixel's ray at the nominal height (:func:`barrierless.systems.head_geometry.ray_
 and marked not measured (the world tracker then keeps the track's own last height).
 
 With several cameras seeing one head, :func:`locate_heads_of_cameras` can fit it on every
-camera (``every_camera``, the chain's default) or on the camera that sees it most nearly
-overhead only (``best_camera``, :data:`LOCATOR_FITS`): the work then grows with the people, not
-with the people times the cameras that see them (`benchmarks/bench_cameras.py`).
+camera (``every_camera``, this module's default) or on the camera that sees it most nearly
+overhead only (``best_camera``, :data:`LOCATOR_FITS`, the scenario's default): the work then
+grows with the people, not with the people times the cameras that see them
+(`benchmarks/bench_cameras.py`).
 """
 
 from __future__ import annotations
