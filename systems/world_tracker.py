@@ -27,7 +27,9 @@ Per frame-set (one instant, every camera):
 5. **Lost-track rule**: an unmatched track is reported at the point nearer the robot base of
    where it was last seen and its prediction, so its zone stays or becomes more cautious.
    Outside the protective area it is deleted after ``max_age`` missed frames; inside, it is
-   *held* until it is seen again or ``lost_timeout`` seconds after it was last seen.
+   *held* until it is seen again or ``lost_timeout`` seconds after it was last seen, if it
+   started at the edge of the covered area or has been followed ``interior_hold_after``
+   seconds (:func:`holds`; otherwise it is deleted as outside).
 
 Reported (``min_hits`` matches that were not on something the depth says is no head:
 :func:`is_confirmed`), each track keeps its ``operator_states`` slot while it lives
@@ -410,8 +412,8 @@ def holds(track: WorldTrack, config: WorldTrackerConfig, dt: float) -> bool:
     area: it is reported, and it either walked in (started at the edge of the covered area) or
     has been followed for ``interior_hold_after`` seconds. A track that started inside the
     covered area and was seen only briefly is what a detector's false positive looks like (a
-    raised hand or a carried box for a few frames); a person there has walked in past the edge,
-    so his track was started there, or is followed as long as he stands up to be seen."""
+    raised hand or a carried box for a few frames); a person there walked in past the edge,
+    where his track started, or has been followed for a while since he stood up."""
     if not is_confirmed(track, config):
         return False
     return track.entered or track.hits * dt >= config.interior_hold_after - 1e-9

@@ -94,6 +94,11 @@ def test_a_scenario_built_in_code_with_a_camera_and_the_default_cameras_is_refus
             "perception_config.world_tracker.gating",
             "> 0",
         ),
+        (
+            "{perception_config: {world_tracker: {interior_hold_after: -1}}}",
+            "perception_config.world_tracker.interior_hold_after",
+            ">= 0",
+        ),
     ],
 )
 def test_bad_cameras_are_refused_in_one_line(text, field, words):
