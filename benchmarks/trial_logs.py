@@ -20,6 +20,8 @@ import numpy as np
 
 CONFIGURATIONS = {
     "surrogate_kinematic": "{perception: surrogate, cameras: [], station: {arm: kinematic}}",
+    # The default cell: five cameras, the fused surrogate and the world tracker.
+    "surrogate_kinematic_five_cameras": "{perception: surrogate, station: {arm: kinematic}}",
     "ground_truth_kinematic": "{perception: ground_truth, station: {arm: kinematic}}",
     "surrogate_dynamic": "{perception: surrogate, cameras: [], station: {arm: dynamic}}",
     "ground_truth_dynamic": "{perception: ground_truth, station: {arm: dynamic}}",

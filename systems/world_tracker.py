@@ -149,6 +149,16 @@ class WorldTrackerState:
     next_id: int = 0
     slot_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
 
+    # Immutable by use: world_step builds a new state (new lists, new tracks, new arrays) and
+    # never changes one in place, so Context clones may share it. pydrake deep-copies Python
+    # values at every unrestricted update; this saves that (1.9 % of a default-cell trial's
+    # instructions, benchmarks/trial_instructions.py).
+    def __copy__(self) -> WorldTrackerState:
+        return self
+
+    def __deepcopy__(self, memo: dict) -> WorldTrackerState:
+        return self
+
 
 @dataclasses.dataclass(frozen=True)
 class CellGeometry:

@@ -1,5 +1,6 @@
 """The world tracker on hand-built heads: fusion, hand-over, and the lost-track rule."""
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -236,3 +237,22 @@ def test_a_followed_person_keeps_his_measurement_against_a_duplicate_started_bes
     _, history = _run(steady + twice + after)
     ids = {int(i) for tracks in history for i in tracks[:, 0]}
     assert ids == {0}, ids
+
+
+def test_world_step_never_changes_the_state_it_is_given():
+    """WorldTrackerState is shared by Context clones (its __deepcopy__ returns itself), which
+    is sound only while world_step builds a new state and leaves the old one as it was."""
+    state, _ = _run([[_head(0.5, 0.0, 0), _head(0.5, 0.5, 1)] for _ in range(FOLLOWED)])
+    snapshot = [
+        (t.id, t.mean.copy(), t.covariance.copy(), t.seen_xy.copy(), t.hits, t.time_since_update)
+        for t in state.tracks
+    ]
+    slots, n_tracks = state.slot_ids.copy(), len(state.tracks)
+    for heads in ([_head(0.55, 0.02, 0)], [], [_head(0.9, -0.9, 0)]):
+        world_step(state, np.array(heads).reshape(-1, len(HEAD_COLUMNS)), DT, CONFIG, CELL)
+    assert len(state.tracks) == n_tracks and np.array_equal(state.slot_ids, slots)
+    for t, (i, mean, cov, seen, hits, missed) in zip(state.tracks, snapshot, strict=True):
+        assert (t.id, t.hits, t.time_since_update) == (i, hits, missed)
+        assert np.array_equal(t.mean, mean) and np.array_equal(t.covariance, cov)
+        assert np.array_equal(t.seen_xy, seen)
+    assert copy.deepcopy(state) is state
