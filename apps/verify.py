@@ -196,6 +196,7 @@ def cmd_verify(args) -> int:
     if args.out is None:
         raise ScenarioError("command line", "out", None, "is required (the run folder)")
     from barrierless.verification.engine import PRIMARY_PROPERTY, RunSpec, run_verification
+    from barrierless.verification.judgement import required_red_radius
     from barrierless.verification.verify_report import write_verification
 
     scenario = scenario_from_args(args)
@@ -246,6 +247,11 @@ def cmd_verify(args) -> int:
         "trial_duration_s": spec.duration,
         "zone_boundaries_m": {"S_a": _ssm(scenario).S_a_m, "S_b": _ssm(scenario).S_b_m},
         "intrusion_distance_m": scenario.ssm.intrusion_distance,
+        # Z_d, and the true radius the stop-time property judges (S_a - Z_d).
+        "operator_position_uncertainty_m": scenario.ssm.operator_position_uncertainty,
+        "judged_red_radius_m": required_red_radius(
+            _ssm(scenario).S_a_m, scenario.ssm.operator_position_uncertainty
+        ),
         "key": spec.key(),
     }
     summary = write_verification(results, out, header=header)

@@ -191,3 +191,51 @@ def test_red_without_a_stop_is_no_violation_in_the_dynamic_modes(mode):
     assert verdict["violations"]["protective_separation"]
     static = judge_trial(_walk_in_log(stop_at=None, contact_moving=True), p_WBase=P_WBASE)
     assert static["stop_time_applies"] and static["violations"]["stop_time"]
+
+
+def _standing_log(distance: float, scenario_text: str):
+    """An operator standing still ``distance`` from the base on -y for 3 s; the arm never stops."""
+    scenario = load_scenario(None, scenario_text=scenario_text)
+    times = np.arange(0, 3.0, DT)
+    states = np.zeros((len(times), 1, 4))
+    states[:, 0, 1], states[:, 0, 2], states[:, 0, 3] = -distance, 1.75, 1.0
+    arm_v = np.zeros((len(times), 6))
+    arm_v[:, 0] = 0.3
+    separation = np.full(len(times), distance - 0.6)
+    return types.SimpleNamespace(
+        scenario=scenario,
+        ssm=scenario_ssm(scenario),
+        times=times,
+        operator_states=states,
+        arm_q=np.tile([np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0], (len(times), 1)),
+        arm_v=arm_v,
+        separation=separation,
+        min_separation=float(separation.min()),
+        protective_stop=np.zeros(len(times)),
+        p_WBase_xy=np.zeros(2),
+        stop_count=0,
+    )
+
+
+def test_the_judge_leaves_the_sensing_allowance_z_d_out():
+    """Z_d widens the classifier's red zone for the error of the *measured* position; the judge,
+    which sees the truth, requires the stop within S_a - Z_d and takes S_p without Z_d."""
+    z_d = 0.03
+    with_z_d = f"{{duration: 3.0, ssm: {{operator_position_uncertainty: {z_d}}}}}"
+    S_a = scenario_ssm(load_scenario(None, scenario_text=with_z_d)).S_a_m
+    assert S_a == pytest.approx(scenario_ssm(load_scenario(None)).S_a_m + z_d)
+    # Inside the classifier's red zone by 1.5 cm, outside the required radius: no red entry.
+    outside = judge_trial(_standing_log(S_a - 0.015, with_z_d), p_WBase=P_WBASE)
+    assert outside["red_entries"] == [] and not outside["violations"]["stop_time"]
+    # 1.5 cm inside the required radius: a red entry the arm never stops for.
+    inside = judge_trial(_standing_log(S_a - z_d - 0.015, with_z_d), p_WBase=P_WBASE)
+    assert len(inside["red_entries"]) == 1 and inside["violations"]["stop_time"]
+    # Without Z_d the same true position 1.5 cm inside S_a is a late stop, as before.
+    no_z_d = "{duration: 3.0}"
+    plain = judge_trial(_standing_log(S_a - z_d - 0.015, no_z_d), p_WBase=P_WBASE)
+    assert plain["violations"]["stop_time"]
+    # S_p leaves Z_d out: the same log has the same margin with and without it.
+    log = _standing_log(1.0, with_z_d)
+    margin = judge_trial(log, p_WBase=P_WBASE)["protective_separation_margin_m"]
+    log.scenario = load_scenario(None, scenario_text=no_z_d)
+    assert judge_trial(log, p_WBase=P_WBASE)["protective_separation_margin_m"] == margin

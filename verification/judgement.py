@@ -7,7 +7,7 @@ Properties a trial can violate (:data:`PROPERTIES`):
 - ``contact_while_moving``: they overlapped while the arm moved: the harm SSM exists to prevent.
 - ``protective_separation``: the ISO/TS 15066 property "whenever the separation is below the
   protective separation distance S_p(t), the robot is at standstill", with
-  S_p(t) = v_h (T_r + T_s) + v_r(t) T_r + v_r(t) T_s / 2 + C + Z_d + Z_r, v_r(t) the robot's
+  S_p(t) = v_h (T_r + T_s) + v_r(t) T_r + v_r(t) T_s / 2 + C + Z_r, v_r(t) the robot's
   actual speed toward the operator (the fastest of its moving points, from forward kinematics of
   the logged joint state) and T_r, T_s the larger of the scenario's and the trial's measured
   latencies (red entry -> stop request, stop request -> standstill).
@@ -15,6 +15,13 @@ Properties a trial can violate (:data:`PROPERTIES`):
   T_r + T_s (the scenario's), or the arm never stood still while the operator stayed in red
   longer than that (a stay cut short by the end of the log is not judged). Static mode only:
   the dynamic modes slow the arm in red and stop it near a link (``stop_time_applies``).
+
+The judge sees the truth, so both properties leave out Z_d (``ssm.operator_position_uncertainty``):
+ISO/TS 15066 adds Z_d to S_p because the sensing system compares a *measured* position with it.
+If the measurement is within Z_d of the truth, a true separation below S_p - Z_d is a measured
+one below S_p, and the robot must stand still; that is what is judged. The red zone of the
+``stop_time`` property is accordingly the radius S_a - Z_d (:func:`required_red_radius`), while
+the zone classifier's red zone is S_a. With Z_d = 0 (the paper's) nothing changes.
 """
 
 from __future__ import annotations
@@ -152,6 +159,13 @@ def protective_separation_distance(
     )
 
 
+def required_red_radius(S_a: float, operator_position_uncertainty: float) -> float:
+    """The radius within which a true position must bring the arm to standstill within T_r + T_s:
+    S_a less the sensing allowance Z_d (the classifier's red radius is S_a; see the module
+    docstring), m."""
+    return float(S_a - operator_position_uncertainty)
+
+
 def is_moving(arm_v: np.ndarray, standstill_speed: float = STANDSTILL_SPEED) -> np.ndarray:
     """Per sample, whether any joint moves faster than ``standstill_speed``."""
     return np.max(np.abs(np.asarray(arm_v, dtype=float)), axis=1) >= standstill_speed
@@ -287,7 +301,7 @@ def judge_trial(log, *, p_WBase: np.ndarray) -> dict:
         log.operator_states,
         log.p_WBase_xy,
         log.arm_v,
-        S_a=log.ssm.S_a_m,
+        S_a=required_red_radius(log.ssm.S_a_m, ssm.operator_position_uncertainty),
         protective_stop=log.protective_stop,
     )
     stops = stop_events(times, log.protective_stop, log.arm_v)
@@ -301,7 +315,7 @@ def judge_trial(log, *, p_WBase: np.ndarray) -> dict:
         reaction_time=T_r,
         stop_time=T_s,
         intrusion_distance=ssm.intrusion_distance,
-        operator_position_uncertainty=ssm.operator_position_uncertainty,
+        # Z_d left out: the truth needs no allowance for the sensing system's error.
         robot_position_uncertainty=ssm.robot_position_uncertainty,
     )
     check = protective_separation_check(times, separation, S_p, log.arm_v)
