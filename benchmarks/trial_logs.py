@@ -7,6 +7,7 @@ as the sampler draws them), and either saves every array of each log and its ver
 or compares them with a saved file (``compare``: exit status 1 on any difference, listed).
 
     python benchmarks/trial_logs.py save FILE.npz [--trials 6] [--duration 5] [--seed 0]
+        [--configurations NAME,NAME]
     python benchmarks/trial_logs.py compare FILE.npz [same options]
 
 Run ``save`` at the commit before the change and ``compare`` after it, with the same options.
@@ -22,20 +23,29 @@ CONFIGURATIONS = {
     "surrogate_kinematic": "{perception: surrogate, cameras: [], station: {arm: kinematic}}",
     # The default cell: five cameras, the fused surrogate and the world tracker.
     "surrogate_kinematic_five_cameras": "{perception: surrogate, station: {arm: kinematic}}",
+    # The same with the held-out fit: its per-person offsets.
+    "heldout_surrogate_kinematic_five_cameras": "{perception: surrogate, station: {arm: "
+    "kinematic}, perception_config: {surrogate: "
+    "package://barrierless/perception_surrogate_heldout.json}}",
     "ground_truth_kinematic": "{perception: ground_truth, station: {arm: kinematic}}",
     "surrogate_dynamic": "{perception: surrogate, cameras: [], station: {arm: dynamic}}",
     "ground_truth_dynamic": "{perception: ground_truth, station: {arm: dynamic}}",
 }
 
 
-def trial_logs(trials: int, duration: float, seed: int) -> dict[str, np.ndarray]:
-    """Name -> array: every log array, and the verdict as JSON text, of every trial."""
+def trial_logs(
+    trials: int, duration: float, seed: int, names: list[str] | None = None
+) -> dict[str, np.ndarray]:
+    """Name -> array: every log array, and the verdict as JSON text, of every trial (of the
+    configurations ``names``, default all)."""
     from barrierless.scenario_loading import load_scenario
     from barrierless.verification import engine
     from barrierless.verification.judgement import judge_trial
 
     arrays: dict[str, np.ndarray] = {}
     for name, text in CONFIGURATIONS.items():
+        if names is not None and name not in names:
+            continue
         spec = engine.RunSpec.from_scenario(
             load_scenario("two_operators", scenario_text=text), seed=seed, duration=duration
         )
@@ -85,10 +95,19 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=6)
     parser.add_argument("--duration", type=float, default=5.0, help="simulated s per trial")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--configurations",
+        default=",".join(CONFIGURATIONS),
+        help="comma-separated names among: " + ", ".join(CONFIGURATIONS) + " (default all)",
+    )
     args = parser.parse_args()
     if args.trials < 1:
         parser.error(f"--trials={args.trials} must be >= 1")
-    now = trial_logs(args.trials, args.duration, args.seed)
+    names = [n for n in args.configurations.split(",") if n]
+    unknown = [n for n in names if n not in CONFIGURATIONS]
+    if unknown or not names:
+        parser.error(f"--configurations={args.configurations!r}: unknown {unknown}")
+    now = trial_logs(args.trials, args.duration, args.seed, names)
     if args.mode == "save":
         np.savez(args.file, **now)
         print(f"saved {len(now)} arrays to {args.file}")

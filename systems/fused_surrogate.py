@@ -37,7 +37,7 @@ from barrierless.systems.perception_surrogate import (
     SurrogateStatistics,
     head_visibility,
 )
-from barrierless.systems.pinhole import camera_from_world, check_intrinsics, project_with
+from barrierless.systems.pinhole import camera_from_world, check_intrinsics
 from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
 
 # A frame-set's index from the time it is read (between its capture and the next one).
@@ -92,6 +92,23 @@ class SurrogateHeads(SeededSystem):
             )
             for c in cameras
         ]
+        # Cameras of one image size and border band are projected and judged together (the
+        # same arithmetic per camera as one at a time; tests/test_fused_surrogate.py).
+        groups: dict = {}
+        for c, (_, _, _, size, border) in enumerate(self._cameras):
+            groups.setdefault((size, tuple(border)), []).append(c)
+        self._groups = [
+            (
+                np.array(members),
+                np.stack([self._cameras[c][0].T for c in members]),  # K^T per camera
+                np.stack([self._cameras[c][1][:3, :3].T for c in members]),  # R_CW^T
+                np.stack([self._cameras[c][1][:3, 3] for c in members])[:, None, :],  # p_CW
+                np.array([self._cameras[c][0][0, 0] for c in members])[:, None],  # fx
+                size,
+                list(border),
+            )
+            for (size, border), members in groups.items()
+        ]
         self._head_radius = float(head_radius)
         self._period = float(period)
         self._capture_offset = float(capture_offset)
@@ -127,25 +144,43 @@ class SurrogateHeads(SeededSystem):
         offsets = self._offsets(seed)
         centres = truth[:, :3].copy()  # head centres: a head radius below the head's top
         centres[:, 2] -= self._head_radius
-        for c, (K, T_CW, X_CW, (width, height), border) in enumerate(self._cameras):
-            uv = project_with(K, T_CW, centres)
-            depth = X_CW.multiply(centres.T)[2]
-            radius_px = K[0, 0] * self._head_radius / np.maximum(depth, 1e-6)
-            visible, edge = head_visibility(
-                uv, radius_px, width=width, height=height, border_px=border
+        num_cameras = len(self._cameras)
+        uv = np.empty((num_cameras, self._n, 2))
+        seen = np.zeros((num_cameras, self._n), dtype=bool)
+        for members, K_T, R_T, p_CW, fx, (width, height), border in self._groups:
+            # project_with per camera, stacked: p_C = p_W R_CW^T + p_CW, then K and the divide.
+            p_C = centres[None] @ R_T + p_CW
+            z = p_C[:, :, 2, None]
+            uv_group = np.divide(
+                (p_C @ K_T)[:, :, :2],
+                z,
+                out=np.full((len(members), self._n, 2), np.nan),
+                where=z > 0,
             )
-            visible = np.where(depth > 0, visible, 0.0)
-            seen = present & (draws[:, c] < self._stats.probability(visible, edge))
-            for i in np.flatnonzero(seen):
-                xy = truth[i, :2] + self._bias + self._chol @ noise[i, c, :2]
-                if offsets is not None:
-                    xy = xy + offsets[i]
-                crown = (
-                    truth[i, 2]
-                    + self._stats.height_bias_m
-                    + self._stats.height_sigma_m * noise[i, c, 2]
-                )
-                rows.append([xy[0], xy[1], crown, 1.0, float(c), uv[i, 0], uv[i, 1], 1.0, 1.0])
+            # The depth as Drake's X_CW gives it (its arithmetic, not numpy's).
+            depth = np.array([self._cameras[c][2].multiply(centres.T)[2] for c in members])
+            radius_px = fx * self._head_radius / np.maximum(depth, 1e-6)
+            visible, edge = head_visibility(
+                uv_group.reshape(-1, 2),
+                radius_px.reshape(-1),
+                width=width,
+                height=height,
+                border_px=border,
+            )
+            visible = np.where(depth.reshape(-1) > 0, visible, 0.0)
+            probability = self._stats.probability(visible, edge).reshape(len(members), self._n)
+            seen[members] = present & (draws.T[members] < probability)
+            uv[members] = uv_group
+        for c, i in np.argwhere(seen).tolist():
+            xy = truth[i, :2] + self._bias + self._chol @ noise[i, c, :2]
+            if offsets is not None:
+                xy = xy + offsets[i]
+            crown = (
+                truth[i, 2]
+                + self._stats.height_bias_m
+                + self._stats.height_sigma_m * noise[i, c, 2]
+            )
+            rows.append([xy[0], xy[1], crown, 1.0, float(c), uv[c, i, 0], uv[c, i, 1], 1.0, 1.0])
         return np.array(rows, dtype=float).reshape(-1, len(HEAD_COLUMNS))
 
     def _CalcHeads(self, context: Context, output: AbstractValue) -> None:

@@ -109,3 +109,106 @@ def test_the_lost_track_rule_holds_with_the_surrogate_as_with_the_rendered_chain
         "duration: 4.2"
     )
     assert_held_in_his_last_zone(simulate(scenario=scenario))
+
+
+def _heads_one_camera_at_a_time(system, truth, seed, frame):
+    """The per-camera loop SurrogateHeads.heads_of replaced (its reference): each camera's
+    projection, depth, visibility and draw on its own."""
+    from barrierless.systems.perception_surrogate import head_visibility
+    from barrierless.systems.pinhole import project_with
+
+    n = system._n
+    truth = np.asarray(truth, dtype=float).reshape(n, 4)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, frame])))
+    draws = rng.random((n, system.num_cameras))
+    noise = rng.standard_normal((n, system.num_cameras, 3))
+    present = truth[:, 3] > 0.5
+    if not present.any():
+        return np.zeros((0, len(HEAD_COLUMNS)))
+    offsets = system._offsets(seed)
+    centres = truth[:, :3].copy()
+    centres[:, 2] -= system._head_radius
+    rows = []
+    for c, (K, T_CW, X_CW, (width, height), border) in enumerate(system._cameras):
+        uv = project_with(K, T_CW, centres)
+        depth = X_CW.multiply(centres.T)[2]
+        radius_px = K[0, 0] * system._head_radius / np.maximum(depth, 1e-6)
+        visible, edge = head_visibility(uv, radius_px, width=width, height=height, border_px=border)
+        visible = np.where(depth > 0, visible, 0.0)
+        seen = present & (draws[:, c] < system._stats.probability(visible, edge))
+        for i in np.flatnonzero(seen):
+            xy = truth[i, :2] + system._bias + system._chol @ noise[i, c, :2]
+            if offsets is not None:
+                xy = xy + offsets[i]
+            crown = (
+                truth[i, 2]
+                + system._stats.height_bias_m
+                + system._stats.height_sigma_m * noise[i, c, 2]
+            )
+            rows.append([xy[0], xy[1], crown, 1.0, float(c), uv[i, 0], uv[i, 1], 1.0, 1.0])
+    return np.array(rows, dtype=float).reshape(-1, len(HEAD_COLUMNS))
+
+
+def test_the_cameras_projected_together_give_what_each_camera_alone_gives():
+    """heads_of projects and judges the cameras of one image size together; bit for bit what
+    the per-camera loop gave, on tilted cameras of two image sizes and band widths, with
+    heads at image borders, behind a camera and absent."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from barrierless.systems.world_tracker import CameraFootprint
+
+    rng = np.random.default_rng(11)
+    K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
+    K_small = np.array([[300.0, 0.0, 159.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])
+    cameras = []
+    for k in range(6):
+        X_WC = RigidTransform(
+            RollPitchYaw(
+                np.pi + rng.normal(0, 0.3), rng.normal(0, 0.3), rng.uniform(-np.pi, np.pi)
+            ),
+            [rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), 3.45],
+        )
+        small = k % 3 == 2
+        cameras.append(
+            CameraFootprint(
+                K=K_small if small else K,
+                X_WC=X_WC,
+                width=320 if small else 640,
+                height=240 if small else 480,
+                border_px=(4, 4, 2, 2) if small else (8, 8, 4, 4),
+            )
+        )
+    statistics = SurrogateStatistics(
+        visibility_edges=(0.0, 0.25, 0.5, 1.0 + 1e-9),
+        border_edges_px=(0.0, 10.0, 1e9),
+        detection_probability=((0.3, 0.5), (0.6, 0.8), (0.9, 0.97)),
+        horizontal_bias_m=(0.001, -0.002),
+        horizontal_covariance_m2=((1e-4, 2e-5), (2e-5, 2e-4)),
+        horizontal_offset_covariance_m2=((5e-5, 0.0), (0.0, 8e-5)),
+        height_bias_m=0.02,
+        height_sigma_m=0.01,
+    )
+    system = SurrogateHeads(
+        statistics=statistics,
+        num_operators=3,
+        cameras=cameras,
+        head_radius=0.11,
+        period=1 / 30,
+        capture_offset=0.0,
+    )
+    compared = rows = 0
+    for frame in range(300):
+        truth = np.column_stack(
+            [
+                rng.uniform(-3.0, 3.0, 3),
+                rng.uniform(-3.0, 3.0, 3),
+                rng.uniform(1.0, 4.0, 3),  # some above the cameras: behind them
+                (rng.random(3) < 0.8).astype(float),
+            ]
+        )
+        got = system.heads_of(truth, seed=5, frame=frame)
+        want = _heads_one_camera_at_a_time(system, truth, 5, frame)
+        assert got.tobytes() == want.tobytes(), frame
+        compared += 1
+        rows += len(got)
+    assert compared == 300 and rows > 300  # plenty of detections, from several cameras
