@@ -9,7 +9,7 @@ runs (N = 5 on a 4 cm grid, then a refinement on the 2 cm grid the CLI uses) and
 move by hand; verify any result with `barrierless coverage`.
 
     python benchmarks/search_camera_layout.py --cameras 5 [--tries 250] [--grid 0.04]
-        [--seed 3] [--start '[[x, y, yaw], ...]']
+        [--seed 3] [--start '[[x, y, yaw], ...]'] [--scenario_text YAML]
 """
 
 import argparse
@@ -53,9 +53,16 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--step", type=float, default=0.25, help="first step, m")
     parser.add_argument("--start", default=None, help="JSON [[x, y, yaw], ...]")
+    parser.add_argument(
+        "--scenario_text",
+        default="{}",
+        metavar="YAML",
+        help='fields of the cell to cover, e.g. "{ssm: {operator_position_uncertainty: 0.03}}"',
+    )
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
-    base = load_scenario(scenario_text="{operators: []}")
+    base = load_scenario(scenario_text=args.scenario_text)
+    base = dataclasses.replace(base, operators=[])
     if args.start:
         best = [list(map(float, c)) for c in json.loads(args.start)]
     else:  # a ring around the base
