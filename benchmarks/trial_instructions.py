@@ -12,10 +12,13 @@ count over the trial count is the instructions of one trial.
 
 (``--keep`` keeps callgrind's profile for ``callgrind_annotate``.) To convert to seconds, time
 the same trials natively on an idle core (``bench_verify.py`` gives the trials per second).
+The counted process runs with ``PYTHONHASHSEED=0`` and one BLAS thread, so counts compare
+across runs (with a random hash seed the default cell's count moved by up to 3 %).
 """
 
 import argparse
 import ctypes
+import os
 import pathlib
 import re
 import shutil
@@ -80,7 +83,14 @@ def _count(trials: int, duration: float, seed: int, text: str, keep: str | None)
             f"--seed={seed}",
             f"--scenario-text={text}",
         ]
-        done = subprocess.run(command, capture_output=True, text=True, check=True)
+        # A fixed string-hash seed and one BLAS thread: dict and set layouts (hence some code
+        # paths' instructions) follow PYTHONHASHSEED, which moved the default cell's count by
+        # up to 3 % from run to run; with it fixed the count repeats to 0.05 %.
+        environment = dict(os.environ, PYTHONHASHSEED="0")
+        environment |= {
+            k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+        }
+        done = subprocess.run(command, capture_output=True, text=True, check=True, env=environment)
         if keep:
             shutil.copy(f"{folder}/callgrind.out", keep)
     sys.stdout.write(done.stdout)

@@ -332,7 +332,16 @@ def world_step(
 
     big = 1e6 * (1.0 + config.gating)
     cost = np.full((len(tracks), len(measurements)), big)
-    edge = [at_edge(m["xy"], m["height"], cell, config.entry_margin) for m in measurements]
+    # Whether a measurement lies at the edge of the covered area, asked only where it matters
+    # (reviving a held track, starting a new one): a pure function, computed once if at all.
+    edges: dict[int, bool] = {}
+
+    def edge(k: int) -> bool:
+        if k not in edges:
+            m = measurements[k]
+            edges[k] = at_edge(m["xy"], m["height"], cell, config.entry_margin)
+        return edges[k]
+
     for i, track in enumerate(tracks):
         # time_since_update counts this frame: a track matched last frame has 1.
         missed = track.time_since_update - 1
@@ -347,7 +356,7 @@ def world_step(
                 continue
             d = float(np.linalg.norm(track.seen_xy - m["xy"]))
             reach = config.gating + cell.human_speed * track.time_since_update * dt
-            if d <= config.gating or (not edge[k] and d <= reach):
+            if d <= config.gating or (d <= reach and not edge(k)):
                 # Behind every track that is still followed: reviving comes second.
                 cost[i, k] = d + config.gating
     matches = []
@@ -391,7 +400,7 @@ def world_step(
                 seen_xy=np.asarray(m["xy"], dtype=float).copy(),
                 cameras=m["cameras"],
                 head_hits=0 if m["not_head_shaped"] else 1,
-                entered=edge[k],
+                entered=edge(k),
             )
         )
         next_id += 1
