@@ -51,7 +51,7 @@ def _add_scenario_args(parser: argparse.ArgumentParser, *, default: str | None) 
         default=default,
         metavar="NAME_OR_FILE",
         help="a shipped scenario name (one_operator, two_operators, worst_case_approach, "
-        "covered_cell, fenced_cell, one_camera) or a YAML file (default: "
+        "covered_cell, fenced_cell, one_camera, six_camera_cell) or a YAML file (default: "
         f"{default or 'the built-in defaults: the default cell, five ceiling cameras'}); "
         "one_camera is the paper's one-camera cell",
     )

@@ -57,3 +57,27 @@ def test_the_default_cell_sees_a_walker_through_its_five_cameras_and_stops_in_re
     assert summary["stops"] == 1 and not summary["contact_while_moving"]
     red = log.closest[:, 1] == int(Zone.RED)
     assert red.any() and np.all(log.protective_stop[red] == 1.0)
+
+
+def test_the_six_camera_cell_sees_the_zones_its_position_allowance_grows_and_five_do_not():
+    """six_camera_cell's Z_d = 3 cm grows S_b to 1.579 m; its six cameras leave no hole there,
+    the default cell's five, under the same Z_d, do (README "Z_d for the offsets")."""
+    from barrierless.scenario import scenario_ssm
+
+    scenario = load_scenario("six_camera_cell")
+    assert scenario.ssm.operator_position_uncertainty == 0.03
+    assert len(scene_cameras(scenario)) == 6 and uses_world_tracker(scenario)
+    default = scenario_ssm(load_scenario("two_operators"))
+    assert abs(scenario_ssm(scenario).S_b_m - (default.S_b_m + 0.03)) < 1e-12
+    assert coverage_verdict(scenario, source="six_camera_cell") == ""
+    low, high = scenario.coverage.head_heights
+    heights = np.round(np.arange(low, high + 1e-9, scenario.coverage.height_step), 4)
+    result = compute_coverage(scenario, heights_m=heights, grid_step_m=scenario.coverage.grid_step)
+    assert not result.holes().any()
+    five = load_scenario(
+        "two_operators", scenario_text="{ssm: {operator_position_uncertainty: 0.03}}"
+    )
+    tallest = np.array([high])
+    assert (
+        compute_coverage(five, heights_m=tallest, grid_step_m=five.coverage.grid_step).holes().any()
+    )
