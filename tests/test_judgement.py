@@ -111,18 +111,23 @@ def _walk_in_log(
     separation = np.abs(y) - 0.6
     if contact_moving:
         separation[times > 1.2] = -0.02
+    return _log(scenario, times, states, arm_v, separation, (times >= 1.05).astype(float))
+
+
+def _log(scenario, times, states, arm_v, separation, protective_stop):
+    """A SimulationLog stand-in with what the judge reads; the arm at its start pose."""
     return types.SimpleNamespace(
         scenario=scenario,
-        ssm=ssm,
+        ssm=scenario_ssm(scenario),
         times=times,
         operator_states=states,
         arm_q=np.tile([np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0], (len(times), 1)),
         arm_v=arm_v,
         separation=separation,
         min_separation=float(separation.min()),
-        protective_stop=(times >= 1.05).astype(float),
+        protective_stop=protective_stop,
         p_WBase_xy=np.zeros(2),
-        stop_count=1,
+        stop_count=int(np.any(protective_stop > 0.5)),
     )
 
 
@@ -202,19 +207,7 @@ def _standing_log(distance: float, scenario_text: str):
     arm_v = np.zeros((len(times), 6))
     arm_v[:, 0] = 0.3
     separation = np.full(len(times), distance - 0.6)
-    return types.SimpleNamespace(
-        scenario=scenario,
-        ssm=scenario_ssm(scenario),
-        times=times,
-        operator_states=states,
-        arm_q=np.tile([np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0], (len(times), 1)),
-        arm_v=arm_v,
-        separation=separation,
-        min_separation=float(separation.min()),
-        protective_stop=np.zeros(len(times)),
-        p_WBase_xy=np.zeros(2),
-        stop_count=0,
-    )
+    return _log(scenario, times, states, arm_v, separation, np.zeros(len(times)))
 
 
 def test_the_judge_leaves_the_sensing_allowance_z_d_out():
