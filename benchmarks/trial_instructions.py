@@ -85,7 +85,7 @@ def _count(trials: int, duration: float, seed: int, text: str, keep: str | None)
         ]
         # A fixed string-hash seed and one BLAS thread: dict and set layouts (hence some code
         # paths' instructions) follow PYTHONHASHSEED, which moved the default cell's count by
-        # up to 3 % from run to run; with it fixed the count repeats to 0.05 %.
+        # up to 3 % from run to run; with it fixed the count repeats to 0.1 %.
         environment = dict(os.environ, PYTHONHASHSEED="0")
         environment |= {
             k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
