@@ -26,6 +26,8 @@ Randomness: frame-set k draws from ``SeedSequence([seed, k])``, the seed a numer
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context
@@ -42,6 +44,19 @@ from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
 
 # A frame-set's index from the time it is read (between its capture and the next one).
 _FRAME_EPS = 1e-9
+
+
+class _CameraGroup(NamedTuple):
+    """Cameras of one image size and border band, stacked for one projection."""
+
+    members: np.ndarray  # their indices among the cameras
+    K_T: np.ndarray  # (m, 3, 3) intrinsics, transposed
+    R_CW_T: np.ndarray  # (m, 3, 3) world-to-camera rotations, transposed
+    p_CW: np.ndarray  # (m, 1, 3) world-to-camera translations
+    fx: np.ndarray  # (m, 1) focal lengths, px
+    X_CW: list  # their world-to-camera RigidTransforms (the depth's arithmetic)
+    size: tuple[int, int]  # (width, height), px
+    border: list  # [left, right, top, bottom] band without depth, px
 
 
 class SurrogateHeads(SeededSystem):
@@ -98,14 +113,15 @@ class SurrogateHeads(SeededSystem):
         for c, (_, _, _, size, border) in enumerate(self._cameras):
             groups.setdefault((size, tuple(border)), []).append(c)
         self._groups = [
-            (
-                np.array(members),
-                np.stack([self._cameras[c][0].T for c in members]),  # K^T per camera
-                np.stack([self._cameras[c][1][:3, :3].T for c in members]),  # R_CW^T
-                np.stack([self._cameras[c][1][:3, 3] for c in members])[:, None, :],  # p_CW
-                np.array([self._cameras[c][0][0, 0] for c in members])[:, None],  # fx
-                size,
-                list(border),
+            _CameraGroup(
+                members=np.array(members),
+                K_T=np.stack([self._cameras[c][0].T for c in members]),
+                R_CW_T=np.stack([self._cameras[c][1][:3, :3].T for c in members]),
+                p_CW=np.stack([self._cameras[c][1][:3, 3] for c in members])[:, None, :],
+                fx=np.array([self._cameras[c][0][0, 0] for c in members])[:, None],
+                X_CW=[self._cameras[c][2] for c in members],
+                size=size,
+                border=list(border),
             )
             for (size, border), members in groups.items()
         ]
@@ -147,30 +163,30 @@ class SurrogateHeads(SeededSystem):
         num_cameras = len(self._cameras)
         uv = np.empty((num_cameras, self._n, 2))
         seen = np.zeros((num_cameras, self._n), dtype=bool)
-        for members, K_T, R_T, p_CW, fx, (width, height), border in self._groups:
+        for g in self._groups:
             # project_with per camera, stacked: p_C = p_W R_CW^T + p_CW, then K and the divide.
-            p_C = centres[None] @ R_T + p_CW
+            p_C = centres[None] @ g.R_CW_T + g.p_CW
             z = p_C[:, :, 2, None]
             uv_group = np.divide(
-                (p_C @ K_T)[:, :, :2],
+                (p_C @ g.K_T)[:, :, :2],
                 z,
-                out=np.full((len(members), self._n, 2), np.nan),
+                out=np.full((len(g.members), self._n, 2), np.nan),
                 where=z > 0,
             )
             # The depth as Drake's X_CW gives it (its arithmetic, not numpy's).
-            depth = np.array([self._cameras[c][2].multiply(centres.T)[2] for c in members])
-            radius_px = fx * self._head_radius / np.maximum(depth, 1e-6)
+            depth = np.array([X_CW.multiply(centres.T)[2] for X_CW in g.X_CW])
+            radius_px = g.fx * self._head_radius / np.maximum(depth, 1e-6)
             visible, edge = head_visibility(
                 uv_group.reshape(-1, 2),
                 radius_px.reshape(-1),
-                width=width,
-                height=height,
-                border_px=border,
+                width=g.size[0],
+                height=g.size[1],
+                border_px=g.border,
             )
             visible = np.where(depth.reshape(-1) > 0, visible, 0.0)
-            probability = self._stats.probability(visible, edge).reshape(len(members), self._n)
-            seen[members] = present & (draws.T[members] < probability)
-            uv[members] = uv_group
+            probability = self._stats.probability(visible, edge).reshape(len(g.members), self._n)
+            seen[g.members] = present & (draws.T[g.members] < probability)
+            uv[g.members] = uv_group
         for c, i in np.argwhere(seen).tolist():
             xy = truth[i, :2] + self._bias + self._chol @ noise[i, c, :2]
             if offsets is not None:

@@ -151,7 +151,7 @@ class WorldTrackerState:
 
     # Immutable by use: world_step builds a new state (new lists, new tracks, new arrays) and
     # never changes one in place, so Context clones may share it. pydrake deep-copies Python
-    # values at every unrestricted update; this saves that (1.9 % of a default-cell trial's
+    # values at every unrestricted update; this saves that (2.2 % of a default-cell trial's
     # instructions, benchmarks/trial_instructions.py).
     def __copy__(self) -> WorldTrackerState:
         return self
