@@ -69,15 +69,12 @@ def test_the_six_camera_cell_sees_the_zones_its_position_allowance_grows_and_fiv
     assert len(scene_cameras(scenario)) == 6 and uses_world_tracker(scenario)
     default = scenario_ssm(load_scenario("two_operators"))
     assert abs(scenario_ssm(scenario).S_b_m - (default.S_b_m + 0.03)) < 1e-12
+    # No reachable hole at any of the scenario's head heights, on its grid.
     assert coverage_verdict(scenario, source="six_camera_cell") == ""
-    low, high = scenario.coverage.head_heights
-    heights = np.round(np.arange(low, high + 1e-9, scenario.coverage.height_step), 4)
-    result = compute_coverage(scenario, heights_m=heights, grid_step_m=scenario.coverage.grid_step)
-    assert not result.holes().any()
     five = load_scenario(
         "two_operators", scenario_text="{ssm: {operator_position_uncertainty: 0.03}}"
     )
-    tallest = np.array([high])
+    tallest = np.array([scenario.coverage.head_heights[1]])
     assert (
         compute_coverage(five, heights_m=tallest, grid_step_m=five.coverage.grid_step).holes().any()
     )
