@@ -1,7 +1,8 @@
 """Every log array and verdict of a few verification trials, saved or compared bit for bit.
 
 A change meant to make trials cheaper must leave their outputs as they were. This runs the
-engine's trials (``engine.run_trial``'s draw and cell, the log before judgement) for the
+engine's trials (``engine.run_trial``'s draw and cell, with every signal logged where the engine
+logs only the judged ones; the log before judgement) for the
 perception x arm configurations below and trials ``0 .. --trials - 1`` of each (1-3 operators
 as the sampler draws them), and either saves every array of each log and its verdict (``save``)
 or compares them with a saved file (``compare``: exit status 1 on any difference, listed).
@@ -50,11 +51,13 @@ def trial_logs(
             load_scenario("two_operators", scenario_text=text), seed=seed, duration=duration
         )
         for index in range(trials):
-            one = engine.worker_cell(spec.scenario_yaml, slots=1)
+            one = engine.worker_cell(spec.scenario_yaml, slots=1, every_signal=True)
             trial = engine.draw_trial(
                 spec, index, routine_period=one.routine_period, p_base_xy=one.p_WBase[:2]
             )
-            worker = engine.worker_cell(spec.scenario_yaml, slots=len(trial.operators))
+            worker = engine.worker_cell(
+                spec.scenario_yaml, slots=len(trial.operators), every_signal=True
+            )
             log = worker.runner.run(
                 operators=trial.operators, seed=trial.noise_seed, duration=spec.duration
             )

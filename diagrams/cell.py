@@ -111,7 +111,7 @@ class CellDiagram:
         planner: the RoutinePlanner feeding the trajectory source its path.
         trajectory: the SpeedScaledTrajectorySource.
         monitor: the SeparationMonitor (the judge).
-        loggers: LOGGED_SIGNALS name -> VectorLogSink.
+        loggers: name -> VectorLogSink, for the LOGGED_SIGNALS it was built to log.
         perception: the rendered perception chain, or None with ground-truth perception.
         ssm: the zone boundaries in force.
         p_WBase: the robot base position in the world frame.
@@ -371,6 +371,7 @@ def build_cell(
     max_operators: int | None = None,
     prebuild_callback: Callable[[DiagramBuilder, CellDiagram], None] | None = None,
     operator_bodies: PerceptionBodies | None = None,
+    logged_signals: Sequence[str] = LOGGED_SIGNALS,
 ) -> CellDiagram:
     """Builds the cell Diagram of a scenario: station, safety controller, judge, loggers.
 
@@ -388,10 +389,23 @@ def build_cell(
             just before the Diagram is built; add or connect systems there.
         operator_bodies: what the cameras see of the operators (see :func:`make_station`);
             None: the cylinder and sphere.
+        logged_signals: which of :data:`LOGGED_SIGNALS` get a logger (default all). A
+            verification cell logs only what its judgement reads: an output nobody logs or
+            reads is not computed, and a logger costs its samples (3.5 % of a default-cell
+            trial's instructions for the seven the judge does not read).
 
     Returns:
         The built cell.
+
+    Raises:
+        ValueError: a name in ``logged_signals`` that is not in :data:`LOGGED_SIGNALS`.
     """
+    unknown = [name for name in logged_signals if name not in LOGGED_SIGNALS]
+    if unknown or not logged_signals:
+        raise ValueError(
+            f"logged_signals={list(logged_signals)!r}: {unknown or 'none'} (choose from "
+            f"{', '.join(LOGGED_SIGNALS)})"
+        )
     num_slots = len(scenario.operators) if max_operators is None else int(max_operators)
     robot = robot_model(scenario)
     builder = DiagramBuilder()
@@ -408,7 +422,7 @@ def build_cell(
     signals = _signals(builder, station, controller, monitor)
     _export(builder, station, controller, signals)
     loggers = {}
-    for name in LOGGED_SIGNALS:
+    for name in (name for name in LOGGED_SIGNALS if name in logged_signals):
         loggers[name] = LogVectorOutput(signals[name], builder, scenario.rates.log_period)
         loggers[name].set_name(f"log_{name}")
     if meshcat is not None:

@@ -20,6 +20,9 @@ from barrierless.systems.operators import STATE_SIZE
 class SimulationLog:
     """Everything a run recorded, sampled every ``scenario.rates.log_period``.
 
+    A signal the cell was built not to log (``build_cell(logged_signals=...)``: a verification
+    cell logs what the judgement reads, ``judgement.JUDGED_SIGNALS``) is None here.
+
     Attributes:
         scenario: the scenario that ran.
         ssm: its zone boundaries.
@@ -54,18 +57,18 @@ class SimulationLog:
     scenario: Scenario
     ssm: SsmResult
     times: np.ndarray
-    operator_states: np.ndarray
-    seen_states: np.ndarray
-    zones: np.ndarray
-    distances: np.ndarray
-    closest: np.ndarray
-    speed_scale: np.ndarray
-    protective_stop: np.ndarray
-    path_speed: np.ndarray
-    arm_q: np.ndarray
-    arm_v: np.ndarray
-    arm_q_commanded: np.ndarray
-    separation: np.ndarray
+    operator_states: np.ndarray | None
+    seen_states: np.ndarray | None
+    zones: np.ndarray | None
+    distances: np.ndarray | None
+    closest: np.ndarray | None
+    speed_scale: np.ndarray | None
+    protective_stop: np.ndarray | None
+    path_speed: np.ndarray | None
+    arm_q: np.ndarray | None
+    arm_v: np.ndarray | None
+    arm_q_commanded: np.ndarray | None
+    separation: np.ndarray | None
     min_separation: float
     stop_count: int
     operator_names: list[str]
@@ -97,18 +100,24 @@ def _collect(
     interrupted: bool,
 ) -> SimulationLog:
     logs = {name: logger.FindLog(context) for name, logger in cell.loggers.items()}
-    # Copies: the sinks reuse their storage in the next trial on the same Context.
-    times = np.array(logs["speed_scale"].sample_times())
+    # Copies: the sinks reuse their storage in the next trial on the same Context. Every
+    # logger samples at the same period, so any of them gives the times.
+    times = np.array(next(iter(logs.values())).sample_times())
     n = cell.operators.num_operators
     T = len(times)
 
-    def data(name: str) -> np.ndarray:
+    def data(name: str, select=None) -> np.ndarray | None:
+        """Logger ``name``'s samples (T, size), through ``select``; None if not logged."""
+        if name not in logs:
+            return None
         values = np.array(logs[name].data().T)
         if values.shape[0] != T:
             raise RuntimeError(f"log {name} has {values.shape[0]} samples, expected {T}")
-        return values
+        return values if select is None else select(values)
 
-    arm_state = data("arm_state")
+    def first(values: np.ndarray) -> np.ndarray:
+        return values[:, 0]
+
     monitor_context = cell.monitor.GetMyContextFromRoot(context)
     final_separation = monitor_context.get_discrete_state(0).value()
     supervisor_context = cell.supervisor.GetMyContextFromRoot(context)
@@ -118,18 +127,18 @@ def _collect(
         scenario=scenario,
         ssm=cell.ssm,
         times=times,
-        operator_states=data("operator_states").reshape(T, n, STATE_SIZE),
-        seen_states=data("seen_states").reshape(T, -1, STATE_SIZE),
-        zones=data("zones").reshape(T, -1),
-        distances=data("distances").reshape(T, -1),
+        operator_states=data("operator_states", lambda v: v.reshape(T, n, STATE_SIZE)),
+        seen_states=data("seen_states", lambda v: v.reshape(T, -1, STATE_SIZE)),
+        zones=data("zones", lambda v: v.reshape(T, -1)),
+        distances=data("distances", lambda v: v.reshape(T, -1)),
         closest=data("closest"),
-        speed_scale=data("speed_scale")[:, 0],
-        protective_stop=data("protective_stop")[:, 0],
-        path_speed=data("path_speed")[:, 0],
-        arm_q=arm_state[:, :6],
-        arm_v=arm_state[:, 6:],
+        speed_scale=data("speed_scale", first),
+        protective_stop=data("protective_stop", first),
+        path_speed=data("path_speed", first),
+        arm_q=data("arm_state", lambda v: v[:, :6]),
+        arm_v=data("arm_state", lambda v: v[:, 6:]),
         arm_q_commanded=data("arm_position_commanded"),
-        separation=data("separation")[:, 0],
+        separation=data("separation", first),
         min_separation=float(final_separation[1]),
         stop_count=int(round(supervisor_state[2])),
         restart_count=int(round(supervisor_state[4])),

@@ -54,6 +54,42 @@ def test_a_reused_cell_runs_each_trial_as_a_freshly_built_one():
     assert trial.min_separation != pytest.approx(first.min_separation, abs=1e-3)
 
 
+def test_a_cell_logging_only_the_judged_signals_gives_the_same_verdict():
+    """What a verification cell runs (`engine.worker_cell`): only the signals the judgement
+    reads are logged; those samples and the verdict are the full cell's, bit for bit."""
+    import json
+
+    from barrierless.verification.engine import _json_ready
+    from barrierless.verification.judgement import JUDGED_SIGNALS, judge_trial
+
+    scenario = load_scenario("worst_case_approach", scenario_text=DURATION)
+    full_cell = build_cell(scenario)
+    judged_cell = build_cell(scenario, logged_signals=JUDGED_SIGNALS)
+    assert sorted(judged_cell.loggers) == sorted(JUDGED_SIGNALS)
+    full = TrialRunner(full_cell).run(operators=[TALL_FAST])
+    judged = TrialRunner(judged_cell).run(operators=[TALL_FAST])
+    for name in ("times", "operator_states", "protective_stop", "arm_q", "arm_v", "separation"):
+        np.testing.assert_array_equal(getattr(judged, name), getattr(full, name), err_msg=name)
+    assert judged.min_separation == full.min_separation
+    assert judged.stop_count == full.stop_count > 0
+    for name in ("seen_states", "zones", "distances", "closest", "speed_scale", "path_speed"):
+        assert getattr(judged, name) is None, name
+    assert "zones" not in judged.arrays() and "zones" in full.arrays()
+
+    def verdict(log):
+        return json.dumps(_json_ready(judge_trial(log, p_WBase=full_cell.p_WBase)))
+
+    assert verdict(judged) == verdict(full)
+
+
+def test_a_cell_refuses_to_log_an_unknown_signal():
+    scenario = load_scenario("worst_case_approach", scenario_text=DURATION)
+    with pytest.raises(ValueError, match="'speed'"):
+        build_cell(scenario, logged_signals=["separation", "speed"])
+    with pytest.raises(ValueError, match="logged_signals=\\[\\]"):
+        build_cell(scenario, logged_signals=[])
+
+
 def test_unused_slots_stand_parked_and_are_not_seen():
     scenario = load_scenario("worst_case_approach", scenario_text=DURATION)
     runner = TrialRunner(build_cell(scenario, max_operators=3))

@@ -36,7 +36,7 @@ import numpy as np
 
 from barrierless.scenario import Scenario, ScenarioError
 from barrierless.scenario_loading import load_scenario, scenario_to_yaml
-from barrierless.verification.judgement import PROPERTIES, judge_trial
+from barrierless.verification.judgement import JUDGED_SIGNALS, PROPERTIES, judge_trial
 from barrierless.verification.sampler import Trial, sample_trial
 
 RUN_FILE = "run.json"
@@ -130,25 +130,33 @@ def forget_cells() -> None:
     _LOCAL.cells = {}
 
 
-def worker_cell(scenario_yaml: str, slots: int | None = None) -> _Worker:
+def worker_cell(
+    scenario_yaml: str, slots: int | None = None, *, every_signal: bool = False
+) -> _Worker:
     """This thread's built cell of a scenario with ``slots`` operator slots (default
     ``verification.operators_max``). A trial runs on the cell with as many slots as it has
     operators: unused slots stand parked and change nothing but the separation monitor's
-    work (tests/test_trials.py), which grows with the slots."""
+    work (tests/test_trials.py), which grows with the slots. The cell logs what the
+    judgement reads (``JUDGED_SIGNALS``), or with ``every_signal`` all the cell's signals
+    (the same trials: loggers only record)."""
     cache = getattr(_LOCAL, "cells", None)
     if cache is None:
         cache = _LOCAL.cells = {}
     if slots is None:
         slots = _scenario_from_yaml(scenario_yaml).verification.operators_max
-    key = (scenario_yaml, int(slots))
+    key = (scenario_yaml, int(slots), bool(every_signal))
     if key not in cache:
         # Deferred: the cell's modules take seconds to import (not needed to read results).
-        from barrierless.diagrams.cell import build_cell
+        from barrierless.diagrams.cell import LOGGED_SIGNALS, build_cell
         from barrierless.diagrams.simulate import TrialRunner
 
         # Built without the scenario's own operators: every trial brings its own.
         scenario = dataclasses.replace(_scenario_from_yaml(scenario_yaml), operators=[])
-        cell = build_cell(scenario, max_operators=int(slots))
+        cell = build_cell(
+            scenario,
+            max_operators=int(slots),
+            logged_signals=LOGGED_SIGNALS if every_signal else JUDGED_SIGNALS,
+        )
         runner = TrialRunner(cell)
         planner_context = cell.planner.GetMyContextFromRoot(runner.simulator.get_context())
         period = float(cell.planner.get_path(planner_context).duration)

@@ -38,6 +38,9 @@ from barrierless.scenario_loading import MODELS_DIR
 from barrierless.verification.metrics import STANDSTILL_SPEED, stop_events
 
 PROPERTIES = ("contact", "contact_while_moving", "protective_separation", "stop_time")
+# The cell's logged signals (diagrams.cell.LOGGED_SIGNALS) that judge_trial reads: a
+# verification cell logs these alone (tests/test_judgement.py holds the verdict the same).
+JUDGED_SIGNALS = ("operator_states", "protective_stop", "arm_state", "separation")
 # The arm's points whose speed toward an operator is taken (links of ur3.urdf; "tcp" is the
 # gripper's tip, GRIPPER_LENGTH_M beyond tool0).
 ROBOT_POINTS = ("forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link", "tool0", "tcp")
@@ -287,7 +290,8 @@ def judge_trial(log, *, p_WBase: np.ndarray) -> dict:
     """The verdict of one trial (JSON-ready; see the module docstring for the properties).
 
     Args:
-        log: a :class:`barrierless.diagrams.simulate.SimulationLog`.
+        log: a :class:`barrierless.diagrams.simulate.SimulationLog` with (at least) the
+            :data:`JUDGED_SIGNALS` logged.
         p_WBase: the robot base position in the world (3,), m.
     """
     scenario, ssm = log.scenario, log.scenario.ssm
