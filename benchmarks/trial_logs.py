@@ -29,6 +29,9 @@ CONFIGURATIONS = {
     "kinematic}, perception_config: {surrogate: "
     "package://barrierless/perception_surrogate_heldout.json}}",
     "ground_truth_kinematic": "{perception: ground_truth, station: {arm: kinematic}}",
+    # Avoidance mode: the replanner's conflict checks (and any detour) on the default cell.
+    "avoidance_surrogate_kinematic_five_cameras": "{mode: avoidance, perception: surrogate, "
+    "station: {arm: kinematic}}",
     "surrogate_dynamic": "{perception: surrogate, cameras: [], station: {arm: dynamic}}",
     "ground_truth_dynamic": "{perception: ground_truth, station: {arm: dynamic}}",
 }

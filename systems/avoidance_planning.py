@@ -5,7 +5,9 @@ scenario's directives in a plant of its own, never simulated) with one vertical 
 seen-operator slot and a second one per slot for where that operator is predicted to be; the
 cylinders' radius is the seen radius plus the avoidance margin. It answers "does the robot
 collide at q?" (robot vs obstacles, and robot vs the cell's table and floor) with SceneGraph's
-``HasCollisions``: about 25 us per configuration here.
+``HasCollisions``: 66-70 us per configuration of `first_conflict` on this 2-core machine (six
+slots, two people seen, one walking; 239-310 us before the obstacles were parked apart and
+posed in one write).
 
 `first_conflict` checks configurations against the obstacles now and moved along the operators'
 velocities; `plan_detour` finds a collision-free joint-space way from a rest configuration to a
@@ -41,8 +43,11 @@ from barrierless.models import GRIPPER_MODEL_NAME, TCP_FRAME_NAME, UR3_MODEL_NAM
 _LENGTH_M = 2.5
 # The cell's table (models/cell.dmd.yaml): predictions stop where a body meets it.
 _TABLE_MODEL_NAME = "table"
-# Where an absent obstacle stands: far below the floor.
-_PARKED = RigidTransform([0.0, 0.0, -100.0])
+# Where an absent obstacle stands: far below the floor, each at a spot of its own. (Parked in
+# one spot, their columns' bounding boxes all overlapped, and the broad phase handed every
+# pair of them to the collision filter: 256 us of HasCollisions against 79 us apart.)
+_PARKED_Z_M = -100.0
+_PARKED_SPACING_M = 10.0
 # Configurations along a segment are checked at least this close, per joint, rad.
 CHECK_STEP_RAD = 0.05
 # The IK via configuration keeps this far from every obstacle and the cell, m.
@@ -152,6 +157,8 @@ class ObstacleScene:
         self._radius = float(radius)
         spacing = 0.5 * float(radius)
         self._bodies, obstacle_ids = [], []
+        # Per obstacle body, its parked translation.
+        self._parked = [(0.0, _PARKED_SPACING_M * i, _PARKED_Z_M) for i in range(2 * self._n)]
         instance = plant.AddModelInstance("avoidance_obstacles")
         for i in range(2 * self._n):
             body = plant.AddRigidBody(
@@ -206,6 +213,9 @@ class ObstacleScene:
         )
         self._lower = plant.GetPositionLowerLimits()[self._arm]
         self._upper = plant.GetPositionUpperLimits()[self._arm]
+        # Per obstacle body, where its translation sits in the plant's positions (after the
+        # free body's quaternion).
+        self._translation_starts = [body.floating_positions_start() + 4 for body in self._bodies]
         self.set_obstacles(None, 0.0)
 
     @property
@@ -245,16 +255,73 @@ class ObstacleScene:
 
     def set_obstacles(self, obstacles: Obstacles | None, t_predicted: float) -> None:
         """Poses the obstacles: slot i at its seen position, slot n + i at t_predicted ahead
-        (parked 100 m under the floor when absent or not moving)."""
+        (parked 100 m under the floor, each at a spot of its own, when absent or not
+        moving)."""
+        q = self._plant.GetPositions(self._plant_context).copy()
+        self._place(q, self._now(obstacles))
+        self._place(q, self._predicted(obstacles, t_predicted))
+        self._plant.SetPositions(self._plant_context, q)
+
+    def _now(self, obstacles: Obstacles | None) -> dict[int, tuple]:
+        """Obstacle body -> translation: slot i where it is seen, or parked."""
+        placed = {}
         for i in range(self._n):
-            now = predicted = _PARKED
+            placed[i] = self._parked[i]
             if obstacles is not None and obstacles.present[i]:
-                h = float(obstacles.height[i])
-                now = RigidTransform([*obstacles.xy[i], h])
-                if np.any(obstacles.velocity[i]) and t_predicted > 0:
-                    predicted = RigidTransform([*obstacles.at(t_predicted)[i], h])
-            self._plant.SetFreeBodyPose(self._plant_context, self._bodies[i], now)
-            self._plant.SetFreeBodyPose(self._plant_context, self._bodies[self._n + i], predicted)
+                placed[i] = (*obstacles.xy[i], float(obstacles.height[i]))
+        return placed
+
+    def _predicted(self, obstacles: Obstacles | None, t_predicted: float) -> dict[int, tuple]:
+        """Obstacle body -> translation: slot n + i where slot i will be t_predicted ahead,
+        or parked (absent, standing still, or t_predicted <= 0)."""
+        placed = {}
+        ahead = None
+        for i in range(self._n):
+            placed[self._n + i] = self._parked[self._n + i]
+            if obstacles is None or not obstacles.present[i]:
+                continue
+            if np.any(obstacles.velocity[i]) and t_predicted > 0:
+                if ahead is None:
+                    ahead = obstacles.at(t_predicted)
+                placed[self._n + i] = (*ahead[i], float(obstacles.height[i]))
+        return placed
+
+    def _place(self, q: np.ndarray, placed: dict[int, tuple]) -> None:
+        """Writes the obstacle bodies' poses (upright, at the translations) into positions q
+        (what SetFreeBodyPose writes: the identity quaternion, then the translation)."""
+        for k, translation in placed.items():
+            start = self._translation_starts[k]
+            q[start - 4 : start] = (1.0, 0.0, 0.0, 0.0)
+            q[start : start + 3] = translation
+
+    def first_conflict(
+        self, configurations: np.ndarray, times: np.ndarray, obstacles: Obstacles
+    ) -> int | None:
+        """Index of the first configuration that collides, or None (see the module's
+        :func:`first_conflict`); leaves the obstacles posed for the last time checked."""
+        q = self._plant.GetPositions(self._plant_context).copy()
+        self._place(q, self._now(obstacles))
+        self._place(q, self._predicted(None, 0.0))
+        # Only a present, moving obstacle's prediction moves from one configuration to the next
+        # (the others stay parked): its slot, its prediction's translation start, its height.
+        moving = [
+            (i, self._translation_starts[self._n + i], float(obstacles.height[i]))
+            for i in range(self._n)
+            if obstacles.present[i] and np.any(obstacles.velocity[i])
+        ]
+        query_port = self._scene_graph.get_query_output_port()
+        for k, (q_arm, t) in enumerate(zip(configurations, times, strict=True)):
+            t = float(t)
+            ahead = obstacles.at(t) if moving and t > 0 else None
+            for i, start, height in moving:
+                q[start : start + 3] = (
+                    self._parked[self._n + i] if ahead is None else (*ahead[i], height)
+                )
+            q[self._arm] = q_arm
+            self._plant.SetPositions(self._plant_context, q)
+            if query_port.Eval(self._scene_context).HasCollisions():
+                return k
+        return None
 
     def full_q(self, q_arm: np.ndarray) -> np.ndarray:
         """The plant's positions with the arm at q_arm (obstacles where they were set)."""
@@ -317,11 +384,7 @@ def first_conflict(
     Configuration k is checked against the obstacles where they are now and where they will be
     ``times[k]`` seconds ahead along their velocities (and against the cell).
     """
-    for k, (q, t) in enumerate(zip(configurations, times, strict=True)):
-        scene.set_obstacles(obstacles, float(t))
-        if scene.collides(q):
-            return k
-    return None
+    return scene.first_conflict(configurations, times, obstacles)
 
 
 def blocked_end(

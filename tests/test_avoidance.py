@@ -68,6 +68,43 @@ def test_conflict_check_sees_an_obstacle_now_and_where_it_walks_to(scene, model)
     assert first_conflict(scene, q, np.ones(len(q)), walker) == beside
 
 
+def test_the_conflict_check_is_the_pose_then_query_loop(model):
+    """`first_conflict` poses every configuration's obstacles and arm in one write; its answer
+    is that of the loop it replaced (set_obstacles at the configuration's time, then
+    collides), for people present or absent, standing or walking, with or without the table's
+    walk limit, and it leaves the scene posed as that loop does."""
+    directives = load_scenario(None).directives_file
+    fast = ObstacleScene(directives_url=directives, num_slots=3, radius=RADIUS)
+    reference = ObstacleScene(directives_url=directives, num_slots=3, radius=RADIUS)
+    rng = np.random.default_rng(11)
+    q = segment_samples(model.q_waypoints[3], model.q_waypoints[4])
+    answers = set()
+    for _ in range(30):
+        angle, radius = rng.uniform(0, 2 * np.pi, 3), rng.uniform(0.5, 1.6, 3)
+        obstacles = Obstacles(
+            xy=np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1),
+            velocity=np.where(rng.random((3, 1)) < 0.5, rng.normal(0.0, 1.0, (3, 2)), 0.0),
+            height=rng.uniform(1.0, 1.95, 3),
+            present=rng.random(3) < 0.7,
+            walk_limit=None if rng.random() < 0.5 else rng.uniform(0.0, 0.5, 3),
+        )
+        times = np.sort(rng.uniform(0.0, 0.6, len(q)))
+        times[0] = 0.0
+        expected = None
+        for k, (q_k, t) in enumerate(zip(q, times, strict=True)):
+            reference.set_obstacles(obstacles, float(t))
+            if reference.collides(q_k):
+                expected = k
+                break
+        assert first_conflict(fast, q, times, obstacles) == expected
+        answers.add(expected is None)
+        for a, b in zip(fast._bodies, reference._bodies, strict=True):
+            p_a = fast._plant.GetFreeBodyPose(fast._plant_context, a).translation()
+            p_b = reference._plant.GetFreeBodyPose(reference._plant_context, b).translation()
+            assert p_a[2] < -50 and p_b[2] < -50 or np.array_equal(p_a, p_b)
+    assert answers == {True, False}  # both kinds of answer were checked
+
+
 def test_a_detour_is_collision_free_and_continuous_at_both_splices():
     scenario = load_scenario(None, scenario_text=STILL % BESIDE_XY)
     cell = build_cell(scenario)
