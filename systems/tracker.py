@@ -36,6 +36,7 @@ Conventions, all in image pixels (u right, v down, pixel centres at integer coor
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 from filterpy.kalman import predict as kf_predict
@@ -109,21 +110,28 @@ def validate_tracker_config(config: TrackerConfig) -> None:
             raise ValueError(f"{name}={value!r} must be > 0")
 
 
-def motion_model(dt: float, acceleration_sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+@functools.lru_cache(maxsize=64)
+def motion_model(dt: float, acceleration_sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """The constant-velocity transition F and its white-noise-acceleration process noise Q.
+
+    Cached (a tracker asks for the same frame period every frame; ``np.kron`` alone costs tens
+    of microseconds), so the arrays are read-only.
 
     Args:
         dt: time step, s.
-        acceleration_sigma_px: acceleration standard deviation per axis, px/s^2.
+        acceleration_sigma: acceleration standard deviation per axis (px/s^2 for this
+            tracker, m/s^2 for the world tracker).
 
     Returns:
-        (F, Q), both (4, 4), for the state [u, v, du, dv].
+        (F, Q), both (4, 4), for the state [u, v, du, dv] (or [x, y, vx, vy]).
     """
     F = np.eye(4)
     F[0, 2] = F[1, 3] = dt
     # Per axis: sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]; kron orders it [u, v, du, dv].
     per_axis = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
-    Q = acceleration_sigma_px**2 * np.kron(per_axis, np.eye(2))
+    Q = acceleration_sigma**2 * np.kron(per_axis, np.eye(2))
+    F.setflags(write=False)
+    Q.setflags(write=False)
     return F, Q
 
 

@@ -55,6 +55,7 @@ from scipy.optimize import linear_sum_assignment
 from barrierless.scenario import WorldTrackerConfig
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import EMPTY_SLOT, NOMINAL_HEIGHT, assign_slots
+from barrierless.systems.tracker import motion_model
 
 # Columns of the world heads array (M, 9) of all cameras of one instant. ``measured``: the depth
 # gave the head's crown; ``head_shaped``: that depth also fitted an upright head ellipsoid (a
@@ -253,14 +254,6 @@ def fuse_heads(heads: np.ndarray, merge_radius: float) -> list[dict]:
             }
         )
     return measurements
-
-
-def motion_model(dt: float, acceleration_sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Constant-velocity F and white-noise-acceleration Q for [x, y, vx, vy]."""
-    F = np.eye(4)
-    F[0, 2] = F[1, 3] = dt
-    per_axis = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
-    return F, acceleration_sigma**2 * np.kron(per_axis, np.eye(2))
 
 
 def at_edge(xy: np.ndarray, height: float, cell: CellGeometry, margin: float) -> bool:
