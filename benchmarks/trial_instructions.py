@@ -8,7 +8,8 @@ helper compiled with ``cc`` against valgrind's ``callgrind.h``) for the trials o
 count over the trial count is the instructions of one trial.
 
     python benchmarks/trial_instructions.py [--trials 4] [--duration 2] [--seed 0]
-        [--scenario-text "{perception: surrogate, station: {arm: kinematic}}"] [--keep FILE]
+        [--scenario two_operators] [--scenario-text "{perception: surrogate, station: {arm:
+        kinematic}}"] [--keep FILE]
 
 (``--keep`` keeps callgrind's profile for ``callgrind_annotate``.) To convert to seconds, time
 the same trials natively on an idle core (``bench_verify.py`` gives the trials per second).
@@ -43,13 +44,15 @@ def _helper(folder: str) -> ctypes.CDLL:
     return ctypes.CDLL(str(library))
 
 
-def _run_inside(trials: int, duration: float, seed: int, text: str, folder: str) -> None:
+def _run_inside(
+    trials: int, duration: float, seed: int, scenario: str, text: str, folder: str
+) -> None:
     """The measured process: builds the cells, then runs trials 0 .. trials-1."""
     from barrierless.scenario_loading import load_scenario
     from barrierless.verification import engine
 
     spec = engine.RunSpec.from_scenario(
-        load_scenario("two_operators", scenario_text=text), seed=seed, duration=duration
+        load_scenario(scenario, scenario_text=text), seed=seed, duration=duration
     )
     for slots in range(1, spec.scenario().verification.operators_max + 1):
         engine.worker_cell(spec.scenario_yaml, slots=slots)
@@ -67,7 +70,9 @@ def _run_inside(trials: int, duration: float, seed: int, text: str, folder: str)
         )
 
 
-def _count(trials: int, duration: float, seed: int, text: str, keep: str | None) -> int:
+def _count(
+    trials: int, duration: float, seed: int, scenario: str, text: str, keep: str | None
+) -> int:
     with tempfile.TemporaryDirectory(prefix="trial_instructions_") as folder:
         command = [
             "valgrind",
@@ -81,6 +86,7 @@ def _count(trials: int, duration: float, seed: int, text: str, keep: str | None)
             f"--trials={trials}",
             f"--duration={duration}",
             f"--seed={seed}",
+            f"--scenario={scenario}",
             f"--scenario-text={text}",
         ]
         # A fixed string-hash seed and one BLAS thread: dict and set layouts (hence some code
@@ -90,7 +96,14 @@ def _count(trials: int, duration: float, seed: int, text: str, keep: str | None)
         environment |= {
             k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
         }
-        done = subprocess.run(command, capture_output=True, text=True, check=True, env=environment)
+        done = subprocess.run(command, capture_output=True, text=True, env=environment)
+        if done.returncode != 0:
+            # The counted process's own error (a scenario refused, say), not valgrind's noise.
+            lines = [line for line in done.stderr.splitlines() if not line.startswith("==")]
+            sys.exit(
+                f"the counted trials failed (exit status {done.returncode}):\n"
+                + "\n".join(lines[-25:])
+            )
         if keep:
             shutil.copy(f"{folder}/callgrind.out", keep)
     sys.stdout.write(done.stdout)
@@ -107,20 +120,28 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=4)
     parser.add_argument("--duration", type=float, default=2.0, help="simulated s per trial")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--scenario", default="two_operators", help="shipped scenario name or YAML file"
+    )
     parser.add_argument("--scenario-text", default=DEFAULT_TEXT)
     parser.add_argument("--keep", help="keep callgrind's profile in this file")
     parser.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--folder", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.inside:
-        _run_inside(args.trials, args.duration, args.seed, args.scenario_text, args.folder)
+        _run_inside(
+            args.trials, args.duration, args.seed, args.scenario, args.scenario_text, args.folder
+        )
         return
     if args.trials < 1:
         parser.error(f"--trials={args.trials} must be >= 1")
-    total = _count(args.trials, args.duration, args.seed, args.scenario_text, args.keep)
+    total = _count(
+        args.trials, args.duration, args.seed, args.scenario, args.scenario_text, args.keep
+    )
     per_trial = total / args.trials
     print(
-        f"{args.trials} trials of {args.duration:g} s (seed {args.seed}, {args.scenario_text}): "
+        f"{args.trials} trials of {args.duration:g} s (seed {args.seed}, {args.scenario}, "
+        f"{args.scenario_text}): "
         f"{total / 1e6:.0f} M instructions; {per_trial / 1e6:.1f} M a trial "
         f"({per_trial / args.duration / 1e6:.1f} M a simulated s)"
     )

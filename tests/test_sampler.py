@@ -46,6 +46,44 @@ def test_a_body_walking_at_the_table_stops_where_it_meets_it():
     np.testing.assert_array_equal(end, [2.0, -1.0])
 
 
+def test_a_body_walking_at_a_fence_stops_where_it_meets_it():
+    from barrierless.guards import distance_to_segments
+
+    rect = (-0.6, 0.6, -0.4, 0.4)
+    fenced = load_scenario("fenced_cell")
+    # From +y toward the base: the outer fence's side at y = 1.6 stops him first.
+    stop, hit = walk_until_contact(np.array([0.3, 2.6]), BASE, rect, 0.2, fenced.guards)
+    assert hit
+    np.testing.assert_allclose(stop, [0.3 * 1.8 / 2.6, 1.8], atol=1e-5)
+    assert distance_to_segments(stop[None], fenced.guards)[0] == pytest.approx(0.2, abs=1e-5)
+    # Through the corridor's opening (-y) he reaches the table, as without fences.
+    stop, hit = walk_until_contact(np.array([0.0, -2.6]), BASE, rect, 0.2, fenced.guards)
+    assert hit
+    np.testing.assert_allclose(stop, [0.0, -0.6], atol=1e-5)
+
+
+def test_no_drawn_walker_of_a_fenced_cell_walks_through_a_fence():
+    """fenced_cell's trials (approaches from all 360 degrees, random walks): every one is a
+    valid scenario (the validator refuses a path through a guard), some approaches end at a
+    fence and some reach the table through the corridor."""
+    from barrierless.guards import distance_to_segments
+    from barrierless.scenario_loading import validate_scenario
+
+    scenario = load_scenario("fenced_cell")
+    rect = keep_out_footprint(scenario)
+    at_fence = at_table = 0
+    for index in range(200):
+        trial = sample_trial(scenario, seed=5, index=index, routine_period=6.0, p_base_xy=BASE)
+        validate_scenario(dataclasses.replace(scenario, operators=trial.operators))
+        for walker, operator in zip(trial.walkers, trial.operators, strict=True):
+            if walker["kind"] != APPROACH:
+                continue
+            stop, radius = np.array([walker["stop_xy"]]), operator.body_radius
+            at_fence += bool(distance_to_segments(stop, scenario.guards)[0] < radius + 1e-5)
+            at_table += bool(distance_to_rectangle(stop[0], rect) < radius + 1e-5)
+    assert at_fence > 50 and at_table > 0, (at_fence, at_table)
+
+
 def test_trial_seed_sequences_are_the_spawned_children_of_the_run_seed():
     children = np.random.SeedSequence(42).spawn(5)
     for index in (0, 4):

@@ -51,6 +51,7 @@ def approach_operator(
         start_distance=v.start_distance,
         dwell=dwell,
         rect=keep_out_footprint(scenario),
+        guards=scenario.guards,
     )
     return Operator(
         name="falsifier",

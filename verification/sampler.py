@@ -10,11 +10,12 @@ Each operator of a trial walks one of two ways (``Scenario.verification``):
 - the ISO 13855 worst case: a straight approach at ``approach_speed`` toward the robot base axis
   (the arm's moving parts sweep around it) from a bearing drawn uniformly over the allowed ones,
   starting at a time drawn uniformly over the routine's loop; the body stops where it meets the
-  table (reaching in is what the intrusion distance C stands for), stands there for a while and
-  walks back out;
+  table or a guard (a fence, ``Scenario.guards``; reaching in is what the intrusion distance C
+  stands for), stands there for a while and walks back out;
 - a random walk: it enters at ``start_distance`` from the base axis, from a bearing drawn as an
   approach's, then walks to waypoints drawn over the floor, with turns, pauses and speeds drawn
-  from their ranges; a leg that would enter the table ends where the body meets it.
+  from their ranges; a leg that would enter the table or meet a guard ends where the body meets
+  it.
 
 Every walker starts outside the protective area, as a real person enters a cell: nobody
 appears next to the moving arm without having walked there (an earlier version started random
@@ -30,10 +31,11 @@ import functools
 import math
 import pathlib
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 
 import numpy as np
 
-from barrierless.guards import distance_to_rectangle
+from barrierless.guards import distance_to_rectangle, distance_to_segments
 from barrierless.scenario import Operator, PathPoint, Scenario
 from barrierless.scenario_loading import MODELS_DIR, read_floor_bounds
 
@@ -74,20 +76,33 @@ def keep_out_footprint(scenario: Scenario) -> tuple:
 
 
 def walk_until_contact(
-    p_start: np.ndarray, p_end: np.ndarray, rect: tuple, body_radius: float
+    p_start: np.ndarray,
+    p_end: np.ndarray,
+    rect: tuple,
+    body_radius: float,
+    guards: Sequence = (),
 ) -> tuple[np.ndarray, bool]:
-    """Where a body of ``body_radius`` walking from p_start to p_end first meets ``rect``.
+    """Where a body of ``body_radius`` walking from p_start to p_end first meets ``rect`` or
+    one of the ``guards`` (fences: their foot polylines, ``Scenario.guards``).
 
     Returns:
-        (the point reached, whether the body met the footprint on the way). The point is the
-        end when it did not, else the last point with the body clear of the footprint (its
-        surface within 1e-6 m of it).
+        (the point reached, whether the body met the footprint or a guard on the way). The
+        point is the end when it did not, else the last point with the body clear of them (its
+        surface within 1e-6 m of the first met). The path is sampled every CONTACT_STEP_M,
+        well under any body's diameter, so no guard is stepped over.
     """
     p0, p1 = np.asarray(p_start, dtype=float), np.asarray(p_end, dtype=float)
+
+    def clear_at(points: np.ndarray) -> np.ndarray:
+        clear = distance_to_rectangle(points, rect) > body_radius
+        if guards:
+            clear &= distance_to_segments(points, guards) > body_radius
+        return clear
+
     length = float(np.linalg.norm(p1 - p0))
     steps = max(1, int(math.ceil(length / CONTACT_STEP_M)))
     s = np.linspace(0.0, 1.0, steps + 1)
-    clear = distance_to_rectangle(p0 + s[:, None] * (p1 - p0), rect) > body_radius
+    clear = clear_at(p0 + s[:, None] * (p1 - p0))
     if clear.all():
         return p1, False
     first = int(np.argmin(clear))
@@ -96,7 +111,7 @@ def walk_until_contact(
     lo, hi = s[first - 1], s[first]
     while (hi - lo) * length > 1e-6:
         mid = 0.5 * (lo + hi)
-        if distance_to_rectangle(p0 + mid * (p1 - p0), rect) > body_radius:
+        if clear_at((p0 + mid * (p1 - p0))[None])[0]:
             lo = mid
         else:
             hi = mid
@@ -122,7 +137,8 @@ class Trial:
         walkers: per operator, what was drawn (JSON-ready): ``kind`` (approach or
             random_walk), ``start_time_s``, ``phase`` (start time / routine period),
             ``height_m``, ``body_radius_m``, and for an approach ``bearing_deg``,
-            ``speed_m_s``, ``stop_xy`` (where the body meets the table) and ``dwell_s``.
+            ``speed_m_s``, ``stop_xy`` (where the body meets the table or a guard) and
+            ``dwell_s``.
     """
 
     seed: int
@@ -167,17 +183,19 @@ def approach_path(
     start_distance: float,
     dwell: float,
     rect: tuple,
+    guards: Sequence = (),
 ) -> tuple[list[PathPoint], np.ndarray]:
     """The straight approach from ``bearing_deg`` toward the robot base axis: walk in at
-    ``speed`` until the body meets ``rect``, stand there ``dwell`` s, walk back out.
+    ``speed`` until the body meets ``rect`` or one of the ``guards``, stand there ``dwell`` s,
+    walk back out.
 
     Returns:
-        The path and the point where the body meets the footprint.
+        The path and the point where the body meets the footprint (or a guard).
     """
     p_base = np.asarray(p_base_xy, dtype=float)[:2]
     direction = np.array([math.cos(math.radians(bearing_deg)), math.sin(math.radians(bearing_deg))])
     p_start = _on_floor(p_base + start_distance * direction)
-    p_stop, _ = walk_until_contact(p_start, p_base, rect, body_radius)
+    p_stop, _ = walk_until_contact(p_start, p_base, rect, body_radius, guards)
     path = [
         PathPoint(xy=p_start.tolist(), speed=float(speed)),
         PathPoint(xy=p_stop.tolist(), speed=RETREAT_SPEED, pause=float(dwell)),
@@ -198,6 +216,7 @@ def _approach(rng, scenario: Scenario, p_base: np.ndarray, rect, radius: float):
         start_distance=v.start_distance,
         dwell=dwell,
         rect=rect,
+        guards=scenario.guards,
     )
     drawn = {
         "bearing_deg": bearing,
@@ -226,10 +245,10 @@ def _random_walk(rng, scenario: Scenario, p_base: np.ndarray, rect, radius: floa
     points = [entry]
     turns = int(rng.integers(1, v.walk_turns_max + 1))
     for _ in range(turns):
-        reached, _ = walk_until_contact(points[-1], free_point(), rect, radius)
+        reached, _ = walk_until_contact(points[-1], free_point(), rect, radius, scenario.guards)
         if np.linalg.norm(reached - points[-1]) >= MIN_LEG_M:
             points.append(reached)
-    if len(points) == 1:  # every leg ran into the table at once: stand still
+    if len(points) == 1:  # every leg ran into the table (or a fence) at once: stand still
         points.append(points[0])
     path = [
         PathPoint(
