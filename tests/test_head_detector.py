@@ -114,7 +114,9 @@ def test_shipped_detector_finds_every_head_in_the_cell(three_people_records):
     "make no false detection on these 60 hard frames but find 83 of their 101 heads (82 %, "
     "under 95 %: crouching, bending, heads cut by the border); a longer recipe (6000 frames x 24 "
     "epochs, README 'A longer recipe') plateaus at 95 % validation recall and finds 90 of 101 "
-    "with one false detection. Remove the mark with weights that pass.",
+    "with one false detection, and so does a wider net (widths 24/48/96, README 'A wider net'), "
+    "most of its misses found but placed over 8 px from the labelled centre. Remove the mark "
+    "with weights that pass.",
 )
 def test_shipped_detector_on_randomized_hard_frames(shipped_model, rendered_frames):
     """Frames of the training distribution (moved and tilted cameras, crouching and bending
