@@ -391,7 +391,7 @@ def build_cell(
             None: the cylinder and sphere.
         logged_signals: which of :data:`LOGGED_SIGNALS` get a logger (default all). A
             verification cell logs only what its judgement reads: an output nobody logs or
-            reads is not computed, and a logger costs its samples (3.5 % of a default-cell
+            reads is not computed, and a logger costs its samples (about 4 % of a default-cell
             trial's instructions for the seven the judge does not read).
 
     Returns:

@@ -39,7 +39,7 @@ from barrierless.verification.metrics import STANDSTILL_SPEED, stop_events
 
 PROPERTIES = ("contact", "contact_while_moving", "protective_separation", "stop_time")
 # The cell's logged signals (diagrams.cell.LOGGED_SIGNALS) that judge_trial reads: a
-# verification cell logs these alone (tests/test_judgement.py holds the verdict the same).
+# verification cell logs these alone (tests/test_trials.py holds the verdict the same).
 JUDGED_SIGNALS = ("operator_states", "protective_stop", "arm_state", "separation")
 # The arm's points whose speed toward an operator is taken (links of ur3.urdf; "tcp" is the
 # gripper's tip, GRIPPER_LENGTH_M beyond tool0).
