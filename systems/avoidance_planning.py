@@ -5,9 +5,9 @@ scenario's directives in a plant of its own, never simulated) with one vertical 
 seen-operator slot and a second one per slot for where that operator is predicted to be; the
 cylinders' radius is the seen radius plus the avoidance margin. It answers "does the robot
 collide at q?" (robot vs obstacles, and robot vs the cell's table and floor) with SceneGraph's
-``HasCollisions``: 66-70 us per configuration of `first_conflict` on this 2-core machine (six
-slots, two people seen, one walking; 239-310 us before the obstacles were parked apart and
-posed in one write).
+``HasCollisions``: 70-80 us per configuration of `first_conflict` on this 2-core machine (six
+slots, two people seen, one walking; 268-341 us in the same runs before the obstacles were
+parked apart and posed in one write).
 
 `first_conflict` checks configurations against the obstacles now and moved along the operators'
 velocities; `plan_detour` finds a collision-free joint-space way from a rest configuration to a
@@ -271,12 +271,15 @@ class ObstacleScene:
                 placed[i] = (*obstacles.xy[i], float(obstacles.height[i]))
         return placed
 
-    def _predicted(self, obstacles: Obstacles | None, t_predicted: float) -> dict[int, tuple]:
+    def _predicted(
+        self, obstacles: Obstacles | None, t_predicted: float, slots=None
+    ) -> dict[int, tuple]:
         """Obstacle body -> translation: slot n + i where slot i will be t_predicted ahead,
-        or parked (absent, standing still, or t_predicted <= 0)."""
+        or parked (absent, standing still, or t_predicted <= 0), for the given slots (default
+        all)."""
         placed = {}
         ahead = None
-        for i in range(self._n):
+        for i in range(self._n) if slots is None else slots:
             placed[self._n + i] = self._parked[self._n + i]
             if obstacles is None or not obstacles.present[i]:
                 continue
@@ -303,20 +306,14 @@ class ObstacleScene:
         self._place(q, self._now(obstacles))
         self._place(q, self._predicted(None, 0.0))
         # Only a present, moving obstacle's prediction moves from one configuration to the next
-        # (the others stay parked): its slot, its prediction's translation start, its height.
+        # (the others stay parked).
         moving = [
-            (i, self._translation_starts[self._n + i], float(obstacles.height[i]))
-            for i in range(self._n)
-            if obstacles.present[i] and np.any(obstacles.velocity[i])
+            i for i in range(self._n) if obstacles.present[i] and np.any(obstacles.velocity[i])
         ]
         query_port = self._scene_graph.get_query_output_port()
         for k, (q_arm, t) in enumerate(zip(configurations, times, strict=True)):
-            t = float(t)
-            ahead = obstacles.at(t) if moving and t > 0 else None
-            for i, start, height in moving:
-                q[start : start + 3] = (
-                    self._parked[self._n + i] if ahead is None else (*ahead[i], height)
-                )
+            if moving:
+                self._place(q, self._predicted(obstacles, float(t), moving))
             q[self._arm] = q_arm
             self._plant.SetPositions(self._plant_context, q)
             if query_port.Eval(self._scene_context).HasCollisions():
