@@ -66,6 +66,13 @@ LOGGED_SIGNALS = (
     "arm_position_commanded",  # ur3 joint positions commanded by the trajectory source
     "separation",  # [current, minimum so far, operator index] least operator-robot distance
 )
+# The separation monitor may use SceneGraph's broad phase (CellDiagram.open_judge_broad_phase)
+# if every operator is farther than this from the robot after Initialize. The kinematic arm's
+# plant steps once, at t = 0, with the arm where the trajectory source's first update puts it:
+# at most one control period at the joint speed limits from where it is now, for the UR3 at
+# most 0.008 s x 28.3 rad/s (the limits' sum) x 1 m (beyond any robot point's distance from a
+# joint axis) = 0.23 m (tests/test_separation.py recomputes it from the cell).
+JUDGE_CLEARANCE_M = 0.5
 
 
 @dataclasses.dataclass
@@ -202,6 +209,26 @@ class CellDiagram:
         )
         for logger in self.loggers.values():
             logger.FindMutableLog(context).Clear()
+
+    def open_judge_broad_phase(self, context: Context) -> bool:
+        """Lets the separation monitor search with SceneGraph's broad phase in this trial.
+
+        Call it after ``Simulator.Initialize()``. The monitor's results are the same
+        (:meth:`SeparationMonitor.open_scene_broad_phase`), at one C++ call a control step
+        instead of its Python broad phase. It needs the operator-robot pairs unfiltered in the
+        Context, which only a plant that computes no contact can bear: so only with the
+        kinematic arm (its plant steps once, at t = 0, and not again within a trial) and only
+        if every operator is farther than :data:`JUDGE_CLEARANCE_M` from the robot now, so that
+        the plant's one step sees no contact. :meth:`set_trial` undoes it.
+
+        Returns:
+            Whether the monitor now uses SceneGraph's broad phase.
+        """
+        if self.scenario.station.arm != "kinematic":
+            return False
+        return self.monitor.open_scene_broad_phase(
+            context, self.scene_graph, clearance=JUDGE_CLEARANCE_M
+        )
 
 
 def connect_station_and_controller(

@@ -246,6 +246,7 @@ class TrialRunner:
         context = simulator.get_mutable_context()
         cell.set_trial(context, operators=operators, seed=seed)
         simulator.Initialize()
+        cell.open_judge_broad_phase(context)
         if meshcat is not None:
             meshcat.StartRecording(
                 frames_per_second=1.0 / scenario.rates.visualization_period,

@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import QueryObject, SceneGraphInspector
-from pydrake.systems.framework import LeafSystem
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    GeometrySet,
+    QueryObject,
+    SceneGraph,
+    SceneGraphInspector,
+)
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from barrierless.systems.bounding import (
     bounding_segment,
@@ -23,6 +30,11 @@ NO_PAIR_DISTANCE = np.inf
 # exact to far better than this); bounds that overlap are not trusted at all (always queried).
 _BOUND_SLACK_M = 1.0e-3
 _WORLD_POSE = np.eye(3, 4)
+# SceneGraph's broad phase (open_scene_broad_phase) is first asked for the pairs within the
+# last least distance plus this much: more than the least distance grows in one control
+# period (operators walk at most 2 m/s, the arm's points move at most a few centimetres), so
+# one call nearly always answers; if not, the call is repeated without a limit.
+_SCENE_QUERY_GROWTH_M = 0.1
 
 
 class Separation(NamedTuple):
@@ -94,7 +106,9 @@ class SeparationMonitor(LeafSystem):
     pair; the pairs are queried exactly in increasing bound order until the next bound exceeds
     the least distance found. Ties go to the first pair in the reference's order. Pairs whose
     bounds overlap, and shapes without a bound, are always queried. Parked operator slots are
-    not special: their bounds are far larger than any present operator's distance.
+    not special: their bounds are far larger than any present operator's distance. Where
+    nothing computes contact, :meth:`open_scene_broad_phase` hands the search to SceneGraph's
+    own broad phase in a Context (the same results, one C++ call an update).
 
     The bounding volumes are taken from the SceneGraph's geometry when the simulation is
     initialized (an initialization event stores them in the Context), so geometry resized in a
@@ -142,6 +156,14 @@ class SeparationMonitor(LeafSystem):
         )
         # None: not initialized (the bounds are then taken at each search).
         self._layout_index = self.DeclareAbstractState(AbstractValue.Make(None))
+        # 1: this Context's collision filters leave exactly the monitor's pairs unfiltered
+        # (open_scene_broad_phase); SceneGraph's broad phase then answers the search.
+        self._scene_phase_index = self.DeclareNumericParameter(BasicVector([0.0]))
+        self._pair_of_ids = {
+            key: k
+            for k, (_, operator_id, robot_id) in enumerate(self._pairs)
+            for key in ((operator_id, robot_id), (robot_id, operator_id))
+        }
         self.DeclareInitializationUnrestrictedUpdateEvent(self._StoreBounds)
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._Update)
         # The state itself, copied by Drake (no Python callback).
@@ -176,12 +198,17 @@ class SeparationMonitor(LeafSystem):
         Args:
             query_object: the SceneGraph query object.
             context: this system's Context, whose bounds (taken at initialization) are used;
-                None (or a Context not initialized) takes them from ``query_object``.
+                None (or a Context not initialized) takes them from ``query_object``. Where
+                :meth:`open_scene_broad_phase` opened it, SceneGraph's broad phase searches
+                instead, from this Context's last least distance.
         """
         if not self._pairs:
             return Separation(NO_PAIR_DISTANCE, -1, 0)
         layout = None
         if context is not None:
+            if context.get_numeric_parameter(self._scene_phase_index).GetAtIndex(0):
+                last = context.get_discrete_state(self._state_index).GetAtIndex(0)
+                return self._scene_search(query_object, last)
             layout = context.get_abstract_state(self._layout_index).get_value()
         if layout is None:
             layout = self._layout_of(query_object.inspector())
@@ -220,6 +247,83 @@ class SeparationMonitor(LeafSystem):
                 best, best_k = d, k
         operator = self._operator_slots[best_k // n] if best_k >= 0 else -1
         return Separation(best, operator, queries)
+
+    def _scene_search(self, query_object: QueryObject, last: float) -> Separation:
+        """The search by SceneGraph's broad phase, where only the monitor's pairs are
+        unfiltered: every pair within ``last`` (the previous least distance) plus a growth
+        allowance, or, if none of them is that close, every pair. Exact queries made: one."""
+        limit = last + _SCENE_QUERY_GROWTH_M if math.isfinite(last) else math.inf
+        pair_of_ids, n = self._pair_of_ids, len(self._robot_ids)
+        while True:
+            best, best_k = NO_PAIR_DISTANCE, -1
+            for found in query_object.ComputeSignedDistancePairwiseClosestPoints(limit):
+                k = pair_of_ids.get((found.id_A, found.id_B))
+                if k is None:
+                    continue  # a pair a shape change in the Context unfiltered: not ours
+                d = found.distance
+                if d < best or (d == best and k < best_k):
+                    best, best_k = d, k
+            # Pairs beyond the limit may be left out: only a least distance within it counts.
+            if best <= limit or limit == math.inf:
+                break
+            limit = math.inf
+        operator = self._operator_slots[best_k // n] if best_k >= 0 else -1
+        return Separation(best, operator, 1)
+
+    def open_scene_broad_phase(
+        self, root_context: Context, scene_graph: SceneGraph, *, clearance: float
+    ) -> bool:
+        """Lets SceneGraph's own broad phase answer the search, in this Context only.
+
+        Every geometry pair is collision-filtered in the SceneGraph's Context except the
+        monitor's (operator, robot) pairs, which are opened; each update then asks SceneGraph
+        for the unfiltered pairs' signed distances within a limit
+        (``ComputeSignedDistancePairwiseClosestPoints``, one call, in C++) instead of the pose
+        reads, bounds and exact queries of the Python broad phase. The least distance and its
+        operator are the same (the same narrow phase; ties to the same pair), the number of
+        exact queries reported is 1.
+
+        Opening operator-robot pairs is only safe where nothing computes contact on them
+        (MultibodyPlant throws on contact with geometry it does not own): the caller must know
+        that no plant steps again in this run, and the pairs are opened only if every operator
+        is now farther than ``clearance`` from the robot (a plant step due at this instant
+        still sees no contact if nothing closes that gap first). Resetting the Context
+        (``SetDefaultContext``) restores the filters and the Python broad phase.
+
+        Args:
+            root_context: the root Context holding this system's and the SceneGraph's.
+            scene_graph: the SceneGraph whose query object the monitor reads.
+            clearance: the least separation (m) that allows it.
+
+        Returns:
+            Whether the SceneGraph's broad phase is now in use.
+        """
+        context = self.GetMyMutableContextFromRoot(root_context)
+        if not self._pairs:
+            return False
+        query_object = self._query_port.Eval(context)
+        if not self.search(query_object, context).distance > clearance:
+            return False
+        inspector = query_object.inspector()
+        robot = GeometrySet(self._robot_ids)
+        operators = GeometrySet(self._operator_ids)
+        scene_context = scene_graph.GetMyMutableContextFromRoot(root_context)
+        scene_graph.collision_filter_manager(scene_context).Apply(
+            CollisionFilterDeclaration()
+            .ExcludeWithin(GeometrySet(inspector.GetAllGeometryIds()))
+            .AllowBetween(robot, operators)
+        )
+        candidates = self._query_port.Eval(context).inspector().GetCollisionCandidates()
+        if len(candidates) != len(self._pairs) or any(
+            pair not in self._pair_of_ids for pair in candidates
+        ):
+            # Not exactly the monitor's pairs (a geometry without a proximity role?): undo.
+            scene_graph.collision_filter_manager(scene_context).Apply(
+                CollisionFilterDeclaration().ExcludeBetween(robot, operators)
+            )
+            return False
+        context.get_mutable_numeric_parameter(self._scene_phase_index).SetAtIndex(0, 1.0)
+        return True
 
     def _layout_of(self, inspector: SceneGraphInspector) -> _Layout:
         world = inspector.world_frame_id()

@@ -208,6 +208,9 @@ def test_cell_separation_equals_the_pair_loop_at_every_step(arm):
         ]
         cell.set_trial(context, operators=walkers, seed=0)
         simulator.Initialize()
+        # The kinematic arm's cell searches with SceneGraph's broad phase (its plant does not
+        # step again); the dynamic arm's never.
+        assert cell.open_judge_broad_phase(context) == (arm == "kinematic")
         for step in range(1, 250):
             simulator.AdvanceTo(step * 0.008 + 0.004)
             query = cell.monitor.get_input_port().Eval(monitor_context)
@@ -221,3 +224,140 @@ def test_cell_separation_equals_the_pair_loop_at_every_step(arm):
             )
             least = min(least, found.distance)
     assert least < 0.0  # the walkers did reach the arm
+
+
+def _open_scene(scene, rng):
+    """The _Scene's monitor on SceneGraph's broad phase (nothing in it computes contact),
+    posed at random first (the check of the clearance reads the poses)."""
+    scene.pose("robot", [_random_pose(rng, 0.6) for _ in scene.frames["robot"]])
+    scene.pose("operator", [_random_pose(rng, 1.0) for _ in scene.frames["operator"]])
+    return scene.monitor.open_scene_broad_phase(scene.context, scene.scene_graph, clearance=-np.inf)
+
+
+def test_scene_broad_phase_equals_the_pair_loop_on_random_poses():
+    """SceneGraph's broad phase (the monitor's pairs alone unfiltered) gives the pair loop's
+    distance and operator, from far apart to interpenetrating, ties included."""
+    rng = np.random.default_rng(17)
+    for scene_index in range(3):
+        scene = _Scene(rng)
+        assert _open_scene(scene, rng)
+        candidates = scene.query().inspector().GetCollisionCandidates()
+        assert len(candidates) == scene.monitor.num_pairs
+        last = np.inf
+        for step in range(150):
+            spread = 2.0 * (1.0 - step / 150) + 0.05
+            scene.pose("robot", [_random_pose(rng, 0.6) for _ in scene.frames["robot"]])
+            scene.pose("operator", [_random_pose(rng, spread) for _ in scene.frames["operator"]])
+            query = scene.query()
+            # The update's hint (the last least distance) may be far off: random poses jump.
+            scene.monitor_context.get_mutable_discrete_state().get_mutable_vector().SetAtIndex(
+                0, last
+            )
+            found = scene.monitor.search(query, scene.monitor_context)
+            assert (found.distance, found.operator) == brute_force_separation(
+                query, scene.monitor.pairs
+            ), (scene_index, step)
+            assert found.exact_queries == 1
+            last = found.distance if step % 7 else 5.0 * rng.random()
+
+
+def test_scene_broad_phase_gives_a_tie_to_the_first_operator():
+    rng = np.random.default_rng(3)
+    scene = _Scene(rng, robot_frames=2, operators=2)
+    for frame in scene.frames["operator"]:
+        for geometry in scene.scene_graph.model_inspector().GetGeometries(frame):
+            scene.scene_graph.ChangeShape(
+                scene.sg_context, scene.sources["operator"], geometry, Sphere(0.1), RigidTransform()
+            )
+    assert _open_scene(scene, rng)
+    same = RigidTransform([0.3, 0.1, 0.0])
+    for _ in range(20):
+        scene.pose("robot", [_random_pose(rng, 0.3) for _ in scene.frames["robot"]])
+        scene.pose("operator", [same, same])
+        query = scene.query()
+        found = scene.monitor.search(query, scene.monitor_context)
+        assert (found.distance, found.operator) == scene.monitor.reference_separation(query)
+        assert found.operator == 0
+
+
+def test_scene_broad_phase_is_not_opened_within_the_clearance():
+    rng = np.random.default_rng(5)
+    scene = _Scene(rng, robot_frames=3, operators=2)
+    scene.pose("robot", [_random_pose(rng, 0.3) for _ in scene.frames["robot"]])
+    scene.pose("operator", [_random_pose(rng, 0.3) for _ in scene.frames["operator"]])
+    least = scene.monitor.search(scene.query()).distance
+    assert not scene.monitor.open_scene_broad_phase(
+        scene.context, scene.scene_graph, clearance=least
+    )
+    # Nothing changed: every pair is still a candidate, the Python broad phase searches.
+    assert scene.monitor.search(scene.query(), scene.monitor_context).exact_queries >= 1
+    assert len(scene.query().inspector().GetCollisionCandidates()) > scene.monitor.num_pairs
+
+
+def test_the_cells_judge_clearance_exceeds_one_control_step_of_the_arm():
+    """JUDGE_CLEARANCE_M covers how far any robot point can move in one control period at the
+    joint speed limits (the kinematic plant's one step at t = 0 sees the arm one command on)."""
+    from barrierless.diagrams.cell import JUDGE_CLEARANCE_M
+
+    scenario = load_scenario(
+        "worst_case_approach", scenario_text="{duration: 1.0, station: {arm: kinematic}}"
+    )
+    cell = build_cell(scenario)
+    runner = TrialRunner(cell)
+    context = runner.simulator.get_mutable_context()
+    cell.set_trial(context, seed=0)
+    runner.simulator.Initialize()
+    query = cell.monitor.get_input_port().Eval(cell.monitor.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+    reach = 0.0
+    for _, _, robot_id in cell.monitor.pairs:
+        X_WG = query.GetPoseInWorld(robot_id)
+        a, b, radius = bounding_segment(inspector.GetShape(robot_id), X_WG)
+        for end in (a, b):
+            reach = max(reach, np.linalg.norm(end - cell.p_WBase) + radius)
+    assert 0.5 < reach < 1.0
+    step = scenario.rates.control_period * np.sum(cell.arm_velocity_limits) * 1.0
+    assert step < JUDGE_CLEARANCE_M
+
+
+@pytest.mark.parametrize("start_y", [-2.0, -0.7])
+def test_the_kinematic_cell_judges_by_scene_graph_unless_someone_starts_close(start_y):
+    """A trial of the kinematic cell (TrialRunner.run) opens SceneGraph's broad phase when the
+    walker starts far away and keeps the Python broad phase when it starts within the
+    clearance; either way the log's separation is the Python broad phase's, bit for bit, the
+    walker reaching the arm (contact: the plant, past its one step, computes nothing). The
+    next trial's reset restores the model's collision filters."""
+    scenario = load_scenario(
+        "worst_case_approach", scenario_text="{duration: 2.5, station: {arm: kinematic}}"
+    )
+    cell = build_cell(scenario, max_operators=2)
+    runner = TrialRunner(cell)
+    context = runner.simulator.get_mutable_context()
+    walkers = [
+        Operator(
+            name="w0",
+            height=1.8,
+            body_radius=0.22,
+            start_time=0.0,
+            path=[PathPoint(xy=[0.0, start_y], speed=1.6), PathPoint(xy=[0.0, -0.45], pause=2.0)],
+        )
+    ]
+    opened = []
+    original = cell.open_judge_broad_phase
+
+    def spy(root_context):
+        opened.append(original(root_context))
+        return opened[-1]
+
+    cell.open_judge_broad_phase = spy
+    log = runner.run(operators=walkers, seed=0)
+    cell.open_judge_broad_phase = lambda root_context: False
+    python_phase = runner.run(operators=walkers, seed=0)
+    assert opened == [start_y < -1.0]
+    assert log.min_separation < 0.0
+    np.testing.assert_array_equal(log.separation, python_phase.separation)
+    # Reset for a new trial: the operator-robot pairs are filtered again.
+    cell.set_trial(context, operators=walkers, seed=0)
+    query = cell.monitor.get_input_port().Eval(cell.monitor.GetMyContextFromRoot(context))
+    candidates = {frozenset(pair) for pair in query.inspector().GetCollisionCandidates()}
+    assert not {frozenset((o, r)) for _, o, r in cell.monitor.pairs} & candidates
