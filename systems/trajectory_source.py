@@ -107,10 +107,14 @@ class SpeedScaledTrajectorySource(LeafSystem):
     ``update_period_s``. The update at t_k reads the inputs, re-solves ruckig from the stored
     state (no hidden solver state), advances sigma by one period and tau by the integral of
     sigma over it (Simpson's rule on the ruckig profile); the outputs show the new state from
-    t_k on (a zero-order hold). They depend on the state only, so they are computed once per
-    update however often a 1 kHz plant asks. One update costs ~15-20 us with a RoutinePlanner
-    connected, ~7 us of it the copies of the abstract state and the read of the path input;
-    one output evaluation ~10 us (position, velocity and state share one cached evaluation).
+    t_k on (a zero-order hold). They depend on the state only. The same update (and the one
+    adopting a path at Initialize) also stores the command it implies, q_nom(tau),
+    q_nom'(tau) sigma and the gripper opening, in three more discrete groups, which the
+    ``position``, ``velocity`` and ``gripper_opening`` outputs are (state output ports: a step
+    that pulls them makes no Python call; 1.07x less CPU time a verification trial than
+    computing them in output callbacks). So the state is only to be changed by the updates.
+    One update costs ~15-20 us with a RoutinePlanner connected, ~7 us of it the copies of the
+    abstract state and the read of the path input.
 
     Outputs: ``position`` / ``velocity`` (n), ``state`` (2n, position then velocity, e.g. for an
     InverseDynamicsController), ``gripper_opening`` (m, blended across a dwell),
@@ -164,27 +168,31 @@ class SpeedScaledTrajectorySource(LeafSystem):
         self._path_state_index = self.DeclareAbstractState(
             AbstractValue.Make(PathState(active=default_path, seen_uid=default_path.uid))
         )
+        # The command q_nom(tau), q_nom'(tau) sigma and the gripper opening, kept in the state
+        # by the same updates that move tau, sigma or the path (the outputs are copies of it:
+        # no Python call when a step pulls them).
+        q0, qd0, opening0 = default_path.motion(0.0, speed=float(initial_speed_scale))
+        self._position_index = self.DeclareDiscreteState(BasicVector(q0))
+        self._velocity_index = self.DeclareDiscreteState(BasicVector(qd0))
+        self._opening_index = self.DeclareDiscreteState(BasicVector([opening0]))
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             period_sec=self._dt, offset_sec=0.0, update=self._UpdatePath
         )
         self.DeclareInitializationUnrestrictedUpdateEvent(self._AdoptInputPath)
         on_state = {self.xd_ticket(), self.xa_ticket()}
-        # (tau, sigma, active path, q, qdot commanded, gripper opening), computed once per update
-        # for all the outputs.
+        # (tau, sigma, active path), computed once per update for the other outputs.
         self._motion_cache = self.DeclareCacheEntry(
-            "path time, path speed, active path, commanded position, velocity and opening",
+            "path time, path speed, active path",
             ValueProducer(
-                allocate=lambda: AbstractValue.Make(
-                    (0.0, 0.0, default_path, np.zeros(n), np.zeros(n), 0.0)
-                ),
+                allocate=lambda: AbstractValue.Make((0.0, 0.0, default_path)),
                 calc=self._CalcMotion,
             ),
             on_state,
         )
-        self.DeclareVectorOutputPort("position", n, self._CalcPosition, on_state)
-        self.DeclareVectorOutputPort("velocity", n, self._CalcVelocity, on_state)
+        self.DeclareStateOutputPort("position", self._position_index)
+        self.DeclareStateOutputPort("velocity", self._velocity_index)
         self.DeclareVectorOutputPort("state", 2 * n, self._CalcState, on_state)
-        self.DeclareVectorOutputPort("gripper_opening", 1, self._CalcGripperOpening, on_state)
+        self.DeclareStateOutputPort("gripper_opening", self._opening_index)
         self.DeclareVectorOutputPort("gripper_closed", 1, self._CalcGripperClosed, on_state)
         self.DeclareVectorOutputPort("path_time", 1, self._CalcPathTime, on_state)
         self.DeclareVectorOutputPort("path_speed", 1, self._CalcPathSpeed, on_state)
@@ -247,6 +255,8 @@ class SpeedScaledTrajectorySource(LeafSystem):
             )
         )
         state.get_mutable_discrete_state(self._path_speed_index).SetAtIndex(_TAU, 0.0)
+        sigma = context.get_discrete_state(self._path_speed_index).GetAtIndex(_SIGMA)
+        self._set_command(state, path, 0.0, sigma)
 
     def _UpdatePath(self, context: Context, state: State) -> None:
         x = context.get_discrete_state(self._path_speed_index).value()
@@ -295,8 +305,16 @@ class SpeedScaledTrajectorySource(LeafSystem):
         state.get_mutable_discrete_state(self._path_speed_index).SetFromVector(
             [tau, new[0], new[1], new[2]]
         )
+        self._set_command(state, path, tau, new[0])
         if record is not old_record:
             state.get_mutable_abstract_state(self._path_state_index).set_value(record)
+
+    def _set_command(self, state: State, path: NominalPath, tau: float, sigma: float) -> None:
+        """The command the outputs show for path time tau and path speed sigma on ``path``."""
+        q, qd, opening = path.motion(tau, speed=sigma)
+        state.get_mutable_discrete_state(self._position_index).SetFromVector(q)
+        state.get_mutable_discrete_state(self._velocity_index).SetFromVector(qd)
+        state.get_mutable_discrete_state(self._opening_index).SetAtIndex(0, opening)
 
     def _compatible(self, path: NominalPath) -> bool:
         return path.num_joints == self._num_joints and path.update_period_s == self._dt
@@ -345,26 +363,17 @@ class SpeedScaledTrajectorySource(LeafSystem):
 
     def _CalcMotion(self, context: Context, value: AbstractValue) -> None:
         x = context.get_discrete_state(self._path_speed_index).value()
-        tau, sigma = float(x[_TAU]), float(x[_SIGMA])
-        path = self.get_path_state(context).active
-        q, qd, opening = path.motion(tau, speed=sigma)
-        value.set_value((tau, sigma, path, q, qd, opening))
-
-    def _position_velocity(self, context: Context) -> tuple[np.ndarray, np.ndarray]:
-        return self._motion_cache.Eval(context)[3:5]
-
-    def _CalcPosition(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._position_velocity(context)[0])
-
-    def _CalcVelocity(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._position_velocity(context)[1])
+        value.set_value((float(x[_TAU]), float(x[_SIGMA]), self.get_path_state(context).active))
 
     def _CalcState(self, context: Context, output: BasicVector) -> None:
-        q, qd = self._position_velocity(context)
-        output.SetFromVector(np.concatenate([q, qd]))
-
-    def _CalcGripperOpening(self, context: Context, output: BasicVector) -> None:
-        output.SetAtIndex(0, self._motion_cache.Eval(context)[5])
+        output.SetFromVector(
+            np.concatenate(
+                [
+                    context.get_discrete_state(self._position_index).value(),
+                    context.get_discrete_state(self._velocity_index).value(),
+                ]
+            )
+        )
 
     def _CalcGripperClosed(self, context: Context, output: BasicVector) -> None:
         tau, _, path = self._tau_sigma_path(context)

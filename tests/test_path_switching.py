@@ -249,6 +249,12 @@ def test_path_set_before_initialize_is_adopted(routine, alt_loop):
     harness = Harness(routine)
     harness.set_path(alt_loop)
     harness.simulator.Initialize()
+    # From Initialize on, before any update, the command is the adopted path's start.
+    q, qd, opening = alt_loop.motion(0.0, speed=1.0)
+    ports = {"position": q, "velocity": qd, "gripper_opening": [opening]}
+    for name, value in ports.items():
+        output = harness.source.GetOutputPort(name).Eval(harness.source_context)
+        np.testing.assert_array_equal(output, value)
     harness.advance(0.5)
     log = harness.logs()
     assert harness.source.get_active_path(harness.source_context) is alt_loop

@@ -130,13 +130,23 @@ def test_ports_and_feedthrough(source):
         assert not source.HasDirectFeedthrough(0, i)
         assert not source.HasDirectFeedthrough(1, i)
     context = source.CreateDefaultContext()
-    context.SetDiscreteState([1.234, 0.5, 0.0, 0.0])
-    q = source.GetOutputPort("position").Eval(context)
-    qd = source.GetOutputPort("velocity").Eval(context)
-    np.testing.assert_array_equal(source.GetOutputPort("state").Eval(context), np.r_[q, qd])
-    q_nom, qd_nom, _ = source.eval_nominal(1.234)
-    np.testing.assert_array_equal(q, q_nom)
-    np.testing.assert_allclose(qd, 0.5 * qd_nom, rtol=0, atol=1e-12)
+    q_nom, _, _ = source.eval_nominal(0.0)
+    np.testing.assert_array_equal(source.GetOutputPort("position").Eval(context), q_nom)
+
+
+def test_the_command_is_the_path_at_the_path_time_and_speed(source, path):
+    """position, velocity and gripper_opening (kept in the state by the update) are exactly
+    q_nom(tau), q_nom'(tau) sigma and the opening at tau, for the path time and speed shown,
+    through a slow-down, a stop and a resume; ``state`` is position then velocity."""
+    out = simulate(source, lambda t: 1.0 if t < 0.6 else (0.0 if t < 1.2 else 0.4), 2.0)
+    assert np.ptp(out["path_speed"]) == 1.0  # it stopped and ran at full speed
+    for k in range(len(out["t"])):
+        tau, sigma = out["path_time"][k], out["path_speed"][k]
+        q, qd, opening = path.motion(tau, speed=sigma)
+        np.testing.assert_array_equal(out["position"][k], q)
+        np.testing.assert_array_equal(out["velocity"][k], qd)
+        assert out["gripper_opening"][k] == opening
+        np.testing.assert_array_equal(out["state"][k], np.r_[q, qd])
 
 
 def test_half_speed_after_transition(source, path):
