@@ -1,0 +1,75 @@
+"""How much of a verification trial the perception side costs: the most compiling it could give.
+
+Runs the engine's trials (``engine.run_trial``) of the default cell (five cameras, the fused
+surrogate and the world tracker, kinematic arm, 10 s) on two sets of built cells in one
+process, alternating trial by trial:
+
+- real: the cells as the engine builds them;
+- stand-ins: the same cells built with the fused surrogate's heads replaced by an empty array
+  and the world tracker's update by nothing. Nobody is seen, so the zones stay clear and the
+  arm never stops: what is left is the cost of everything but perception (the judge, the
+  trajectory source, the supervisor, the operators, Drake's stepping).
+
+It prints the CPU seconds a trial of each (``time.process_time``: what another process does
+on the other core matters less) and their ratio: the most that making the perception side free
+(e.g. compiled) could speed a trial up. Absolute figures depend on the machine.
+
+    python benchmarks/perception_share.py [--trials 12] [--duration 10]
+"""
+
+import argparse
+import time
+
+import numpy as np
+
+from barrierless.scenario_loading import load_scenario
+from barrierless.systems import fused_surrogate, world_tracker
+from barrierless.verification import engine
+
+_TEXT = "{perception: surrogate, station: {arm: kinematic}}"
+
+
+def _built_cells(spec) -> dict:
+    engine.forget_cells()
+    for slots in range(1, spec.scenario().verification.operators_max + 1):
+        engine.worker_cell(spec.scenario_yaml, slots=slots)
+    return dict(engine._LOCAL.cells)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--trials", type=int, default=12, help="trials of each (default 12)")
+    parser.add_argument("--duration", type=float, default=10.0, help="simulated s per trial")
+    args = parser.parse_args()
+    spec = engine.RunSpec.from_scenario(
+        load_scenario("two_operators", scenario_text=_TEXT), seed=0, duration=args.duration
+    )
+    real = _built_cells(spec)
+    heads, update = fused_surrogate.SurrogateHeads._CalcHeads, world_tracker.WorldTracker._Update
+    empty = np.zeros((0, len(world_tracker.HEAD_COLUMNS)))
+    fused_surrogate.SurrogateHeads._CalcHeads = lambda self, context, out: out.set_value(empty)
+    world_tracker.WorldTracker._Update = lambda self, context, state: None
+    try:
+        stand_ins = _built_cells(spec)  # their events bind the stand-ins when declared
+    finally:
+        fused_surrogate.SurrogateHeads._CalcHeads = heads
+        world_tracker.WorldTracker._Update = update
+    cells = {"real": real, "stand-ins": stand_ins}
+    seconds: dict[str, list[float]] = {name: [] for name in cells}
+    for i in range(args.trials):
+        for name in list(cells)[:: 1 if i % 2 else -1]:
+            engine._LOCAL.cells = cells[name]
+            start = time.process_time()
+            engine.run_trial(spec, i)
+            seconds[name].append(time.process_time() - start)
+    engine.forget_cells()
+    for name, values in seconds.items():
+        print(f"{name:10s} {np.mean(values):.3f} s of CPU a {args.duration:g} s trial")
+    ratio = np.sum(seconds["real"]) / np.sum(seconds["stand-ins"])
+    print(f"real / stand-ins: {ratio:.2f}x (perception's share {1 - 1 / ratio:.0%})")
+
+
+if __name__ == "__main__":
+    main()
