@@ -119,7 +119,8 @@ def main() -> None:
         print(f"saved {len(now)} arrays to {args.file}")
         return
     with np.load(args.file) as saved_file:
-        saved = {key: saved_file[key] for key in saved_file.files}
+        # Only the configurations asked for: a file saved with more is compared in part.
+        saved = {key: saved_file[key] for key in saved_file.files if key.split("/", 1)[0] in names}
     found = _differences(saved, now)
     print(f"{len(now)} arrays compared with {args.file}: {len(found)} differ")
     for line in found:
