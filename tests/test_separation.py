@@ -132,7 +132,9 @@ def test_broad_phase_equals_the_pair_loop_with_one_operator():
             ), step
 
 
-def test_a_tie_goes_to_the_first_operator_as_in_the_pair_loop():
+@pytest.mark.parametrize("scene_phase", [False, True], ids=["python", "scene_graph"])
+def test_a_tie_goes_to_the_first_operator_as_in_the_pair_loop(scene_phase):
+    """By the Python broad phase and by SceneGraph's (open_scene_broad_phase)."""
     rng = np.random.default_rng(3)
     scene = _Scene(rng, robot_frames=2, operators=2)
     # Two operator slots with the same geometry at the same pose: equal distances.
@@ -141,14 +143,18 @@ def test_a_tie_goes_to_the_first_operator_as_in_the_pair_loop():
             scene.scene_graph.ChangeShape(
                 scene.sg_context, scene.sources["operator"], geometry, Sphere(0.1), RigidTransform()
             )
+    if scene_phase:
+        assert _open_scene(scene, rng)
     same = RigidTransform([0.3, 0.1, 0.0])
     for _ in range(20):
         scene.pose("robot", [_random_pose(rng, 0.3) for _ in scene.frames["robot"]])
         scene.pose("operator", [same, same])
         query = scene.query()
-        found = scene.monitor.search(query)
+        found = scene.monitor.search(query, scene.monitor_context)
         assert (found.distance, found.operator) == scene.monitor.reference_separation(query)
         assert found.operator == 0
+        # SceneGraph answers in one call; the Python broad phase queries both tied pairs.
+        assert found.exact_queries == 1 if scene_phase else found.exact_queries >= 2
 
 
 def test_bounds_contain_their_shapes():
@@ -259,25 +265,6 @@ def test_scene_broad_phase_equals_the_pair_loop_on_random_poses():
             ), (scene_index, step)
             assert found.exact_queries == 1
             last = found.distance if step % 7 else 5.0 * rng.random()
-
-
-def test_scene_broad_phase_gives_a_tie_to_the_first_operator():
-    rng = np.random.default_rng(3)
-    scene = _Scene(rng, robot_frames=2, operators=2)
-    for frame in scene.frames["operator"]:
-        for geometry in scene.scene_graph.model_inspector().GetGeometries(frame):
-            scene.scene_graph.ChangeShape(
-                scene.sg_context, scene.sources["operator"], geometry, Sphere(0.1), RigidTransform()
-            )
-    assert _open_scene(scene, rng)
-    same = RigidTransform([0.3, 0.1, 0.0])
-    for _ in range(20):
-        scene.pose("robot", [_random_pose(rng, 0.3) for _ in scene.frames["robot"]])
-        scene.pose("operator", [same, same])
-        query = scene.query()
-        found = scene.monitor.search(query, scene.monitor_context)
-        assert (found.distance, found.operator) == scene.monitor.reference_separation(query)
-        assert found.operator == 0
 
 
 def test_scene_broad_phase_is_not_opened_within_the_clearance():
