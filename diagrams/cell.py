@@ -69,9 +69,11 @@ LOGGED_SIGNALS = (
 # The separation monitor may use SceneGraph's broad phase (CellDiagram.open_judge_broad_phase)
 # if every operator is farther than this from the robot after Initialize. The kinematic arm's
 # plant steps once, at t = 0, with the arm where the trajectory source's first update puts it:
-# at most one control period at the joint speed limits from where it is now, for the UR3 at
-# most 0.008 s x 28.3 rad/s (the limits' sum) x 1 m (beyond any robot point's distance from a
-# joint axis) = 0.23 m (tests/test_separation.py recomputes it from the cell).
+# at most one control period at the joint speed limits from where it is now. A point moves at
+# most dt sum_j v_j r_j, r_j its distance from joint j's axis, which passes through the robot:
+# r_j <= twice the robot's reach from its base. For the UR3: 0.008 s x 28.3 rad/s (the limits'
+# sum) x 2 x 0.79 m = 0.36 m, plus the fingers' millimetres (tests/test_separation.py
+# recomputes it from the cell).
 JUDGE_CLEARANCE_M = 0.5
 
 

@@ -303,8 +303,9 @@ def test_the_cells_judge_clearance_exceeds_one_control_step_of_the_arm():
         for end in (a, b):
             reach = max(reach, np.linalg.norm(end - cell.p_WBase) + radius)
     assert 0.5 < reach < 1.0
-    step = scenario.rates.control_period * np.sum(cell.arm_velocity_limits) * 1.0
-    assert step < JUDGE_CLEARANCE_M
+    # Every joint axis passes through the robot: a point lies within twice the reach of it.
+    step = scenario.rates.control_period * np.sum(cell.arm_velocity_limits) * 2.0 * reach
+    assert step < JUDGE_CLEARANCE_M - 0.1  # the fingers move millimetres a step
 
 
 @pytest.mark.parametrize("start_y", [-2.0, -0.7])
