@@ -8,7 +8,7 @@ five cameras, visibility, detection probability, noisy world positions) is rewri
 arithmetic is numba's, not numpy's (no BLAS, other operation order), so it is not bit-equal:
 the script first checks that on 500 random frames every frame has the same detections and the
 values agree to 1e-9, then times ``heads_of`` alone and whole trials (the engine's, default
-cell, 10 s, CPU seconds, numpy and numba cells alternating in one process).
+cell, 10 s, CPU seconds, numpy's and numba's heads alternating on the same cells).
 
     python benchmarks/numba_surrogate.py [--trials 12]
 """
@@ -33,28 +33,11 @@ _TEXT = "{perception: surrogate, station: {arm: kinematic}}"
 
 
 @numba.njit(cache=False)
-def _kernel(
-    centres,
-    truth,
-    present,
-    draws,
-    noise,
-    R,
-    p,
-    K,
-    size,
-    border,
-    head_radius,
-    vis_edges,
-    border_edges,
-    table,
-    bias,
-    chol,
-    offsets,
-    hb,
-    hs,
-    disc,
-):
+def _kernel(centres, truth, present, draws, noise, offsets, constants):
+    """The heads of one frame-set (numba): per person and camera, projection, visibility,
+    detection draw and noisy world head, as ``SurrogateHeads.heads_of`` computes them."""
+    (R, p, K, size, border, vis_edges, border_edges, table, bias, chol) = constants[:10]
+    head_radius, hb, hs, disc = constants[10:]
     n = centres.shape[0]
     C = R.shape[0]
     out = np.empty((n * C, 9))
@@ -152,55 +135,27 @@ def heads_of_numba(self, truth, seed, frame):
         offsets = np.zeros((self._n, 2))
     centres = truth[:, :3].copy()
     centres[:, 2] -= self._head_radius
-    if not hasattr(self, "_nb"):
-        R = np.stack([c[1][:3, :3] for c in self._cameras])
-        p = np.stack([c[1][:3, 3] for c in self._cameras])
-        K = np.stack([c[0] for c in self._cameras])
-        size = np.array([c[3] for c in self._cameras], float)
-        border = np.array([c[4] for c in self._cameras], float)
+    if not hasattr(self, "_numba_constants"):
         ve, be, tab = self._stats._arrays
-        self._nb = (
-            R,
-            p,
-            K,
-            size,
-            border,
+        self._numba_constants = (
+            np.stack([c[1][:3, :3] for c in self._cameras]),  # R_CW
+            np.stack([c[1][:3, 3] for c in self._cameras]),  # p_CW
+            np.stack([c[0] for c in self._cameras]),  # K
+            np.array([c[3] for c in self._cameras], float),  # (width, height)
+            np.array([c[4] for c in self._cameras], float),  # border band
             np.asarray(ve, float),
             np.asarray(be, float),
             np.asarray(tab, float),
             np.asarray(self._bias, float),
             self._chol,
+            self._head_radius,
+            self._stats.height_bias_m,
+            self._stats.height_sigma_m,
+            _DISC,
         )
-    R, p, K, size, border, ve, be, tab, bias, chol = self._nb
     return _kernel(
-        centres,
-        truth,
-        present,
-        draws,
-        noise,
-        R,
-        p,
-        K,
-        size,
-        border,
-        self._head_radius,
-        ve,
-        be,
-        tab,
-        bias,
-        chol,
-        np.asarray(offsets, float),
-        self._stats.height_bias_m,
-        self._stats.height_sigma_m,
-        _DISC,
+        centres, truth, present, draws, noise, np.asarray(offsets, float), self._numba_constants
     )
-
-
-def _cells(spec) -> dict:
-    engine.forget_cells()
-    for slots in range(1, spec.scenario().verification.operators_max + 1):
-        engine.worker_cell(spec.scenario_yaml, slots=slots)
-    return dict(engine._LOCAL.cells)
 
 
 def main() -> None:
@@ -212,7 +167,8 @@ def main() -> None:
     spec = engine.RunSpec.from_scenario(
         load_scenario("two_operators", scenario_text=_TEXT), seed=0, duration=10.0
     )
-    cells = _cells(spec)
+    for slots in range(1, spec.scenario().verification.operators_max + 1):
+        engine.worker_cell(spec.scenario_yaml, slots=slots)  # built before the timing
     surrogate = engine.worker_cell(spec.scenario_yaml, slots=3).runner.cell.controller
     surrogate = surrogate.GetSubsystemByName("perception_surrogate")
     rng = np.random.default_rng(0)
@@ -249,7 +205,6 @@ def main() -> None:
                 fused_surrogate.SurrogateHeads.heads_of = (
                     numpy_heads if name == "numpy" else heads_of_numba
                 )
-                engine._LOCAL.cells = cells
                 start = time.process_time()
                 engine.run_trial(spec, i)
                 seconds[name].append(time.process_time() - start)

@@ -5,8 +5,9 @@ surrogate and the world tracker, kinematic arm, 10 s) on two sets of built cells
 process, alternating trial by trial:
 
 - real: the cells as the engine builds them;
-- stand-ins: the same cells built with the fused surrogate's heads replaced by an empty array
-  and the world tracker's update by nothing. Nobody is seen, so the zones stay clear and the
+- stand-ins: the same cells with the fused surrogate's heads replaced by an empty array and
+  the world tracker's step by keeping its state (the systems' callbacks still run: reading
+  their ports and state costs what it did). Nobody is seen, so the zones stay clear and the
   arm never stops: what is left is the cost of everything but perception (the judge, the
   trajectory source, the supervisor, the operators, Drake's stepping).
 
@@ -29,13 +30,6 @@ from barrierless.verification import engine
 _TEXT = "{perception: surrogate, station: {arm: kinematic}}"
 
 
-def _built_cells(spec) -> dict:
-    engine.forget_cells()
-    for slots in range(1, spec.scenario().verification.operators_max + 1):
-        engine.worker_cell(spec.scenario_yaml, slots=slots)
-    return dict(engine._LOCAL.cells)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -46,25 +40,24 @@ def main() -> None:
     spec = engine.RunSpec.from_scenario(
         load_scenario("two_operators", scenario_text=_TEXT), seed=0, duration=args.duration
     )
-    real = _built_cells(spec)
-    heads, update = fused_surrogate.SurrogateHeads._CalcHeads, world_tracker.WorldTracker._Update
+    for slots in range(1, spec.scenario().verification.operators_max + 1):
+        engine.worker_cell(spec.scenario_yaml, slots=slots)  # built before the timing
     empty = np.zeros((0, len(world_tracker.HEAD_COLUMNS)))
-    fused_surrogate.SurrogateHeads._CalcHeads = lambda self, context, out: out.set_value(empty)
-    world_tracker.WorldTracker._Update = lambda self, context, state: None
+    real = (fused_surrogate.SurrogateHeads.heads_of, world_tracker.world_step)
+    stand_ins = (lambda self, truth, seed, frame: empty, lambda previous, *args: previous)
+    seconds: dict[str, list[float]] = {"real": [], "stand-ins": []}
     try:
-        stand_ins = _built_cells(spec)  # their events bind the stand-ins when declared
+        for i in range(args.trials):
+            for name in list(seconds)[:: 1 if i % 2 else -1]:
+                heads, step = real if name == "real" else stand_ins
+                # Both are looked up when called: the same built cells run either.
+                fused_surrogate.SurrogateHeads.heads_of, world_tracker.world_step = heads, step
+                start = time.process_time()
+                engine.run_trial(spec, i)
+                seconds[name].append(time.process_time() - start)
     finally:
-        fused_surrogate.SurrogateHeads._CalcHeads = heads
-        world_tracker.WorldTracker._Update = update
-    cells = {"real": real, "stand-ins": stand_ins}
-    seconds: dict[str, list[float]] = {name: [] for name in cells}
-    for i in range(args.trials):
-        for name in list(cells)[:: 1 if i % 2 else -1]:
-            engine._LOCAL.cells = cells[name]
-            start = time.process_time()
-            engine.run_trial(spec, i)
-            seconds[name].append(time.process_time() - start)
-    engine.forget_cells()
+        fused_surrogate.SurrogateHeads.heads_of, world_tracker.world_step = real
+        engine.forget_cells()
     for name, values in seconds.items():
         print(f"{name:10s} {np.mean(values):.3f} s of CPU a {args.duration:g} s trial")
     ratio = np.sum(seconds["real"]) / np.sum(seconds["stand-ins"])
