@@ -95,20 +95,9 @@ def _kernel(centres, truth, present, draws, noise, offsets, constants):
             b = min(max(b, 0), nb)
             if not draws[i, c] < table[a, b]:
                 continue
-            out[k, 0] = (
-                truth[i, 0]
-                + bias[0]
-                + chol[0, 0] * noise[i, c, 0]
-                + chol[0, 1] * noise[i, c, 1]
-                + offsets[i, 0]
-            )
-            out[k, 1] = (
-                truth[i, 1]
-                + bias[1]
-                + chol[1, 0] * noise[i, c, 0]
-                + chol[1, 1] * noise[i, c, 1]
-                + offsets[i, 1]
-            )
+            for d in range(2):  # x, y
+                error = chol[d, 0] * noise[i, c, 0] + chol[d, 1] * noise[i, c, 1]
+                out[k, d] = truth[i, d] + bias[d] + error + offsets[i, d]
             out[k, 2] = truth[i, 2] + hb + hs * noise[i, c, 2]
             out[k, 3] = 1.0
             out[k, 4] = c
