@@ -37,6 +37,12 @@ violations_by_phase.png.
 
 --replay DIR INDEX writes the simulate report of trial INDEX of the run in DIR (summary.json,
 separation.png, speed_scale.png, log.npz, scenario.yaml, replay.html) to DIR/replay_INDEX/.
+
+--compare DIR_A DIR_B compares two runs trial by trial: runs with the same seed and
+verification block draw the same walkers for every index, so their verdicts pair up (another
+code version, perception, zones or C). Per property: violated in both, in A only, in B only, and
+McNemar's exact test; the least separation's paired differences B - A and their Wilcoxon test.
+Written to DIR_B/compare_<DIR_A's name>.json as well.
 """
 
 EPILOG = """\
@@ -47,6 +53,7 @@ examples:
   barrierless verify --scenario two_operators --trials 200 --seed 1 --out out/verify_dask \\
       --scheduler tcp://127.0.0.1:8786
   barrierless verify --replay out/verify 17
+  barrierless verify --compare out/verify out/verify_c09
 """
 
 
@@ -128,6 +135,14 @@ def add_verify_parser(sub) -> None:
         help="write the simulate report (replay.html included) of trial INDEX of the run in DIR",
     )
     p.add_argument("--no-replay-html", action="store_true", help="with --replay: skip replay.html")
+    p.add_argument(
+        "--compare",
+        nargs=2,
+        metavar=("DIR_A", "DIR_B"),
+        help="compare two runs trial by trial (the same seed and verification block pair their "
+        "trials): per property both / A only / B only with McNemar's test, least-separation "
+        "differences",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_verify)
 
@@ -189,10 +204,37 @@ def _replay(args) -> int:
     return 0
 
 
+def _compare(args) -> int:
+    from barrierless.verification.compare import compare_runs, format_comparison
+    from barrierless.verification.engine import RESULTS_FILE, load_run, read_results
+
+    folders = [pathlib.Path(folder) for folder in args.compare]
+    results = []
+    for folder in folders:
+        load_run(folder)  # a verification run folder, or a clear error
+        found = read_results(folder / RESULTS_FILE)
+        if not found:
+            raise ScenarioError(str(folder / RESULTS_FILE), "trials", 0, "holds no trial yet")
+        results.append(found)
+    try:
+        comparison = compare_runs(*results)
+    except ValueError as e:
+        raise ScenarioError("command line", "compare", args.compare, str(e)) from None
+    for line in format_comparison(comparison, str(folders[0]), str(folders[1])):
+        print(line)
+    target = folders[1] / f"compare_{folders[0].resolve().name}.json"
+    record = {"a": str(folders[0]), "b": str(folders[1])} | comparison
+    target.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"  written to {target}")
+    return 0
+
+
 def cmd_verify(args) -> int:
     """`barrierless verify` (see DESCRIPTION)."""
     if args.replay is not None:
         return _replay(args)
+    if args.compare is not None:
+        return _compare(args)
     if args.out is None:
         raise ScenarioError("command line", "out", None, "is required (the run folder)")
     from barrierless.verification.engine import PRIMARY_PROPERTY, RunSpec, run_verification
