@@ -11,9 +11,19 @@ values agree to 1e-9, then times ``heads_of`` alone and whole trials (the engine
 cell, 10 s, CPU seconds, numpy's and numba's heads alternating on the same cells).
 
     python benchmarks/numba_surrogate.py [--trials 12]
+
+``--paired RUN_DIR OUT`` instead reruns every trial of the verification run in RUN_DIR with the
+numba heads into the run folder OUT (its ``run.json`` and ``scenario.yaml`` copied, results
+appended to ``OUT/trials.jsonl`` a line at a time), for ``barrierless verify --compare RUN_DIR
+OUT``; ``--part K --parts P`` runs the indices K, K + P, ... only, so that P processes share
+the work (start them with the same OUT).
 """
 
 import argparse
+import json
+import os
+import pathlib
+import shutil
 import sys
 import time
 
@@ -147,12 +157,43 @@ def heads_of_numba(self, truth, seed, frame):
     )
 
 
+def _paired_run(run: pathlib.Path, out: pathlib.Path, *, part: int, parts: int) -> None:
+    """Reruns the trials of ``run`` (indices part, part + parts, ...) with the numba heads."""
+    spec = engine.load_run(run)
+    indices = sorted(engine.read_results(run / engine.RESULTS_FILE))[part::parts]
+    out.mkdir(parents=True, exist_ok=True)
+    for name in (engine.RUN_FILE, "scenario.yaml"):
+        if (run / name).exists() and not (out / name).exists():
+            shutil.copy(run / name, out / name)
+    done = set(engine.read_results(out / engine.RESULTS_FILE))
+    fused_surrogate.SurrogateHeads.heads_of = heads_of_numba
+    start = time.perf_counter()
+    # One write per line with O_APPEND: parts running side by side do not interleave lines.
+    results = os.open(out / engine.RESULTS_FILE, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        for index in indices:
+            if index not in done:
+                result = engine.run_trial(spec, index)
+                os.write(results, (json.dumps(result) + "\n").encode())
+    finally:
+        os.close(results)
+    print(f"{len(indices)} trials of {run} into {out} in {time.perf_counter() - start:.0f} s")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--trials", type=int, default=12, help="trials of each (default 12)")
+    parser.add_argument("--paired", nargs=2, metavar=("RUN_DIR", "OUT"), help="rerun a run")
+    parser.add_argument("--part", type=int, default=0, help="with --paired: this part (0..P-1)")
+    parser.add_argument("--parts", type=int, default=1, help="with --paired: parts (default 1)")
     args = parser.parse_args()
+    if args.paired:
+        if not 0 <= args.part < args.parts:
+            parser.error(f"--part={args.part} must lie in 0..--parts-1 ({args.parts - 1})")
+        _paired_run(*map(pathlib.Path, args.paired), part=args.part, parts=args.parts)
+        return
     spec = engine.RunSpec.from_scenario(
         load_scenario("two_operators", scenario_text=_TEXT), seed=0, duration=10.0
     )
