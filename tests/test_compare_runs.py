@@ -58,6 +58,14 @@ def test_discordant_trials_are_counted_and_tested():
     assert mcnemar_exact_p(0, 10) < 0.01
 
 
+def test_a_property_one_run_did_not_judge_is_left_out():
+    a = _run([_result(i) for i in range(4)])
+    b = _run([_result(i) for i in range(4)])
+    for row in b.values():
+        del row["verdict"]["violations"]["stop_time"]
+    assert list(compare_runs(a, b)["properties"]) == [p for p in PROPERTIES if p != "stop_time"]
+
+
 def test_least_separation_differences():
     rng = np.random.default_rng(1)
     base = rng.uniform(0.1, 0.5, 30)

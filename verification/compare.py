@@ -60,7 +60,7 @@ def compare_runs(results_a: dict[int, dict], results_b: dict[int, dict]) -> dict
 
     Returns:
         A JSON-ready dict: ``trials`` (the counts of ``paired_trials``), ``properties``
-        (per property: ``a``, ``b``, ``both``, ``only_a``, ``only_b``, ``mcnemar_p``, and the
+        (per property both runs judged: ``a``, ``b``, ``both``, ``only_a``, ``only_b``, ``mcnemar_p``, and the
         first ``examples`` of each discordant kind), ``min_separation`` (paired differences
         B - A: ``equal``, ``median_m``, ``mean_m``, ``max_abs_m``, ``wilcoxon_p``, the
         ``largest`` few with their indices).
@@ -76,7 +76,17 @@ def compare_runs(results_a: dict[int, dict], results_b: dict[int, dict]) -> dict
             "sampler settings (the verification block), so their trials cannot be paired"
         )
     properties = {}
-    for p in PROPERTIES:
+    # The properties both runs judged (a run of an older version may lack one).
+    judged = [
+        p
+        for p in PROPERTIES
+        if all(
+            p in results[i]["verdict"]["violations"]
+            for results in (results_a, results_b)
+            for i in paired
+        )
+    ]
+    for p in judged:
         a = np.array([bool(results_a[i]["verdict"]["violations"][p]) for i in paired])
         b = np.array([bool(results_b[i]["verdict"]["violations"][p]) for i in paired])
         only_a = [i for i, x, y in zip(paired, a, b, strict=True) if x and not y]
