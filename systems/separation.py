@@ -317,7 +317,10 @@ class SeparationMonitor(LeafSystem):
         if len(candidates) != len(self._pairs) or any(
             pair not in self._pair_of_ids for pair in candidates
         ):
-            # Not exactly the monitor's pairs (a geometry without a proximity role?): undo.
+            # Not exactly the monitor's pairs (a geometry without a proximity role?): filter
+            # the operator-robot pairs again, which is what a plant step must not see. The
+            # other pairs stay excluded until the Context is reset; nothing in the cell but
+            # this monitor asks for distances or contact between them.
             scene_graph.collision_filter_manager(scene_context).Apply(
                 CollisionFilterDeclaration().ExcludeBetween(robot, operators)
             )

@@ -47,7 +47,7 @@ class _Scene:
     """A SceneGraph with a 'robot' and 'operator' source of random primitives on random frames,
     their frame poses fixed on the pose ports, and a SeparationMonitor on the query port."""
 
-    def __init__(self, rng, *, robot_frames=5, operators=3):
+    def __init__(self, rng, *, robot_frames=5, operators=3, slots_reversed=False):
         builder = DiagramBuilder()
         self.scene_graph = builder.AddSystem(SceneGraph())
         self.sources, self.frames = {}, {}
@@ -68,7 +68,8 @@ class _Scene:
                 (robot_ids.extend if name == "robot" else operator_ids.append)(ids)
         self.monitor = builder.AddSystem(
             SeparationMonitor(
-                operator_geometry_ids=operator_ids,
+                # Reversed: slot 0 holds the geometry registered last (highest ids).
+                operator_geometry_ids=operator_ids[::-1] if slots_reversed else operator_ids,
                 robot_geometry_ids=robot_ids,
                 update_period=0.008,
             )
@@ -134,9 +135,11 @@ def test_broad_phase_equals_the_pair_loop_with_one_operator():
 
 @pytest.mark.parametrize("scene_phase", [False, True], ids=["python", "scene_graph"])
 def test_a_tie_goes_to_the_first_operator_as_in_the_pair_loop(scene_phase):
-    """By the Python broad phase and by SceneGraph's (open_scene_broad_phase)."""
+    """By the Python broad phase and by SceneGraph's (open_scene_broad_phase). The slots are
+    given in reverse registration order, so that SceneGraph's own order of the tied pairs is
+    not the reference's: the tie rule, not the query's order, must pick slot 0."""
     rng = np.random.default_rng(3)
-    scene = _Scene(rng, robot_frames=2, operators=2)
+    scene = _Scene(rng, robot_frames=2, operators=2, slots_reversed=True)
     # Two operator slots with the same geometry at the same pose: equal distances.
     for frame in scene.frames["operator"]:
         for geometry in scene.scene_graph.model_inspector().GetGeometries(frame):
