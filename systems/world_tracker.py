@@ -1,8 +1,11 @@
 """The world tracker: one track per person across several cameras, in world coordinates.
 
-The core (:func:`fuse_heads`, :func:`world_step`, :func:`reported_world_tracks`) is pure numpy /
-filterpy / scipy; :class:`WorldTracker` wraps it in a LeafSystem whose tracks live in the
-Context's abstract state. Its settings are :class:`barrierless.scenario.WorldTrackerConfig`.
+The core (:func:`fuse_heads`, :func:`world_step`, :func:`reported_world_tracks`, and the
+tracks' filter in :mod:`barrierless.systems.world_filter`) is plain Python on floats, with
+scipy's assignment solver where tracks compete for measurements (a frame-set's few heads and
+tracks left numpy's per-call cost most of the work); :class:`WorldTracker` wraps it in a
+LeafSystem whose tracks live in the Context's abstract state. Its settings are
+:class:`barrierless.scenario.WorldTrackerConfig`.
 
 Per frame-set (one instant, every camera):
 
@@ -13,7 +16,8 @@ Per frame-set (one instant, every camera):
    position of its head-shaped heads (of those whose depth was read when none is, of all its
    heads when none was), and the set of cameras that saw it.
 2. **Predict** every track with a constant-velocity Kalman filter (state ``[x, y, vx, vy]``,
-   m and m/s, white-noise acceleration ``acceleration_sigma``).
+   m and m/s, white-noise acceleration ``acceleration_sigma``, measurement noise
+   ``measurement_sigma``; :mod:`barrierless.systems.world_filter`).
 3. **Associate** (Hungarian, scipy) measurements with tracks: a track missed for at most
    ``max_age`` frames is matched within ``gating`` of its prediction; a *held* track (see
    below) within ``gating + human_speed * time lost`` of where it was last seen, except that a
@@ -43,19 +47,20 @@ otherwise).
 from __future__ import annotations
 
 import dataclasses
+import math
+from typing import NamedTuple
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict
-from filterpy.kalman import update as kf_update
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 from scipy.optimize import linear_sum_assignment
 
 from barrierless.scenario import WorldTrackerConfig
+from barrierless.systems import world_filter
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import EMPTY_SLOT, NOMINAL_HEIGHT, assign_slots
-from barrierless.systems.tracker import motion_model
+from barrierless.systems.world_filter import WorldTrack
 
 # Columns of the world heads array (M, 9) of all cameras of one instant. ``measured``: the depth
 # gave the head's crown; ``head_shaped``: that depth also fitted an upright head ellipsoid (a
@@ -63,8 +68,6 @@ from barrierless.systems.tracker import motion_model
 HEAD_COLUMNS = ("x", "y", "height", "measured", "camera", "u", "v", "score", "head_shaped")
 # Columns of the reported world tracks array (N, 8).
 WORLD_TRACK_COLUMNS = ("track_id", "x", "y", "height", "predicted", "held", "vx", "vy")
-# Measurement matrix: the filter observes [x, y] of [x, y, vx, vy].
-_H = np.hstack([np.eye(2), np.zeros((2, 2))])
 # Directions of the samples around a measurement that the edge test checks.
 _EDGE_DIRECTIONS = np.array(
     [[np.cos(a), np.sin(a)] for a in np.linspace(0.0, 2 * np.pi, 8, endpoint=False)]
@@ -105,35 +108,38 @@ class CameraFootprint:
         )
 
 
-@dataclasses.dataclass(frozen=True)
-class WorldTrack:
-    """One tracked person.
+class Measurement(NamedTuple):
+    """One person's heads of one instant (:func:`fuse_heads`).
 
     Attributes:
-        id: the track's identity (never re-used within one WorldTrackerState's history).
-        mean: Kalman state mean [x, y, vx, vy], m and m/s.
-        covariance: (4, 4).
-        hits: frames in which the track was matched (the creating one counts).
-        time_since_update: consecutive frames without a match.
-        height: last measured crown height, m (NaN: never measured).
-        seen_xy: where the track was last matched, m.
-        cameras: cameras that saw it in its latest matched frame (a sorted tuple of indices).
-        head_hits: matches that were not a measured head whose depth fitted no head shape
-            (see :func:`is_confirmed`).
-        entered: it started at the edge of the covered area (:func:`at_edge`), where a person
-            walks in; a track that started inside may be a false positive (see :func:`holds`).
+        x, y: where the best reads put it (head-shaped fits, else crowns, else rays), m.
+        height: mean crown height of the heads whose depth was read (NaN if none), m.
+        measured: some camera's depth gave its crown.
+        not_head_shaped: some camera read its crown and none fitted a head shape to it.
+        cameras: the cameras that saw it (a sorted tuple).
+        rows: its rows in the heads array, sorted.
     """
 
-    id: int
-    mean: np.ndarray
-    covariance: np.ndarray
-    hits: int = 1
-    time_since_update: int = 0
-    height: float = float("nan")
-    seen_xy: np.ndarray | None = None
-    cameras: tuple[int, ...] = ()
-    head_hits: int = 1
-    entered: bool = True
+    x: float
+    y: float
+    height: float
+    measured: bool
+    not_head_shaped: bool
+    cameras: tuple[int, ...]
+    rows: tuple[int, ...]
+
+    @property
+    def xy(self) -> np.ndarray:
+        """(2,) [x, y], m."""
+        return np.array([self.x, self.y])
+
+
+def _mean(values: list[float]) -> float:
+    # In order, as numpy's mean of a few values (Python's sum() compensates from 3.12 on).
+    total = 0.0
+    for value in values:
+        total += value
+    return total / len(values)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,7 +213,7 @@ def _as_heads(heads: np.ndarray) -> np.ndarray:
     return array
 
 
-def fuse_heads(heads: np.ndarray, merge_radius: float) -> list[dict]:
+def fuse_heads(heads: np.ndarray, merge_radius: float) -> list[Measurement]:
     """Groups the heads of all cameras of one instant into one measurement per person.
 
     Args:
@@ -215,43 +221,47 @@ def fuse_heads(heads: np.ndarray, merge_radius: float) -> list[dict]:
         merge_radius: heads of different cameras closer than this are one person, m.
 
     Returns:
-        One dict per group: ``xy`` (2,), ``height`` (NaN if no depth was read), ``measured``,
-        ``not_head_shaped`` (some camera read its crown and none fitted a head shape to it),
-        ``cameras`` (sorted tuple) and ``rows`` (indices into ``heads``).
+        One :class:`Measurement` per group, in the order the groups were founded.
     """
-    heads = _as_heads(heads)
+    rows = _as_heads(heads).tolist()
     # The most confident heads found the groups first; ties keep the input order.
-    order = np.argsort(-heads[:, 7], kind="stable")
+    order = sorted(range(len(rows)), key=lambda i: -rows[i][7])
     groups: list[list[int]] = []
+    cameras_of: list[set[float]] = []
     for i in order:
-        camera = int(heads[i, 4])
-        best, best_distance = None, merge_radius
+        x, y, camera = rows[i][0], rows[i][1], rows[i][4]
+        best, best_distance = -1, merge_radius
         for g, members in enumerate(groups):
-            if any(int(heads[j, 4]) == camera for j in members):
+            if camera in cameras_of[g]:
                 continue
-            distance = float(np.linalg.norm(heads[members, :2].mean(axis=0) - heads[i, :2]))
+            dx = _mean([rows[j][0] for j in members]) - x
+            dy = _mean([rows[j][1] for j in members]) - y
+            distance = math.sqrt(dx * dx + dy * dy)
             if distance <= best_distance:
                 best, best_distance = g, distance
-        if best is None:
-            groups.append([int(i)])
+        if best < 0:
+            groups.append([i])
+            cameras_of.append({camera})
         else:
-            groups[best].append(int(i))
+            groups[best].append(i)
+            cameras_of[best].add(camera)
     measurements = []
     for members in groups:
-        rows = np.array(sorted(members))
-        read = rows[heads[rows, 3] > 0.5]
-        shaped = read[heads[read, 8] > 0.5]
+        members = sorted(members)
+        read = [j for j in members if rows[j][3] > 0.5]
+        shaped = [j for j in read if rows[j][8] > 0.5]
         # Placed where the best reads put it: head-shaped fits, else crowns, else rays.
-        used = shaped if len(shaped) else read if len(read) else rows
+        used = shaped if shaped else read if read else members
         measurements.append(
-            {
-                "xy": heads[used, :2].mean(axis=0),
-                "height": float(heads[read, 2].mean()) if len(read) else float("nan"),
-                "measured": bool(len(read)),
-                "not_head_shaped": bool(len(read)) and not bool((heads[rows, 8] > 0.5).any()),
-                "cameras": tuple(sorted({int(c) for c in heads[rows, 4]})),
-                "rows": rows,
-            }
+            Measurement(
+                x=_mean([rows[j][0] for j in used]),
+                y=_mean([rows[j][1] for j in used]),
+                height=_mean([rows[j][2] for j in read]) if read else math.nan,
+                measured=bool(read),
+                not_head_shaped=bool(read) and not any(rows[j][8] > 0.5 for j in members),
+                cameras=tuple(sorted({int(rows[j][4]) for j in members})),
+                rows=tuple(members),
+            )
         )
     return measurements
 
@@ -274,14 +284,19 @@ def at_edge(xy: np.ndarray, height: float, cell: CellGeometry, margin: float) ->
 def reported_xy(track: WorldTrack, cell: CellGeometry) -> np.ndarray:
     """Where a track is reported: its measurement when matched; when missed, the nearer to the
     robot base of where it was last seen and its prediction (the lost-track rule)."""
-    if track.time_since_update == 0 or track.seen_xy is None:
-        return track.seen_xy if track.seen_xy is not None else track.mean[:2]
-    candidates = (track.seen_xy, track.mean[:2])
-    return min(candidates, key=lambda p: float(np.linalg.norm(p - cell.p_WBase_xy)))
+    bx, by = cell.p_WBase_xy.tolist()
+    return np.array(_reported(track, bx, by))
 
 
-def _inside(xy: np.ndarray, cell: CellGeometry) -> bool:
-    return float(np.linalg.norm(np.asarray(xy) - cell.p_WBase_xy)) <= cell.protective_radius
+def _reported(track: WorldTrack, bx: float, by: float) -> tuple[float, float]:
+    if track.seen is None:
+        return track.x[0], track.x[1]
+    if track.time_since_update == 0:
+        return track.seen
+    (sx, sy), (px, py) = track.seen, track.x[:2]
+    # The nearer of the two; a tie keeps where it was seen.
+    seen_far = math.hypot(sx - bx, sy - by) > math.hypot(px - bx, py - by)
+    return (px, py) if seen_far else (sx, sy)
 
 
 def world_step(
@@ -309,22 +324,10 @@ def world_step(
     if not dt > 0:
         raise ValueError(f"dt={dt!r} must be > 0")
     measurements = fuse_heads(heads, config.merge_radius)
-    F, Q = motion_model(dt, config.acceleration_sigma)
-    R = config.measurement_sigma**2 * np.eye(2)
-    tracks = []
-    for track in state.tracks:
-        mean, covariance = kf_predict(track.mean, track.covariance, F, Q)
-        tracks.append(
-            dataclasses.replace(
-                track,
-                mean=mean,
-                covariance=covariance,
-                time_since_update=track.time_since_update + 1,
-            )
-        )
+    q = world_filter.process_noise(dt, config.acceleration_sigma)
+    tracks = [world_filter.predict(track, dt, q) for track in state.tracks]
+    gating = config.gating
 
-    big = 1e6 * (1.0 + config.gating)
-    cost = np.full((len(tracks), len(measurements)), big)
     # Whether a measurement lies at the edge of the covered area, asked only where it matters
     # (reviving a held track, starting a new one): a pure function, computed once if at all.
     edges: dict[int, bool] = {}
@@ -332,51 +335,54 @@ def world_step(
     def edge(k: int) -> bool:
         if k not in edges:
             m = measurements[k]
-            edges[k] = at_edge(m["xy"], m["height"], cell, config.entry_margin)
+            edges[k] = at_edge(np.array([m.x, m.y]), m.height, cell, config.entry_margin)
         return edges[k]
 
+    candidates = []  # (track, measurement, cost) within the gates
     for i, track in enumerate(tracks):
         # time_since_update counts this frame: a track matched last frame has 1.
-        missed = track.time_since_update - 1
-        held = missed > config.max_age
+        held = track.time_since_update - 1 > config.max_age
+        if not held:
+            px, py = track.x[0], track.x[1]
+            # A track not yet reported comes last: a person already followed keeps his
+            # measurement against a duplicate started beside him.
+            extra = 0.0 if is_confirmed(track, config) else 2 * gating
+            for k, m in enumerate(measurements):
+                d = math.hypot(px - m.x, py - m.y)
+                if d <= gating:
+                    candidates.append((i, k, d + extra))
+            continue
+        (sx, sy) = track.seen
+        reach = gating + cell.human_speed * track.time_since_update * dt
         for k, m in enumerate(measurements):
-            if not held:
-                d = float(np.linalg.norm(track.mean[:2] - m["xy"]))
-                if d <= config.gating:
-                    # A track not yet reported comes last: a person already followed keeps
-                    # his measurement against a duplicate started beside him.
-                    cost[i, k] = d if is_confirmed(track, config) else d + 2 * config.gating
-                continue
-            d = float(np.linalg.norm(track.seen_xy - m["xy"]))
-            reach = config.gating + cell.human_speed * track.time_since_update * dt
-            if d <= config.gating or (d <= reach and not edge(k)):
+            d = math.hypot(sx - m.x, sy - m.y)
+            if d <= gating or (d <= reach and not edge(k)):
                 # Behind every track that is still followed: reviving comes second.
-                cost[i, k] = d + config.gating
-    matches = []
-    if cost.size:
-        rows, cols = linear_sum_assignment(cost)
-        matches = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < big]
+                candidates.append((i, k, d + gating))
+    matches = _assign(candidates, len(tracks), len(measurements), gating)
 
+    r = config.measurement_sigma**2
     matched_measurements = set()
     for i, k in matches:
         m = measurements[k]
         track = tracks[i]
         if track.time_since_update - 1 > config.max_age:
             # A held track seen again: restart its filter where it is now.
-            mean = np.array([m["xy"][0], m["xy"][1], 0.0, 0.0])
-            covariance = _initial_covariance(config, dt)
+            mean, p = (
+                (m.x, m.y, 0.0, 0.0),
+                world_filter.initial_covariance(config.measurement_sigma, config.gating, dt),
+            )
         else:
-            mean, covariance = kf_update(track.mean, track.covariance, m["xy"], R, _H)
-        tracks[i] = dataclasses.replace(
-            track,
-            mean=mean,
-            covariance=covariance,
+            mean, p = world_filter.update(track.x, track.p, m.x, m.y, r)
+        tracks[i] = track._replace(
+            x=mean,
+            p=p,
             hits=track.hits + 1,
             time_since_update=0,
-            height=m["height"] if m["measured"] else track.height,
-            seen_xy=np.asarray(m["xy"], dtype=float).copy(),
-            cameras=m["cameras"],
-            head_hits=track.head_hits + (0 if m["not_head_shaped"] else 1),
+            height=m.height if m.measured else track.height,
+            seen=(m.x, m.y),
+            cameras=m.cameras,
+            head_hits=track.head_hits + (0 if m.not_head_shaped else 1),
         )
         matched_measurements.add(k)
 
@@ -387,28 +393,52 @@ def world_step(
         tracks.append(
             WorldTrack(
                 id=next_id,
-                mean=np.array([m["xy"][0], m["xy"][1], 0.0, 0.0]),
-                covariance=_initial_covariance(config, dt),
-                height=m["height"],
-                seen_xy=np.asarray(m["xy"], dtype=float).copy(),
-                cameras=m["cameras"],
-                head_hits=0 if m["not_head_shaped"] else 1,
+                x=(m.x, m.y, 0.0, 0.0),
+                p=world_filter.initial_covariance(config.measurement_sigma, config.gating, dt),
+                height=m.height,
+                seen=(m.x, m.y),
+                cameras=m.cameras,
+                head_hits=0 if m.not_head_shaped else 1,
                 entered=edge(k),
             )
         )
         next_id += 1
 
     kept = []
+    bx, by = cell.p_WBase_xy.tolist()
     for track in tracks:
         missed = track.time_since_update
         if missed <= config.max_age:
             kept.append(track)
-        elif holds(track, config, dt) and _inside(reported_xy(track, cell), cell):
-            if missed * dt <= config.lost_timeout:
+        elif holds(track, config, dt) and missed * dt <= config.lost_timeout:
+            x, y = _reported(track, bx, by)
+            if math.hypot(x - bx, y - by) <= cell.protective_radius:
                 kept.append(track)
-    ids = np.array([t.id for t in kept if is_confirmed(t, config)], dtype=np.int64)
-    slot_ids = assign_slots(state.slot_ids, ids)
+    ids = [t.id for t in kept if is_confirmed(t, config)]
+    placed = {int(i) for i in state.slot_ids.tolist() if i != EMPTY_SLOT}
+    if placed == set(ids):
+        slot_ids = state.slot_ids  # every reported track in its slot, as before (never changed)
+    else:
+        slot_ids = assign_slots(state.slot_ids, np.array(ids, dtype=np.int64))
     return WorldTrackerState(tracks=kept, next_id=next_id, slot_ids=slot_ids)
+
+
+def _assign(
+    candidates: list[tuple[int, int, float]], n_tracks: int, n_measurements: int, gating: float
+) -> list[tuple[int, int]]:
+    """The (track, measurement) pairs of the Hungarian assignment (scipy) over the gated pairs.
+    Where no two candidates share a track or a measurement, that is all of them (an assignment
+    of the most pairs); only where they compete is the solver asked."""
+    tracks_used = {i for i, _, _ in candidates}
+    measurements_used = {k for _, k, _ in candidates}
+    if len(tracks_used) == len(candidates) == len(measurements_used):
+        return sorted((i, k) for i, k, _ in candidates)
+    big = 1e6 * (1.0 + gating)
+    cost = np.full((n_tracks, n_measurements), big)
+    for i, k, c in candidates:
+        cost[i, k] = c
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < big]
 
 
 def is_confirmed(track: WorldTrack, config: WorldTrackerConfig) -> bool:
@@ -431,37 +461,31 @@ def holds(track: WorldTrack, config: WorldTrackerConfig, dt: float) -> bool:
     return track.entered or track.hits * dt >= config.interior_hold_after - 1e-9
 
 
-def _initial_covariance(config: WorldTrackerConfig, dt: float) -> np.ndarray:
-    # A new track's velocity may be anything the gate lets through.
-    position_variance = config.measurement_sigma**2
-    velocity_variance = (config.gating / dt) ** 2
-    return np.diag([position_variance, position_variance, velocity_variance, velocity_variance])
-
-
 def reported_world_tracks(
     state: WorldTrackerState, config: WorldTrackerConfig, cell: CellGeometry
 ) -> np.ndarray:
     """(N, 8) :data:`WORLD_TRACK_COLUMNS` of the confirmed tracks, in id order; ``height`` is
     the last measured crown height (the nominal height if never measured)."""
+    bx, by = cell.p_WBase_xy.tolist()
     rows = []
     for t in state.tracks:
         if not is_confirmed(t, config):
             continue
-        x, y = reported_xy(t, cell)
-        height = t.height if np.isfinite(t.height) else NOMINAL_HEIGHT
+        x, y = _reported(t, bx, by)
+        height = t.height if math.isfinite(t.height) else NOMINAL_HEIGHT
         predicted = 1.0 if t.time_since_update > 0 else 0.0
         held = 1.0 if t.time_since_update > config.max_age else 0.0
-        rows.append([float(t.id), x, y, height, predicted, held, t.mean[2], t.mean[3]])
+        rows.append([float(t.id), x, y, height, predicted, held, t.x[2], t.x[3]])
     return np.array(rows, dtype=float).reshape(-1, len(WORLD_TRACK_COLUMNS))
 
 
 def operator_states_of(state: WorldTrackerState, tracks: np.ndarray) -> np.ndarray:
     """STATE_SIZE values per slot [x, y, height, present] from the reported tracks."""
     states = np.zeros((len(state.slot_ids), STATE_SIZE))
-    row_of = {int(i): r for r, i in enumerate(tracks[:, 0])}
-    for slot, track_id in enumerate(state.slot_ids):
-        if track_id != EMPTY_SLOT and int(track_id) in row_of:
-            _, x, y, height = tracks[row_of[int(track_id)], :4]
+    row_of = {int(i): r for r, i in enumerate(tracks[:, 0].tolist())}
+    for slot, track_id in enumerate(state.slot_ids.tolist()):
+        if track_id != EMPTY_SLOT and track_id in row_of:
+            _, x, y, height = tracks[row_of[track_id], :4]
             states[slot] = [x, y, height, 1.0]
     return states.reshape(-1)
 

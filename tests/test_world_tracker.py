@@ -222,8 +222,8 @@ def test_a_group_is_placed_at_its_head_shaped_heads():
     (m,) = fuse_heads(
         np.array([_head(-0.40, 0.90, 0), _head(-0.34, 0.91, 1, 1.56, head_shaped=False)]), 0.2
     )
-    np.testing.assert_allclose(m["xy"], [-0.40, 0.90])
-    assert m["height"] == pytest.approx((1.75 + 1.56) / 2) and not m["not_head_shaped"]
+    np.testing.assert_allclose(m.xy, [-0.40, 0.90])
+    assert m.height == pytest.approx((1.75 + 1.56) / 2) and not m.not_head_shaped
 
 
 def test_a_followed_person_keeps_his_measurement_against_a_duplicate_started_beside_him():

@@ -1,0 +1,116 @@
+"""The world tracker's arithmetic, held to what it computed before it was rewritten on floats.
+
+``tests/data/world_steps.npz`` (``tests/data/record_world_steps.py``, recorded at 1788385 with
+filterpy's 4 x 4 Kalman steps and numpy's fusion): the heads of five verification trials of the
+five- and six-camera cells and four synthetic sequences with every kind of bad read and people
+hidden from every camera (held, revived, deleted), and every step's result. The tracks must be
+the same tracks (ids, hits, misses, flags, slots: exactly) at the same places (to 1e-9 m: the
+two implementations round differently, not more).
+"""
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import pytest
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
+from pydrake.math import RigidTransform
+
+from barrierless.scenario import WorldTrackerConfig
+from barrierless.systems import world_filter, world_tracker
+from barrierless.systems.tracker import motion_model
+
+DATA = np.load(pathlib.Path(__file__).parent / "data" / "world_steps.npz")
+DT = 1.0 / 30
+
+
+def _unpack(key: str, n: int) -> list[np.ndarray]:
+    rows, counts = DATA[f"s{n}_{key}"], DATA[f"s{n}_{key}_counts"]
+    return np.split(rows, np.cumsum(counts)[:-1])
+
+
+def _setup(n: int) -> tuple[WorldTrackerConfig, world_tracker.CellGeometry]:
+    fields = dataclasses.fields(WorldTrackerConfig)
+    values = DATA[f"s{n}_config"].tolist()
+    config = WorldTrackerConfig(
+        **{f.name: type(f.default)(v) for f, v in zip(fields, values, strict=True)}
+    )
+    bx, by, radius, speed, head_radius = DATA[f"s{n}_cell"].tolist()
+    footprints = tuple(
+        world_tracker.CameraFootprint(
+            K=row[:9].reshape(3, 3),
+            X_WC=RigidTransform(row[9:25].reshape(4, 4)),
+            width=int(row[25]),
+            height=int(row[26]),
+            border_px=tuple(int(b) for b in row[27:31]),
+        )
+        for row in DATA[f"s{n}_footprints"]
+    )
+    cell = world_tracker.CellGeometry(
+        p_WBase_xy=np.array([bx, by]),
+        protective_radius=radius,
+        human_speed=speed,
+        head_radius=head_radius,
+        footprints=footprints,
+    )
+    return config, cell
+
+
+@pytest.mark.parametrize("n", range(len(DATA["names"])), ids=DATA["names"].tolist())
+def test_world_steps_are_the_recorded_ones(n):
+    config, cell = _setup(n)
+    state = world_tracker.WorldTrackerState(slot_ids=DATA[f"s{n}_initial_slots"].astype(np.int64))
+    heads, tracks, internals = (_unpack(k, n) for k in ("heads", "tracks", "internals"))
+    slots = DATA[f"s{n}_slots"]
+    for step, frame in enumerate(heads):
+        state = world_tracker.world_step(state, frame, DT, config, cell)
+        reported = world_tracker.reported_world_tracks(state, config, cell)
+        expected = tracks[step]
+        assert reported.shape == expected.shape, step
+        # id, predicted, held exactly; x, y, height, vx, vy to rounding.
+        np.testing.assert_array_equal(reported[:, [0, 4, 5]], expected[:, [0, 4, 5]])
+        np.testing.assert_allclose(
+            reported[:, [1, 2, 3, 6, 7]],
+            expected[:, [1, 2, 3, 6, 7]],
+            rtol=0,
+            atol=1e-9,
+            err_msg=f"step {step}",
+        )
+        np.testing.assert_array_equal(state.slot_ids, slots[step])
+        live = np.array(
+            [
+                [t.id, t.hits, t.time_since_update, t.head_hits, float(t.entered)]
+                + list(t.mean)
+                + list(t.covariance.ravel())
+                for t in state.tracks
+            ]
+        ).reshape(-1, 25)
+        np.testing.assert_array_equal(live[:, :5], internals[step][:, :5])
+        np.testing.assert_allclose(live[:, 5:9], internals[step][:, 5:9], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(live[:, 9:], internals[step][:, 9:], rtol=1e-9, atol=1e-15)
+
+
+def test_the_kalman_steps_are_filterpys_four_by_four_ones():
+    """Random covariance blocks, gains from tiny to large: the per-axis steps against
+    filterpy's predict and update (Joseph form) on the (4, 4) covariance."""
+    rng = np.random.default_rng(7)
+    config = WorldTrackerConfig()
+    F, Q = motion_model(DT, config.acceleration_sigma)
+    R = config.measurement_sigma**2 * np.eye(2)
+    H = np.hstack([np.eye(2), np.zeros((2, 2))])
+    q = world_filter.process_noise(DT, config.acceleration_sigma)
+    for _ in range(500):
+        a, c = 10.0 ** rng.uniform(-6, 1, 2)
+        b = rng.uniform(-0.9, 0.9) * np.sqrt(a * c)
+        track = world_filter.WorldTrack(id=0, x=tuple(rng.normal(0, 1, 4)), p=(a, b, c))
+        mean, covariance = kf_predict(track.mean, track.covariance, F, Q)
+        predicted = world_filter.predict(track, DT, q)
+        np.testing.assert_allclose(predicted.mean, mean, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(predicted.covariance, covariance, rtol=1e-12, atol=1e-18)
+        z = rng.normal(0, 1, 2)
+        mean, covariance = kf_update(mean, covariance, z, R, H)
+        x, p = world_filter.update(predicted.x, predicted.p, *z, R[0, 0])
+        updated = predicted._replace(x=x, p=p)
+        np.testing.assert_allclose(updated.mean, mean, rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(updated.covariance, covariance, rtol=1e-9, atol=1e-16)
