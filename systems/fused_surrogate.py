@@ -22,6 +22,11 @@ Per frame-set and per camera, with the one-camera statistics of ``fit-surrogate`
 
 Randomness: frame-set k draws from ``SeedSequence([seed, k])``, the seed a numeric parameter
 (``set_seed``), so a trial replays.
+
+Arithmetic: a frame-set is a few people in a few cameras, so :meth:`SurrogateHeads.heads_of`
+projects, judges and draws on Python floats, person by person and camera by camera (numpy's
+per-call costs were most of its time); tests/test_fused_surrogate.py holds it to the
+per-camera numpy computation it replaced (the same detections, values to 1e-12).
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from barrierless.systems.perception_surrogate import (
     PersonOffsets,
     SeededSystem,
     SurrogateStatistics,
-    head_visibility,
+    head_visibility_of,
 )
 from barrierless.systems.pinhole import camera_from_world, check_intrinsics
 from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
@@ -46,17 +51,14 @@ from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
 _FRAME_EPS = 1e-9
 
 
-class _CameraGroup(NamedTuple):
-    """Cameras of one image size and border band, stacked for one projection."""
+class _Camera(NamedTuple):
+    """One camera's projection and valid depth area, as floats."""
 
-    members: np.ndarray  # their indices among the cameras
-    K_T: np.ndarray  # (m, 3, 3) intrinsics, transposed
-    R_CW_T: np.ndarray  # (m, 3, 3) world-to-camera rotations, transposed
-    p_CW: np.ndarray  # (m, 1, 3) world-to-camera translations
-    fx: np.ndarray  # (m, 1) focal lengths, px
-    X_CW: list  # their world-to-camera RigidTransforms (the depth's arithmetic)
-    size: tuple[int, int]  # (width, height), px
-    border: list  # [left, right, top, bottom] band without depth, px
+    R_CW: tuple  # world-to-camera rotation, rows
+    p_CW: tuple  # world-to-camera translation
+    K: tuple  # the intrinsics' first two rows
+    fx: float  # px
+    bounds: tuple  # the valid depth area [lo_u, lo_v, hi_u, hi_v], px (inclusive)
 
 
 class SurrogateHeads(SeededSystem):
@@ -107,24 +109,18 @@ class SurrogateHeads(SeededSystem):
             )
             for c in cameras
         ]
-        # Cameras of one image size and border band are projected and judged together (the
-        # same arithmetic per camera as one at a time; tests/test_fused_surrogate.py).
-        groups: dict = {}
-        for c, (_, _, _, size, border) in enumerate(self._cameras):
-            groups.setdefault((size, tuple(border)), []).append(c)
-        self._groups = [
-            _CameraGroup(
-                members=np.array(members),
-                K_T=np.stack([self._cameras[c][0].T for c in members]),
-                R_CW_T=np.stack([self._cameras[c][1][:3, :3].T for c in members]),
-                p_CW=np.stack([self._cameras[c][1][:3, 3] for c in members])[:, None, :],
-                fx=np.array([self._cameras[c][0][0, 0] for c in members])[:, None],
-                X_CW=[self._cameras[c][2] for c in members],
-                size=size,
-                border=list(border),
+        self._floats = []
+        for K, T_CW, _, (width, height), (left, right, top, bottom) in self._cameras:
+            bounds = (float(left), float(top), float(width - 1 - right), float(height - 1 - bottom))
+            self._floats.append(
+                _Camera(
+                    R_CW=tuple(map(tuple, T_CW[:3, :3].tolist())),
+                    p_CW=tuple(T_CW[:3, 3].tolist()),
+                    K=tuple(map(tuple, K[:2].tolist())),
+                    fx=float(K[0, 0]),
+                    bounds=bounds,
+                )
             )
-            for (size, border), members in groups.items()
-        ]
         self._head_radius = float(head_radius)
         self._period = float(period)
         self._capture_offset = float(capture_offset)
@@ -132,6 +128,8 @@ class SurrogateHeads(SeededSystem):
         self._chol = np.linalg.cholesky(
             np.asarray(statistics.horizontal_covariance_m2) + 1e-18 * np.eye(2)
         )
+        self._bias_floats = tuple(self._bias.tolist())
+        self._chol_floats = tuple(map(tuple, self._chol.tolist()))
         self._offsets = PersonOffsets(statistics, self._n)
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
         self._declare_seed(seed)
@@ -148,55 +146,55 @@ class SurrogateHeads(SeededSystem):
         return max(int(np.floor((t - self._capture_offset) / self._period + _FRAME_EPS)), 0)
 
     def heads_of(self, truth: np.ndarray, seed: int, frame: int) -> np.ndarray:
-        """The (M, 9) heads of frame-set ``frame`` for the true states (n, STATE_SIZE)."""
-        truth = np.asarray(truth, dtype=float).reshape(self._n, STATE_SIZE)
+        """The (M, 9) heads of frame-set ``frame`` for the true states (n, STATE_SIZE), camera
+        by camera and, within a camera, person by person."""
+        truth = np.asarray(truth, dtype=float).reshape(self._n, STATE_SIZE).tolist()
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, frame])))
-        draws = rng.random((self._n, len(self._cameras)))
-        noise = rng.standard_normal((self._n, len(self._cameras), 3))
-        present = truth[:, 3] > 0.5
-        rows = []
-        if not present.any():
+        draws = rng.random((self._n, len(self._cameras))).tolist()
+        noise = rng.standard_normal((self._n, len(self._cameras), 3)).tolist()
+        people = [
+            (i, x, y, top, top - self._head_radius)
+            for i, (x, y, top, present) in enumerate(truth)
+            if present > 0.5
+        ]
+        if not people:
             return np.zeros((0, len(HEAD_COLUMNS)))
         offsets = self._offsets(seed)
-        centres = truth[:, :3].copy()  # head centres: a head radius below the head's top
-        centres[:, 2] -= self._head_radius
-        num_cameras = len(self._cameras)
-        uv = np.empty((num_cameras, self._n, 2))
-        seen = np.zeros((num_cameras, self._n), dtype=bool)
-        for g in self._groups:
-            # project_with per camera, stacked: p_C = p_W R_CW^T + p_CW, then K and the divide.
-            p_C = centres[None] @ g.R_CW_T + g.p_CW
-            z = p_C[:, :, 2, None]
-            uv_group = np.divide(
-                (p_C @ g.K_T)[:, :, :2],
-                z,
-                out=np.full((len(g.members), self._n, 2), np.nan),
-                where=z > 0,
-            )
-            # The depth as Drake's X_CW gives it (its arithmetic, not numpy's).
-            depth = np.array([X_CW.multiply(centres.T)[2] for X_CW in g.X_CW])
-            radius_px = g.fx * self._head_radius / np.maximum(depth, 1e-6)
-            visible, edge = head_visibility(
-                uv_group.reshape(-1, 2),
-                radius_px.reshape(-1),
-                width=g.size[0],
-                height=g.size[1],
-                border_px=g.border,
-            )
-            visible = np.where(depth.reshape(-1) > 0, visible, 0.0)
-            probability = self._stats.probability(visible, edge).reshape(len(g.members), self._n)
-            seen[g.members] = present & (draws.T[g.members] < probability)
-            uv[g.members] = uv_group
-        for c, i in np.argwhere(seen).tolist():
-            xy = truth[i, :2] + self._bias + self._chol @ noise[i, c, :2]
+        offsets = None if offsets is None else offsets.tolist()
+        (b0, b1), ((c00, c01), (c10, c11)) = self._bias_floats, self._chol_floats
+        height_bias, height_sigma = self._stats.height_bias_m, self._stats.height_sigma_m
+        candidates = []  # (camera, person, u, v) of heads in front of a camera
+        visibility, borders = [], []
+        for c, camera in enumerate(self._floats):
+            (r0, r1, r2), (p0, p1, p2) = camera.R_CW, camera.p_CW
+            (k00, k01, k02), (k10, k11, k12) = camera.K
+            for i, x, y, _, z in people:
+                # p_C = R_CW p_W + p_CW, then K and the divide (in front of the camera only).
+                x_c = r0[0] * x + r0[1] * y + r0[2] * z + p0
+                y_c = r1[0] * x + r1[1] * y + r1[2] * z + p1
+                z_c = r2[0] * x + r2[1] * y + r2[2] * z + p2
+                if not z_c > 0:
+                    continue  # behind the camera: never seen
+                u = (k00 * x_c + k01 * y_c + k02 * z_c) / z_c
+                v = (k10 * x_c + k11 * y_c + k12 * z_c) / z_c
+                radius_px = camera.fx * self._head_radius / max(z_c, 1e-6)
+                visible, border = head_visibility_of(u, v, radius_px, camera.bounds)
+                candidates.append((c, i, u, v))
+                visibility.append(visible)
+                borders.append(border)
+        probabilities = self._stats.probability_of(visibility, borders)
+        rows = []
+        for (c, i, u, v), probability in zip(candidates, probabilities, strict=True):
+            if not draws[i][c] < probability:
+                continue
+            n0, n1, n2 = noise[i][c]
+            # truth + bias + chol @ noise (+ the person's offset), as numpy summed it.
+            x = truth[i][0] + b0 + (c00 * n0 + c01 * n1)
+            y = truth[i][1] + b1 + (c10 * n0 + c11 * n1)
             if offsets is not None:
-                xy = xy + offsets[i]
-            crown = (
-                truth[i, 2]
-                + self._stats.height_bias_m
-                + self._stats.height_sigma_m * noise[i, c, 2]
-            )
-            rows.append([xy[0], xy[1], crown, 1.0, float(c), uv[c, i, 0], uv[c, i, 1], 1.0, 1.0])
+                x, y = x + offsets[i][0], y + offsets[i][1]
+            crown = truth[i][2] + height_bias + height_sigma * n2
+            rows.append([x, y, crown, 1.0, float(c), u, v, 1.0, 1.0])
         return np.array(rows, dtype=float).reshape(-1, len(HEAD_COLUMNS))
 
     def _CalcHeads(self, context: Context, output: AbstractValue) -> None:

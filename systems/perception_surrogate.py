@@ -244,6 +244,27 @@ def head_visibility(
     return visible, np.maximum(border, 0.0)
 
 
+def head_visibility_of(
+    u: float, v: float, radius_px: float, bounds: tuple[float, float, float, float]
+) -> tuple[float, float]:
+    """:func:`head_visibility` of one head as Python floats (the same arithmetic; a frame's few
+    heads cost less so than numpy's per-call overhead), ``bounds`` the valid area's
+    [lo_u, lo_v, hi_u, hi_v], px (``left, top, width - 1 - right, height - 1 - bottom``).
+    Finite ``u``, ``v`` only (a head in front of the camera)."""
+    lo_u, lo_v, hi_u, hi_v = bounds
+    border = max(min(u - lo_u, hi_u - u, v - lo_v, hi_v - v), 0.0)
+    if u - radius_px >= lo_u and v - radius_px >= lo_v and u + radius_px <= hi_u:
+        if v + radius_px <= hi_v:
+            return 1.0, border
+    if u + radius_px < lo_u or u - radius_px > hi_u or v + radius_px < lo_v:
+        return 0.0, border
+    if v - radius_px > hi_v:
+        return 0.0, border
+    pu, pv = u + radius_px * _DISC[:, 0], v + radius_px * _DISC[:, 1]
+    inside = (pu >= lo_u) & (pv >= lo_v) & (pu <= hi_u) & (pv <= hi_v)
+    return float(inside.mean()), border
+
+
 def head_visibility_by_grid(
     uv: np.ndarray, radius_px: np.ndarray, *, width: int, height: int, border_px
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -149,10 +149,11 @@ def _heads_one_camera_at_a_time(system, truth, seed, frame):
     return np.array(rows, dtype=float).reshape(-1, len(HEAD_COLUMNS))
 
 
-def test_the_cameras_projected_together_give_what_each_camera_alone_gives():
-    """heads_of projects and judges the cameras of one image size together; bit for bit what
-    the per-camera loop gave, on tilted cameras of two image sizes and band widths, with
-    heads at image borders, behind a camera and absent."""
+def test_heads_on_floats_are_the_per_camera_numpy_computations():
+    """heads_of projects, judges and draws on Python floats; the same detections as the
+    per-camera numpy loop it replaced (its reference, below), on tilted cameras of two image
+    sizes and band widths, with heads at image borders, behind a camera and absent, and the
+    same values to rounding (the two sum in other orders; up to 1e-12 m, 1e-9 px)."""
     from pydrake.math import RigidTransform, RollPitchYaw
 
     from barrierless.systems.world_tracker import CameraFootprint
@@ -208,7 +209,11 @@ def test_the_cameras_projected_together_give_what_each_camera_alone_gives():
         )
         got = system.heads_of(truth, seed=5, frame=frame)
         want = _heads_one_camera_at_a_time(system, truth, 5, frame)
-        assert got.tobytes() == want.tobytes(), frame
+        assert got.shape == want.shape, frame
+        # Which camera saw which person, exactly; where, to rounding.
+        np.testing.assert_array_equal(got[:, [3, 4, 7, 8]], want[:, [3, 4, 7, 8]])
+        np.testing.assert_allclose(got[:, :3], want[:, :3], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[:, 5:7], want[:, 5:7], rtol=0, atol=1e-9)
         compared += 1
         rows += len(got)
     assert compared == 300 and rows > 300  # plenty of detections, from several cameras

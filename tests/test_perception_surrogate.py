@@ -18,6 +18,7 @@ from barrierless.systems.perception_surrogate import (
     SurrogateStatistics,
     head_visibility,
     head_visibility_by_grid,
+    head_visibility_of,
 )
 from barrierless.systems.pinhole import project_points
 from barrierless.verification.surrogate_fit import fit_surrogate
@@ -50,6 +51,20 @@ def test_head_visibility_counts_the_disc_inside_the_valid_depth_area():
     assert visible[0] == 1.0 and border[0] == pytest.approx(235.0)
     assert 0.4 < visible[1] < 0.6 and border[1] == 0.0  # centred on the edge: about half
     assert visible[2] == 0.0
+
+
+def test_one_heads_visibility_on_floats_is_head_visibilitys():
+    """head_visibility_of (the fused surrogate's, one head at a time) gives head_visibility's
+    values exactly: heads inside, outside and cut by every edge, tiny to huge."""
+    rng = np.random.default_rng(3)
+    uv = np.column_stack([rng.uniform(-80, 720, 4000), rng.uniform(-80, 560, 4000)])
+    radius = 10.0 ** rng.uniform(-1, 2.3, 4000)
+    visible, border = head_visibility(uv, radius, width=640, height=480, border_px=[8, 8, 4, 4])
+    bounds = (8.0, 4.0, 631.0, 475.0)
+    got = [head_visibility_of(u, v, r, bounds) for (u, v), r in zip(uv, radius, strict=True)]
+    assert [g[0] for g in got] == visible.tolist()
+    assert [g[1] for g in got] == border.tolist()
+    assert np.mean((visible > 0) & (visible < 1)) > 0.1  # plenty cut by an edge
 
 
 def test_statistics_check_their_shape_and_round_trip_through_json(tmp_path):
