@@ -1,14 +1,16 @@
-"""Would numba pay? The fused surrogate's heads in one compiled kernel, timed against numpy's.
+"""Would numba pay? The fused surrogate's heads in one compiled kernel, timed against ours.
 
-numba is not a dependency of barrierless: this measures whether it should become one
+numba is not a dependency of barrierless: this measured whether it should become one
 (``pip install numba==0.68.1`` into the environment first; the script says so if it is
 missing). ``SurrogateHeads.heads_of`` (the default cell's per-frame heads: projection into
 five cameras, visibility, detection probability, noisy world positions) is rewritten as one
-``numba.njit`` kernel over the same random draws (numpy's generator, as the real code). Its
-arithmetic is numba's, not numpy's (no BLAS, other operation order), so it is not bit-equal:
-the script first checks that on 500 random frames every frame has the same detections and the
+``numba.njit`` kernel over the same random draws (numpy's generator, as the real code). The
+script first checks that on 500 random frames every frame has the same detections and the
 values agree to 1e-9, then times ``heads_of`` alone and whole trials (the engine's, default
-cell, 10 s, CPU seconds, numpy's and numba's heads alternating on the same cells).
+cell, 10 s, CPU seconds, the shipped and numba's heads alternating on the same cells).
+Against the numpy ``heads_of`` of 1788385 the kernel gave a trial 1.12-1.15x; against the
+Python floats that replaced it (bf4d646; the same arithmetic: values within 0) 0.99x, so
+numba was not added (README, "numba is not added").
 
     python benchmarks/numba_surrogate.py [--trials 12]
 
@@ -214,36 +216,36 @@ def main() -> None:
         )
         a, b = surrogate.heads_of(truth, 5, frame), heads_of_numba(surrogate, truth, 5, frame)
         if a.shape != b.shape:
-            sys.exit(f"frame {frame}: {len(a)} heads by numpy, {len(b)} by numba")
+            sys.exit(f"frame {frame}: {len(a)} heads shipped, {len(b)} by numba")
         a, b = a[np.lexsort((a[:, 0], a[:, 4]))], b[np.lexsort((b[:, 0], b[:, 4]))]
         if len(a):
             worst, rows = max(worst, float(np.abs(a - b).max())), rows + len(a)
     if not worst < 1e-9:
-        sys.exit(f"numba's heads differ from numpy's by {worst}")
+        sys.exit(f"numba's heads differ from the shipped ones by {worst}")
     print(f"500 frames, {rows} heads: the same detections, values within {worst:.1e}")
     truth = np.array([[0.3, -1.0, 1.7, 1.0], [-0.8, 0.4, 1.8, 1.0], [1.0, 1.0, 1.6, 1.0]])
-    numpy_heads = fused_surrogate.SurrogateHeads.heads_of
-    for name, heads in (("numpy", numpy_heads), ("numba", heads_of_numba)):
+    shipped_heads = fused_surrogate.SurrogateHeads.heads_of
+    for name, heads in (("shipped", shipped_heads), ("numba", heads_of_numba)):
         start = time.perf_counter()
         for frame in range(3000):
             heads(surrogate, truth, 5, frame)
         print(f"heads_of, three people: {name} {(time.perf_counter() - start) / 3000 * 1e6:.1f} us")
-    seconds: dict[str, list[float]] = {"numpy": [], "numba": []}
+    seconds: dict[str, list[float]] = {"shipped": [], "numba": []}
     try:
         for i in range(args.trials):
-            for name in ("numpy", "numba")[:: 1 if i % 2 else -1]:
+            for name in ("shipped", "numba")[:: 1 if i % 2 else -1]:
                 fused_surrogate.SurrogateHeads.heads_of = (
-                    numpy_heads if name == "numpy" else heads_of_numba
+                    shipped_heads if name == "shipped" else heads_of_numba
                 )
                 start = time.process_time()
                 engine.run_trial(spec, i)
                 seconds[name].append(time.process_time() - start)
     finally:
-        fused_surrogate.SurrogateHeads.heads_of = numpy_heads
+        fused_surrogate.SurrogateHeads.heads_of = shipped_heads
         engine.forget_cells()
     for name, values in seconds.items():
         print(f"{name} {np.mean(values):.3f} s of CPU a 10 s trial")
-    print(f"numpy / numba: {np.sum(seconds['numpy']) / np.sum(seconds['numba']):.3f}x")
+    print(f"shipped / numba: {np.sum(seconds['shipped']) / np.sum(seconds['numba']):.3f}x")
 
 
 if __name__ == "__main__":
