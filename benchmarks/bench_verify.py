@@ -1,7 +1,9 @@
 """Trials per second of `barrierless verify`'s engine, against a rebuild-per-trial baseline.
 
-All in one run, on the same sampled trials (the default cell, two_operators' pick-and-place
-routine, 10 s trials drawn by the sampler from seed 0):
+All in one run, on the same sampled trials (two_operators' pick-and-place routine, 10 s trials
+drawn by the sampler from seed 0; the one-camera cell, on which the README's first figures were
+measured, or with ``--five-cameras`` the default cell as shipped: its five ceiling cameras, the
+fused surrogate and the world tracker):
 
 - rebuild-each, dynamic arm, ground-truth perception: ``simulate()`` builds the cell (plant,
   inverse kinematics, toppra) for every trial, then the trial is judged;
@@ -19,6 +21,7 @@ depend on what else runs; the ratios are the result. Targets (issue 9): >= 10 tr
 2-core machine with surrogate perception, dask 2 workers >= 1.8x one.
 
     python benchmarks/bench_verify.py [--trials 8] [--surrogate-trials 24] [--duration 10]
+        [--five-cameras]
 """
 
 import argparse
@@ -34,11 +37,13 @@ from barrierless.verification.engine import RunSpec, run_verification, trial_sce
 from barrierless.verification.judgement import judge_trial
 
 
-def _scenario(arm: str, perception: str = "ground_truth"):
+def _scenario(arm: str, perception: str = "ground_truth", *, five_cameras: bool = False):
+    # The one-camera cell (its one-camera surrogate), as the README's first figures were
+    # measured; or the default cell's five cameras (the fused surrogate, the world tracker).
+    cameras = "" if five_cameras else "cameras: [], "
     return load_scenario(
         "two_operators",
-        # The one-camera cell (its one-camera surrogate), as the README's figures were measured.
-        scenario_text=f"{{perception: {perception}, cameras: [], station: {{arm: {arm}}}}}",
+        scenario_text=f"{{perception: {perception}, {cameras}station: {{arm: {arm}}}}}",
     )
 
 
@@ -98,11 +103,17 @@ def main() -> None:
     )
     parser.add_argument("--duration", type=float, default=10.0, help="simulated s per trial")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--five-cameras",
+        action="store_true",
+        help="the default cell's five cameras (fused surrogate, world tracker) instead of one",
+    )
     args = parser.parse_args()
+    cell = "the default cell (five cameras)" if args.five_cameras else "the one-camera cell"
     n, ns, work = args.trials, args.surrogate_trials, tempfile.mkdtemp(prefix="bench_verify_")
     print(
         f"machine: {_cpu_model()}, {os.cpu_count()} cores (shared); load average "
-        f"{_load()} at the start; {args.duration:g} s trials of the default cell "
+        f"{_load()} at the start; {args.duration:g} s trials of {cell} "
         f"(two_operators routine), {n} a configuration ({ns} for build-once and dask surrogate)"
     )
     rates = {}
@@ -110,9 +121,9 @@ def main() -> None:
         dynamic, kinematic, surrogate = (
             RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
             for scenario in (
-                _scenario("dynamic"),
-                _scenario("kinematic"),
-                _scenario("kinematic", "surrogate"),
+                _scenario("dynamic", five_cameras=args.five_cameras),
+                _scenario("kinematic", five_cameras=args.five_cameras),
+                _scenario("kinematic", "surrogate", five_cameras=args.five_cameras),
             )
         )
         rates["rebuild-each, dynamic, ground truth"], rebuilt = _rebuild_rate(dynamic, n)
