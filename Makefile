@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_estimator.py
 	$(VENV)/bin/python benchmarks/bench_trials.py
 	$(VENV)/bin/python benchmarks/bench_verify.py
+	$(VENV)/bin/python benchmarks/bench_verify.py --five-cameras --surrogate-trials 72
 
 clean:
 	rm -rf $(VENV) out *.egg-info
