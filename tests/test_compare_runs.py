@@ -44,6 +44,26 @@ def test_identical_runs_agree_everywhere():
     }
     s = c["min_separation"]
     assert (s["equal"], s["max_abs_m"], s["wilcoxon_p"], s["largest"]) == (9, 0.0, 1.0, [])
+    assert c["verdicts"] == {"equal": 9, "fields": {}}
+
+
+def test_verdicts_are_compared_in_every_field():
+    """Fields beyond the properties and the least separation (a margin, a latency) count, and a
+    field one verdict lacks differs."""
+    a = _run([_result(i) for i in range(6)])
+    b = _run([_result(i) for i in range(6)])
+    for i in range(6):
+        a[i]["verdict"]["stop_margin_m"] = b[i]["verdict"]["stop_margin_m"] = 0.1 * i
+    b[2]["verdict"]["stop_margin_m"] = 0.25
+    b[4]["verdict"]["stop_margin_m"] = 0.3
+    b[4]["verdict"]["min_separation_m"] = 0.45
+    del b[5]["verdict"]["stop_margin_m"]
+    b[3]["verdict"]["red_entries"] = []
+    v = compare_runs(a, b)["verdicts"]
+    assert v == {
+        "equal": 2,
+        "fields": {"min_separation_m": 1, "red_entries": 1, "stop_margin_m": 3},
+    }
 
 
 def test_discordant_trials_are_counted_and_tested():

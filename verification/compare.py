@@ -7,8 +7,11 @@ one to one, which says far more than two violation rates side by side. For each 
 comparison counts the trials violated by both, by A only and by B only, and gives McNemar's
 exact test (the two-sided binomial test of the discordant pairs, p = 1 without any); for the
 least separation, the paired differences B - A (how many are exactly 0, their median, mean and
-largest magnitude) and the Wilcoxon signed-rank test of the non-zero ones. Trials in only one
-run, or whose walkers differ, are counted and left out.
+largest magnitude) and the Wilcoxon signed-rank test of the non-zero ones; and how many paired
+verdicts are equal in every field (margins, latencies, red entries, ...), with the fields
+that differ and in how many trials: a change meant to leave the trials as they were shows
+here whether it did. Trials in only one run, or whose walkers differ, are counted and left
+out.
 
 Pure functions on the results as ``read_results`` gives them; tests/test_compare_runs.py holds
 them to hand-built results.
@@ -22,6 +25,9 @@ import numpy as np
 from scipy.stats import binomtest, wilcoxon
 
 from barrierless.verification.judgement import PROPERTIES
+
+# A verdict field one run's verdict lacks (never equal to a value).
+_MISSING = object()
 
 
 def paired_trials(results_a: dict[int, dict], results_b: dict[int, dict]) -> dict:
@@ -63,7 +69,9 @@ def compare_runs(results_a: dict[int, dict], results_b: dict[int, dict]) -> dict
         (per property both runs judged: ``a``, ``b``, ``both``, ``only_a``, ``only_b``, ``mcnemar_p``, and the
         first ``examples`` of each discordant kind), ``min_separation`` (paired differences
         B - A: ``equal``, ``median_m``, ``mean_m``, ``max_abs_m``, ``wilcoxon_p``, the
-        ``largest`` few with their indices).
+        ``largest`` few with their indices), ``verdicts`` (``equal``: paired verdicts equal in
+        every field; ``fields``: field -> the paired trials in which it differs, a field one
+        verdict lacks counting as different).
 
     Raises:
         ValueError: no trial is paired.
@@ -106,9 +114,17 @@ def compare_runs(results_a: dict[int, dict], results_b: dict[int, dict]) -> dict
     nonzero = difference[difference != 0.0]
     largest = np.argsort(-np.abs(difference), kind="stable")[:5]
     wilcoxon_p = float(wilcoxon(nonzero).pvalue) if len(nonzero) >= 1 else 1.0
+    fields: dict[str, int] = {}
+    for i in paired:
+        verdict_a, verdict_b = results_a[i]["verdict"], results_b[i]["verdict"]
+        for field in sorted(verdict_a.keys() | verdict_b.keys()):
+            if verdict_a.get(field, _MISSING) != verdict_b.get(field, _MISSING):
+                fields[field] = fields.get(field, 0) + 1
+    equal = sum(results_a[i]["verdict"] == results_b[i]["verdict"] for i in paired)
     return {
         "trials": {key: len(value) for key, value in split.items()},
         "properties": properties,
+        "verdicts": {"equal": int(equal), "fields": dict(sorted(fields.items()))},
         "min_separation": {
             "equal": int((difference == 0.0).sum()),
             "median_m": float(np.median(difference)),
@@ -152,5 +168,11 @@ def format_comparison(comparison: dict, name_a: str, name_b: str) -> list[str]:
         f"  least separation B - A: {s['equal']} of {t['paired']} equal; median "
         f"{s['median_m'] * 1000:+.1f} mm, mean {s['mean_m'] * 1000:+.1f} mm, largest "
         f"{s['max_abs_m'] * 1000:.1f} mm; Wilcoxon p {s['wilcoxon_p']:.3g}"
+    )
+    v = comparison["verdicts"]
+    differing = ", ".join(f"{field} ({n})" for field, n in v["fields"].items())
+    lines.append(
+        f"  verdicts equal in every field: {v['equal']} of {t['paired']}"
+        + (f"; fields that differ (trials): {differing}" if differing else "")
     )
     return lines
