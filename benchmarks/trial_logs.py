@@ -5,7 +5,8 @@ engine's trials (``engine.run_trial``'s draw and cell, with every signal logged 
 logs only the judged ones; the log before judgement) for the
 perception x arm configurations below and trials ``0 .. --trials - 1`` of each (1-3 operators
 as the sampler draws them), and either saves every array of each log and its verdict (``save``)
-or compares them with a saved file (``compare``: exit status 1 on any difference, listed).
+or compares them with a saved file (``compare``: exit status 1 on any difference, listed, for
+float arrays with how many values differ and by at most how much).
 
     python benchmarks/trial_logs.py save FILE.npz [--trials 6] [--duration 5] [--seed 0]
         [--configurations NAME,NAME]
@@ -88,8 +89,26 @@ def _differences(saved: dict, now: dict) -> list[str]:
         elif same:
             same = bool(np.array_equal(a, b))
         if not same:
-            found.append(f"{key}: differs")
+            found.append(f"{key}: differs{_how_much(a, b)}")
     return sorted(found)
+
+
+def _how_much(a: np.ndarray, b: np.ndarray) -> str:
+    """How a float array differs: in how many elements, by at most how much (where both are
+    finite), and in how many one is NaN where the other is not."""
+    if a.shape != b.shape or a.dtype.kind != "f" or b.dtype.kind != "f":
+        return (
+            f" (shape {a.shape} {a.dtype} against {b.shape} {b.dtype})"
+            if a.shape != b.shape
+            else ""
+        )
+    nan_a, nan_b = np.isnan(a), np.isnan(b)
+    finite = ~nan_a & ~nan_b
+    changed = finite & (a != b)
+    largest = float(np.max(np.abs(a[changed] - b[changed]))) if changed.any() else 0.0
+    return f" in {int(changed.sum())} of {a.size} values, by at most {largest:.3g}" + (
+        f"; NaN in one only: {int((nan_a != nan_b).sum())}" if (nan_a != nan_b).any() else ""
+    )
 
 
 def main() -> None:
