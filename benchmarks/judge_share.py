@@ -23,31 +23,20 @@ seconds (``time.process_time``); absolute figures depend on the machine.
     python benchmarks/judge_share.py [--trials 16] [--duration 10]
 """
 
-import argparse
 import time
 
 import numpy as np
+from default_cell import built_spec, trial_parser
 
-from barrierless.scenario_loading import load_scenario
 from barrierless.systems import separation
 from barrierless.verification import engine, judgement
 
-_TEXT = "{perception: surrogate, station: {arm: kinematic}}"
-
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--trials", type=int, default=16, help="trials of each (default 16)")
-    parser.add_argument("--duration", type=float, default=10.0, help="simulated s per trial")
+    parser = trial_parser(__doc__, trials=16)
     parser.add_argument("--slack", type=float, nargs="+", default=[0.05, 0.1, 0.2], help="m")
     args = parser.parse_args()
-    spec = engine.RunSpec.from_scenario(
-        load_scenario("two_operators", scenario_text=_TEXT), seed=0, duration=args.duration
-    )
-    for slots in range(1, spec.scenario().verification.operators_max + 1):
-        engine.worker_cell(spec.scenario_yaml, slots=slots)  # built before the timing
+    spec = built_spec(args.duration)  # the cells built before the timing
     real_search = separation.SeparationMonitor.current_separation
     real_check = judgement.protective_separation_check
     logged = []

@@ -36,12 +36,11 @@ try:
 except ImportError:  # pragma: no cover - the measurement needs it
     sys.exit("numba is not installed: pip install numba==0.68.1 (not a barrierless dependency)")
 
-from barrierless.scenario_loading import load_scenario
+from default_cell import built_spec
+
 from barrierless.systems import fused_surrogate
 from barrierless.systems.perception_surrogate import _DISC
 from barrierless.verification import engine
-
-_TEXT = "{perception: surrogate, station: {arm: kinematic}}"
 
 
 @numba.njit(cache=False)
@@ -196,11 +195,7 @@ def main() -> None:
             parser.error(f"--part={args.part} must lie in 0..--parts-1 ({args.parts - 1})")
         _paired_run(*map(pathlib.Path, args.paired), part=args.part, parts=args.parts)
         return
-    spec = engine.RunSpec.from_scenario(
-        load_scenario("two_operators", scenario_text=_TEXT), seed=0, duration=10.0
-    )
-    for slots in range(1, spec.scenario().verification.operators_max + 1):
-        engine.worker_cell(spec.scenario_yaml, slots=slots)  # built before the timing
+    spec = built_spec(10.0)  # the cells built before the timing
     surrogate = engine.worker_cell(spec.scenario_yaml, slots=3).runner.cell.controller
     surrogate = surrogate.GetSubsystemByName("perception_surrogate")
     rng = np.random.default_rng(0)

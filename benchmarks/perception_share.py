@@ -18,30 +18,19 @@ on the other core matters less) and their ratio: the most that making the percep
     python benchmarks/perception_share.py [--trials 12] [--duration 10]
 """
 
-import argparse
 import time
 
 import numpy as np
+from default_cell import built_spec, trial_parser
 
-from barrierless.scenario_loading import load_scenario
 from barrierless.systems import fused_surrogate, world_tracker
 from barrierless.verification import engine
 
-_TEXT = "{perception: surrogate, station: {arm: kinematic}}"
-
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--trials", type=int, default=12, help="trials of each (default 12)")
-    parser.add_argument("--duration", type=float, default=10.0, help="simulated s per trial")
+    parser = trial_parser(__doc__, trials=12)
     args = parser.parse_args()
-    spec = engine.RunSpec.from_scenario(
-        load_scenario("two_operators", scenario_text=_TEXT), seed=0, duration=args.duration
-    )
-    for slots in range(1, spec.scenario().verification.operators_max + 1):
-        engine.worker_cell(spec.scenario_yaml, slots=slots)  # built before the timing
+    spec = built_spec(args.duration)  # the cells built before the timing
     empty = np.zeros((0, len(world_tracker.HEAD_COLUMNS)))
     real = (fused_surrogate.SurrogateHeads.heads_of, world_tracker.world_step)
     stand_ins = (lambda self, truth, seed, frame: empty, lambda previous, *args: previous)
