@@ -17,7 +17,9 @@ moving samples whose separation may lie below S_p(t) (d < S_p + slack: the prote
 separation property) and the samples within the slack of the least separation. With a lower and
 an upper bound: only the moving samples where S_p(t) lies within the slack of the separation
 (which side of S_p, the property's question, is open there), those within the slack of the
-least margin (separation - S_p over the moving samples) and of the least separation. CPU
+least margin (separation - S_p over the moving samples) and of the least separation. And the
+share of samples at which the arm's joints and the operators' states equal the previous
+sample's (the distance is then the same). CPU
 seconds (``time.process_time``); absolute figures depend on the machine.
 
     python benchmarks/judge_share.py [--trials 16] [--duration 10]
@@ -39,7 +41,8 @@ def main() -> None:
     spec = built_spec(args.duration)  # the cells built before the timing
     real_search = separation.SeparationMonitor.current_separation
     real_check = judgement.protective_separation_check
-    logged = []
+    real_judge = engine.judge_trial
+    logged, unchanged = [], []
 
     def stand_in(self, query_object, context=None):
         return 1.0, 0
@@ -50,6 +53,14 @@ def main() -> None:
         )
         return real_check(times, distances, S_p, arm_v)
 
+    def judging(log, **kwargs):
+        # Samples whose arm joints and operator states equal the previous sample's.
+        q = np.asarray(log.arm_q)
+        states = np.asarray(log.operator_states).reshape(len(q), -1)
+        same = np.all(q[1:] == q[:-1], axis=1) & np.all(states[1:] == states[:-1], axis=1)
+        unchanged.append(float(np.mean(same)) if len(same) else 0.0)
+        return real_judge(log, **kwargs)
+
     seconds: dict[str, list[float]] = {"real": [], "stand-in": []}
     try:
         for i in range(args.trials):
@@ -59,12 +70,14 @@ def main() -> None:
                     real_search if name == "real" else stand_in
                 )
                 judgement.protective_separation_check = keeping if name == "real" else real_check
+                engine.judge_trial = judging if name == "real" else real_judge
                 start = time.process_time()
                 engine.run_trial(spec, i)
                 seconds[name].append(time.process_time() - start)
     finally:
         separation.SeparationMonitor.current_separation = real_search
         judgement.protective_separation_check = real_check
+        engine.judge_trial = real_judge
         engine.forget_cells()
     for name, values in seconds.items():
         print(f"{name:10s} {np.mean(values):.3f} s of CPU a {args.duration:g} s trial")
@@ -83,6 +96,10 @@ def main() -> None:
             f"samples with a lower bound (per trial at most {np.max(lower):.1%}), "
             f"{np.mean(both):.1%} with both bounds (at most {np.max(both):.1%})"
         )
+    print(
+        f"arm and operators unchanged since the previous sample: {np.mean(unchanged):.1%} of the "
+        f"samples (per trial at most {np.max(unchanged):.1%})"
+    )
 
 
 if __name__ == "__main__":

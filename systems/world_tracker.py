@@ -281,14 +281,9 @@ def at_edge(xy: np.ndarray, height: float, cell: CellGeometry, margin: float) ->
     return not bool(seen.all())
 
 
-def reported_xy(track: WorldTrack, cell: CellGeometry) -> np.ndarray:
-    """Where a track is reported: its measurement when matched; when missed, the nearer to the
-    robot base of where it was last seen and its prediction (the lost-track rule)."""
-    bx, by = cell.p_WBase_xy.tolist()
-    return np.array(_reported(track, bx, by))
-
-
 def _reported(track: WorldTrack, bx: float, by: float) -> tuple[float, float]:
+    """Where a track is reported: its measurement when matched; when missed, the nearer to the
+    robot base (bx, by) of where it was last seen and its prediction (the lost-track rule)."""
     if track.seen is None:
         return track.x[0], track.x[1]
     if track.time_since_update == 0:

@@ -20,6 +20,7 @@ Kalman steps, numpy's fusion); the lock holds later implementations of the same 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 
 import numpy as np
@@ -168,7 +169,7 @@ def main() -> None:
         data[key + "slots"] = np.array(slots)
         data[key + "initial_slots"] = np.asarray(sequences[n][2].slot_ids)
         data[key + "config"] = np.array(
-            [getattr(config, f.name) for f in _config_fields()], dtype=float
+            [getattr(config, f.name) for f in dataclasses.fields(WorldTrackerConfig)], dtype=float
         )
         data[key + "cell"] = np.concatenate(
             [cell.p_WBase_xy, [cell.protective_radius, cell.human_speed, cell.head_radius]]
@@ -189,12 +190,6 @@ def main() -> None:
         print(f"{name}: {len(heads)} steps, {sum(len(h) for h in heads)} heads")
     np.savez_compressed(args.out, **data)
     print(f"wrote {args.out}")
-
-
-def _config_fields():
-    import dataclasses
-
-    return dataclasses.fields(WorldTrackerConfig)
 
 
 if __name__ == "__main__":
