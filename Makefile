@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_trials.py
 	$(VENV)/bin/python benchmarks/bench_verify.py
 	$(VENV)/bin/python benchmarks/bench_verify.py --five-cameras --surrogate-trials 72
+	$(VENV)/bin/python benchmarks/bench_judge.py
 
 clean:
 	rm -rf $(VENV) out *.egg-info

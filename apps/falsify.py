@@ -116,7 +116,7 @@ def cmd_falsify(args) -> int:
 
     def evaluate(x):
         log = worker.runner.run(operators=[operator(x)], duration=args.duration)
-        return robustness(judge_trial(log, p_WBase=worker.p_WBase))
+        return robustness(engine.judge_log(worker, log))
 
     def report(entry):
         if not args.quiet:

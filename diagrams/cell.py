@@ -24,6 +24,7 @@ from barrierless.diagrams.safety_controller import (
     uses_world_tracker,
 )
 from barrierless.diagrams.station import (
+    PLANT_POSITIONS,
     camera_port_name,
     finger_positions_from_opening,
     is_simulation_only,
@@ -65,6 +66,7 @@ LOGGED_SIGNALS = (
     "arm_state",  # ur3 joint positions and velocities (measured)
     "arm_position_commanded",  # ur3 joint positions commanded by the trajectory source
     "separation",  # [current, minimum so far, operator index] least operator-robot distance
+    "plant_positions",  # every plant joint position (plant order): what poses the robot
 )
 # The separation monitor may use SceneGraph's broad phase (CellDiagram.open_judge_broad_phase)
 # if every operator is farther than this from the robot after Initialize. The kinematic arm's
@@ -119,7 +121,8 @@ class CellDiagram:
         supervisor: the ModeSupervisor.
         planner: the RoutinePlanner feeding the trajectory source its path.
         trajectory: the SpeedScaledTrajectorySource.
-        monitor: the SeparationMonitor (the judge).
+        monitor: the SeparationMonitor (the judge), or None in a cell judged after its runs
+            (``build_cell(separation_monitor=False)``).
         loggers: name -> VectorLogSink, for the LOGGED_SIGNALS it was built to log.
         perception: the rendered perception chain, or None with ground-truth perception.
         ssm: the zone boundaries in force.
@@ -139,7 +142,7 @@ class CellDiagram:
     supervisor: ModeSupervisor
     planner: RoutinePlanner
     trajectory: SpeedScaledTrajectorySource
-    monitor: SeparationMonitor
+    monitor: SeparationMonitor | None
     loggers: dict[str, VectorLogSink]
     perception: PerceptionChain | None
     ssm: SsmResult
@@ -226,7 +229,7 @@ class CellDiagram:
         Returns:
             Whether the monitor now uses SceneGraph's broad phase.
         """
-        if self.scenario.station.arm != "kinematic":
+        if self.scenario.station.arm != "kinematic" or self.monitor is None:
             return False
         return self.monitor.open_scene_broad_phase(
             context, self.scene_graph, clearance=JUDGE_CLEARANCE_M
@@ -285,7 +288,8 @@ def _add_judge(builder: DiagramBuilder, station: Diagram, scenario: Scenario, nu
 
 
 def _signals(builder: DiagramBuilder, station: Diagram, controller: Diagram, monitor) -> dict:
-    """The cell's signals by name: what the loggers record and the cell exports."""
+    """The cell's signals by name: what the loggers record and the cell exports (no
+    ``separation`` without a monitor)."""
     arm_state = builder.AddNamedSystem("ur3_state_measured", Multiplexer([6, 6]))
     builder.Connect(station.GetOutputPort("ur3.position_measured"), arm_state.get_input_port(0))
     builder.Connect(station.GetOutputPort("ur3.velocity_estimated"), arm_state.get_input_port(1))
@@ -300,13 +304,13 @@ def _signals(builder: DiagramBuilder, station: Diagram, controller: Diagram, mon
         "path_speed": controller.GetOutputPort("trajectory.path_speed"),
         "arm_state": arm_state.get_output_port(),
         "arm_position_commanded": controller.GetOutputPort("ur3.position_commanded"),
-        "separation": monitor.GetOutputPort("separation"),
-    }
+        "plant_positions": station.GetOutputPort(PLANT_POSITIONS),
+    } | ({"separation": monitor.GetOutputPort("separation")} if monitor is not None else {})
 
 
 def _export(builder: DiagramBuilder, station: Diagram, controller: Diagram, signals: dict):
     """The cell's exported outputs (see :func:`build_cell`)."""
-    for name, port in {
+    exported = {
         "ur3.position_commanded": controller.GetOutputPort("ur3.position_commanded"),
         "ur3.velocity_commanded": controller.GetOutputPort("ur3.velocity_commanded"),
         "ur3.state_measured": signals["arm_state"],
@@ -318,10 +322,12 @@ def _export(builder: DiagramBuilder, station: Diagram, controller: Diagram, sign
         "ssm.closest": signals["closest"],
         "ssm.speed_scale": signals["speed_scale"],
         "ssm.protective_stop": signals["protective_stop"],
-        "separation": signals["separation"],
+        "separation": signals.get("separation"),
         "query_object": station.GetOutputPort("query_object"),
-    }.items():
-        builder.ExportOutput(port, name)
+    }
+    for name, port in exported.items():
+        if port is not None:  # no separation without a monitor
+            builder.ExportOutput(port, name)
 
 
 def _add_zone_visualizer(
@@ -400,7 +406,8 @@ def build_cell(
     max_operators: int | None = None,
     prebuild_callback: Callable[[DiagramBuilder, CellDiagram], None] | None = None,
     operator_bodies: PerceptionBodies | None = None,
-    logged_signals: Sequence[str] = LOGGED_SIGNALS,
+    logged_signals: Sequence[str] | None = None,
+    separation_monitor: bool = True,
 ) -> CellDiagram:
     """Builds the cell Diagram of a scenario: station, safety controller, judge, loggers.
 
@@ -418,10 +425,14 @@ def build_cell(
             just before the Diagram is built; add or connect systems there.
         operator_bodies: what the cameras see of the operators (see :func:`make_station`);
             None: the cylinder and sphere.
-        logged_signals: which of :data:`LOGGED_SIGNALS` get a logger (default all). A
+        logged_signals: which of :data:`LOGGED_SIGNALS` get a logger (default: all the cell
+            has). A
             verification cell logs only what its judgement reads: an output nobody logs or
             reads is not computed, and a logger costs its samples (about 4 % of a default-cell
             trial's instructions for the seven the judge does not read).
+        separation_monitor: False leaves the SeparationMonitor out (and with it the
+            ``separation`` signal and export): for a cell whose trials are judged after the
+            run from ``plant_positions`` (``diagrams.trial_judge``).
 
     Returns:
         The built cell.
@@ -429,11 +440,14 @@ def build_cell(
     Raises:
         ValueError: a name in ``logged_signals`` that is not in :data:`LOGGED_SIGNALS`.
     """
-    unknown = [name for name in logged_signals if name not in LOGGED_SIGNALS]
+    signals_here = [n for n in LOGGED_SIGNALS if separation_monitor or n != "separation"]
+    if logged_signals is None:
+        logged_signals = signals_here
+    unknown = [name for name in logged_signals if name not in signals_here]
     if unknown or not logged_signals:
         raise ValueError(
             f"logged_signals={list(logged_signals)!r}: {unknown or 'none'} (choose from "
-            f"{', '.join(LOGGED_SIGNALS)})"
+            f"{', '.join(signals_here)})"
         )
     num_slots = len(scenario.operators) if max_operators is None else int(max_operators)
     robot = robot_model(scenario)
@@ -447,11 +461,11 @@ def build_cell(
         make_safety_controller(scenario, num_operators=num_slots, model=robot)
     )
     connect_station_and_controller(builder, station, controller)
-    monitor = _add_judge(builder, station, scenario, num_slots)
+    monitor = _add_judge(builder, station, scenario, num_slots) if separation_monitor else None
     signals = _signals(builder, station, controller, monitor)
     _export(builder, station, controller, signals)
     loggers = {}
-    for name in (name for name in LOGGED_SIGNALS if name in logged_signals):
+    for name in (name for name in signals_here if name in logged_signals):
         loggers[name] = LogVectorOutput(signals[name], builder, scenario.rates.log_period)
         loggers[name].set_name(f"log_{name}")
     if meshcat is not None:

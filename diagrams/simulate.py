@@ -11,6 +11,7 @@ from pydrake.systems.analysis import Simulator
 from tqdm import tqdm
 
 from barrierless.diagrams.cell import CellDiagram, build_cell
+from barrierless.diagrams.station import PLANT_POSITIONS
 from barrierless.scenario import Scenario
 from barrierless.ssm import SsmResult
 from barrierless.systems.operators import STATE_SIZE
@@ -40,7 +41,12 @@ class SimulationLog:
         arm_v: measured UR3 joint velocities (T, 6), rad/s.
         arm_q_commanded: commanded UR3 joint positions (T, 6), rad.
         separation: least operator-robot signed distance at each sample (T,), m.
-        min_separation: least separation over the run at the controller rate, m.
+        plant_positions: every plant joint position (T, nq), the plant's order (the station's
+            simulation-only ``plant.positions``: what poses the robot's geometry).
+        final_plant_positions: the same at the end of the run (nq,) (a run that ends between
+            two samples has moved on since the last).
+        min_separation: least separation over the run at the controller rate, m (inf from a
+            cell without a monitor).
         stop_count: number of category-2 stops requested.
         restart_count: number of stops released (see ``scenario.stops``).
         chatter_count: stops that began within ``stops.chatter_window`` of a restart.
@@ -78,6 +84,8 @@ class SimulationLog:
     wall_s: float
     interrupted: bool = False
     scenario_name: str = ""
+    plant_positions: np.ndarray | None = None
+    final_plant_positions: np.ndarray | None = None
     restart_count: int = 0
     chatter_count: int = 0
     loop_duration_s: float = float("nan")
@@ -118,8 +126,12 @@ def _collect(
     def first(values: np.ndarray) -> np.ndarray:
         return values[:, 0]
 
-    monitor_context = cell.monitor.GetMyContextFromRoot(context)
-    final_separation = monitor_context.get_discrete_state(0).value()
+    # Without a monitor (judged after the run) the least separation is not known here.
+    final_separation = (
+        cell.monitor.GetMyContextFromRoot(context).get_discrete_state(0).value()
+        if cell.monitor is not None
+        else np.full(3, np.inf)
+    )
     supervisor_context = cell.supervisor.GetMyContextFromRoot(context)
     supervisor_state = supervisor_context.get_discrete_state(0).value()
     planner_context = cell.planner.GetMyContextFromRoot(context)
@@ -139,6 +151,12 @@ def _collect(
         arm_v=data("arm_state", lambda v: v[:, 6:]),
         arm_q_commanded=data("arm_position_commanded"),
         separation=data("separation", first),
+        plant_positions=data("plant_positions"),
+        final_plant_positions=np.array(
+            cell.station.GetOutputPort(PLANT_POSITIONS)
+            .Eval(cell.station.GetMyContextFromRoot(context))
+            .copy()
+        ),
         min_separation=float(final_separation[1]),
         stop_count=int(round(supervisor_state[2])),
         restart_count=int(round(supervisor_state[4])),

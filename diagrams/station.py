@@ -13,8 +13,9 @@ Ports (see :data:`STATION_INPUTS`, :data:`STATION_OUTPUTS`, :func:`camera_port_n
   ``gripper.opening_measured`` (1), and ``camera_<name>.depth_image_16u`` per camera of a
   rendered-perception scenario;
 - simulation-only outputs, for the judge and the evaluation alone, never for the safety
-  function (:data:`SIMULATION_ONLY_OUTPUTS`): ``query_object``, ``operators.true_states`` and
-  ``camera_<name>.label_image``.
+  function (:data:`SIMULATION_ONLY_OUTPUTS`): ``query_object``, ``operators.true_states``,
+  ``plant.positions`` (every plant joint position, in the plant's order: what poses the robot's
+  geometry) and ``camera_<name>.label_image``.
 
 The arm is either dynamic (``scenario.station.arm == "dynamic"``, the default: the plant
 integrates the UR-like inverse-dynamics joint controller's torques) or kinematic
@@ -76,6 +77,9 @@ from barrierless.systems.operators import (
 )
 
 STATION_NAME = "station"
+# The simulation-only output of every plant joint position (plant order): the robot's pose as
+# SceneGraph sees it, for a judge that measures separation after a run (diagrams.trial_judge).
+PLANT_POSITIONS = "plant.positions"
 # The inputs a real UR3 (servoJ-like joint command) and a real gripper take.
 STATION_INPUTS = ("ur3.position_commanded", "ur3.velocity_commanded", "gripper.opening_commanded")
 # The outputs a real UR3 and gripper offer (cameras add camera_port_name(name)).
@@ -83,7 +87,7 @@ POSITION_MEASURED = "ur3.position_measured"
 STATION_OUTPUTS = (POSITION_MEASURED, "ur3.velocity_estimated", "gripper.opening_measured")
 # Outputs that only a simulation has: the judge's and the evaluation's, never the safety
 # function's (a test checks that the safety controller takes none of them).
-SIMULATION_ONLY_OUTPUTS = ("query_object", "operators.true_states")
+SIMULATION_ONLY_OUTPUTS = ("query_object", "operators.true_states", PLANT_POSITIONS)
 # Per camera, a simulation-only label image (which pixel shows which operator).
 LABEL_IMAGE_SUFFIX = ".label_image"
 # Joint-space tracking gains of the simulated UR controller (per joint, 1/s^2 and 1/s).
@@ -294,6 +298,11 @@ def _add_robot_drive(builder: DiagramBuilder, plant: MultibodyPlant) -> None:
     opening = builder.AddNamedSystem("gripper_opening", _opening_from_finger_state_system())
     builder.Connect(plant.get_state_output_port(gripper), opening.get_input_port())
     builder.ExportOutput(opening.get_output_port(), "gripper.opening_measured")
+    plant_state = builder.AddNamedSystem(
+        "plant_state", Demultiplexer([plant.num_positions(), plant.num_velocities()])
+    )
+    builder.Connect(plant.get_state_output_port(), plant_state.get_input_port())
+    builder.ExportOutput(plant_state.get_output_port(0), PLANT_POSITIONS)
 
 
 def _add_guards(scene_graph, scenario: Scenario) -> None:
@@ -354,6 +363,7 @@ def _add_kinematic_drive(builder: DiagramBuilder, plant: MultibodyPlant, scene_g
     to_pose = builder.AddNamedSystem("arm_pose", MultibodyPositionToGeometryPose(plant))
     builder.Connect(mux.get_output_port(), reorder.get_input_port())
     builder.Connect(reorder.get_output_port(), to_pose.get_input_port())
+    builder.ExportOutput(reorder.get_output_port(), PLANT_POSITIONS)
     builder.Connect(
         to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
     )
@@ -455,3 +465,41 @@ def make_station(
     station = builder.Build()
     station.set_name(STATION_NAME)
     return station
+
+
+def make_judge_geometry(scenario: Scenario, *, max_operators: int) -> Diagram:
+    """The geometry a judge measures, without anything that moves it: for separation after a run.
+
+    The station's plant (its robot, table and floor as :func:`make_station` parses them) posed
+    from the exported input :data:`PLANT_POSITIONS` (every plant joint position, as the
+    station's simulation-only output of that name gives them), the operators'
+    :class:`OperatorMotion` with ``max_operators`` slots (posed from its discrete state, which
+    the caller sets), and the exported ``query_object``. Set a logged sample's positions and
+    operator states in its Context and SceneGraph answers what it answered in the run.
+    """
+    builder = DiagramBuilder()
+    plant, scene_graph, plant_geometries = _add_plant(builder, scenario, kinematic=True)
+    to_pose = builder.AddNamedSystem("plant_pose", MultibodyPositionToGeometryPose(plant))
+    builder.ExportInput(to_pose.get_input_port(), PLANT_POSITIONS)
+    builder.Connect(
+        to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
+    )
+    operators = builder.AddSystem(
+        OperatorMotion(
+            shapes=operator_shapes(scenario),
+            paths=operator_paths(scenario.operators),
+            scene_graph=scene_graph,
+            update_period=scenario.rates.control_period,
+            num_slots=max_operators,
+        )
+    )
+    operators.set_name("operators")
+    builder.Connect(
+        operators.GetOutputPort("geometry_pose"),
+        scene_graph.get_source_pose_port(operators.source_id),
+    )
+    operators.filter_collisions_with(scene_graph, plant_geometries)
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    diagram = builder.Build()
+    diagram.set_name("judge_geometry")
+    return diagram

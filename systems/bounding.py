@@ -77,3 +77,77 @@ def inverse_squared_lengths(direction: np.ndarray) -> np.ndarray:
     """1 / |d|^2 per row of ``direction`` (M, 3); 0 where d = 0."""
     length2 = (direction * direction).sum(axis=1)
     return np.divide(1.0, length2, out=np.zeros_like(length2), where=length2 > 0.0)
+
+
+def inner_segment(
+    shape: Shape, X_FG: RigidTransform
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A swept sphere (a_F, b_F, radius) inside ``shape`` posed at ``X_FG`` in frame F.
+
+    The counterpart of :func:`bounding_segment`: the distance between two shapes is at most that
+    between swept spheres inside them (so a bounding and an inner swept sphere bound it from
+    both sides). A capsule or a sphere is its own; a cylinder (radius r, length l) holds its axis
+    shortened by r at either end with radius r (the centre, radius l / 2, when l < 2 r); a box
+    its longest axis shortened likewise, with the smaller half extent of the other two as the
+    radius; an ellipsoid the sphere of its smallest semi-axis. Any other shape gives None.
+    """
+    if isinstance(shape, Sphere):
+        half, radius = np.zeros(3), shape.radius()
+    elif isinstance(shape, Capsule):
+        half, radius = np.array([0.0, 0.0, shape.length() / 2.0]), shape.radius()
+    elif isinstance(shape, Cylinder):
+        length, radius = shape.length(), shape.radius()
+        if length < 2.0 * radius:
+            half, radius = np.zeros(3), length / 2.0
+        else:
+            half = np.array([0.0, 0.0, length / 2.0 - radius])
+    elif isinstance(shape, Box):
+        extents = np.array([shape.width(), shape.depth(), shape.height()]) / 2.0
+        axis = int(np.argmax(extents))
+        radius = float(np.delete(extents, axis).min())
+        half = np.zeros(3)
+        half[axis] = max(extents[axis] - radius, 0.0)
+    elif isinstance(shape, Ellipsoid):
+        half, radius = np.zeros(3), min(shape.a(), shape.b(), shape.c())
+    else:
+        return None
+    centre = X_FG.translation()
+    axis_F = X_FG.rotation().multiply(half)
+    return centre - axis_F, centre + axis_F, float(radius)
+
+
+def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Distances between segments [p1, q1] and [p2, q2] (arrays (..., 3), broadcast together).
+
+    The closest points of two segments (Ericson, *Real-Time Collision Detection*, 5.1.9),
+    vectorized on the coordinates; a segment may be a point.
+    """
+    p1, q1, p2, q2 = (
+        np.moveaxis(np.asarray(v, dtype=float), -1, 0) for v in np.broadcast_arrays(p1, q1, p2, q2)
+    )
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2  # (3, ...) each
+
+    def dot(u, v):
+        return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+    a, e, f, c, b = np.broadcast_arrays(
+        dot(d1, d1), dot(d2, d2), dot(d2, r), dot(d1, r), dot(d1, d2)
+    )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = a * e - b * b
+        # s on the first segment for the lines' closest points (0 for parallel lines).
+        s = np.where(denom > 1e-12 * a * e, (b * f - c * e) / denom, 0.0)
+        np.maximum(np.minimum(s, 1.0, out=s), 0.0, out=s)
+        t = np.where(e > 0.0, (b * s + f) / e, 0.0)
+        # t outside [0, 1] (or the second segment a point): clamp t, take s anew for it.
+        t_clamped = np.maximum(np.minimum(t, 1.0), 0.0)
+        s_again = np.where(a > 0.0, (b * t_clamped - c) / a, 0.0)
+        np.maximum(np.minimum(s_again, 1.0, out=s_again), 0.0, out=s_again)
+        s = np.where((t == t_clamped) & (e > 0.0), s, s_again)
+    t = t_clamped
+    total = None
+    for k in range(3):
+        gap = r[k] + s * d1[k] - t * d2[k]
+        gap *= gap
+        total = gap if total is None else total + gap
+    return np.sqrt(total)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -43,6 +43,24 @@ class Separation(NamedTuple):
     distance: float
     operator: int
     exact_queries: int
+
+
+class SeparationBounds(NamedTuple):
+    """A trial's separation known by bounds at every sample, exactly on demand.
+
+    Attributes:
+        lower: a lower bound at each sample (T,), m.
+        upper: an upper bound at each sample (T,), m.
+        exact: sample index -> the separation at it (what the log's separation would hold).
+        unlogged: the least separation of the monitor's updates that no sample holds (its
+            last, when the run ends between two samples), inf if none: a part of the least
+            separation the monitor reports.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    exact: Callable[[int], float]
+    unlogged: float = math.inf
 
 
 def geometry_pairs(

@@ -36,7 +36,12 @@ import numpy as np
 
 from barrierless.scenario import Scenario, ScenarioError
 from barrierless.scenario_loading import load_scenario, scenario_to_yaml
-from barrierless.verification.judgement import JUDGED_SIGNALS, PROPERTIES, judge_trial
+from barrierless.verification.judgement import (
+    JUDGED_AFTER_SIGNALS,
+    JUDGED_SIGNALS,
+    PROPERTIES,
+    judge_trial,
+)
 from barrierless.verification.sampler import Trial, sample_trial
 
 RUN_FILE = "run.json"
@@ -44,6 +49,10 @@ RESULTS_FILE = "trials.jsonl"
 SCENARIO_FILE = "scenario.yaml"
 # The property whose violation is the run's headline (SSM exists to prevent it).
 PRIMARY_PROPERTY = "contact_while_moving"
+# How a worker's cell is judged (worker_cell): "monitor", the SeparationMonitor in the loop;
+# "after", the trial judge after each run (diagrams.trial_judge; kinematic arm only); "auto",
+# after where the arm is kinematic, the monitor otherwise.
+JUDGES = ("auto", "monitor", "after")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +128,7 @@ class _Worker:
     runner: object
     routine_period: float
     p_WBase: np.ndarray
+    judge: object = None  # the TrialJudge of a cell judged after its runs, else None
 
 
 # Built cells, per thread of each worker process (a Drake Context is not shared by threads).
@@ -130,40 +140,91 @@ def forget_cells() -> None:
     _LOCAL.cells = {}
 
 
+def judged_after(scenario: Scenario, judge: str = "auto") -> bool:
+    """Whether a worker's cell of ``scenario`` is judged after its runs (see :data:`JUDGES`).
+
+    "auto" judges after the runs where that can be done: the kinematic arm, logged at the
+    control period (:func:`logged_at_control_period`, as every RunSpec made by
+    :meth:`RunSpec.from_scenario` is).
+
+    Raises:
+        ValueError: an unknown ``judge``, or "after" for the dynamic arm (its plant moves
+            between the logged instants: only the monitor sees it where it was) or for a log
+            not sampled at the control period.
+    """
+    if judge not in JUDGES:
+        raise ValueError(f"judge={judge!r} must be one of {JUDGES}")
+    kinematic = scenario.station.arm == "kinematic"
+    at_control_period = scenario.rates.log_period == scenario.rates.control_period
+    if judge == "after" and not kinematic:
+        raise ValueError(
+            f"judge='after' needs the kinematic arm (station.arm is {scenario.station.arm!r})"
+        )
+    if judge == "after" and not at_control_period:
+        raise ValueError(
+            f"judge='after' needs the log at the control period (rates.log_period is "
+            f"{scenario.rates.log_period!r}, rates.control_period "
+            f"{scenario.rates.control_period!r})"
+        )
+    return judge == "after" or (judge == "auto" and kinematic and at_control_period)
+
+
 def worker_cell(
-    scenario_yaml: str, slots: int | None = None, *, every_signal: bool = False
+    scenario_yaml: str,
+    slots: int | None = None,
+    *,
+    every_signal: bool = False,
+    judge: str = "auto",
 ) -> _Worker:
     """This thread's built cell of a scenario with ``slots`` operator slots (default
     ``verification.operators_max``). A trial runs on the cell with as many slots as it has
-    operators: unused slots stand parked and change nothing but the separation monitor's
-    work (tests/test_trials.py), which grows with the slots. The cell logs what the
-    judgement reads (``JUDGED_SIGNALS``), or with ``every_signal`` all the cell's signals
-    (the same trials: loggers only record)."""
+    operators: unused slots stand parked and change nothing but the judge's work
+    (tests/test_trials.py), which grows with the slots. The cell logs what the judgement
+    reads (``JUDGED_SIGNALS``, or ``JUDGED_AFTER_SIGNALS`` where it is judged after its runs:
+    ``judge``, see :data:`JUDGES`), or with ``every_signal`` all the cell's signals (the same
+    trials: loggers only record)."""
     cache = getattr(_LOCAL, "cells", None)
     if cache is None:
         cache = _LOCAL.cells = {}
     if slots is None:
         slots = _scenario_from_yaml(scenario_yaml).verification.operators_max
-    key = (scenario_yaml, int(slots), bool(every_signal))
+    after = judged_after(_scenario_from_yaml(scenario_yaml), judge)
+    key = (scenario_yaml, int(slots), bool(every_signal), after)
     if key not in cache:
         # Deferred: the cell's modules take seconds to import (not needed to read results).
-        from barrierless.diagrams.cell import LOGGED_SIGNALS, build_cell
+        from barrierless.diagrams.cell import build_cell
         from barrierless.diagrams.simulate import TrialRunner
+        from barrierless.diagrams.trial_judge import TrialJudge
 
         # Built without the scenario's own operators: every trial brings its own.
         scenario = dataclasses.replace(_scenario_from_yaml(scenario_yaml), operators=[])
+        logged = JUDGED_AFTER_SIGNALS if after else JUDGED_SIGNALS
         cell = build_cell(
             scenario,
             max_operators=int(slots),
-            logged_signals=LOGGED_SIGNALS if every_signal else JUDGED_SIGNALS,
+            logged_signals=None if every_signal else logged,
+            separation_monitor=not after,
         )
         runner = TrialRunner(cell)
         planner_context = cell.planner.GetMyContextFromRoot(runner.simulator.get_context())
         period = float(cell.planner.get_path(planner_context).duration)
         for other in [k for k in cache if k[0] != scenario_yaml]:
             del cache[other]  # a worker serves one run at a time
-        cache[key] = _Worker(runner=runner, routine_period=period, p_WBase=cell.p_WBase)
+        cache[key] = _Worker(
+            runner=runner,
+            routine_period=period,
+            p_WBase=cell.p_WBase,
+            judge=TrialJudge(scenario, num_slots=int(slots)) if after else None,
+        )
     return cache[key]
+
+
+def judge_log(worker: _Worker, log) -> dict:
+    """The verdict (:func:`judge_trial`) of a trial run on ``worker``'s cell: from the log's
+    separation, or, in a cell judged after its runs, from its trial judge's bounds and exact
+    distances (the same verdict: tests/test_trial_judge.py)."""
+    bounds = worker.judge.separation_bounds(log) if worker.judge is not None else None
+    return judge_trial(log, p_WBase=worker.p_WBase, separation_bounds=bounds)
 
 
 def draw_trial(spec: RunSpec, index: int, *, routine_period: float, p_base_xy) -> Trial:
@@ -192,23 +253,24 @@ def trial_scenario(spec: RunSpec, index: int) -> tuple[Scenario, Trial]:
     return scenario, trial
 
 
-def run_trial(spec: RunSpec, index: int) -> dict:
-    """Draws, runs and judges trial ``index`` of ``spec`` on this thread's built cell.
+def run_trial(spec: RunSpec, index: int, *, judge: str = "auto") -> dict:
+    """Draws, runs and judges trial ``index`` of ``spec`` on this thread's built cell
+    (``judge``: how, see :data:`JUDGES`; every choice gives the same verdict).
 
     Returns:
         The JSON-ready result: ``index``, ``noise_seed``, ``walkers`` (what was drawn),
         ``verdict`` (see :func:`judge_trial`), ``wall_s``.
     """
-    worker = worker_cell(spec.scenario_yaml, slots=1)
+    worker = worker_cell(spec.scenario_yaml, slots=1, judge=judge)
     trial = draw_trial(
         spec, index, routine_period=worker.routine_period, p_base_xy=worker.p_WBase[:2]
     )
     start = time.perf_counter()
-    worker = worker_cell(spec.scenario_yaml, slots=len(trial.operators))
+    worker = worker_cell(spec.scenario_yaml, slots=len(trial.operators), judge=judge)
     log = worker.runner.run(
         operators=trial.operators, seed=trial.noise_seed, duration=spec.duration
     )
-    verdict = judge_trial(log, p_WBase=worker.p_WBase)
+    verdict = judge_log(worker, log)
     return _json_ready(
         {
             "index": int(index),

@@ -35,12 +35,16 @@ import numpy as np
 
 from barrierless.models import GRIPPER_LENGTH_M
 from barrierless.scenario_loading import MODELS_DIR
+from barrierless.systems.separation import SeparationBounds
 from barrierless.verification.metrics import STANDSTILL_SPEED, stop_events
 
 PROPERTIES = ("contact", "contact_while_moving", "protective_separation", "stop_time")
 # The cell's logged signals (diagrams.cell.LOGGED_SIGNALS) that judge_trial reads: a
 # verification cell logs these alone (tests/test_trials.py holds the verdict the same).
 JUDGED_SIGNALS = ("operator_states", "protective_stop", "arm_state", "separation")
+# What a cell judged after its runs logs instead (diagrams.trial_judge): the plant's positions
+# in place of the separation, which the judge computes from them and the operator states.
+JUDGED_AFTER_SIGNALS = ("operator_states", "protective_stop", "arm_state", "plant_positions")
 # The arm's points whose speed toward an operator is taken (links of ur3.urdf; "tcp" is the
 # gripper's tip, GRIPPER_LENGTH_M beyond tool0).
 ROBOT_POINTS = ("forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link", "tool0", "tcp")
@@ -204,6 +208,55 @@ def protective_separation_check(
     }
 
 
+def settle_separation(bounds: SeparationBounds, moving: np.ndarray, S_p: np.ndarray) -> np.ndarray:
+    """A separation series (T,) from which :func:`judge_trial` draws the verdict that the exact
+    series gives, asking ``bounds.exact`` only where the bounds leave the verdict open.
+
+    The exact value at every sample that needs it, the upper bound elsewhere:
+
+    - a moving sample whose side of S_p(t) is open (lower < S_p <= upper): whether it breaks
+      the protective-separation property (the bounds decide every other sample: upper < S_p
+      breaks it, lower >= S_p does not, and the upper bound keeps that side);
+    - for each least value the verdict reports (the separation, at which sample first; the
+      separation while moving; separation - S_p while moving), the samples in increasing order
+      of their lower bound, until the next lower bound exceeds the least value found (branch
+      and bound): every sample that may hold or tie the least is exact, every other one's
+      upper bound exceeds it;
+    - a sample whose lower bound is <= 0 (bounds that overlap say nothing about contact).
+
+    Args:
+        bounds: the bounds and the exact separation.
+        moving: per sample, whether the arm moved (:func:`is_moving`) (T,).
+        S_p: the protective separation distance per sample (T,).
+    """
+    lower = np.asarray(bounds.lower, dtype=float)
+    values = np.array(bounds.upper, dtype=float)
+    S_p = np.asarray(S_p, dtype=float)
+    known = np.zeros(len(values), dtype=bool)
+
+    def settle(k: int) -> None:
+        if not known[k]:
+            values[k] = bounds.exact(k)
+            known[k] = True
+
+    for k in np.flatnonzero((lower <= 0.0) | (moving & (lower < S_p) & (S_p <= values))):
+        settle(int(k))
+    zero = np.zeros(len(values))
+    for mask, offset in ((np.ones(len(values), bool), zero), (moving, zero), (moving, S_p)):
+        samples = np.flatnonzero(mask)
+        if not len(samples):
+            continue
+        best = float(np.min(values[samples] - offset[samples]))
+        keys = lower[samples] - offset[samples]
+        for k in samples[np.argsort(keys, kind="stable")].tolist():
+            if lower[k] - offset[k] > best:
+                break
+            if not known[k]:
+                settle(k)
+                best = min(best, float(values[k] - offset[k]))
+    return values
+
+
 def red_entries(
     operator_states: np.ndarray, p_base_xy: np.ndarray, S_a: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -286,19 +339,23 @@ def _nanmax(values, default: float) -> float:
     return max(finite) if finite else default
 
 
-def judge_trial(log, *, p_WBase: np.ndarray) -> dict:
+def judge_trial(
+    log, *, p_WBase: np.ndarray, separation_bounds: SeparationBounds | None = None
+) -> dict:
     """The verdict of one trial (JSON-ready; see the module docstring for the properties).
 
     Args:
         log: a :class:`barrierless.diagrams.simulate.SimulationLog` with (at least) the
-            :data:`JUDGED_SIGNALS` logged.
+            :data:`JUDGED_SIGNALS` logged, or all but the separation if
+            ``separation_bounds`` are given.
         p_WBase: the robot base position in the world (3,), m.
+        separation_bounds: where the log holds no separation (a cell judged after the run,
+            ``diagrams.trial_judge``): bounds on it and its exact value on demand; the
+            verdict is the same as from the exact separation (:func:`settle_separation`).
     """
     scenario, ssm = log.scenario, log.scenario.ssm
-    times, separation = log.times, log.separation
-    least = float(min(log.min_separation, separation.min() if len(separation) else np.inf))
+    times = log.times
     moving = is_moving(log.arm_v)
-    least_moving = float(separation[moving].min()) if moving.any() else float("inf")
 
     entries = red_entry_to_standstill(
         times,
@@ -322,6 +379,14 @@ def judge_trial(log, *, p_WBase: np.ndarray) -> dict:
         # Z_d left out: the truth needs no allowance for the sensing system's error.
         robot_position_uncertainty=ssm.robot_position_uncertainty,
     )
+    separation, least = log.separation, log.min_separation
+    if separation is None:
+        if separation_bounds is None:
+            raise ValueError("judge_trial: the log holds no separation and no bounds were given")
+        separation = settle_separation(separation_bounds, moving, S_p)
+        least = min(least, separation_bounds.unlogged)
+    least = float(min(least, separation.min() if len(separation) else np.inf))
+    least_moving = float(separation[moving].min()) if moving.any() else float("inf")
     check = protective_separation_check(times, separation, S_p, log.arm_v)
     budget = ssm.reaction_time + ssm.stop_time
     # Late: standstill came after the budget, or never came while the operator stayed in red
