@@ -369,6 +369,35 @@ def _add_kinematic_drive(builder: DiagramBuilder, plant: MultibodyPlant, scene_g
     )
 
 
+def _add_operators(
+    builder: DiagramBuilder,
+    scene_graph,
+    plant_geometries: GeometrySet,
+    scenario: Scenario,
+    max_operators: int | None,
+    operator_bodies: PerceptionBodies | None = None,
+) -> OperatorMotion:
+    """The operators' OperatorMotion, posing its geometry in ``scene_graph`` and filtered
+    against the plant's."""
+    operators = builder.AddSystem(
+        OperatorMotion(
+            shapes=operator_shapes(scenario),
+            paths=operator_paths(scenario.operators),
+            scene_graph=scene_graph,
+            update_period=scenario.rates.control_period,
+            num_slots=max_operators,
+            perception_bodies=operator_bodies,
+        )
+    )
+    operators.set_name("operators")
+    builder.Connect(
+        operators.GetOutputPort("geometry_pose"),
+        scene_graph.get_source_pose_port(operators.source_id),
+    )
+    operators.filter_collisions_with(scene_graph, plant_geometries)
+    return operators
+
+
 def make_station(
     scenario: Scenario,
     *,
@@ -412,22 +441,9 @@ def make_station(
         _add_robot_drive(builder, plant)
     _add_guards(scene_graph, scenario)
 
-    operators = builder.AddSystem(
-        OperatorMotion(
-            shapes=operator_shapes(scenario),
-            paths=operator_paths(scenario.operators),
-            scene_graph=scene_graph,
-            update_period=scenario.rates.control_period,
-            num_slots=max_operators,
-            perception_bodies=operator_bodies,
-        )
+    operators = _add_operators(
+        builder, scene_graph, plant_geometries, scenario, max_operators, operator_bodies
     )
-    operators.set_name("operators")
-    builder.Connect(
-        operators.GetOutputPort("geometry_pose"),
-        scene_graph.get_source_pose_port(operators.source_id),
-    )
-    operators.filter_collisions_with(scene_graph, plant_geometries)
     builder.ExportOutput(operators.GetOutputPort("operator_states"), "operators.true_states")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
 
@@ -484,21 +500,7 @@ def make_judge_geometry(scenario: Scenario, *, max_operators: int) -> Diagram:
     builder.Connect(
         to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
     )
-    operators = builder.AddSystem(
-        OperatorMotion(
-            shapes=operator_shapes(scenario),
-            paths=operator_paths(scenario.operators),
-            scene_graph=scene_graph,
-            update_period=scenario.rates.control_period,
-            num_slots=max_operators,
-        )
-    )
-    operators.set_name("operators")
-    builder.Connect(
-        operators.GetOutputPort("geometry_pose"),
-        scene_graph.get_source_pose_port(operators.source_id),
-    )
-    operators.filter_collisions_with(scene_graph, plant_geometries)
+    _add_operators(builder, scene_graph, plant_geometries, scenario, max_operators)
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     diagram = builder.Build()
     diagram.set_name("judge_geometry")

@@ -9,10 +9,11 @@ moving sample lies, and where a least value (separation, separation while moving
 S_p) may lie. :class:`TrialJudge` gives, for a trial logged with the station's
 ``plant.positions`` and the true operator states,
 
-- bounds at every sample at once: from the bodies' poses (:class:`BodyKinematics`, numpy
+- bounds at every sample at once: from the bodies' poses (``batched_kinematics``: numpy
   forward kinematics of the whole log) and, per geometry, a swept sphere around it and one
   inside it (``bounding``): the distance of two shapes lies between those of their outer and
-  their inner swept spheres;
+  their inner swept spheres; for the pairs that may be a sample's closest, witness points
+  (``bounding.witness_bounds``) tighten both;
 - the exact distance of any sample: the logged positions and operator states set in a Context
   of the judge's own geometry (``station.make_judge_geometry``: the same plant parsed from the
   same model, the same operator shapes), where SceneGraph answers the same query at the same
@@ -27,7 +28,6 @@ from typing import NamedTuple
 
 import numpy as np
 from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
-from pydrake.multibody.tree import BodyIndex, JointIndex
 from pydrake.systems.framework import Diagram
 
 from barrierless.diagrams.station import (
@@ -38,119 +38,42 @@ from barrierless.diagrams.station import (
 )
 from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME
 from barrierless.scenario import Scenario
-from barrierless.systems.bounding import bounding_segment, inner_segment, segment_distances
+from barrierless.systems.batched_kinematics import BodyKinematics
+from barrierless.systems.bounding import (
+    bounding_segment,
+    inner_segment,
+    segment_distances,
+    shape_kind,
+    witness_bounds,
+)
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.separation import SeparationBounds
 
-# Widening of both bounds: covers the numpy forward kinematics' and SceneGraph's rounding (far
-# below this) so that a bound never excludes the exact value.
+# Widening of both bounds, so that a bound never excludes SceneGraph's value: it covers the
+# numpy forward kinematics' rounding and SceneGraph's own error (its distance to a cylinder
+# comes from an iterative solve, up to 1.6e-5 m off the true one in tests/test_trial_judge.py).
 BOUND_SLACK_M = 1.0e-3
-# How far numpy's forward kinematics may lie from the plant's (checked when built), m.
-_KINEMATICS_TOLERANCE_M = 1.0e-9
-_JOINT_TYPES = ("revolute", "prismatic", "weld")
 
 
-def _homogeneous(X) -> np.ndarray:
-    return np.asarray(X.GetAsMatrix4())
+def _matmul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B for stacks of 3 x k matrices A (..., 3, 3) and B (..., 3, k), as three
+    multiply-adds of whole arrays: numpy's matmul hands each small product to BLAS, whose
+    per-call overhead cost the judge a third of its instructions (einsum's loops cost more)."""
+    return (
+        A[..., :, 0, None] * B[..., None, 0, :]
+        + A[..., :, 1, None] * B[..., None, 1, :]
+        + A[..., :, 2, None] * B[..., None, 2, :]
+    )
 
 
-class BodyKinematics:
-    """World poses of a plant's bodies for many joint positions at once (numpy).
-
-    Built from the plant's joints (revolute, prismatic and weld; any other joint type raises
-    ValueError), checked against the plant's own forward kinematics at random positions.
-    """
-
-    def __init__(self, plant, *, seed: int = 0):
-        joints = [plant.get_joint(JointIndex(i)) for i in range(plant.num_joints())]
-        unsupported = sorted({j.type_name() for j in joints} - set(_JOINT_TYPES))
-        if unsupported:
-            raise ValueError(
-                f"BodyKinematics: joint types {unsupported} are not supported (only "
-                f"{', '.join(_JOINT_TYPES)})"
-            )
-        self.num_positions = plant.num_positions()
-        world = plant.world_body().index()
-        resolved, steps = {world}, []
-        pending = list(joints)
-        while pending:
-            ready = [j for j in pending if j.parent_body().index() in resolved]
-            if not ready:
-                names = [j.child_body().name() for j in pending]
-                raise ValueError(f"BodyKinematics: bodies {names} hang from no joint chain")
-            for joint in ready:
-                X_FM = np.eye(4)
-                axis = np.zeros(3)
-                if joint.type_name() == "weld":
-                    X_FM = _homogeneous(joint.X_FM())
-                elif joint.type_name() == "revolute":
-                    axis = np.asarray(joint.revolute_axis(), dtype=float)
-                else:
-                    axis = np.asarray(joint.translation_axis(), dtype=float)
-                X_PF = _homogeneous(joint.frame_on_parent().GetFixedPoseInBodyFrame())
-                X_CM = _homogeneous(joint.frame_on_child().GetFixedPoseInBodyFrame())
-                steps.append(
-                    (
-                        int(joint.parent_body().index()),
-                        int(joint.child_body().index()),
-                        joint.type_name(),
-                        int(joint.position_start()) if joint.num_positions() else -1,
-                        X_PF @ X_FM,
-                        axis,
-                        np.linalg.inv(X_CM),
-                    )
-                )
-                resolved.add(joint.child_body().index())
-                pending.remove(joint)
-        self._steps = steps
-        self._world = int(world)
-        self._check(plant, seed)
-
-    def poses(self, positions: np.ndarray) -> dict[int, np.ndarray]:
-        """Body index -> X_WB (T, 4, 4) for plant positions (T, num_positions)."""
-        q = np.asarray(positions, dtype=float).reshape(-1, self.num_positions)
-        T = len(q)
-        poses = {self._world: np.broadcast_to(np.eye(4), (T, 4, 4))}
-        for parent, child, kind, start, X_PM0, axis, X_MC in self._steps:
-            X = poses[parent] @ X_PM0
-            if kind == "revolute":
-                c, s = np.cos(q[:, start]), np.sin(q[:, start])
-                k = np.array(
-                    [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]
-                )
-                R = np.zeros((T, 4, 4))
-                R[:, :3, :3] = (
-                    c[:, None, None] * np.eye(3)
-                    + s[:, None, None] * k
-                    + (1.0 - c)[:, None, None] * np.outer(axis, axis)
-                )
-                R[:, 3, 3] = 1.0
-                X = X @ R
-            elif kind == "prismatic":
-                shift = np.broadcast_to(np.eye(4), (T, 4, 4)).copy()
-                shift[:, :3, 3] = q[:, start, None] * axis
-                X = X @ shift
-            poses[child] = X @ X_MC
-        return poses
-
-    def _check(self, plant, seed: int) -> None:
-        rng = np.random.default_rng(seed)
-        lower = np.nan_to_num(plant.GetPositionLowerLimits(), neginf=-np.pi)
-        upper = np.nan_to_num(plant.GetPositionUpperLimits(), posinf=np.pi)
-        q = rng.uniform(lower, upper, size=(4, self.num_positions))
-        mine = self.poses(q)
-        context = plant.CreateDefaultContext()
-        for row, positions in enumerate(q):
-            plant.SetPositions(context, positions)
-            for index, X in mine.items():
-                body = plant.get_body(BodyIndex(index))
-                X_WB = _homogeneous(plant.EvalBodyPoseInWorld(context, body))
-                error = np.abs(X[row] - X_WB).max()
-                if not error < _KINEMATICS_TOLERANCE_M:
-                    raise RuntimeError(
-                        f"BodyKinematics: body {body.name()} is {error:.3g} "
-                        "off the plant's forward kinematics"
-                    )
+def _rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R @ v for stacks of 3 x 3 matrices (..., 3, 3) and 3-vectors (..., 3) (as
+    :func:`_matmul`)."""
+    return (
+        R[..., :, 0] * v[..., None, 0]
+        + R[..., :, 1] * v[..., None, 1]
+        + R[..., :, 2] * v[..., None, 2]
+    )
 
 
 def _segments_of(inspector, geometry_id):
@@ -182,6 +105,33 @@ class _VerticalGeometry(NamedTuple):
     inner_z0: np.ndarray
     inner_z1: np.ndarray
     inner_radius: np.ndarray
+    # The shapes themselves (bounding.shape_kind), centred at (offset, centre_z), axes the
+    # world's: None unless every one has a kind and stands upright in its frame.
+    shapes: tuple | None = None
+
+
+class _Shapes(NamedTuple):
+    """Per geometry: kind and dims (``bounding.shape_kind``) and pose in its frame."""
+
+    kind: np.ndarray  # (K,)
+    dims: np.ndarray  # (K, 3)
+    R: np.ndarray  # (K, 3, 3)
+    p: np.ndarray  # (K, 3)
+
+
+def _shapes_of(inspector, geometry_ids: Sequence) -> _Shapes | None:
+    """The geometries' kinds, dims and poses in their frames, or None if one has no kind."""
+    kinds, dims, R, p = [], [], [], []
+    for geometry_id in geometry_ids:
+        found = shape_kind(inspector.GetShape(geometry_id))
+        if found is None:
+            return None
+        X_FG = inspector.GetPoseInFrame(geometry_id)
+        kinds.append(found[0])
+        dims.append(found[1])
+        R.append(X_FG.rotation().matrix())
+        p.append(X_FG.translation())
+    return _Shapes(np.array(kinds), np.array(dims), np.array(R), np.array(p))
 
 
 def _vertical_geometry(inspector, slot_geometries: Sequence) -> _VerticalGeometry | None:
@@ -198,13 +148,16 @@ def _vertical_geometry(inspector, slot_geometries: Sequence) -> _VerticalGeometr
             (slot, a[:2], min(a[2], b[2]), max(a[2], b[2]), r, min(c[2], d[2]), max(c[2], d[2]), s)
         )
     columns = list(zip(*rows, strict=True))
+    shapes = _shapes_of(inspector, [g for _, g in slot_geometries])
+    upright = shapes is not None and np.allclose(shapes.R, np.eye(3), rtol=0.0, atol=0.0)
     return _VerticalGeometry(
         slots=np.array(columns[0], dtype=int),
         offset=np.array(columns[1], dtype=float).reshape(-1, 2),
         **{
             name: np.array(values, dtype=float)
-            for name, values in zip(_VerticalGeometry._fields[2:], columns[2:], strict=True)
+            for name, values in zip(_VerticalGeometry._fields[2:8], columns[2:], strict=True)
         },
+        shapes=shapes if upright else None,
     )
 
 
@@ -252,6 +205,7 @@ class TrialJudge:
                 inner=np.array([r for _, _, r in inner]),
                 sphere=np.array([np.linalg.norm(b - a) / 2 + r for a, b, r in outer]),
             )
+            self._robot_shapes = _shapes_of(inspector, self._robot_ids)
         self._positions_port = self.diagram.GetInputPort(PLANT_POSITIONS)
         self._positions = self._positions_port.FixValue(
             self.context, np.zeros(plant.num_positions())
@@ -324,49 +278,88 @@ class TrialJudge:
         T = len(positions)
         if not (self._bounded and self._operator_bounded) or T == 0:
             return np.full(T, -np.inf), np.full(T, np.inf)
-        poses = self.kinematics.poses(positions)
-        X_WB = np.stack([poses[b] for b in self._robot_bodies], axis=1)  # (T, G, 4, 4)
-        # The robot's points (T, G, 3, 6): outer start, end, inner start, end, their middles.
-        W = X_WB[..., :3, :3] @ self._robot_points_B + X_WB[..., :3, 3:4]
+        rotations, translations = self.kinematics.rotations_translations(positions)
+        # Time last (see BodyKinematics.rotations_translations): R (G, 3, 3, T), p (G, 3, T).
+        R_WB = np.stack([rotations[b] for b in self._robot_bodies])
+        p_WB = np.stack([translations[b] for b in self._robot_bodies])
+        # The middles of the robot's swept spheres (G, 3, 2, T): outer, inner.
+        points = self._robot_points_B[:, None, :, 4:, None]  # (G, 1, 3, 2, 1)
+        middles = (R_WB[:, :, :, None, :] * points).sum(axis=2) + p_WB[:, :, None, :]
         states = np.asarray(operator_states, dtype=float).reshape(T, -1, STATE_SIZE)
         op = self._operator_geometry
-        x = states[:, op.slots, 0] + op.offset[:, 0]  # (T, M): each vertical axis' x, y
-        y = states[:, op.slots, 1] + op.offset[:, 1]
+        # Each operator geometry's vertical axis: x, y (M, T).
+        x = states[:, :, 0].T[op.slots] + op.offset[:, 0, None]
+        y = states[:, :, 1].T[op.slots] + op.offset[:, 1, None]
 
         def coarse(point, z0, z1):
-            # (T, G, M) distances from robot points to the operators' vertical segments.
-            dx = point[:, :, 0, None] - x[:, None, :]
-            dy = point[:, :, 1, None] - y[:, None, :]
-            z = point[:, :, 2, None]
-            dz = z - np.maximum(np.minimum(z, z1), z0)
+            # (G, M, T) distances from robot points (G, 3, T) to the operators' vertical
+            # segments.
+            dx = point[:, None, 0, :] - x[None]
+            dy = point[:, None, 1, :] - y[None]
+            z = point[:, None, 2, :]
+            dz = z - np.maximum(np.minimum(z, z1[None, :, None]), z0[None, :, None])
             return np.sqrt(dx * dx + dy * dy + dz * dz)
 
         robot = self._robot_radii
-        coarse_lower = coarse(W[..., 4], op.outer_z0, op.outer_z1)
-        coarse_lower -= robot.sphere[:, None] + op.outer_radius
-        coarse_upper = coarse(W[..., 5], op.inner_z0, op.inner_z1)
-        coarse_upper -= robot.inner[:, None] + op.inner_radius
-        upper = coarse_upper.reshape(T, -1).min(axis=1)
-        lower = coarse_lower.reshape(T, -1).min(axis=1)
-        # The pairs that may hold the least distance, in sample order.
-        pairs = np.flatnonzero(coarse_lower <= upper[:, None, None])
-        t, rest = np.divmod(pairs, coarse_lower.shape[1] * coarse_lower.shape[2])
-        g, m = np.divmod(rest, coarse_lower.shape[2])
-        w = W[t, g]  # (K, 3, 6)
-        base = np.stack([x[t, m], y[t, m], np.zeros(len(t))], axis=1)
+        coarse_lower = coarse(middles[:, :, 0], op.outer_z0, op.outer_z1)
+        coarse_lower -= (robot.sphere[:, None] + op.outer_radius[None, :])[:, :, None]
+        coarse_upper = coarse(middles[:, :, 1], op.inner_z0, op.inner_z1)
+        coarse_upper -= (robot.inner[:, None] + op.inner_radius[None, :])[:, :, None]
+        upper = coarse_upper.min(axis=(0, 1))
+        lower = coarse_lower.min(axis=(0, 1))
+        # The pairs that may hold the least distance, in sample order. A pair's two bounds can
+        # be equal (a sphere's, or a capsule's against a capsule) and differ only by rounding:
+        # the comparisons carry the slack, or the closest pair could be dropped.
+        t, g, m = np.nonzero((coarse_lower <= upper + BOUND_SLACK_M).transpose(2, 0, 1))
+        # Their segments' ends (K, 3, 4): outer start, end, inner start, end.
+        pair_body = g * T + t  # rows of the (G * T, ...) stacks
+        R_tg = np.moveaxis(R_WB, -1, 1).reshape(-1, 3, 3)[pair_body]
+        p_tg = np.moveaxis(p_WB, -1, 1).reshape(-1, 3)[pair_body]
+        w = _matmul(R_tg, self._robot_points_B[g, :, :4]) + p_tg[..., None]
+        base = np.stack([x[m, t], y[m, t], np.zeros(len(t))], axis=1)
 
-        def fine(i, z0, z1):
+        def fine(i, z0, z1, parameters=False):
             start, end = base.copy(), base.copy()
             start[:, 2], end[:, 2] = z0[m], z1[m]
-            return segment_distances(w[:, :, i], w[:, :, i + 1], start, end)
+            found = segment_distances(w[:, :, i], w[:, :, i + 1], start, end, parameters=parameters)
+            return (found, start, end) if parameters else found
 
-        fine_lower = fine(0, op.outer_z0, op.outer_z1) - robot.outer[g] - op.outer_radius[m]
+        (outer, _, along), start, end = fine(0, op.outer_z0, op.outer_z1, parameters=True)
+        fine_lower = outer - robot.outer[g] - op.outer_radius[m]
         fine_upper = fine(2, op.inner_z0, op.inner_z1) - robot.inner[g] - op.inner_radius[m]
-        if len(t):
+        if not len(t):
+            return lower - BOUND_SLACK_M, upper + BOUND_SLACK_M
+
+        def least_per_sample(values, t):
             first = np.flatnonzero(np.diff(t, prepend=-1))
-            samples = t[first]
-            lower[samples] = np.maximum(lower[samples], np.minimum.reduceat(fine_lower, first))
-            upper[samples] = np.minimum(upper[samples], np.minimum.reduceat(fine_upper, first))
+            return t[first], np.minimum.reduceat(values, first)
+
+        samples, least_upper = least_per_sample(fine_upper, t)
+        upper[samples] = np.minimum(upper[samples], least_upper)
+        if self._robot_shapes is not None and op.shapes is not None:
+            # Witness points tighten the pairs that may still be a sample's closest (a pair
+            # whose lower bound exceeds the sample's upper bound cannot).
+            keep = np.flatnonzero(fine_lower <= upper[t] + BOUND_SLACK_M)
+            t, g, m = t[keep], g[keep], m[keep]
+            fine_lower, fine_upper = fine_lower[keep], fine_upper[keep]
+            R_tg, p_tg = R_tg[keep], p_tg[keep]
+            # The operator's axis point nearest the robot geometry's axis.
+            near = (start + along[:, None] * (end - start))[keep]
+            R_WG = _matmul(R_tg, self._robot_shapes.R[g])
+            p_WG = _rotate(R_tg, self._robot_shapes.p[g]) + p_tg
+            centre = base[keep]
+            centre[:, 2] = op.shapes.p[m, 2]
+            witness_lower, witness_upper = witness_bounds(
+                (self._robot_shapes.kind[g], self._robot_shapes.dims[g], R_WG, p_WG),
+                (op.shapes.kind[m], op.shapes.dims[m], centre),
+                near,
+            )
+            np.maximum(fine_lower, witness_lower, out=fine_lower)
+            np.minimum(fine_upper, witness_upper, out=fine_upper)
+            samples, least_upper = least_per_sample(fine_upper, t)
+            upper[samples] = np.minimum(upper[samples], least_upper)
+        samples, least_lower = least_per_sample(fine_lower, t)
+        lower[samples] = np.maximum(lower[samples], least_lower)
         return lower - BOUND_SLACK_M, upper + BOUND_SLACK_M
 
     def exact(
@@ -421,8 +414,13 @@ class TrialJudge:
                 ``operator_states``; its ``scenario`` holds the trial's operators.
 
         Raises:
-            ValueError: the log is not sampled at the control period.
+            ValueError: the log lacks those signals or is not sampled at the control period.
         """
+        if log.plant_positions is None or log.operator_states is None:
+            raise ValueError(
+                "TrialJudge: the log holds no plant_positions or operator_states (build the "
+                "cell logging them: judgement.JUDGED_AFTER_SIGNALS)"
+            )
         period = log.scenario.rates.control_period
         times = np.asarray(log.times, dtype=float)
         if len(times) > 1 and not np.allclose(np.diff(times), period, rtol=0.0, atol=1e-9):

@@ -116,11 +116,14 @@ def inner_segment(
     return centre - axis_F, centre + axis_F, float(radius)
 
 
-def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+def segment_distances(
+    p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray, *, parameters: bool = False
+):
     """Distances between segments [p1, q1] and [p2, q2] (arrays (..., 3), broadcast together).
 
     The closest points of two segments (Ericson, *Real-Time Collision Detection*, 5.1.9),
-    vectorized on the coordinates; a segment may be a point.
+    vectorized on the coordinates; a segment may be a point. With ``parameters``: (distances,
+    s, t), the closest points being p1 + s (q1 - p1) and p2 + t (q2 - p2).
     """
     p1, q1, p2, q2 = (
         np.moveaxis(np.asarray(v, dtype=float), -1, 0) for v in np.broadcast_arrays(p1, q1, p2, q2)
@@ -150,4 +153,99 @@ def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.nda
         gap = r[k] + s * d1[k] - t * d2[k]
         gap *= gap
         total = gap if total is None else total + gap
-    return np.sqrt(total)
+    return (np.sqrt(total), s, t) if parameters else np.sqrt(total)
+
+
+# Shape kinds of the closest-point and support functions below (their ``dims`` (..., 3)):
+# a capsule or sphere (radius, half length along z, 0), a cylinder along z (radius, half
+# length, 0), a box (half extents).
+CAPSULE, CYLINDER, BOX = 0, 1, 2
+
+
+def shape_kind(shape: Shape) -> tuple[int, np.ndarray] | None:
+    """(kind, dims) of a shape in its own frame for :func:`closest_points` and :func:`support`;
+    None for shapes they do not cover (ellipsoids, meshes, ...)."""
+    if isinstance(shape, Sphere):
+        return CAPSULE, np.array([shape.radius(), 0.0, 0.0])
+    if isinstance(shape, Capsule):
+        return CAPSULE, np.array([shape.radius(), shape.length() / 2.0, 0.0])
+    if isinstance(shape, Cylinder):
+        return CYLINDER, np.array([shape.radius(), shape.length() / 2.0, 0.0])
+    if isinstance(shape, Box):
+        return BOX, np.array([shape.width(), shape.depth(), shape.height()]) / 2.0
+    return None
+
+
+def closest_points(kind: np.ndarray, dims: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The points of each shape nearest to ``points`` (..., 3), all in the shapes' own frames
+    (a point inside its shape is its own nearest point).
+
+    Args:
+        kind: per shape, CAPSULE, CYLINDER or BOX (...,).
+        dims: per shape, its dims (..., 3) (see :func:`shape_kind`).
+        points: one point per shape (..., 3).
+    """
+    kind, dims, points = (np.asarray(v) for v in (kind, dims, points))
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    r, h = dims[..., 0], dims[..., 1]
+    # Capsule: the axis point, then out to the radius if the point is beyond it.
+    axis_z = np.maximum(np.minimum(z, h), -h)
+    gap = np.sqrt(x * x + y * y + (z - axis_z) ** 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(gap > r, r / gap, 1.0)
+        capsule = np.stack([x * scale, y * scale, axis_z + (z - axis_z) * scale], axis=-1)
+        # Cylinder: the radial part out to the radius, the axial part clamped.
+        radial = np.sqrt(x * x + y * y)
+        scale = np.where(radial > r, r / radial, 1.0)
+    cylinder = np.stack([x * scale, y * scale, axis_z], axis=-1)
+    box = np.maximum(np.minimum(points, dims), -dims)
+    kind = kind[..., None]
+    return np.where(kind == CAPSULE, capsule, np.where(kind == CYLINDER, cylinder, box))
+
+
+def support(kind: np.ndarray, dims: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """max over each shape's points a of n . a, for unit directions n (..., 3) in the shapes'
+    own frames (the shape centred at its frame's origin)."""
+    kind, dims, n = (np.asarray(v) for v in (kind, dims, directions))
+    r, h = dims[..., 0], dims[..., 1]
+    along = h * np.abs(n[..., 2])
+    capsule = along + r
+    cylinder = along + r * np.sqrt(np.maximum(1.0 - n[..., 2] ** 2, 0.0))
+    box = np.abs(n * dims).sum(axis=-1)
+    return np.where(kind == CAPSULE, capsule, np.where(kind == CYLINDER, cylinder, box))
+
+
+def witness_bounds(robot: tuple, upright: tuple, near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds (K,) on the distances of K pairs of shapes, from witness points.
+
+    The point c of the robot shape nearest to ``near`` (a point of the other shape, e.g. on its
+    axis), then the point e of the other shape nearest to c: |e - c| is an upper bound (both
+    points lie in their shapes). Along n = (e - c) / |e - c| the shapes' support functions give
+    a lower bound: min over the other shape of n . b minus max over the robot shape of n . a
+    (a separating slab, or at most the overlap along n). Where c and e coincide the shapes
+    meet: upper 0, lower -inf.
+
+    Args:
+        robot: (kind (K,), dims (K, 3), R_WG (K, 3, 3), p_WG (K, 3)) of the robot shapes.
+        upright: (kind, dims, centre (K, 3)) of the other shapes, their axes the world's.
+        near: a point of each other shape (K, 3), world frame.
+    """
+    kind, dims, R, p = robot
+    other_kind, other_dims, centre = upright
+    d = near - p
+    local = R[:, 0, :] * d[:, 0, None] + R[:, 1, :] * d[:, 1, None] + R[:, 2, :] * d[:, 2, None]
+    a = closest_points(kind, dims, local)
+    c = p + R[:, :, 0] * a[:, 0, None] + R[:, :, 1] * a[:, 1, None] + R[:, :, 2] * a[:, 2, None]
+    e = centre + closest_points(other_kind, other_dims, c - centre)
+    gap = e - c
+    upper = np.sqrt((gap * gap).sum(axis=1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        n = gap / upper[:, None]
+    low_other = (n * centre).sum(axis=1) - support(other_kind, other_dims, -n)
+    high_robot = (n * p).sum(axis=1) + support(
+        kind,
+        dims,
+        R[:, 0, :] * n[:, 0, None] + R[:, 1, :] * n[:, 1, None] + R[:, 2, :] * n[:, 2, None],
+    )
+    met = ~(upper > 0.0)
+    return np.where(met, -np.inf, low_other - high_robot), np.where(met, 0.0, upper)

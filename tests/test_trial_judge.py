@@ -9,12 +9,13 @@ from pydrake.geometry import Box, Capsule, Cylinder, Ellipsoid, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, SpatialInertia
+from test_trials import SHORT_SLOW, TALL_FAST  # both meet the outstretched arm
 
 from barrierless.diagrams.cell import build_cell
 from barrierless.diagrams.simulate import TrialRunner
-from barrierless.diagrams.trial_judge import BodyKinematics, TrialJudge
-from barrierless.scenario import Operator, PathPoint
+from barrierless.diagrams.trial_judge import BOUND_SLACK_M, TrialJudge
 from barrierless.scenario_loading import load_scenario
+from barrierless.systems.batched_kinematics import BodyKinematics
 from barrierless.systems.bounding import bounding_segment, inner_segment, segment_distances
 from barrierless.systems.separation import SeparationBounds
 from barrierless.verification import engine
@@ -29,24 +30,8 @@ from barrierless.verification.judgement import JUDGED_AFTER_SIGNALS, settle_sepa
 KINEMATIC = "{perception: ground_truth, station: {arm: kinematic}, duration: 3.0}"
 
 
-def _walker(name, height, body_radius, start, end, speed, start_time):
-    return Operator(
-        name=name,
-        height=height,
-        body_radius=body_radius,
-        start_time=start_time,
-        path=[
-            PathPoint(xy=list(start), speed=speed),
-            PathPoint(xy=list(end), speed=speed, pause=1.0),
-        ],
-    )
-
-
 # Both meet the outstretched arm of worst_case_approach (contact while it moves).
-WALKERS = [
-    _walker("tall", 1.95, 0.26, (0.0, -2.6), (0.0, -0.6), 2.0, 0.2),
-    _walker("short", 1.50, 0.18, (0.5, -2.6), (0.3, -0.7), 1.0, 0.0),
-]
+WALKERS = [TALL_FAST, SHORT_SLOW]
 
 
 def test_segment_distances_match_a_dense_search():
@@ -256,3 +241,107 @@ def test_only_the_kinematic_arm_is_judged_after_its_runs():
     with pytest.raises(ValueError, match="control period"):
         judged_after(kinematic, "after")
     assert judged_after(logged_at_control_period(kinematic))
+
+
+def _scene_distance(shape_a, X_WA, shape_b, X_WB) -> float:
+    """SceneGraph's signed distance of two shapes posed in the world."""
+    from pydrake.geometry import GeometryInstance, ProximityProperties, SceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    scene_graph = builder.AddSystem(SceneGraph())
+    source = scene_graph.RegisterSource("shapes")
+    ids = []
+    for name, shape, X in (("a", shape_a, X_WA), ("b", shape_b, X_WB)):
+        instance = GeometryInstance(X, shape, name)
+        instance.set_proximity_properties(ProximityProperties())
+        ids.append(scene_graph.RegisterAnchoredGeometry(source, instance))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    return query.ComputeSignedDistancePairClosestPoints(ids[0], ids[1]).distance
+
+
+@pytest.mark.parametrize(
+    "robot_shape",
+    [Capsule(0.04, 0.24), Cylinder(0.05, 0.12), Box(0.065, 0.12, 0.091), Sphere(0.06)],
+    ids=lambda shape: type(shape).__name__,
+)
+@pytest.mark.parametrize("other_shape", [Cylinder(0.22, 1.4), Sphere(0.11)], ids=["body", "head"])
+def test_witness_points_bound_scene_graphs_distance_from_both_sides(robot_shape, other_shape):
+    """What the trial judge's tight bounds rest on: for a robot shape at any pose and an
+    operator's upright body or head, the witness-point bounds hold SceneGraph's distance."""
+    from barrierless.systems.bounding import shape_kind, witness_bounds
+
+    rng = np.random.default_rng(7)
+    kind, dims = shape_kind(robot_shape)
+    other_kind, other_dims = shape_kind(other_shape)
+    gaps, errors = [], []
+    for _ in range(60):
+        X_WG = RigidTransform(
+            RollPitchYaw(*rng.uniform(-np.pi, np.pi, 3)), rng.uniform(-0.6, 0.6, 3)
+        )
+        centre = np.array([0.0, 0.0, 0.7]) + rng.uniform(-0.4, 0.4, 3) * [0.0, 0.0, 1.0]
+        X_WO = RigidTransform(centre)
+        # A point of the other shape near the robot shape: its axis point at the shape's height.
+        near = np.array(
+            [
+                [
+                    0.0,
+                    0.0,
+                    np.clip(
+                        X_WG.translation()[2], centre[2] - other_dims[1], centre[2] + other_dims[1]
+                    ),
+                ]
+            ]
+        )
+        lower, upper = witness_bounds(
+            (
+                np.array([kind]),
+                dims[None],
+                X_WG.rotation().matrix()[None],
+                X_WG.translation()[None],
+            ),
+            (np.array([other_kind]), other_dims[None], centre[None]),
+            near,
+        )
+        exact = _scene_distance(robot_shape, X_WG, other_shape, X_WO)
+        # SceneGraph's distance to a cylinder comes from an iterative (GJK) solve, here up to
+        # 1.6e-5 m above the true one: the judge's bounds carry BOUND_SLACK_M (1 mm) each side.
+        assert lower[0] - 1e-4 <= exact <= upper[0] + 1e-4, (lower, exact, upper)
+        errors.append(max(lower[0] - exact, exact - upper[0], 0.0))
+        if exact > 0.05:
+            gaps.append(upper[0] - lower[0])
+    assert gaps and np.median(gaps) < 0.02  # tight where the shapes stand apart
+    assert max(errors) < BOUND_SLACK_M / 10
+
+
+def test_the_bounds_hold_on_default_cell_trials_where_a_pairs_bounds_meet():
+    """Trials of the default cell (seed 1, the 3,000-trial run's spec) in which the closest
+    pair's lower and upper bounds coincide up to rounding: a pruning without the slack dropped
+    that pair and raised the sample's lower bound 6.5 mm over the true distance, which changed
+    10 of 3,000 verdicts (least separation by 1 mm, its time, a margin). Every sample's bounds
+    must hold the monitor's value."""
+    text = (
+        "{perception: surrogate, station: {arm: kinematic}, perception_config: "
+        "{surrogate: package://barrierless/perception_surrogate_heldout.json}}"
+    )
+    spec = RunSpec.from_scenario(load_scenario("two_operators", scenario_text=text), seed=1)
+    routine = engine.worker_cell(spec.scenario_yaml, slots=1, judge="monitor")
+    for index in (556, 1043):
+        trial = engine.draw_trial(
+            spec, index, routine_period=routine.routine_period, p_base_xy=routine.p_WBase[:2]
+        )
+        slots = len(trial.operators)
+        monitored = engine.worker_cell(
+            spec.scenario_yaml, slots=slots, every_signal=True, judge="monitor"
+        )
+        log = monitored.runner.run(
+            operators=trial.operators, seed=trial.noise_seed, duration=spec.duration
+        )
+        judge = TrialJudge(monitored.runner.cell.scenario, num_slots=slots)
+        bounds = judge.separation_bounds(log)
+        inner = slice(1, None)
+        assert np.all(bounds.lower[inner] <= log.separation[inner]), index
+        assert np.all(log.separation[inner] <= bounds.upper[inner]), index
+    engine.forget_cells()
