@@ -426,10 +426,9 @@ def build_cell(
         operator_bodies: what the cameras see of the operators (see :func:`make_station`);
             None: the cylinder and sphere.
         logged_signals: which of :data:`LOGGED_SIGNALS` get a logger (default: all the cell
-            has). A
-            verification cell logs only what its judgement reads: an output nobody logs or
-            reads is not computed, and a logger costs its samples (about 4 % of a default-cell
-            trial's instructions for the seven the judge does not read).
+            has). A verification cell logs only what its judgement reads: an output nobody
+            logs or reads is not computed, and a logger costs its samples (about 4 % of a
+            default-cell trial's instructions for the seven the judge does not read).
         separation_monitor: False leaves the SeparationMonitor out (and with it the
             ``separation`` signal and export): for a cell whose trials are judged after the
             run from ``plant_positions`` (``diagrams.trial_judge``).

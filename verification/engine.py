@@ -10,11 +10,14 @@ Each worker process (or thread) builds the cell once and runs trial after trial 
 A run folder holds ``run.json`` (the spec; a resumed run must match it), ``scenario.yaml`` and
 ``trials.jsonl``. Resuming reads the indices already there and runs the others only.
 
-A run logs its trials at the control period (:func:`logged_at_control_period`), not at the
-scenario's finer log period: every signal the judgement reads (true operator states, arm
-command and state of the kinematic arm, stop request, separation) changes only at the control
-period's instants, so those samples hold every value once, and the loggers add no event times
-of their own (40 % of a trial's simulator steps otherwise).
+With the kinematic arm a worker's cell has no separation monitor: each trial is judged after
+its run from the logged plant positions (:func:`judge_log`, ``diagrams.trial_judge``; the same
+verdicts at a fraction of the geometry's cost). A run logs its trials at the control period
+(:func:`logged_at_control_period`), not at the scenario's finer log period: every signal the
+judgement reads (true operator states, arm command and state of the kinematic arm, stop
+request, separation or plant positions) changes only at the control period's instants, so those
+samples hold every value once, and the loggers add no event times of their own (40 % of a
+trial's simulator steps otherwise).
 """
 
 from __future__ import annotations
@@ -50,8 +53,8 @@ SCENARIO_FILE = "scenario.yaml"
 # The property whose violation is the run's headline (SSM exists to prevent it).
 PRIMARY_PROPERTY = "contact_while_moving"
 # How a worker's cell is judged (worker_cell): "monitor", the SeparationMonitor in the loop;
-# "after", the trial judge after each run (diagrams.trial_judge; kinematic arm only); "auto",
-# after where the arm is kinematic, the monitor otherwise.
+# "after", the trial judge after each run (diagrams.trial_judge; kinematic arm, log at the
+# control period); "auto", after where that holds, the monitor otherwise (judged_after).
 JUDGES = ("auto", "monitor", "after")
 
 
