@@ -25,7 +25,11 @@ from barrierless.verification.engine import (
     logged_at_control_period,
     run_trial,
 )
-from barrierless.verification.judgement import JUDGED_AFTER_SIGNALS, settle_separation
+from barrierless.verification.judgement import (
+    JUDGED_AFTER_SIGNALS,
+    judge_trial,
+    settle_separation,
+)
 
 KINEMATIC = "{perception: ground_truth, station: {arm: kinematic}, duration: 3.0}"
 
@@ -345,3 +349,16 @@ def test_the_bounds_hold_on_default_cell_trials_where_a_pairs_bounds_meet():
         assert np.all(bounds.lower[inner] <= log.separation[inner]), index
         assert np.all(log.separation[inner] <= bounds.upper[inner]), index
     engine.forget_cells()
+
+
+def test_a_cell_without_a_monitor_refuses_to_log_a_separation():
+    scenario = load_scenario("worst_case_approach", scenario_text=KINEMATIC)
+    with pytest.raises(ValueError, match="'separation'.*choose from"):
+        build_cell(scenario, separation_monitor=False, logged_signals=["separation"])
+    cell = build_cell(scenario, separation_monitor=False)  # default: every signal it has
+    assert cell.monitor is None and "separation" not in cell.loggers
+    assert "plant_positions" in cell.loggers
+    log = TrialRunner(cell).run(operators=WALKERS[:1], duration=0.5)
+    assert log.separation is None and log.min_separation == np.inf
+    with pytest.raises(ValueError, match="no separation and no bounds"):
+        judge_trial(log, p_WBase=cell.p_WBase)
