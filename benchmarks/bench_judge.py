@@ -23,9 +23,8 @@ from barrierless.verification import engine
 
 def main() -> None:
     args = trial_parser(__doc__, trials=20).parse_args()
-    spec = built_spec(args.duration)  # the monitor's cells, built before the timing
-    for slots in range(1, spec.scenario().verification.operators_max + 1):
-        engine.worker_cell(spec.scenario_yaml, slots=slots, judge="after")
+    # Both ways' cells built before the timing.
+    spec = built_spec(args.duration, judges=("monitor", "after"))
     real_exact = trial_judge.TrialJudge.exact
     queries: list[int] = []
 

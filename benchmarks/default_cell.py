@@ -15,13 +15,17 @@ from barrierless.verification import engine
 TEXT = "{perception: surrogate, station: {arm: kinematic}}"
 
 
-def built_spec(duration: float = 10.0, seed: int = 0) -> engine.RunSpec:
-    """The default cell's RunSpec, its cells built for 1 .. operators_max operators."""
+def built_spec(
+    duration: float = 10.0, seed: int = 0, judges: tuple[str, ...] = ("auto",)
+) -> engine.RunSpec:
+    """The default cell's RunSpec, its cells built for 1 .. operators_max operators, once per
+    way of judging in ``judges`` (engine.JUDGES: "auto" judges this cell after its runs)."""
     spec = engine.RunSpec.from_scenario(
         load_scenario("two_operators", scenario_text=TEXT), seed=seed, duration=duration
     )
-    for slots in range(1, spec.scenario().verification.operators_max + 1):
-        engine.worker_cell(spec.scenario_yaml, slots=slots)
+    for judge in judges:
+        for slots in range(1, spec.scenario().verification.operators_max + 1):
+            engine.worker_cell(spec.scenario_yaml, slots=slots, judge=judge)
     return spec
 
 

@@ -1,9 +1,10 @@
 """How much of a verification trial the judge's geometry costs, and how much of it a verdict needs.
 
-Runs the engine's trials (``engine.run_trial``) of the default cell (five cameras, the fused
-surrogate, kinematic arm, 10 s) on one set of built cells, alternating trial by trial:
+Runs the engine's trials (``engine.run_trial(..., judge="monitor")``) of the default cell (five
+cameras, the fused surrogate, kinematic arm, 10 s) on one set of built cells, alternating trial
+by trial (the engine's default now judges this cell after its runs, ``bench_judge.py``):
 
-- real: the separation monitor as the engine runs it (its SceneGraph distance query every
+- real: the separation monitor in the loop (its SceneGraph distance query every
   control step, and the pose update the query triggers: the arm's forward kinematics and the
   operators' frame poses);
 - stand-in: the monitor's search replaced by a constant (its callback still runs and reads its
@@ -38,7 +39,9 @@ def main() -> None:
     parser = trial_parser(__doc__, trials=16)
     parser.add_argument("--slack", type=float, nargs="+", default=[0.05, 0.1, 0.2], help="m")
     args = parser.parse_args()
-    spec = built_spec(args.duration)  # the cells built before the timing
+    # The monitor's cells (judge="monitor"; the engine now judges this cell after its runs,
+    # where no monitor runs), built before the timing.
+    spec = built_spec(args.duration, judges=("monitor",))
     real_search = separation.SeparationMonitor.current_separation
     real_check = judgement.protective_separation_check
     real_judge = engine.judge_trial
@@ -72,7 +75,7 @@ def main() -> None:
                 judgement.protective_separation_check = keeping if name == "real" else real_check
                 engine.judge_trial = judging if name == "real" else real_judge
                 start = time.process_time()
-                engine.run_trial(spec, i)
+                engine.run_trial(spec, i, judge="monitor")
                 seconds[name].append(time.process_time() - start)
     finally:
         separation.SeparationMonitor.current_separation = real_search

@@ -32,6 +32,7 @@ from barrierless.diagrams.station import (
     make_station,
     operator_paths,
     operator_shapes,
+    robot_collision_geometries,
     station_cameras,
     station_parts,
 )
@@ -267,12 +268,7 @@ def _add_judge(builder: DiagramBuilder, station: Diagram, scenario: Scenario, nu
     """The SeparationMonitor: true separation between operator and robot geometry."""
     parts = station_parts(station, scenario)
     plant = parts.plant
-    robot_geometry_ids = [
-        geometry_id
-        for name in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)
-        for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name))
-        for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index))
-    ]
+    robot_geometry_ids = robot_collision_geometries(plant)
     monitor = builder.AddNamedSystem(
         "separation_monitor",
         SeparationMonitor(

@@ -483,6 +483,17 @@ def make_station(
     return station
 
 
+def robot_collision_geometries(plant: MultibodyPlant) -> list:
+    """The robot's (arm and gripper) collision geometries, the ones a judge measures operators
+    against, in the plant's body order."""
+    return [
+        geometry_id
+        for name in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)
+        for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name))
+        for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index))
+    ]
+
+
 def make_judge_geometry(scenario: Scenario, *, max_operators: int) -> Diagram:
     """The geometry a judge measures, without anything that moves it: for separation after a run.
 

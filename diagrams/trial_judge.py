@@ -35,8 +35,8 @@ from barrierless.diagrams.station import (
     make_judge_geometry,
     operator_paths,
     operator_shapes,
+    robot_collision_geometries,
 )
-from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME
 from barrierless.scenario import Scenario
 from barrierless.systems.batched_kinematics import BodyKinematics
 from barrierless.systems.bounding import (
@@ -177,12 +177,7 @@ class TrialJudge:
         self.operators = self.diagram.GetSubsystemByName("operators")
         self.context = self.diagram.CreateDefaultContext()
         plant = self.plant
-        self._robot_ids = [
-            geometry_id
-            for name in (UR3_MODEL_NAME, GRIPPER_MODEL_NAME)
-            for body_index in plant.GetBodyIndices(plant.GetModelInstanceByName(name))
-            for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index))
-        ]
+        self._robot_ids = robot_collision_geometries(plant)
         self.kinematics = BodyKinematics(plant)
         inspector = self.scene_graph.model_inspector()
         segments = [_segments_of(inspector, g) for g in self._robot_ids]
@@ -213,11 +208,6 @@ class TrialJudge:
         self._query_port = self.diagram.GetOutputPort("query_object")
         self._operator_context = self.operators.GetMyMutableContextFromRoot(self.context)
         self._shapes_key = None
-
-    @property
-    def robot_geometry_ids(self) -> list:
-        """The robot's geometries whose distance to the operators is judged (arm, gripper)."""
-        return list(self._robot_ids)
 
     def set_trial(self, scenario: Scenario) -> None:
         """Gives the judge's geometry the operators of a trial (``scenario.operators``), as
@@ -269,7 +259,7 @@ class TrialJudge:
         bounds every pair by spheres (around each robot geometry's bounding swept sphere, and
         inside its inner one, against the operators' vertical swept spheres), and a pair whose
         coarse lower bound exceeds the sample's least coarse upper bound cannot hold the least
-        distance (about 10 % of the pairs remain).
+        distance (about 6 % of the pairs remain on the default cell).
 
         Args:
             positions: plant positions (T, num_positions), the station's ``plant.positions``.
