@@ -8,6 +8,7 @@ import xml.etree.ElementTree as ET
 
 from pydrake.common.yaml import yaml_dump_typed
 
+from barrierless.guards import first_crossing
 from barrierless.scenario import (
     FUSIONS,
     LOCATOR_FITS,
@@ -285,3 +286,118 @@ def validate_world_tracker(s: Scenario, source: str) -> None:
         _require(_finite(value) and value >= 0, source, f"{where}.{name}", value, "must be >= 0")
     _require(w.max_age >= 0, source, f"{where}.max_age", w.max_age, "must be >= 0")
     _require(w.min_hits >= 1, source, f"{where}.min_hits", w.min_hits, "must be >= 1")
+
+
+def validate_operators(
+    s: Scenario,
+    source: str = "<scenario>",
+    floor_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None,
+) -> None:
+    """The operators: names unique, heights, radii, start times, paths on the floor at walking
+    speeds, and nobody walking through a guard. Part of ``validate_scenario``; a trial that
+    changes only the operators (``CellDiagram.set_trial``) checks only these.
+
+    Args:
+        s: the scenario (its ``operators`` and ``guards`` are read).
+        source: the file (and override) it came from, for the messages.
+        floor_bounds: ((x_min, x_max), (y_min, y_max)) of the floor; None reads them from the
+            floor model of the cell.
+
+    Raises:
+        ScenarioError: the first invalid value found.
+    """
+    if floor_bounds is None:
+        floor_bounds = read_floor_bounds()
+    (x_min, x_max), (y_min, y_max) = floor_bounds
+    names = set()
+    for i, op in enumerate(s.operators):
+        where = f"operators[{i}]"
+        _require(op.name not in names, source, f"{where}.name", op.name, "is used twice")
+        names.add(op.name)
+        _require(
+            _finite(op.height) and 0.5 <= op.height <= 2.5,
+            source,
+            f"{where}.height",
+            op.height,
+            "must be in [0.5, 2.5] m",
+        )
+        _require(
+            _finite(op.body_radius) and op.body_radius > 0,
+            source,
+            f"{where}.body_radius",
+            op.body_radius,
+            "must be > 0",
+        )
+        _require(
+            _finite(op.head_radius) and 0 < op.head_radius < op.height / 2,
+            source,
+            f"{where}.head_radius",
+            op.head_radius,
+            "must be > 0 and < height / 2",
+        )
+        _require(
+            _finite(op.start_time) and op.start_time >= 0,
+            source,
+            f"{where}.start_time",
+            op.start_time,
+            "must be >= 0",
+        )
+        _require(len(op.path) >= 1, source, f"{where}.path", op.path, "needs at least one waypoint")
+        for j, point in enumerate(op.path):
+            pw = f"{where}.path[{j}]"
+            _require(
+                len(point.xy) == 2 and all(_finite(v) for v in point.xy),
+                source,
+                f"{pw}.xy",
+                point.xy,
+                "must be 2 numbers [x, y]",
+            )
+            x, y = point.xy
+            _require(
+                x_min <= x <= x_max and y_min <= y <= y_max,
+                source,
+                f"{pw}.xy",
+                point.xy,
+                f"is off the floor (x in [{x_min:g}, {x_max:g}], y in [{y_min:g}, {y_max:g}])",
+            )
+            _require(
+                _finite(point.speed) and point.speed >= 0,
+                source,
+                f"{pw}.speed",
+                point.speed,
+                "must be >= 0",
+            )
+            if j < len(op.path) - 1:
+                _require(
+                    point.speed > 0,
+                    source,
+                    f"{pw}.speed",
+                    point.speed,
+                    "must be > 0 to reach the next waypoint",
+                )
+                _require(
+                    point.speed <= 3.0,
+                    source,
+                    f"{pw}.speed",
+                    point.speed,
+                    "must be <= 3.0 m/s (a running person; ISO 13855 uses 1.6-2.0 m/s)",
+                )
+            _require(
+                _finite(point.pause) and point.pause >= 0,
+                source,
+                f"{pw}.pause",
+                point.pause,
+                "must be >= 0",
+            )
+    for i, op in enumerate(s.operators):
+        crossing = first_crossing([p.xy for p in op.path], s.guards) if s.guards else None
+        if crossing is not None:
+            j, k = crossing
+            _require(
+                False,
+                source,
+                f"operators[{i}].path[{j}]",
+                op.path[j].xy,
+                f"walks from here to {op.path[j + 1].xy!r} through guards[{k}] "
+                f"({s.guards[k].name!r}): nobody walks through a fence",
+            )

@@ -38,7 +38,7 @@ from barrierless.diagrams.station import (
 )
 from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME
 from barrierless.scenario import Operator, Scenario, scenario_ssm
-from barrierless.scenario_loading import validate_scenario
+from barrierless.scenario_checks import validate_operators
 from barrierless.ssm import SsmResult
 from barrierless.systems.low_poly import low_poly_shape
 from barrierless.systems.nominal_path import NominalPath
@@ -182,7 +182,7 @@ class CellDiagram:
         context.SetTime(0.0)
         if operators is not None:
             trial = dataclasses.replace(self.scenario, operators=list(operators))
-            validate_scenario(trial)
+            validate_operators(trial)
             self.operators.set_operators(
                 context,
                 shapes=operator_shapes(trial),

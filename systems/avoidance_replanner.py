@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, State
 
 from barrierless.systems.avoidance_planning import (
     CHECK_STEP_RAD,
@@ -20,6 +20,7 @@ from barrierless.systems.avoidance_planning import (
     segment_samples,
     walk_time_to_keep_out,
 )
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.nominal_path import NominalPath
 from barrierless.systems.operators import STATE_SIZE
 
@@ -107,7 +108,7 @@ class ReplannerState:
         return self
 
 
-class AvoidanceReplanner(LeafSystem):
+class AvoidanceReplanner(WitnessFreeLeafSystem):
     """Checks the path ahead against the seen operators; stops, detours and rejoins the routine.
 
     .. pydrake_system::

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, LeafSystem, ValueProducer
+from pydrake.systems.framework import Context, ValueProducer
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.systems.head_detector import HeadDetectorModel, _check_score_threshold
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 
-class BatchedHeadDetector(LeafSystem):
+class BatchedHeadDetector(WitnessFreeLeafSystem):
     """Detects heads in the depth images of several cameras with one batched net call.
 
     The frames of all cameras are stacked into one (N, H, W) batch

@@ -30,7 +30,7 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import GetScopedFrameByName
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, EventStatus
 from pydrake.systems.sensors import (
     CameraConfig,
     CameraInfo,
@@ -42,6 +42,7 @@ from pydrake.systems.sensors import (
 
 from barrierless.scenario import DepthNoise
 from barrierless.systems.depth_noise import apply_kinect_noise, check_noise
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.pinhole import camera_intrinsics
 
 # RenderEngineVtk's images sit this far (pixels, in u and v) from Drake's pixel-centre
@@ -57,7 +58,7 @@ def _check_seed(seed: int) -> None:
         raise ValueError(f"seed={seed!r} must be an integer in [0, 2^53]")
 
 
-class KinectDepthModel(LeafSystem):
+class KinectDepthModel(WitnessFreeLeafSystem):
     """Samples rendered depth and labels at the camera's frame rate and adds Kinect v1 errors.
 
     A periodic unrestricted update at ``1 / fps`` (offset ``capture_offset``) reads the rendered

@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 
 def union_of_detections(first: np.ndarray, second: np.ndarray, tolerance_px: float) -> np.ndarray:
@@ -40,7 +40,7 @@ def union_of_detections(first: np.ndarray, second: np.ndarray, tolerance_px: flo
     return np.vstack([first, second[gaps > tolerance_px]])
 
 
-class CombinedHeadDetector(LeafSystem):
+class CombinedHeadDetector(WitnessFreeLeafSystem):
     """Detects heads with the CNN and with the geometric baseline and reports both
     (:func:`union_of_detections`; the CNN's first).
 

@@ -44,10 +44,10 @@ import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth16U
 from scipy.ndimage import maximum_filter
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.pinhole import check_intrinsics, project_points
 
 
@@ -310,7 +310,7 @@ def detect_heads_geometric(
     return detections[np.argsort(-detections[:, 2], kind="stable")]
 
 
-class GeometricHeadDetector(LeafSystem):
+class GeometricHeadDetector(WitnessFreeLeafSystem):
     """Detects operator heads in the overhead depth image by geometry
     (:func:`detect_heads_geometric`); the same ports and output layout as
     :class:`barrierless.systems.head_detector.HeadDetector`.

@@ -46,10 +46,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.models import resolve_weights_path
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 WEIGHTS_FORMAT = "barrierless.head_detector/1"
 """The ``format`` entry of a weights file this module reads and writes."""
@@ -481,7 +481,7 @@ class HeadDetectorModel:
         return results
 
 
-class HeadDetector(LeafSystem):
+class HeadDetector(WitnessFreeLeafSystem):
     """Detects operator heads in the overhead depth image.
 
     .. pydrake_system::

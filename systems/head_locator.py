@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import Context, LeafSystem, ValueProducer
+from pydrake.systems.framework import Context, ValueProducer
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.scenario import LOCATOR_FITS
@@ -31,6 +31,7 @@ from barrierless.systems.head_ellipsoid import (
 )
 from barrierless.systems.head_geometry import ray_point_at_height
 from barrierless.systems.head_suppression import detection_points
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.pinhole import check_intrinsics
 from barrierless.systems.position_estimator import DEFAULT_HEIGHT_RANGE, NOMINAL_HEIGHT
 from barrierless.systems.world_tracker import HEAD_COLUMNS
@@ -271,7 +272,7 @@ def _expand(fit: HeadEllipsoids | None, mask: np.ndarray) -> HeadEllipsoids:
     return out
 
 
-class HeadLocator(LeafSystem):
+class HeadLocator(WitnessFreeLeafSystem):
     """Every camera's detections of one instant as world-frame heads (see the module).
 
     .. pydrake_system::

@@ -23,9 +23,9 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth16U
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.pinhole import check_intrinsics, deproject_pixels
 
 # The smallest adult head breadth (ANSUR II, 5th percentile of women), m.
@@ -125,7 +125,7 @@ def suppress_duplicate_heads(
     return detections[one_head_per_person(points, min_separation_m=min_separation_m)]
 
 
-class OneHeadPerPerson(LeafSystem):
+class OneHeadPerPerson(WitnessFreeLeafSystem):
     """Removes a detector's second detections on one person (:func:`suppress_duplicate_heads`).
 
     .. pydrake_system::

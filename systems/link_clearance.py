@@ -31,8 +31,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, Capsule, Cylinder, QueryObject, Shape, Sphere
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 
 CLEARANCE_SIZE = 5
@@ -73,7 +74,7 @@ def protective_distance(speed_toward: float, *, ssm_inputs: dict) -> float:
     )
 
 
-class LinkClearanceMonitor(LeafSystem):
+class LinkClearanceMonitor(WitnessFreeLeafSystem):
     """Least margin between seen operators and monitored robot links (see the module docstring).
 
     .. pydrake_system::

@@ -25,7 +25,8 @@ from pydrake.geometry import (
     Sphere,
 )
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 # Values per operator in the `operator_states` vector: x, y (head centre, world frame),
 # height (top of head above the floor) and present (1 = seen / in the cell, 0 = empty slot).
@@ -146,7 +147,7 @@ class OperatorTrial:
     paths: tuple[WalkingPath | None, ...]
 
 
-class OperatorMotion(LeafSystem):
+class OperatorMotion(WitnessFreeLeafSystem):
     """Operators walking their paths, as SceneGraph geometry: a cylinder body and a sphere head.
 
     The system has ``num_slots`` operator slots, each with its own frame (on the floor, at its

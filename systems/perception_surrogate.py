@@ -34,8 +34,9 @@ import json
 import pathlib
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import BasicVector, Context
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.pinhole import camera_from_world, check_intrinsics, project_with
 
@@ -290,7 +291,7 @@ _NEW_TRACK = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 _NEW_TRACK_VALUES = _NEW_TRACK.tolist()
 
 
-class SeededSystem(LeafSystem):
+class SeededSystem(WitnessFreeLeafSystem):
     """A LeafSystem whose random draws come from a seed held as a numeric parameter of its
     Context (:meth:`set_seed`), so that a trial replays from its seed."""
 

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
+from pydrake.systems.framework import BasicVector, Context, State, ValueProducer
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.systems.head_ellipsoid import EllipsoidFitParams, fit_head_ellipsoids
@@ -19,6 +19,7 @@ from barrierless.systems.head_geometry import (
     head_silhouette_radius,
     ray_point_at_height,
 )
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.pinhole import check_intrinsics
 from barrierless.systems.tracker import TRACK_COLUMNS
@@ -83,7 +84,7 @@ class _Estimate:
     estimates: np.ndarray
 
 
-class PositionEstimator(LeafSystem):
+class PositionEstimator(WitnessFreeLeafSystem):
     """Turns tracked head pixels and the depth image into operator positions and heights.
 
     Head model ``"ellipsoid"`` (the default): the heads of every track matched in the frame are

@@ -29,11 +29,11 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME, make_cell_plant
 from barrierless.systems.head_suppression import detection_points
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 DEFAULT_MARGIN_M = 0.03
 
@@ -105,7 +105,7 @@ def points_on_robot(
     return np.isfinite(distance) & (distance <= margin_m)
 
 
-class RobotSelfFilter(LeafSystem):
+class RobotSelfFilter(WitnessFreeLeafSystem):
     """Drops the detections that lie on the robot's surface (see the module docstring).
 
     .. pydrake_system::

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.framework import Context
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.nominal_path import NominalPath
 
 
-class RoutinePlanner(LeafSystem):
+class RoutinePlanner(WitnessFreeLeafSystem):
     """Offers the current nominal path to a SpeedScaledTrajectorySource.
 
     .. pydrake_system::

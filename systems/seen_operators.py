@@ -20,8 +20,8 @@ from pydrake.geometry import (
     SceneGraph,
 )
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 
 # Cylinder length: from the seen head top down past the floor, whatever the height.
@@ -30,7 +30,7 @@ _LENGTH_M = 2.5
 _PARKED_Z_M = -100.0
 
 
-class SeenOperatorGeometry(LeafSystem):
+class SeenOperatorGeometry(WitnessFreeLeafSystem):
     """Poses one cylinder per seen-operator slot in a SceneGraph.
 
     .. pydrake_system::

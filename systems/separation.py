@@ -16,13 +16,14 @@ from pydrake.geometry import (
     SceneGraph,
     SceneGraphInspector,
 )
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import BasicVector, Context
 
 from barrierless.systems.bounding import (
     bounding_segment,
     inverse_squared_lengths,
     sphere_of,
 )
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 # Reported when there is no operator-robot pair at all.
 NO_PAIR_DISTANCE = np.inf
@@ -109,7 +110,7 @@ class _Layout:
         return self
 
 
-class SeparationMonitor(LeafSystem):
+class SeparationMonitor(WitnessFreeLeafSystem):
     """The least signed distance between any operator geometry and any robot geometry.
 
     Every ``update_period`` it finds the least signed distance over all (operator geometry,

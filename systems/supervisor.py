@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.zone_names import Zone
 
 _KNOWN_ZONES = {float(z) for z in Zone}
@@ -26,7 +27,7 @@ def static_mode_speed_scale(zone: int, *, green: float, yellow: float) -> float:
     return float(green)
 
 
-class ModeSupervisor(LeafSystem):
+class ModeSupervisor(WitnessFreeLeafSystem):
     """The speed table of a mode, a category-2 stop on its causes, and the restart rule.
 
     The closest operator's zone selects the speed scale (green, yellow, red; an empty cell runs

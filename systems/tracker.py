@@ -42,10 +42,11 @@ import numpy as np
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, LeafSystem, State
+from pydrake.systems.framework import Context, State
 from scipy.optimize import linear_sum_assignment
 
 from barrierless.scenario import TrackerConfig
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 # Columns of a detections array (K, 3).
 DETECTION_COLUMNS = ("u", "v", "score")
@@ -268,7 +269,7 @@ def reported_tracks(state: TrackerState, config: TrackerConfig) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, len(TRACK_COLUMNS))
 
 
-class SortTracker(LeafSystem):
+class SortTracker(WitnessFreeLeafSystem):
     """SORT over the head detections: one identity per head, coasting through missed frames.
 
     Every ``period`` (at ``offset``) the tracker reads ``detections`` and runs :func:`sort_step`

@@ -12,8 +12,9 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
+from pydrake.systems.framework import BasicVector, Context, State, ValueProducer
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.nominal_path import NominalPath, PathSpeedLimits, solve_path_speed
 
 __all__ = ["PathState", "PathSpeedLimits", "SpeedScaledTrajectorySource"]
@@ -46,7 +47,7 @@ class PathState:
         return self
 
 
-class SpeedScaledTrajectorySource(LeafSystem):
+class SpeedScaledTrajectorySource(WitnessFreeLeafSystem):
     """Runs the nominal path from its ``path`` input at a commanded share of its nominal speed.
 
     .. pydrake_system::

@@ -8,8 +8,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE, OperatorShape
 from barrierless.systems.zones import ZONE_COLORS_RGBA, Zone
 
@@ -30,7 +30,7 @@ def overview_camera(p_WBase_xy: Sequence[float], radius: float) -> tuple[np.ndar
     return base + [0.9 * reach, -1.5 * reach, 1.6 * reach], base + [0.0, 0.0, 0.4]
 
 
-class ZoneMeshcatVisualizer(LeafSystem):
+class ZoneMeshcatVisualizer(WitnessFreeLeafSystem):
     """Draws the zone rings once and, every ``publish_period``, the operators.
 
     Two layers: ``/ssm/truth/operator_i`` is each true operator (translucent grey body and
@@ -146,7 +146,7 @@ _DETOUR_RGBA = (0.1, 0.3, 1.0, 1.0)
 _DETOUR_LINE_WIDTH = 3.0
 
 
-class DynamicZoneMeshcatVisualizer(LeafSystem):
+class DynamicZoneMeshcatVisualizer(WitnessFreeLeafSystem):
     """Draws the dynamic modes' stop zones around the monitored links, coloured by state.
 
     ``link_zones`` is the :class:`~barrierless.systems.link_clearance.LinkClearanceMonitor`'s
@@ -195,7 +195,7 @@ class DynamicZoneMeshcatVisualizer(LeafSystem):
             )
 
 
-class AvoidanceMeshcatVisualizer(LeafSystem):
+class AvoidanceMeshcatVisualizer(WitnessFreeLeafSystem):
     """Draws the avoidance mode's obstacles and detours.
 
     ``/ssm/avoidance/obstacle_j`` is seen slot j as the replanner's obstacle: an orange column

@@ -53,11 +53,12 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, State
 from scipy.optimize import linear_sum_assignment
 
 from barrierless.scenario import WorldTrackerConfig
 from barrierless.systems import world_filter
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import EMPTY_SLOT, NOMINAL_HEIGHT, assign_slots
 from barrierless.systems.world_filter import WorldTrack
@@ -485,7 +486,7 @@ def operator_states_of(state: WorldTrackerState, tracks: np.ndarray) -> np.ndarr
     return states.reshape(-1)
 
 
-class WorldTracker(LeafSystem):
+class WorldTracker(WitnessFreeLeafSystem):
     """One tracker in world coordinates over the heads of every camera (see the module).
 
     Every ``period`` (at ``offset``) it reads ``heads`` and runs :func:`world_step` on the

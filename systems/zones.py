@@ -7,8 +7,9 @@ from collections.abc import Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, ValueProducer
 
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.zone_names import Zone
 
@@ -22,7 +23,7 @@ ZONE_COLORS_RGBA: dict[Zone, tuple[float, float, float, float]] = {
 NO_OPERATOR_DISTANCE = np.inf
 
 
-class ZoneClassifier(LeafSystem):
+class ZoneClassifier(WitnessFreeLeafSystem):
     """Classifies every operator into the red, yellow or green zone and finds the closest one.
 
     The distance is horizontal, from the robot base axis to the operator's head centre (the

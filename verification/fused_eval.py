@@ -9,7 +9,6 @@ import pathlib
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import ImageLabel16I
 
@@ -25,6 +24,7 @@ from barrierless.scenario import (
     scenario_ssm,
     scene_cameras,
 )
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.world_tracker import HEAD_COLUMNS, WORLD_TRACK_COLUMNS, CellGeometry
 from barrierless.verification.evaluation_scenarios import (
@@ -204,7 +204,7 @@ def make_covered_evaluation_scenario(
     return dataclasses.replace(scenario, operators=operators, duration=duration, random_seed=seed)
 
 
-class FusedPerceptionProbe(LeafSystem):
+class FusedPerceptionProbe(WitnessFreeLeafSystem):
     """Records, for every frame-set, the truth, each camera's view of the heads, the world heads
     and the fused tracks (a judge, not part of the safety function; its ``frames`` accumulate).
 

@@ -9,7 +9,6 @@ import pathlib
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import ImageDepth16U, ImageLabel16I
 
@@ -17,6 +16,7 @@ from barrierless.diagrams.simulate import simulate
 from barrierless.models import resolve_weights_path
 from barrierless.scenario import Scenario, scenario_ssm, scene_cameras
 from barrierless.scenario_loading import scenario_to_yaml
+from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import FIRST_OPERATOR_LABEL, STATE_SIZE
 from barrierless.systems.pinhole import (
     project_points,
@@ -92,7 +92,7 @@ def head_views(
     return uv, radius_px, visible
 
 
-class PerceptionProbe(LeafSystem):
+class PerceptionProbe(WitnessFreeLeafSystem):
     """Records, for every camera frame, the truth and what the perception chain made of it.
 
     A judge, not part of the safety function: its records accumulate in ``records``.
@@ -427,7 +427,7 @@ class DepthRecording:
     p_WBase_xy: np.ndarray
 
 
-class _DepthGrabber(LeafSystem):
+class _DepthGrabber(WitnessFreeLeafSystem):
     def __init__(self, *, period: float, offset: float):
         super().__init__()
         self._port = self.DeclareAbstractInputPort(

@@ -37,7 +37,7 @@ import numpy as np
 
 from barrierless.guards import distance_to_rectangle, distance_to_segments
 from barrierless.scenario import Operator, PathPoint, Scenario
-from barrierless.scenario_loading import MODELS_DIR, read_floor_bounds
+from barrierless.scenario_checks import MODELS_DIR, read_floor_bounds
 
 APPROACH = "approach"
 RANDOM_WALK = "random_walk"
