@@ -20,8 +20,9 @@ Per frame-set and per camera, with the one-camera statistics of ``fit-surrogate`
   height bias and error; the world tracker averages the cameras that see one person, as it
   averages the locator's.
 
-Randomness: frame-set k draws from ``SeedSequence([seed, k])``, the seed a numeric parameter
-(``set_seed``), so a trial replays.
+Randomness: frame-set k draws from ``SeedSequence([seed, k])``'s PCG64 generator (built bit for
+bit by `barrierless.systems.frame_rng.FrameGenerators`, a fraction of numpy's cost), the seed a
+numeric parameter (``set_seed``), so a trial replays.
 
 Arithmetic: a frame-set is a few people in a few cameras, so :meth:`SurrogateHeads.heads_of`
 projects, judges and draws on Python floats, person by person and camera by camera (numpy's
@@ -37,6 +38,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context
 
+from barrierless.systems.frame_rng import FrameGenerators
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import (
     PersonOffsets,
@@ -131,6 +133,7 @@ class SurrogateHeads(SeededSystem):
         self._bias_floats = tuple(self._bias.tolist())
         self._chol_floats = tuple(map(tuple, self._chol.tolist()))
         self._offsets = PersonOffsets(statistics, self._n)
+        self._frame_rng = FrameGenerators()
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
         self._declare_seed(seed)
         self.DeclareAbstractOutputPort(
@@ -149,7 +152,7 @@ class SurrogateHeads(SeededSystem):
         """The (M, 9) heads of frame-set ``frame`` for the true states (n, STATE_SIZE), camera
         by camera and, within a camera, person by person."""
         truth = np.asarray(truth, dtype=float).reshape(self._n, STATE_SIZE).tolist()
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, frame])))
+        rng = self._frame_rng(seed, frame)  # SeedSequence([seed, frame])'s generator
         draws = rng.random((self._n, len(self._cameras))).tolist()
         noise = rng.standard_normal((self._n, len(self._cameras), 3)).tolist()
         people = [

@@ -36,6 +36,7 @@ import pathlib
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context
 
+from barrierless.systems.frame_rng import FrameGenerators
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.pinhole import camera_from_world, check_intrinsics, project_with
@@ -375,6 +376,7 @@ class PerceptionSurrogate(SeededSystem):
         )
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
         self._declare_seed(seed)
+        self._frame_rng = FrameGenerators()
         self._tracks_index = self.DeclareDiscreteState(np.tile(_NEW_TRACK, self._n))
         self._states_index = self.DeclareDiscreteState(np.zeros(STATE_SIZE * self._slots))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, self._offset, self._Update)
@@ -385,7 +387,7 @@ class PerceptionSurrogate(SeededSystem):
         seed = self.get_seed(context)
         frame = int(round((context.get_time() - self._offset) / self._period))
         # The same generator as np.random.default_rng([seed, frame]), made faster.
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, max(frame, 0)])))
+        rng = self._frame_rng(seed, max(frame, 0))
         truth = self._true_port.Eval(context).reshape(self._n, STATE_SIZE)
         # The tracks as Python floats: a handful of values each, for which numpy's per-call
         # cost is many times the arithmetic (the same IEEE operations, in the same order).
