@@ -4,8 +4,9 @@ A surrogate draws frame k of a trial with seed s from
 ``np.random.Generator(np.random.PCG64(np.random.SeedSequence([s, k])))``, so that any frame of
 any trial replays alone. Building that costs about 38 us here (the SeedSequence's entropy pool,
 its state words, PCG64's construction), 300 times in a 10 s trial of the default cell: about
-2.5 % of the trial's instructions. :class:`FrameGenerators` gives a Generator in exactly the
-same state, for all the frames of a seed at once:
+2.5 % of the trial's instructions (callgrind), 0.9 % this module's way (about 4 us a frame).
+:class:`FrameGenerators` gives a Generator in exactly the same state, the frames of a seed
+taken a block at a time:
 
 - numpy's SeedSequence algorithm (NEP 19: fixed, so that seeded streams stay reproducible
   across numpy versions): the entropy ``[s, k]`` as 32-bit words, mixed into a pool of four
