@@ -123,7 +123,7 @@ def _kernel(centres, truth, present, draws, noise, offsets, constants):
 def heads_of_numba(self, truth, seed, frame):
     """SurrogateHeads.heads_of by the kernel (same draws; rows camera-major per person)."""
     truth = np.asarray(truth, dtype=float).reshape(self._n, 4)
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, frame])))
+    rng = self._frame_rng(seed, frame)  # the same generator as heads_of (systems/frame_rng.py)
     C = len(self._cameras)
     draws = rng.random((self._n, C))
     noise = rng.standard_normal((self._n, C, 3))
