@@ -79,8 +79,12 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
     assert metrics["recordings"] == 3 and metrics["pairs"] == 60
     assert [r["seed"] for r in metrics["per_recording"]] == [300, 301, 302]
     assert 0.0 < metrics["zones_95_lower_bound"]["red"]["precision"] < 30 / 33
+    # The three fake recordings are alike: with them as clusters, the bound is the pooled one.
+    clustered = metrics["zones_95_lower_bound_clustered"]["red"]["precision"]
+    assert clustered == pytest.approx(metrics["zones_95_lower_bound"]["red"]["precision"])
     assert (out / "confusion_matrix.png").stat().st_size > 0
-    assert "95 % lower bound" in (out / "zone_table.md").read_text()
+    table = (out / "zone_table.md").read_text()
+    assert "95 % lower bound |" in table and "recordings as clusters" in table
     assert sorted(p.name for p in (out / "recordings").iterdir()) == [
         "seed_300.json",
         "seed_301.json",

@@ -172,3 +172,15 @@ def test_closed_loop_evaluation_of_two_cameras_per_camera_and_fused():
     assert fused["detector"]["true_positives"] == pooled
     table = fused_markdown_table(metrics)
     assert table.count("\n| ") == 3 and "| fused |" in table and "| north |" in table
+    # With two recordings (the same one twice) the fused bounds with recordings as clusters
+    # are given too; alike recordings leave them at the pooled ones.
+    assert "recordings as clusters" not in table
+    twice = evaluate_fused_recordings([frames, frames], scenario, [0, 1])
+    assert "recordings as clusters" in fused_markdown_table(twice)
+    clustered = twice["fused"]["zones_95_lower_bound_clustered"]
+    pooled = twice["fused"]["zones_95_lower_bound"]
+    for zone in ("green", "yellow", "red"):
+        np.testing.assert_allclose(
+            [clustered[zone]["precision"], clustered[zone]["recall"]],
+            [pooled[zone]["precision"], pooled[zone]["recall"]],
+        )

@@ -5,6 +5,7 @@ import pytest
 
 from barrierless.verification.zone_metrics import (
     FrameRecord,
+    clustered_lower_bound,
     confusion_matrix,
     detection_metrics,
     lower_confidence_bound,
@@ -15,6 +16,7 @@ from barrierless.verification.zone_metrics import (
     record_to_json,
     tracking_metrics,
     tracking_metrics_many,
+    zone_clustered_bounds,
     zone_confidence_bounds,
     zone_pairs,
 )
@@ -132,6 +134,65 @@ def test_lower_confidence_bounds_are_clopper_pearson():
     assert bounds["red"]["recall"] == pytest.approx(0.99, abs=5e-4)
     assert bounds["red"]["precision"] == pytest.approx(lower_confidence_bound(298, 300))
     assert bounds["green"]["precision"] != bounds["green"]["precision"]  # nan: no green pairs
+
+
+def test_clustered_bounds_reduce_to_the_pooled_one_without_spread_and_to_the_clusters_with_it():
+    # Every cluster at the same rate: nothing says its trials are correlated.
+    assert clustered_lower_bound([90, 180, 45], [100, 200, 50]) == pytest.approx(
+        lower_confidence_bound(315, 350)
+    )
+    assert clustered_lower_bound([50, 70], [50, 70]) == pytest.approx(
+        lower_confidence_bound(120, 120)
+    )
+    # Clusters wholly right or wholly wrong: 20 clusters of 1,000 trials are 20 trials.
+    clustered = clustered_lower_bound([1000] * 19 + [0], [1000] * 20)
+    assert clustered == pytest.approx(lower_confidence_bound(19, 20), abs=0.03)
+    assert lower_confidence_bound(19000, 20000) - clustered > 0.15
+    assert clustered_lower_bound([0, 0, 0], [10, 20, 5]) == 0.0
+    # Fewer than two clusters with trials: no spread to estimate.
+    assert np.isnan(clustered_lower_bound([5], [10]))
+    assert np.isnan(clustered_lower_bound([5, 0], [10, 0]))
+    with pytest.raises(ValueError, match="successes <= trials"):
+        clustered_lower_bound([11, 3], [10, 5])
+
+
+def test_clustered_bounds_hold_their_confidence_where_pooled_frames_do_not():
+    """Recordings whose rates differ (beta-binomial clusters: a person's constant head offset
+    makes a recording's frames alike): the pooled Clopper-Pearson bound lies above the true
+    rate far more often than 5 %; the clustered bound close to its 5 %."""
+    rng = np.random.default_rng(20261217)
+    true_rate, correlation, runs = 0.99, 0.02, 300
+    spread = (1 - correlation) / correlation
+    covered_pooled = covered_clustered = 0
+    for _ in range(runs):
+        rates = rng.beta(true_rate * spread, (1 - true_rate) * spread, size=20)
+        trials = rng.integers(300, 1500, size=20)
+        successes = rng.binomial(trials, rates)
+        covered_pooled += lower_confidence_bound(int(successes.sum()), int(trials.sum())) <= 0.99
+        covered_clustered += clustered_lower_bound(successes, trials) <= 0.99
+    # Measured: pooled 0.62, clustered 0.91 (Korn-Graubard undercovers a little with 20
+    # clusters at a rate this close to 1; independent trials give both about 0.97).
+    assert covered_pooled / runs < 0.75
+    assert covered_clustered / runs > 0.82
+
+
+def test_zone_clustered_bounds_take_each_matrix_as_a_cluster():
+    good = confusion_matrix([("red", "red")] * 100 + [("yellow", "yellow")] * 100)
+    bad = confusion_matrix(
+        [("red", "red")] * 80 + [("red", "yellow")] * 20 + [("yellow", "yellow")] * 100
+    )
+    bounds = zone_clustered_bounds([good, bad, good, good])
+    matrix = good * 3 + bad
+    pooled = zone_confidence_bounds(matrix)
+    assert bounds["red"]["recall"] < pooled["red"]["recall"]
+    assert bounds["red"]["recall"] == pytest.approx(
+        clustered_lower_bound([100, 80, 100, 100], [100, 100, 100, 100])
+    )
+    # Yellow's precision: 120 predicted in the bad recording (20 of them red).
+    assert bounds["yellow"]["precision"] == pytest.approx(
+        clustered_lower_bound([100] * 4, [100, 120, 100, 100])
+    )
+    assert bounds["green"]["recall"] != bounds["green"]["recall"]  # nan: no green pairs
 
 
 def test_records_survive_a_json_round_trip():

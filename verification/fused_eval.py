@@ -393,7 +393,8 @@ def _percent(x: float) -> str:
 
 def fused_markdown_table(metrics: dict) -> str:
     """One row per view (fused, then each camera): pairs, precision and recall per zone with
-    their 95 % lower bounds, detector precision / recall, MOTA, IDF1, identity switches."""
+    their 95 % lower bounds, detector precision / recall, MOTA, IDF1, identity switches; then
+    the fused bounds with the recordings as clusters (several recordings) and the hand-overs."""
     lines = [
         "| view | pairs | green P / R (95 % lower bounds) | yellow P / R | red P / R "
         "| detector P / R | MOTA | IDF1 | id switches |",
@@ -414,6 +415,18 @@ def fused_markdown_table(metrics: dict) -> str:
             + " | ".join(cells)
             + f" | {_percent(d['precision'])} / {_percent(d['recall'])} | {_percent(t['mota'])} "
             f"| {_percent(t['idf1'])} | {t['id_switches']} |"
+        )
+    clustered = metrics["fused"].get("zones_95_lower_bound_clustered")
+    if clustered:
+        lines.append("")
+        lines.append(
+            "Fused, 95 % lower bounds with the recordings as clusters (P / R): "
+            + "; ".join(
+                f"{zone} {_percent(clustered[zone]['precision'])} / "
+                f"{_percent(clustered[zone]['recall'])}"
+                for zone in ("green", "yellow", "red")
+            )
+            + "."
         )
     h = metrics["handovers"]
     lines.append("")

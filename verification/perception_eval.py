@@ -36,6 +36,7 @@ from barrierless.verification.zone_metrics import (
     record_from_json,
     record_to_json,
     tracking_metrics_many,
+    zone_clustered_bounds,
     zone_confidence_bounds,
     zone_pairs,
 )
@@ -291,8 +292,15 @@ def evaluate_recordings(
     }
     if len(recordings) > 1:
         metrics["per_recording"] = []
-        for k, recording in enumerate(recordings):
-            one = confusion_matrix([pair for r in recording for pair in zone_pairs(r)])
+        matrices = [
+            confusion_matrix([pair for r in recording for pair in zone_pairs(r)])
+            for recording in recordings
+        ]
+        # A recording's frames share its people (a head's position error is much the same in
+        # all of them): with the recordings as clusters, the bounds that do not take frames as
+        # independent.
+        metrics["zones_95_lower_bound_clustered"] = zone_clustered_bounds(matrices)
+        for k, (recording, one) in enumerate(zip(recordings, matrices, strict=True)):
             metrics["per_recording"].append(
                 {
                     "seed": seeds[k] if seeds else k,
@@ -364,13 +372,18 @@ def markdown_table(metrics: dict) -> str:
             ours = metrics["zones"][zone][measure]
             cells += [f"{100 * ours:.1f} %", f"{100 * PAPER_TABLE_IV[zone][measure]:.1f} %"]
         lines.append(f"| {measure} | " + " | ".join(cells) + " |")
-    bounds = metrics.get("zones_95_lower_bound")
-    if bounds:
+    for key, label in (
+        ("zones_95_lower_bound", "95 % lower bound"),
+        ("zones_95_lower_bound_clustered", "95 % lower bound, recordings as clusters"),
+    ):
+        bounds = metrics.get(key)
+        if not bounds:
+            continue
         for measure in ("precision", "recall"):
             cells = []
             for zone in ZONES:
                 cells += [f"{100 * bounds[zone][measure]:.1f} %", "-"]
-            lines.append(f"| {measure}, 95 % lower bound | " + " | ".join(cells) + " |")
+            lines.append(f"| {measure}, {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

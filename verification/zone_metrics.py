@@ -28,6 +28,7 @@ import dataclasses
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import beta
+from scipy.stats import t as student_t
 
 from barrierless.verification.detection_metrics import match_detections
 from barrierless.zone_names import ZONE_ORDER
@@ -288,6 +289,66 @@ def zone_confidence_bounds(matrix: np.ndarray, confidence: float = 0.95) -> dict
         bounds[zone] = {
             "precision": lower_confidence_bound(tp, int(matrix[:, k].sum()), confidence),
             "recall": lower_confidence_bound(tp, int(matrix[k, :].sum()), confidence),
+        }
+    return bounds
+
+
+def clustered_lower_bound(
+    successes: np.ndarray, trials: np.ndarray, confidence: float = 0.95
+) -> float:
+    """One-sided lower bound on a pooled proportion whose trials come in clusters (recordings)
+    that are independent of one another but not within: Korn and Graubard's (1998)
+    Clopper-Pearson bound at the effective sample size.
+
+    The pooled rate p = sum(a) / sum(n) over clusters i with a_i successes of n_i trials; its
+    variance from the spread between clusters (the ratio estimator's, with replacement),
+    v = m / (m - 1) sum (a_i - p n_i)^2 / N^2; the effective sample size n_eff = p (1 - p) / v
+    (the number of independent trials that would give that variance), scaled by
+    (t_{N-1} / t_{m-1})^2 for having only m clusters to estimate v from, at most N. The bound is
+    the Clopper-Pearson one of p n_eff successes in n_eff trials. When v = 0 (every cluster at
+    the same rate, all of them perfect included) nothing says the frames are correlated and the
+    bound is the pooled Clopper-Pearson one.
+
+    Args:
+        successes: (m,) successes per cluster.
+        trials: (m,) trials per cluster (clusters without trials are left out).
+        confidence: the one-sided confidence.
+
+    Returns:
+        The lower bound; nan without trials or with fewer than two clusters with trials (no
+        spread to estimate).
+    """
+    a = np.asarray(successes, dtype=float).ravel()
+    n = np.asarray(trials, dtype=float).ravel()
+    if a.shape != n.shape or np.any(a < 0) or np.any(a > n):
+        raise ValueError(f"need 0 <= successes <= trials per cluster; got {a!r} of {n!r}")
+    a, n = a[n > 0], n[n > 0]
+    m, total = len(n), float(n.sum())
+    if m < 2:
+        return float("nan")
+    p = a.sum() / total
+    v = m / (m - 1) * float(np.sum((a - p * n) ** 2)) / total**2
+    alpha = 1.0 - confidence
+    scale = (student_t.ppf(confidence, total - 1) / student_t.ppf(confidence, m - 1)) ** 2
+    n_eff = total if v <= 0 else min(total, p * (1 - p) / v * scale)
+    x = p * n_eff
+    if x <= 0:
+        return 0.0
+    return float(beta.ppf(alpha, x, n_eff - x + 1))
+
+
+def zone_clustered_bounds(matrices: list[np.ndarray], confidence: float = 0.95) -> dict:
+    """Per zone, :func:`clustered_lower_bound` of precision and recall with each confusion
+    matrix (one per recording) a cluster: what the pooled bounds of
+    :func:`zone_confidence_bounds` become when a recording's frames are not taken as
+    independent of one another."""
+    stack = np.asarray(matrices, dtype=float)
+    bounds = {}
+    for k, zone in enumerate(ZONES):
+        tp = stack[:, k, k]
+        bounds[zone] = {
+            "precision": clustered_lower_bound(tp, stack[:, :, k].sum(axis=1), confidence),
+            "recall": clustered_lower_bound(tp, stack[:, k, :].sum(axis=1), confidence),
         }
     return bounds
 
