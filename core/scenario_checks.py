@@ -189,13 +189,48 @@ def _validate_depth_noise(noise, source: str, where: str) -> None:
 _DEFAULT_CAMERA_YAML = yaml_dump_typed(default_camera())
 
 
-def validate_cameras(s: Scenario, source: str) -> None:
-    """The cameras: one `camera`, or `cameras` with unique names, one common rate and offset."""
-    if not s.cameras:
-        camera = s.camera
+def validate_camera_config(camera, source: str, where: str) -> None:
+    """One camera's image size, intrinsics (focal_x/focal_y, as the station reads them) and
+    frame rate: what Drake's CameraInfo and the depth model would refuse only once built."""
+    for name in ("width", "height"):
+        value = getattr(camera, name)
         _require(
-            _finite(camera.fps) and camera.fps > 0, source, "camera.fps", camera.fps, "must be > 0"
+            isinstance(value, int) and value > 0,
+            source,
+            f"{where}.{name}",
+            value,
+            "must be an integer > 0 (pixels)",
         )
+    try:
+        focal_px = (camera.focal_x(), camera.focal_y())
+    except (RuntimeError, ValueError) as e:  # a FocalLength or FovDegrees with neither x nor y
+        raise ScenarioError(source, f"{where}.focal", camera.focal, str(e)) from None
+    _require(
+        all(_finite(f) and f > 0 for f in focal_px),
+        source,
+        f"{where}.focal",
+        camera.focal,
+        f"gives focal lengths {focal_px[0]:g} x {focal_px[1]:g} px: both must be > 0 and finite",
+    )
+    for name, size in (("center_x", camera.width), ("center_y", camera.height)):
+        value = getattr(camera, name)
+        _require(
+            value is None or (_finite(value) and 0 < value < size),
+            source,
+            f"{where}.{name}",
+            value,
+            f"must be in (0, {size}) px (inside the image) or unset (the image centre)",
+        )
+    _require(
+        _finite(camera.fps) and camera.fps > 0, source, f"{where}.fps", camera.fps, "must be > 0"
+    )
+
+
+def validate_cameras(s: Scenario, source: str) -> None:
+    """The cameras: one `camera`, or `cameras` with unique names, one common rate and offset;
+    each with a valid image size, intrinsics and frame rate."""
+    if not s.cameras:
+        validate_camera_config(s.camera, source, "camera")
         _validate_depth_noise(s.depth_noise, source, "depth_noise")
         return
     # A scenario built in code with a `camera` (or `depth_noise`) of its own but the default
@@ -231,13 +266,7 @@ def validate_cameras(s: Scenario, source: str) -> None:
             f"is used twice (also cameras[{names.get(camera.name)}])",
         )
         names[camera.name] = i
-        _require(
-            _finite(camera.fps) and camera.fps > 0,
-            source,
-            f"{where}.config.fps",
-            camera.fps,
-            "must be > 0",
-        )
+        validate_camera_config(camera, source, f"{where}.config")
         _require(
             camera.fps == first.fps,
             source,
@@ -257,6 +286,40 @@ def validate_cameras(s: Scenario, source: str) -> None:
             camera.depth, source, f"{where}.config.depth", camera.depth, "must be true (depth)"
         )
         _validate_depth_noise(entry.depth_noise, source, f"{where}.depth_noise")
+
+
+def validate_tracking(s: Scenario, source: str) -> None:
+    """perception_config's estimator settings and the SORT tracker's (the ranges that
+    systems/tracker.py checks again when the tracker is built)."""
+    config = s.perception_config
+    _require(
+        _finite(config.head_radius) and config.head_radius > 0,
+        source,
+        "perception_config.head_radius",
+        config.head_radius,
+        "must be > 0",
+    )
+    _require(
+        config.max_operators >= 1,
+        source,
+        "perception_config.max_operators",
+        config.max_operators,
+        "must be >= 1",
+    )
+    _require(
+        _finite(config.processing_latency) and config.processing_latency >= 0,
+        source,
+        "perception_config.processing_latency",
+        config.processing_latency,
+        "must be >= 0",
+    )
+    t = config.tracker
+    where = "perception_config.tracker"
+    for name in ("gating_px", "measurement_sigma_px", "acceleration_sigma_px"):
+        value = getattr(t, name)
+        _require(_finite(value) and value > 0, source, f"{where}.{name}", value, "must be > 0")
+    _require(t.max_age >= 0, source, f"{where}.max_age", t.max_age, "must be >= 0")
+    _require(t.min_hits >= 1, source, f"{where}.min_hits", t.min_hits, "must be >= 1")
 
 
 def validate_world_tracker(s: Scenario, source: str) -> None:

@@ -33,10 +33,15 @@ from barrierless.scenario_checks import (
     _validate_verification,
     validate_cameras,
     validate_operators,
+    validate_tracking,
     validate_world_tracker,
 )
+from barrierless.scenario_files import validate_scenario_files
 
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
+# The largest random_seed: integers a double holds exactly (the cameras' seed parameter is one;
+# systems/camera.py checks the same range).
+_MAX_SEED = 2**53
 
 
 def resolve_scenario_path(name_or_file: str) -> pathlib.Path:
@@ -63,6 +68,19 @@ def resolve_scenario_path(name_or_file: str) -> pathlib.Path:
 
 def _type_name(tp: object) -> str:
     return getattr(tp, "__name__", str(tp))
+
+
+def _is_struct(tp: object) -> bool:
+    """A dataclass or a Drake struct (CameraConfig, Transform, ...): loaded from a mapping."""
+    return dc.is_dataclass(tp) or (isinstance(tp, type) and hasattr(tp, "__fields__"))
+
+
+def _struct_options(tp: object) -> tuple:
+    """The options of a sum type whose options are all structs (else empty)."""
+    if typing.get_origin(tp) not in (typing.Union, types.UnionType):
+        return ()
+    options = tuple(a for a in typing.get_args(tp) if a is not type(None))
+    return options if all(_is_struct(a) for a in options) else ()
 
 
 def _check_yaml_against_schema(data: object, tp: object, field: str, source: str) -> None:
@@ -96,9 +114,15 @@ def _check_yaml_against_schema(data: object, tp: object, field: str, source: str
             if key not in hints:
                 known = ", ".join(hints)
                 raise ScenarioError(source, path, value, f"unknown field (known: {known})")
-            # Nested Drake types (transforms, focal-length variants) are left to Drake's loader.
-            if hints[key] in (bool, int, float, str):
+            # Nested structs (a transform, a colour) are walked too, and a sum of structs (the
+            # focal-length variants, the rotations) must be a mapping; their tagged contents
+            # and the other nested Drake types (vectors, renderer parameters) are left to
+            # Drake's loader.
+            if hints[key] in (bool, int, float, str) or _is_struct(hints[key]):
                 _check_yaml_against_schema(value, hints[key], path, source)
+            elif _struct_options(hints[key]) and value is not None and not isinstance(value, dict):
+                names = " or ".join(_type_name(t) for t in _struct_options(hints[key]))
+                raise ScenarioError(source, path, value, f"expected a mapping ({names})")
         return
     if origin is list:
         if not isinstance(data, list):
@@ -147,14 +171,25 @@ def _parse_yaml(text: str, source: str) -> object:
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "YAML"
-        raise ScenarioError(source, where, text.strip()[:60], f"not valid YAML ({e})") from None
+        reason = " ".join(str(e).split())  # PyYAML's message runs over lines: one line
+        raise ScenarioError(
+            source, where, text.strip()[:60], f"not valid YAML ({reason})"
+        ) from None
 
 
 def _drake_load(text: str, defaults: Scenario, source: str) -> Scenario:
     try:
         return yaml_load_typed(schema=Scenario, data=text, defaults=defaults)
-    except (RuntimeError, ValueError, TypeError) as e:  # what the pre-check did not catch
-        message = " ".join(str(e).split())  # one line
+    except AssertionError as e:  # Drake's loader asserts a mapping where a struct goes
+        value = e.args[0] if e.args else text.strip()[:60]
+        problem = (
+            "refused by Drake's YAML loader"
+            if isinstance(value, dict)
+            else "a field holds this where a mapping belongs"
+        )
+        raise ScenarioError(source, "scenario", value, problem) from None
+    except (RuntimeError, ValueError, TypeError, yaml.YAMLError) as e:  # what the pre-check
+        message = " ".join(str(e).split())  # did not catch, on one line
         if len(message) > 300:
             message = message[:297] + "..."
         raise ScenarioError(source, "scenario", text.strip()[:60], message) from None
@@ -217,17 +252,23 @@ def load_scenario(
         path = resolve_scenario_path(name_or_file)
         source = str(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as e:
             raise ScenarioError(
                 source, "scenario", str(path), f"cannot read ({e.strerror})"
             ) from None
+        except UnicodeDecodeError as e:
+            raise ScenarioError(
+                source,
+                "scenario",
+                str(path),
+                f"is not UTF-8 text ({e.reason} at byte {e.start}): not a YAML scenario",
+            ) from None
         data = _parse_yaml(text, source)
-        if data is None:
-            data = {}
-        _check_yaml_against_schema(data, Scenario, "", source)
-        _note_camera_fields(data, source, camera_fields)
-        scenario = _drake_load(text, scenario, source)
+        if data is not None:  # an empty file (or only comments) is the defaults
+            _check_yaml_against_schema(data, Scenario, "", source)
+            _note_camera_fields(data, source, camera_fields)
+            scenario = _drake_load(text, scenario, source)
     if scenario_text.strip():
         text_source = f"{source} + --scenario_text"
         data = _parse_yaml(scenario_text, text_source)
@@ -302,8 +343,19 @@ def validate_scenario(
         "must be in [0, 0.1] m (0: off)",
     )
     _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
+    _require(
+        isinstance(s.random_seed, int)
+        and not isinstance(s.random_seed, bool)
+        and 0 <= s.random_seed <= _MAX_SEED,
+        source,
+        "random_seed",
+        s.random_seed,
+        "must be an integer in [0, 2^53]",
+    )
     validate_cameras(s, source)
+    validate_tracking(s, source)
     validate_world_tracker(s, source)
+    validate_scenario_files(s, source)
     for name in ("control_period", "log_period", "visualization_period"):
         value = getattr(s.rates, name)
         _require(_finite(value) and value > 0, source, f"rates.{name}", value, "must be > 0")

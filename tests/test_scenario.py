@@ -178,3 +178,213 @@ def test_cli_clean_errors_for_training_threads_and_missing_weights(tmp_path, cap
         # The source, the field and the file looked for.
         assert "--scenario_text" in lines[0] and ".pt" in lines[0].split("no such file")[1]
     assert not (tmp_path / "o").exists()
+
+
+def test_file_that_is_not_utf8_is_named(tmp_path):
+    path = tmp_path / "binary.yaml"
+    path.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(str(path))
+    message = str(info.value)
+    assert message.startswith(str(path)) and "is not UTF-8 text" in message
+
+
+@pytest.mark.parametrize("text", ["", "\n\n", "# only a comment\n", "---\n# and another\n"])
+def test_empty_file_is_the_defaults(tmp_path, text):
+    """As an empty --scenario_text is: nothing overridden."""
+    path = _write(tmp_path, text)
+    defaults = scenario_to_yaml(load_scenario(None))
+    assert scenario_to_yaml(load_scenario(path)) == defaults
+    assert scenario_to_yaml(load_scenario(None, scenario_text=text)) == defaults
+
+
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("{camera: {X_PB: garbage}}", "camera.X_PB='garbage'"),
+        ("{camera: {X_PB: [1, 2, 3]}}", "camera.X_PB=[1, 2, 3]"),
+        ("{cameras: [{config: {X_PB: 7}}]}", "cameras[0].config.X_PB=7"),
+        ("{camera: {background: 5}}", "camera.background=5"),
+        ("{camera: {focal: 5}}", "camera.focal=5"),
+        (
+            "{cameras: [{config: {name: a}}, {config: {X_PB: {rotation: [0, 0, 90]}}}]}",
+            "cameras[1].config.X_PB.rotation=[0, 0, 90]",
+        ),
+    ],
+)
+def test_drake_struct_given_a_scalar_or_list_is_named(text, field):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(None, scenario_text=text)
+    message = str(info.value)
+    assert message.startswith("<defaults> + --scenario_text: ")
+    assert field in message and "expected a mapping" in message
+
+
+def test_drake_loader_assertion_is_a_scenario_error():
+    """What the pre-check lets through to Drake's loader and it asserts on (a scalar where a
+    struct goes) is a ScenarioError naming the value."""
+    from barrierless.scenario_loading import _drake_load
+
+    text = "{cameras: [{config: {name: a}}, {config: {background: 5}}]}"
+    with pytest.raises(
+        ScenarioError, match=r"^src: scenario=5: a field holds this where a mapping"
+    ):
+        _drake_load(text, Scenario(), "src")
+
+
+BAD_VALUES = {
+    "negative seed": ("{random_seed: -1}", "random_seed=-1", "[0, 2^53]"),
+    "huge seed": (
+        "{random_seed: 99999999999999999999}",
+        "random_seed=99999999999999999999",
+        "[0, 2^53]",
+    ),
+    "seed past 2^53": (f"{{random_seed: {2**53 + 1}}}", f"random_seed={2**53 + 1}", "[0, 2^53]"),
+    "camera width": ("{camera: {width: -5}}", "camera.width=-5", "must be an integer > 0"),
+    "camera height": ("{camera: {height: 0}}", "camera.height=0", "must be an integer > 0"),
+    "camera focal": (
+        "{camera: {focal: !FocalLength {x: -5}}}",
+        "camera.focal=FocalLength(x=-5.0",
+        "must be > 0 and finite",
+    ),
+    "camera focal infinite": (
+        "{camera: {focal: !FocalLength {x: .inf, y: .inf}}}",
+        "camera.focal=FocalLength(x=inf",
+        "must be > 0 and finite",
+    ),
+    "camera field of view": (
+        "{camera: {focal: !FovDegrees {y: 200}}}",
+        "camera.focal=FovDegrees(x=None, y=200.0)",
+        "must be > 0 and finite",
+    ),
+    "camera centre": ("{camera: {center_x: 700}}", "camera.center_x=700.0", "(0, 640)"),
+    "camera fps": ("{camera: {fps: .nan}}", "camera.fps=nan", "must be > 0"),
+    "cameras width": (
+        "{cameras: [{config: {name: a, width: -5}}]}",
+        "cameras[0].config.width=-5",
+        "must be an integer > 0",
+    ),
+    "cameras focal": (
+        "{cameras: [{config: {name: a}}, {config: {name: b, focal: !FocalLength {x: 0}}}]}",
+        "cameras[1].config.focal=FocalLength(x=0.0",
+        "must be > 0 and finite",
+    ),
+    "cameras fps": (
+        "{cameras: [{config: {name: a, fps: -30}}]}",
+        "cameras[0].config.fps=-30.0",
+        "must be > 0",
+    ),
+    "directives path": (
+        "{directives_file: /tmp/nosuch.dmd.yaml}",
+        "directives_file='/tmp/nosuch.dmd.yaml'",
+        "must be a package:// or file:// URL",
+    ),
+    "directives file URL": (
+        "{directives_file: 'file:///nosuch/cell.dmd.yaml'}",
+        "directives_file='file:///nosuch/cell.dmd.yaml'",
+        "no such file",
+    ),
+    "directives package URL": (
+        "{directives_file: 'package://barrierless/nosuch.dmd.yaml'}",
+        "directives_file='package://barrierless/nosuch.dmd.yaml'",
+        "no such file",
+    ),
+    "directives unknown package": (
+        "{directives_file: 'package://nosuch/cell.dmd.yaml'}",
+        "directives_file='package://nosuch/cell.dmd.yaml'",
+        "unknown package",
+    ),
+    "surrogate path": (
+        "{perception: surrogate, perception_config: {surrogate: /nosuch/stats.json}}",
+        "perception_config.surrogate='/nosuch/stats.json'",
+        "no such file",
+    ),
+    "surrogate package URL": (
+        "{perception: surrogate, perception_config: "
+        "{surrogate: 'package://barrierless/nosuch.json'}}",
+        "perception_config.surrogate='package://barrierless/nosuch.json'",
+        "no such file",
+    ),
+    "max operators": (
+        "{perception_config: {max_operators: 0}}",
+        "perception_config.max_operators=0",
+        "must be >= 1",
+    ),
+    "head radius": (
+        "{perception_config: {head_radius: -1}}",
+        "perception_config.head_radius=-1.0",
+        "must be > 0",
+    ),
+    "head radius infinite": (
+        "{perception_config: {head_radius: .inf}}",
+        "perception_config.head_radius=inf",
+        "must be > 0",
+    ),
+    "processing latency": (
+        "{perception_config: {processing_latency: -1}}",
+        "perception_config.processing_latency=-1.0",
+        "must be >= 0",
+    ),
+    "tracker gating": (
+        "{perception_config: {tracker: {gating_px: -5}}}",
+        "perception_config.tracker.gating_px=-5.0",
+        "must be > 0",
+    ),
+    "tracker sigma": (
+        "{perception_config: {tracker: {acceleration_sigma_px: .nan}}}",
+        "perception_config.tracker.acceleration_sigma_px=nan",
+        "must be > 0",
+    ),
+    "tracker max age": (
+        "{perception_config: {tracker: {max_age: -1}}}",
+        "perception_config.tracker.max_age=-1",
+        "must be >= 0",
+    ),
+    "tracker min hits": (
+        "{perception_config: {tracker: {min_hits: 0}}}",
+        "perception_config.tracker.min_hits=0",
+        "must be >= 1",
+    ),
+    "world tracker gating": (
+        "{perception_config: {world_tracker: {gating: -1}}}",
+        "perception_config.world_tracker.gating=-1.0",
+        "must be > 0",
+    ),
+    "world tracker max age": (
+        "{perception_config: {world_tracker: {max_age: -1}}}",
+        "perception_config.world_tracker.max_age=-1",
+        "must be >= 0",
+    ),
+    "world tracker min hits": (
+        "{perception_config: {world_tracker: {min_hits: 0}}}",
+        "perception_config.world_tracker.min_hits=0",
+        "must be >= 1",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_VALUES))
+def test_bad_value_is_named(case):
+    text, field, problem = BAD_VALUES[case]
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(None, scenario_text=text)
+    message = str(info.value)
+    assert message.startswith("<defaults> + --scenario_text: " + field), message
+    assert problem in message
+
+
+def test_good_values_at_the_edges_load(tmp_path):
+    """The checks refuse no value that runs: the largest seed, a file:// directives URL, a
+    surrogate given as a path, and a missing surrogate file when perception is not surrogate."""
+    from barrierless.scenario_checks import MODELS_DIR
+
+    cell = (MODELS_DIR / "cell.dmd.yaml").as_uri()
+    stats = MODELS_DIR / "perception_surrogate.json"
+    scenario = load_scenario(
+        None,
+        scenario_text=f"{{random_seed: {2**53}, directives_file: '{cell}', perception: "
+        f"surrogate, perception_config: {{surrogate: '{stats}'}}}}",
+    )
+    assert scenario.random_seed == 2**53 and scenario.directives_file == cell
+    missing = tmp_path / "nosuch.json"
+    load_scenario(None, scenario_text=f"{{perception_config: {{surrogate: '{missing}'}}}}")

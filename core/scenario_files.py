@@ -1,0 +1,94 @@
+"""Checks that the files a scenario names exist: its model directives and, with perception
+"surrogate", the surrogate's statistics (part of ``validate_scenario``).
+
+``package://barrierless/...`` URLs are resolved with Drake's PackageMap from the models folder's
+``package.xml``, as the cell's parser resolves them (models/__init__.py ``add_package_paths``);
+the models package itself is a layer up and is not imported here.
+"""
+
+import functools
+import pathlib
+
+from pydrake.multibody.parsing import PackageMap
+
+from barrierless.scenario import Scenario, ScenarioError
+from barrierless.scenario_checks import MODELS_DIR
+
+PACKAGE_NAME = "barrierless"  # the name in models/package.xml
+
+
+@functools.cache
+def _package_map() -> PackageMap:
+    package_map = PackageMap()
+    package_map.AddPackageXml(str(MODELS_DIR / "package.xml"))
+    return package_map
+
+
+def _resolve_ours(url: str, source: str, field: str) -> pathlib.Path:
+    """The file of a ``package://barrierless/`` or ``file://`` URL, which must exist."""
+    try:
+        path = pathlib.Path(_package_map().ResolveUrl(url))
+    except RuntimeError as e:  # Drake: "URI '...' resolved to '...' which does not exist."
+        message = " ".join(str(e).split()).removeprefix("error: ")
+        raise ScenarioError(source, field, url, f"no such file ({message})") from None
+    if not path.is_file():
+        raise ScenarioError(source, field, url, f"is not a file ({path})")
+    return path
+
+
+def _validate_directives_file(url: str, source: str) -> None:
+    """A ``package://`` or ``file://`` URL (Drake's parser takes no plain path) that resolves
+    to a file. Other packages' URLs (Drake's own, fetched on demand) are left to the parser."""
+    field = "directives_file"
+    scheme, sep, rest = url.partition("://")
+    if not sep or scheme not in ("package", "model", "file"):
+        raise ScenarioError(
+            source,
+            field,
+            url,
+            "must be a package:// or file:// URL (e.g. package://barrierless/cell.dmd.yaml, "
+            "file:///abs/path/cell.dmd.yaml)",
+        )
+    if scheme == "file":
+        _resolve_ours(url, source, field)
+        return
+    package = rest.partition("/")[0]
+    if package == PACKAGE_NAME:
+        _resolve_ours(url, source, field)
+    elif not _package_map().Contains(package):
+        known = ", ".join(sorted(_package_map().GetPackageNames()))
+        raise ScenarioError(source, field, url, f"names an unknown package (known: {known})")
+
+
+def _validate_surrogate_file(path_or_url: str, source: str) -> None:
+    """The surrogate's statistics: a ``package://barrierless/`` URL or a path, to a file (as
+    ``SurrogateStatistics.load(resolve_weights_path(...))`` reads it when the cell is built)."""
+    field = "perception_config.surrogate"
+    if path_or_url.startswith("package://"):
+        package = path_or_url[len("package://") :].partition("/")[0]
+        if package != PACKAGE_NAME:
+            raise ScenarioError(
+                source,
+                field,
+                path_or_url,
+                f"only package://{PACKAGE_NAME}/<file> URLs are known",
+            )
+        _resolve_ours(path_or_url, source, field)
+        return
+    path = pathlib.Path(path_or_url)
+    if not path.exists():
+        raise ScenarioError(source, field, path_or_url, f"no such file ({path.absolute()})")
+    if not path.is_file():
+        raise ScenarioError(source, field, path_or_url, f"is not a file ({path.absolute()})")
+
+
+def validate_scenario_files(s: Scenario, source: str) -> None:
+    """The files the scenario names: ``directives_file``, and ``perception_config.surrogate``
+    when ``perception`` is "surrogate".
+
+    Raises:
+        ScenarioError: a file that cannot be resolved or does not exist.
+    """
+    _validate_directives_file(s.directives_file, source)
+    if s.perception == "surrogate":
+        _validate_surrogate_file(s.perception_config.surrogate, source)
