@@ -1,19 +1,24 @@
 """The verification engine: replayable trials, resume, process pool and dask, and its verdicts."""
 
 import json
+import pathlib
+import shutil
 
 import pytest
 
 from barrierless.apps.cli import main
+from barrierless.scenario import ScenarioError
 from barrierless.scenario_loading import load_scenario
 from barrierless.verification import engine
 from barrierless.verification.engine import (
     RESULTS_FILE,
+    RUN_FILE,
     RunSpec,
     read_results,
     run_trial,
     run_verification,
 )
+from barrierless.verification.run_files import index_ranges, recorded_trial
 
 # Short trials on the quick-to-build worst-case cell (joint-waypoint routine, no IK).
 FAST = (
@@ -257,3 +262,139 @@ def test_verify_refuses_a_blind_cell_and_says_first_that_an_experiment_ran_blind
     argv[2] = "one_operator"
     assert main([*argv, "--scenario_text", FAST, "--out", str(covered)]) == 0
     assert "warning" not in json.loads((covered / "verification.json").read_text())
+
+
+# A damaged run folder is refused with one line naming the file (and the line or the field),
+# never a traceback: made from one real run of two short trials, copied per test.
+SMALL_RUN = [
+    "verify", "--scenario", "one_operator", "--perception", "ground_truth", "--arm",
+    "kinematic", "--duration", "0.5", "--trials", "2", "--quiet",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """A finished run of two trials (indices 0 and 1), to be copied, not modified."""
+    out = tmp_path_factory.mktemp("small") / "run"
+    assert main([*SMALL_RUN, "--out", str(out)]) == 0
+    return out
+
+
+def _copy_run(small_run, tmp_path, name="run"):
+    return pathlib.Path(shutil.copytree(small_run, tmp_path / name))
+
+
+def _error(capsys, argv):
+    """The one stderr line of a command that must fail with a ScenarioError (status 2)."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("barrierless: error: ") and err.count("\n") == 1, err
+    return err
+
+
+def test_a_run_json_that_is_not_json_is_refused_by_resume_replay_and_compare(
+    small_run, tmp_path, capsys
+):
+    run = _copy_run(small_run, tmp_path)
+    (run / RUN_FILE).write_text("garbage{\n")
+    named = f"{run / RUN_FILE}: contents='garbage{{': is not JSON"
+    assert named in _error(capsys, [*SMALL_RUN, "--resume", "--out", str(run)])
+    assert named in _error(capsys, ["verify", "--replay", str(run), "0", "--quiet"])
+    assert named in _error(capsys, ["verify", "--compare", str(small_run), str(run)])
+
+
+def test_a_run_json_that_is_not_an_object_or_lacks_a_field_is_refused(small_run, tmp_path, capsys):
+    run = _copy_run(small_run, tmp_path)
+    (run / RUN_FILE).write_text("[1, 2]\n")
+    spec = engine.load_run(small_run)
+    with pytest.raises(ScenarioError, match=r"contents='\[1, 2\]': must be a JSON object"):
+        run_verification(spec, run, trials=2, resume=True, progress=False)
+    (run / RUN_FILE).write_text("{}\n")
+    err = _error(capsys, ["verify", "--replay", str(run), "0", "--quiet", "--no-replay-html"])
+    assert f"{run / RUN_FILE}: key=None: is missing" in err
+    recorded = json.loads((small_run / RUN_FILE).read_text())
+    for field, value, problem in [
+        ("scenario_yaml", None, "is missing"),
+        ("seed", "0", "must be an integer"),
+        ("duration_s", -1.0, "must be a number > 0"),
+    ]:
+        damaged = dict(recorded) | {field: value}
+        if value is None:
+            del damaged[field]
+        (run / RUN_FILE).write_text(json.dumps(damaged))
+        with pytest.raises(ScenarioError) as raised:
+            engine.load_run(run)
+        assert (raised.value.source, raised.value.field) == (str(run / RUN_FILE), field)
+        assert raised.value.problem.startswith(problem)
+
+
+def test_a_complete_line_that_is_not_a_trial_is_refused_with_its_number(
+    small_run, tmp_path, capsys
+):
+    """Only a last line without its newline is what a kill leaves (skipped, and cut by a
+    resume); a complete line that is not a trial, last or in the middle, is refused: never
+    dropped with the good lines after it and their trials rerun without a word."""
+    spec = engine.load_run(small_run)
+    first, second = (small_run / RESULTS_FILE).read_text().splitlines(keepends=True)
+    for name, lines, number, problem in [
+        ("object", [first, '{"a": 1}\n', second], 2, 'no "index"'),
+        ("list", [first, "[1]\n"], 2, "not a JSON object"),
+        ("torn", ['{"index": 0, "verd\n', first, second], 1, "is not JSON"),
+        ("walkers", [first.replace('"walkers"', '"w"')], 1, 'no "walkers"'),
+    ]:
+        run = _copy_run(small_run, tmp_path, name)
+        results_file = run / RESULTS_FILE
+        results_file.write_text("".join(lines))
+        before = results_file.read_bytes()
+        with pytest.raises(ScenarioError) as raised:
+            run_verification(spec, run, trials=2, resume=True, progress=False)
+        assert (raised.value.source, raised.value.field) == (str(results_file), f"line {number}")
+        assert problem in raised.value.problem
+        assert results_file.read_bytes() == before  # nothing cut
+        err = _error(capsys, ["verify", "--compare", str(small_run), str(run)])
+        assert f"{results_file}: line {number}=" in err and problem in err, err
+    # A torn last line is still skipped, and cut by --resume, which reruns its trial only.
+    results_file.write_text(first + second[:25])
+    assert sorted(read_results(results_file)) == [0]
+    assert results_file.read_text() == first + second[:25]
+    ran = []
+    run_verification(
+        spec,
+        run,
+        trials=2,
+        resume=True,
+        progress=False,
+        on_result=lambda r: ran.append(r["index"]),
+    )
+    assert ran == [1]
+    assert sorted(read_results(results_file)) == [0, 1]
+
+
+def test_replay_of_an_index_the_run_does_not_hold_is_refused(small_run, tmp_path):
+    """run.json records no trial count (a resume may ask for more): the run's trials are
+    those in trials.jsonl, and --replay re-runs one of them."""
+    assert recorded_trial(small_run, 1)["index"] == 1
+    with pytest.raises(ScenarioError) as raised:
+        recorded_trial(small_run, 999)
+    assert str(raised.value) == (
+        f"{small_run / RESULTS_FILE}: replay INDEX=999: is not a trial of the run: it holds "
+        "trials 0..1"
+    )
+    run = _copy_run(small_run, tmp_path)
+    (run / RESULTS_FILE).write_text("")
+    with pytest.raises(ScenarioError, match="it holds no trial yet"):
+        recorded_trial(run, 0)
+    assert index_ranges([7, 0, 1, 2, 5]) == "0..2, 5, 7"
+    assert index_ranges(range(0, 40, 2)).endswith("14, ...")
+
+
+def test_a_missing_run_folder_is_named_by_the_option_that_gave_it(tmp_path, capsys):
+    missing = tmp_path / "missing"
+    with pytest.raises(ScenarioError) as raised:
+        engine.load_run(missing, option="compare")
+    assert str(raised.value) == (
+        f"{missing / RUN_FILE}: compare='{missing}': is not a verification run folder"
+    )
+    # --replay's message is as it was.
+    err = _error(capsys, ["verify", "--replay", str(missing), "0", "--quiet"])
+    assert f"{missing / RUN_FILE}: replay='{missing}': is not a verification run folder" in err

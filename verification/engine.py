@@ -8,7 +8,8 @@ Each worker process (or thread) builds the cell once and runs trial after trial 
 (:class:`TrialRunner`). Workers are a local process pool, or a dask.distributed cluster.
 
 A run folder holds ``run.json`` (the spec; a resumed run must match it), ``scenario.yaml`` and
-``trials.jsonl``. Resuming reads the indices already there and runs the others only.
+``trials.jsonl``. Resuming reads the indices already there and runs the others only. The files
+are read and checked by :mod:`barrierless.verification.run_files` (a damaged one is refused).
 
 With the kinematic arm a worker's cell has no separation monitor: each trial is judged after
 its run from the logged plant positions (:func:`judge_log`, ``diagrams.trial_judge``; the same
@@ -45,11 +46,15 @@ from barrierless.verification.judgement import (
     PROPERTIES,
     judge_trial,
 )
+from barrierless.verification.run_files import (
+    RESULTS_FILE,
+    RUN_FILE,
+    SCENARIO_FILE,
+    read_results,
+    read_run_record,
+)
 from barrierless.verification.sampler import Trial, sample_trial
 
-RUN_FILE = "run.json"
-RESULTS_FILE = "trials.jsonl"
-SCENARIO_FILE = "scenario.yaml"
 # The property whose violation is the run's headline (SSM exists to prevent it).
 PRIMARY_PROPERTY = "contact_while_moving"
 # How a worker's cell is judged (worker_cell): "monitor", the SeparationMonitor in the loop;
@@ -303,29 +308,6 @@ def _json_ready(value):
     return value
 
 
-def read_results(path: pathlib.Path, *, repair: bool = False) -> dict[int, dict]:
-    """The results of a results file by index. A last line cut by an interruption is skipped
-    (and, with ``repair``, cut from the file so that appending goes on cleanly)."""
-    results: dict[int, dict] = {}
-    if not path.exists():
-        return results
-    data = path.read_bytes()
-    good_end = 0
-    for line in data.splitlines(keepends=True):
-        if not line.endswith(b"\n"):
-            break
-        try:
-            result = json.loads(line)
-        except json.JSONDecodeError:
-            break
-        results[int(result["index"])] = result
-        good_end += len(line)
-    if repair and good_end < len(data):
-        with path.open("r+b") as f:
-            f.truncate(good_end)
-    return results
-
-
 def _open_run(spec: RunSpec, out: pathlib.Path, *, resume: bool) -> dict[int, dict]:
     out.mkdir(parents=True, exist_ok=True)
     run_file, results_file = out / RUN_FILE, out / RESULTS_FILE
@@ -338,12 +320,12 @@ def _open_run(spec: RunSpec, out: pathlib.Path, *, resume: bool) -> dict[int, di
                 "holds a verification run already: pass --resume to go on with it, or choose "
                 "another --out",
             )
-        recorded = json.loads(run_file.read_text())
-        if recorded.get("key") != spec.key():
+        recorded = read_run_record(run_file)
+        if recorded["key"] != spec.key():
             raise ScenarioError(
                 str(run_file),
                 "key",
-                recorded.get("key"),
+                recorded["key"],
                 f"was run with another scenario, seed or duration (this one: {spec.key()}); "
                 "--resume needs the same ones",
             )
@@ -365,15 +347,25 @@ def _open_run(spec: RunSpec, out: pathlib.Path, *, resume: bool) -> dict[int, di
     return {}
 
 
-def load_run(out: pathlib.Path) -> RunSpec:
-    """The spec of the run in folder ``out``."""
+def load_run(out: pathlib.Path, *, option: str = "replay") -> RunSpec:
+    """The spec of the run in folder ``out``.
+
+    Args:
+        out: the run folder.
+        option: the command-line option that named the folder (``replay``, ``compare``): the
+            field of the error where ``out`` holds no run.
+
+    Raises:
+        ScenarioError: ``out`` holds no run.json, or a damaged one
+            (:func:`~barrierless.verification.run_files.read_run_record`).
+    """
     run_file = pathlib.Path(out) / RUN_FILE
     if not run_file.is_file():
-        raise ScenarioError(str(run_file), "replay", str(out), "is not a verification run folder")
-    recorded = json.loads(run_file.read_text())
+        raise ScenarioError(str(run_file), option, str(out), "is not a verification run folder")
+    recorded = read_run_record(run_file)
     return RunSpec(
         scenario_yaml=recorded["scenario_yaml"],
-        seed=int(recorded["seed"]),
+        seed=recorded["seed"],
         duration=float(recorded["duration_s"]),
         scenario_name=recorded.get("scenario_name", ""),
     )
@@ -457,7 +449,8 @@ def run_verification(
         The results of trials 0 .. trials-1, by index.
 
     Raises:
-        ScenarioError: ``out`` holds another run, or a run without ``resume``.
+        ScenarioError: ``out`` holds another run, or a run without ``resume``, or a damaged
+            one (run.json, or a complete line of trials.jsonl, that is not what a run writes).
         KeyboardInterrupt: after writing every finished trial (resume goes on from there).
     """
     if trials < 1:
