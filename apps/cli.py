@@ -395,13 +395,17 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
+    """Entry point; returns the exit status (0 ok, 1 a failed file operation or a run that
+    found no answer, 2 bad input, 130 interrupted)."""
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
     except (ScenarioError, BlindCellError) as e:
         print(f"barrierless: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a file the checks before the work could not foresee (a full disk)
+        print(f"barrierless: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("barrierless: interrupted", file=sys.stderr)
         return 130

@@ -11,7 +11,13 @@ import sys
 
 from pydrake.geometry import Meshcat
 
-from barrierless.apps.commands_common import coverage_warning, load_scenario_args, prepare_detector
+from barrierless.apps.commands_common import (
+    check_finite,
+    coverage_warning,
+    load_scenario_args,
+    prepare_detector,
+    prepare_out_dir,
+)
 from barrierless.scenario import scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
@@ -85,7 +91,7 @@ def cmd_simulate(args) -> int:
     if scenario.perception == "rendered":
         prepare_detector(args, scenario)
     name = resolve_scenario_path(args.scenario).stem if args.scenario else "defaults"
-    out = pathlib.Path(args.out) if args.out else pathlib.Path("out") / name
+    out = prepare_out_dir(args.out if args.out else pathlib.Path("out") / name)
 
     # Deferred: the cell's modules take seconds to import; `zones`, `risk` and `--help` do
     # not need them.
@@ -136,8 +142,7 @@ def cmd_architecture(args) -> int:
     from barrierless.diagrams.cell import build_cell
 
     scenario = load_scenario(None, scenario_text="{perception: rendered}")
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(args.out)
     dot_file = out / "architecture.dot"
     dot_file.write_text(architecture_dot(build_cell(scenario)))
     print(f"wrote {dot_file}")
@@ -163,15 +168,16 @@ def cmd_coverage(args) -> int:
 
     scenario = load_scenario_args(args)
     low, high, step = args.heights
-    if not 0 < low <= high or not step > 0:
+    if not (all(map(np.isfinite, args.heights)) and 0 < low <= high and step > 0):
         print(
             f"barrierless: error: --heights {low} {high} {step}: need 0 < LOW <= HIGH, STEP > 0",
             file=sys.stderr,
         )
         return 2
+    check_finite(args.grid, "--grid", positive=True)
+    out = prepare_out_dir(args.out)
     heights = np.round(np.arange(low, high + 1e-9, step), 4)
     result = compute_coverage(scenario, heights_m=heights, grid_step_m=args.grid)
-    out = pathlib.Path(args.out)
     summary = write_coverage(result, out)
     print(
         f"protective area: radius {summary['protective_radius_m']:.3f} m around the base; "

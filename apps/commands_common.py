@@ -1,6 +1,11 @@
-"""What every command shares: the scenario from the command line."""
+"""What every command shares: the scenario, the output paths and the seed from the command
+line, checked before any work is done."""
 
 from __future__ import annotations
+
+import math
+import os
+import pathlib
 
 from barrierless.models import resolve_weights_path
 from barrierless.scenario import ScenarioError
@@ -43,26 +48,93 @@ def scenario_source(args) -> str:
 
 def prepare_detector(args, scenario) -> None:
     """Checks what the scenario's detector needs before anything is built: the CNN's weights
-    file exists (else a ScenarioError naming the file, field and value) and torch runs with
-    ``--threads`` threads. Nothing is done for a ground-truth or a geometric-detector run."""
+    file exists and loads (:func:`check_detector_weights`) and torch runs with ``--threads``
+    threads. Nothing is done for a ground-truth or a geometric-detector run."""
     if args.threads < 1:
         raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    if check_detector_weights(scenario, scenario_source(args)):
+        import torch  # deferred: seconds to import, and only a CNN run needs it
+
+        torch.set_num_threads(args.threads)
+
+
+def check_detector_weights(scenario, source: str) -> bool:
+    """Whether the scenario's detector is a CNN, after checking that its weights file exists
+    and loads (else a ScenarioError naming ``source``, the field and the value)."""
     detector = scenario.perception_config.detector
     if detector.kind not in ("cnn", "cnn_or_geometric"):
-        return
+        return False
+    field = "perception_config.detector.weights"
     try:
         path = resolve_weights_path(detector.weights)
     except ValueError as e:
-        raise ScenarioError(
-            scenario_source(args), "perception_config.detector.weights", detector.weights, str(e)
-        ) from None
-    if not path.is_file():
-        raise ScenarioError(
-            scenario_source(args),
-            "perception_config.detector.weights",
-            detector.weights,
-            f"no such file ({path})",
-        )
-    import torch  # deferred: seconds to import, and only a CNN run needs it
+        raise ScenarioError(source, field, detector.weights, str(e)) from None
+    check_weights_file(path, source, field, detector.weights)
+    return True
 
-    torch.set_num_threads(args.threads)
+
+def check_weights_file(path: pathlib.Path, source: str, field: str, value) -> None:
+    """Detector weights that exist and load (a ScenarioError naming source, field and value
+    otherwise): read once here, so that a bad file is refused before a cell is built."""
+    if not path.is_file():
+        raise ScenarioError(source, field, value, f"no such file ({path})")
+    # Deferred: torch (seconds to import), needed only where a CNN runs.
+    from barrierless.systems.head_detector import HeadDetectorModel
+
+    try:
+        HeadDetectorModel.load(path)
+    except ValueError as e:  # torch's reasons run over lines: one line, and the start of it
+        raise ScenarioError(source, field, value, " ".join(str(e).split())[:300]) from None
+
+
+def _folder_problem(folder: pathlib.Path) -> str:
+    """Why ``folder`` cannot take output ("" if it can), creating it if need be."""
+    if folder.exists() and not folder.is_dir():
+        return "is a file, not a folder"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"cannot be created ({e.strerror or e})"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return "is not writable"
+    return ""
+
+
+def prepare_out_dir(path, option: str = "--out") -> pathlib.Path:
+    """The output folder ``path``, created if need be, before any work is done: a ScenarioError
+    naming the option and the path when it is a file, cannot be created or is not writable."""
+    out = pathlib.Path(path)
+    problem = _folder_problem(out)
+    if problem:
+        raise ScenarioError("command line", option, str(out), problem)
+    return out
+
+
+def prepare_out_file(path, option: str) -> pathlib.Path:
+    """An output file's path, checked before any work is done: not a folder, its folder
+    created if need be and writable (else a ScenarioError naming the option and the path)."""
+    out = pathlib.Path(path)
+    if out.is_dir():
+        raise ScenarioError("command line", option, str(out), "is a folder, not a file")
+    problem = _folder_problem(out.parent)
+    if problem:
+        raise ScenarioError("command line", option, str(out), f"its folder {out.parent} {problem}")
+    if out.exists() and not os.access(out, os.W_OK):
+        raise ScenarioError("command line", option, str(out), "is not writable")
+    return out
+
+
+def check_seed(seed: int, option: str = "--seed") -> int:
+    """A seed from the command line: numpy's SeedSequence takes integers >= 0."""
+    if seed < 0:
+        raise ScenarioError("command line", option, seed, "must be an integer >= 0")
+    return seed
+
+
+def check_finite(value: float, option: str, *, positive: bool = False) -> float:
+    """A number from the command line that must be finite (and > 0 with ``positive``)."""
+    if not math.isfinite(value) or (positive and not value > 0):
+        raise ScenarioError(
+            "command line", option, value, "must be a finite number" + (" > 0" if positive else "")
+        )
+    return value

@@ -6,16 +6,24 @@ import json
 import pathlib
 import sys
 
-from barrierless.apps.commands_common import load_scenario_args, prepare_detector
+from barrierless.apps.commands_common import (
+    check_seed,
+    check_weights_file,
+    load_scenario_args,
+    prepare_detector,
+    prepare_out_dir,
+    prepare_out_file,
+)
 from barrierless.scenario import ScenarioError, scenario_ssm
 
 
 def cmd_fit_surrogate(args) -> int:
     from barrierless.apps.fit_surrogate import fit_surrogate_command
 
+    out = prepare_out_file(args.out, "--out")
     try:
         result = fit_surrogate_command(
-            folders=args.recordings, out=pathlib.Path(args.out), scenario=load_scenario_args(args)
+            folders=args.recordings, out=out, scenario=load_scenario_args(args)
         )
     except ValueError as error:
         print(f"barrierless: error: {error}", file=sys.stderr)
@@ -49,17 +57,23 @@ def cmd_train_detector(args) -> int:
             raise ScenarioError("command line", name, value, "must be >= 1")
     if args.val_frames < 1:
         raise ScenarioError("command line", "val-frames", args.val_frames, "must be >= 1")
+    check_seed(args.seed)
+    # Every output path is checked before training (hours on a CPU), not after it.
+    out = prepare_out_file(args.out, "--out")
+    report = prepare_out_dir(args.report, "--report")
+    data_cache = prepare_out_dir(args.data_cache, "--data-cache") if args.data_cache else None
+    checkpoint = prepare_out_file(args.checkpoint, "--checkpoint") if args.checkpoint else None
     metrics = train_detector(
         seed=args.seed,
         num_train=args.frames,
         num_val=args.val_frames,
         epochs=args.epochs,
-        out=pathlib.Path(args.out),
-        report_dir=pathlib.Path(args.report),
-        data_cache=pathlib.Path(args.data_cache) if args.data_cache else None,
+        out=out,
+        report_dir=report,
+        data_cache=data_cache,
         progress=not args.quiet,
         num_threads=args.threads,
-        checkpoint=pathlib.Path(args.checkpoint) if args.checkpoint else None,
+        checkpoint=checkpoint,
     )
     print(json.dumps(metrics, indent=2, default=str))
     if args.heldout_frames > 0:
@@ -100,9 +114,16 @@ def cmd_validate_detector(args) -> int:
     for name in ("val_frames", "heldout_frames"):
         if getattr(args, name) < 1:
             raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
-    validate_families_report(
-        args, weights=resolve_weights_path(args.weights), write_metadata=args.write_metadata
-    )
+    if args.threads is not None and args.threads < 1:
+        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    check_seed(args.seed)
+    prepare_out_dir(args.report, "--report")
+    try:
+        weights = resolve_weights_path(args.weights)
+    except ValueError as e:
+        raise ScenarioError("command line", "weights", args.weights, str(e)) from None
+    check_weights_file(weights, "command line", "weights", args.weights)
+    validate_families_report(args, weights=weights, write_metadata=args.write_metadata)
     return 0
 
 
@@ -114,7 +135,7 @@ def cmd_perceive(args) -> int:
     summary = perceive_folder(
         frames_dir=pathlib.Path(args.frames),
         camera_file=pathlib.Path(args.camera),
-        out_dir=pathlib.Path(args.out),
+        out_dir=prepare_out_dir(args.out),
         ssm=scenario_ssm(scenario),
         config=scenario.perception_config,
         base_height=args.base_height,
@@ -153,12 +174,15 @@ def cmd_evaluate_timing(args) -> int:
     if args.changes < 2 or args.changes % 2:
         raise ScenarioError("command line", "changes", args.changes, "must be even and >= 2")
     base = load_scenario_args(args)
+    perception = args.perception or base.perception
+    if perception == "rendered":
+        prepare_detector(args, base)
     report = run_timing(
         base,
         people=people,
         changes=args.changes,
-        perception=args.perception or base.perception,
-        out=pathlib.Path(args.out),
+        perception=perception,
+        out=prepare_out_dir(args.out),
     )
     print(f"perception: {report['perception']}")
     print(timing_table(report), end="")
@@ -188,6 +212,7 @@ def cmd_evaluate(args) -> int:
         raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
     if args.recordings < 1:
         raise ScenarioError("command line", "recordings", args.recordings, "must be >= 1")
+    check_seed(args.seed)
     base = load_scenario_args(args)  # no --scenario: the default cell (five cameras, fused)
     from barrierless.diagrams.safety_controller import uses_world_tracker  # deferred: drake
 
@@ -214,7 +239,7 @@ def cmd_evaluate(args) -> int:
     scenarios = [make_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds]
     prepare_detector(args, scenarios[0])
     _check_evaluation_seeds(args, scenarios[0], seeds)
-    out = pathlib.Path(args.out)
+    out = prepare_out_dir(args.out)
     recordings = []
     for k, (seed, scenario) in enumerate(zip(seeds, scenarios, strict=True)):
         if len(seeds) > 1 and not args.quiet:
@@ -278,7 +303,7 @@ def cmd_evaluate_fused(args, base) -> int:
     ]
     prepare_detector(args, scenarios[0])
     _check_evaluation_seeds(args, scenarios[0], seeds)
-    out = pathlib.Path(args.out)
+    out = prepare_out_dir(args.out)
     recordings = []
     for k, (seed, scenario) in enumerate(zip(seeds, scenarios, strict=True)):
         if not args.quiet:

@@ -5,9 +5,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import pathlib
 
-from barrierless.apps.commands_common import coverage_warning
+from barrierless.apps.commands_common import (
+    check_finite,
+    check_seed,
+    coverage_warning,
+    prepare_out_dir,
+)
 from barrierless.apps.verify import scenario_from_args
 from barrierless.scenario import MODES, ScenarioError
 from barrierless.scenario_loading import resolve_scenario_path, scenario_to_yaml
@@ -101,10 +105,14 @@ def cmd_falsify(args) -> int:
     for name in ("iterations", "population", "elite"):
         if getattr(args, name) < 1:
             raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
+    if args.elite > args.population:
+        raise ScenarioError(
+            "command line", "elite", args.elite, f"must be <= --population ({args.population})"
+        )
+    check_seed(args.seed)
     scenario = scenario_from_args(args)
+    out = prepare_out_dir(args.out)
     warning = coverage_warning(scenario, resolve_scenario_path(args.scenario).stem)
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     spec = engine.RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
     worker = engine.worker_cell(spec.scenario_yaml, slots=1)
     p_base = worker.p_WBase[:2]
@@ -174,14 +182,16 @@ def cmd_size_zones(args) -> int:
 
     if args.trials < 1:
         raise ScenarioError("command line", "trials", args.trials, "must be >= 1")
+    check_finite(args.high, "--high")
     if not 0 <= args.low < args.high:
         raise ScenarioError("command line", "low", [args.low, args.high], "need 0 <= low < high")
     if not args.tolerance > 0:
         raise ScenarioError("command line", "tolerance", args.tolerance, "must be > 0")
+    check_seed(args.seed)
     scenario = scenario_from_args(args)
+    out = prepare_out_dir(args.out)
     name = resolve_scenario_path(args.scenario).stem
     warning = coverage_warning(scenario, name)
-    out = pathlib.Path(args.out)
 
     def step(s):
         if not args.quiet:
@@ -212,7 +222,6 @@ def cmd_size_zones(args) -> int:
 
         verdict = coverage_verdict(sized, source=f"{name} with C = {result['C_m']:.3f} m")
         result["coverage_at_C"] = verdict or "no blind region people can reach"
-    out.mkdir(parents=True, exist_ok=True)
     (out / "size_zones.json").write_text(json.dumps(result, indent=2) + "\n")
     if result["C_m"] is None:
         print(f"no C up to {args.high} m is free of moving contact in {args.trials} trials")

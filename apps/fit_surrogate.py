@@ -30,6 +30,11 @@ def fit_surrogate_command(*, folders: list[str], out: pathlib.Path, scenario: Sc
         border_px=camera.depth_noise.border_px,
         source=f"{len(recordings)} evaluate-zones recordings in {', '.join(folders)}",
     )
+    if statistics.frames == 0 or statistics.heads == 0:
+        raise ValueError(
+            f"recordings in {', '.join(folders)} hold {statistics.frames} frames and "
+            f"{statistics.heads} in-view heads: nothing to fit (no file written)"
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(statistics.to_json())
     return {

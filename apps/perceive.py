@@ -8,17 +8,20 @@ LeafSystems call.
 
 import csv
 import dataclasses
+import io
 import pathlib
 import time
 
 import cv2
 import numpy as np
+import yaml
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform
 from pydrake.systems.sensors import CameraConfig
 from tqdm import tqdm
 
 from barrierless.scenario import PerceptionConfig, ScenarioError
+from barrierless.scenario_checks import validate_camera_config
 from barrierless.ssm import SsmResult
 from barrierless.systems.combined_head_detector import CombinedHeadDetector
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
@@ -38,17 +41,26 @@ def load_camera_file(path: pathlib.Path):
     in the robot base frame, fps).
 
     Raises:
-        ScenarioError: missing or unreadable file, or fields Drake's loader rejects.
+        ScenarioError: missing or unreadable file, fields Drake's loader rejects, or an image
+            size, intrinsics or frame rate a camera cannot have.
     """
     path = pathlib.Path(path)
     if not path.is_file():
         raise ScenarioError(str(path), "camera", str(path), "no such file")
     try:
-        return yaml_load_typed(schema=CameraConfig, filename=str(path), defaults=CameraConfig())
-    except (RuntimeError, ValueError, TypeError) as e:
+        camera = yaml_load_typed(schema=CameraConfig, filename=str(path), defaults=CameraConfig())
+    except AssertionError as e:  # pydrake's loader, on a scalar where a mapping belongs
+        raise ScenarioError(
+            str(path), "camera", path.name, f"a field holds {e} where a mapping belongs"
+        ) from None
+    # yaml.YAMLError: not YAML; UnicodeDecodeError (a ValueError): not text.
+    except (RuntimeError, ValueError, TypeError, yaml.YAMLError) as e:
         raise ScenarioError(
             str(path), "camera", path.name, " ".join(str(e).split())[:300]
         ) from None
+    # Image size, intrinsics and rate as a scenario's camera is checked.
+    validate_camera_config(camera, str(path), "camera")
+    return camera
 
 
 @dataclasses.dataclass
@@ -210,7 +222,11 @@ def read_joints_csv(path: pathlib.Path, frame_names: list[str]) -> dict[str, np.
     path = pathlib.Path(path)
     if not path.is_file():
         raise ScenarioError(str(path), "joints", str(path), "no such file")
-    with open(path, newline="") as f:
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as e:
+        raise ScenarioError(str(path), "joints", str(path), f"is not a text file ({e})") from None
+    with io.StringIO(text, newline="") as f:
         reader = csv.DictReader(f)
         missing = [c for c in ("file", *JOINT_COLUMNS) if c not in (reader.fieldnames or [])]
         if missing:

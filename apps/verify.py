@@ -9,7 +9,13 @@ import pathlib
 import signal
 import sys
 
-from barrierless.apps.commands_common import coverage_warning
+from barrierless.apps.commands_common import (
+    check_detector_weights,
+    check_seed,
+    coverage_warning,
+    prepare_out_dir,
+    scenario_source,
+)
 from barrierless.scenario import MODES, ScenarioError
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 
@@ -160,6 +166,9 @@ def scenario_from_args(args):
     if overrides:
         scenario = dataclasses.replace(scenario, **overrides)
         validate_scenario(scenario, source="command line")
+    if scenario.perception == "rendered":
+        # Refused here, not in the first worker's cell build.
+        check_detector_weights(scenario, scenario_source(args))
     return scenario
 
 
@@ -167,8 +176,9 @@ def _replay(args) -> int:
     from pydrake.geometry import Meshcat
 
     from barrierless.diagrams.simulate import simulate
-    from barrierless.verification.engine import RESULTS_FILE, load_run, read_results, trial_scenario
+    from barrierless.verification.engine import load_run, trial_scenario
     from barrierless.verification.report import write_report
+    from barrierless.verification.run_files import recorded_trial
 
     folder, index_text = args.replay
     try:
@@ -181,6 +191,7 @@ def _replay(args) -> int:
         raise ScenarioError("command line", "replay INDEX", index, "must be >= 0")
     folder = pathlib.Path(folder)
     spec = load_run(folder)
+    recorded = recorded_trial(folder, index)  # one of the run's trials, or a clear error
     scenario, trial = trial_scenario(spec, index)
     meshcat = None if args.no_replay_html else Meshcat()
     log = simulate(scenario=scenario, meshcat=meshcat, progress=not args.quiet)
@@ -194,9 +205,8 @@ def _replay(args) -> int:
         f"trial {index} of {folder}: min separation {summary['min_separation_m']:.3f} m, "
         f"contact while moving: {summary['contact_while_moving']}, stops: {summary['stops']}"
     )
-    recorded = read_results(folder / RESULTS_FILE).get(index)
-    if recorded is not None:
-        print(f"  as recorded by the run: {recorded['verdict']['min_separation_m']:.3f} m")
+    least = recorded["verdict"].get("min_separation_m")
+    print(f"  as recorded by the run: {'-' if least is None else f'{least:.3f}'} m")
     print(
         f"  report: {out}/summary.json, separation.png, speed_scale.png, trial.json"
         + ("" if meshcat is None else ", replay.html")
@@ -211,7 +221,7 @@ def _compare(args) -> int:
     folders = [pathlib.Path(folder) for folder in args.compare]
     results = []
     for folder in folders:
-        load_run(folder)  # a verification run folder, or a clear error
+        load_run(folder, option="compare")  # a verification run folder, or a clear error
         found = read_results(folder / RESULTS_FILE)
         if not found:
             raise ScenarioError(str(folder / RESULTS_FILE), "trials", 0, "holds no trial yet")
@@ -241,18 +251,19 @@ def cmd_verify(args) -> int:
     from barrierless.verification.judgement import required_red_radius
     from barrierless.verification.verify_report import write_verification
 
+    check_seed(args.seed)
     scenario = scenario_from_args(args)
+    out = prepare_out_dir(args.out)
     name = resolve_scenario_path(args.scenario).stem
     warning = coverage_warning(scenario, name)  # a blind cell: refused, or said first
     spec = RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration, name=name)
-    out = pathlib.Path(args.out)
     client = None
     if args.scheduler:
         from distributed import Client  # deferred: only with a cluster
 
         try:
             client = Client(args.scheduler, timeout="10s")
-        except OSError as e:
+        except (OSError, ValueError) as e:  # ValueError: not an address
             raise ScenarioError(
                 "command line", "scheduler", args.scheduler, f"cannot connect ({e})"
             ) from None

@@ -35,6 +35,7 @@ from barrierless.learning.dataset import (
     make_targets,
     prepare_frames,
 )
+from barrierless.scenario import ScenarioError
 from barrierless.systems.head_detector import WEIGHTS_FORMAT, HeadNet, Preprocessing, decode_heatmap
 from barrierless.verification.detection_metrics import (
     IN_VIEW_VISIBLE_FRACTION,
@@ -289,10 +290,26 @@ def train_detector(
             }
             first_epoch = 1
             if checkpoint is not None and pathlib.Path(checkpoint).is_file():
-                state = torch.load(checkpoint, weights_only=True)
+                try:
+                    state = torch.load(checkpoint, weights_only=True)
+                except Exception as e:  # torch raises many kinds for a corrupt file
+                    reason = (str(e).strip().splitlines() or [""])[0].split(". ")[0]
+                    raise ScenarioError(
+                        str(checkpoint),
+                        "checkpoint",
+                        str(checkpoint),
+                        f"could not be read ({type(e).__name__}: {reason})",
+                    ) from None
+                if not isinstance(state, dict) or "run" not in state:
+                    raise ScenarioError(
+                        str(checkpoint), "checkpoint", str(checkpoint), "is no training checkpoint"
+                    )
                 if state["run"] != json.loads(json.dumps(run_key)):
-                    raise ValueError(
-                        f"checkpoint={str(checkpoint)!r} belongs to another run: {state['run']!r}"
+                    raise ScenarioError(
+                        str(checkpoint),
+                        "checkpoint",
+                        str(checkpoint),
+                        f"belongs to another run: {state['run']!r}",
                     )
                 net.load_state_dict(state["net"])
                 optimizer.load_state_dict(state["optimizer"])

@@ -365,8 +365,11 @@ class HeadDetectorModel:
         try:
             data = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # torch raises many kinds for a corrupt file.
+            # torch's reasons run over paragraphs: their first sentence.
+            reason = (str(e).strip().splitlines() or [""])[0].split(". ")[0]
             raise ValueError(
-                f"head detector weights {str(path)!r} could not be read: {type(e).__name__}: {e}"
+                f"head detector weights {str(path)!r} could not be read: "
+                f"{type(e).__name__}: {reason}"
             ) from e
         if not isinstance(data, dict) or data.get("format") != WEIGHTS_FORMAT:
             found = data.get("format") if isinstance(data, dict) else type(data).__name__

@@ -174,7 +174,13 @@ class SurrogateStatistics:
         path = pathlib.Path(path)
         if not path.is_file():
             raise ValueError(f"perception surrogate statistics {str(path)!r} do not exist")
-        return SurrogateStatistics.from_json(path.read_text(), source=str(path))
+        try:
+            text = path.read_text()
+        except UnicodeDecodeError as e:
+            raise ValueError(
+                f"perception surrogate statistics {str(path)!r}: not text ({e})"
+            ) from None
+        return SurrogateStatistics.from_json(text, source=str(path))
 
 
 def person_offsets(statistics: SurrogateStatistics, seed: int, count: int) -> np.ndarray | None:

@@ -1,0 +1,173 @@
+"""Bad command-line input ends in one line naming the option (or file, field) and the value, exit
+status 2, before any work is done: output paths, seeds, detector weights, camera and joints files,
+search settings. (Scenario fields: tests/test_scenario.py; run folders: tests/test_verify_engine.py.)"""
+
+import numpy as np
+import pytest
+
+from barrierless.apps import cli
+
+VERIFY = [
+    "verify",
+    "--scenario",
+    "one_operator",
+    "--perception",
+    "ground_truth",
+    "--arm",
+    "kinematic",
+    "--duration",
+    "0.5",
+    "--trials",
+    "1",
+    "--quiet",
+]
+
+
+def _error(capsys, argv: list[str]) -> str:
+    """The one-line error of a refused command (exit status 2)."""
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("barrierless: error: ") and "\n" not in err, err
+    return err
+
+
+@pytest.fixture
+def a_file(tmp_path):
+    path = tmp_path / "a_file"
+    path.write_text("not a folder\n")
+    return path
+
+
+def test_output_paths_are_checked_before_the_work(tmp_path, a_file, capsys):
+    simulate = ["simulate", "--scenario", "one_operator", "--duration", "0.5", "--no-replay"]
+    err = _error(capsys, [*simulate, "--quiet", "--out", str(a_file)])
+    assert "--out=" in err and "is a file, not a folder" in err
+    err = _error(capsys, [*simulate, "--quiet", "--out", str(a_file / "below")])
+    assert "cannot be created" in err
+    # A verification run refused for its folder leaves nothing behind.
+    assert "is a file" in _error(capsys, [*VERIFY, "--out", str(a_file)])
+    for argv in (
+        ["architecture", "--out", str(a_file)],
+        ["coverage", "--out", str(a_file)],
+        ["evaluate", "zones", "--frames", "5", "--out", str(a_file)],
+    ):
+        assert "is a file, not a folder" in _error(capsys, argv)
+    # train-detector: a weights file that is a folder, a report folder that is a file, a weights
+    # file whose folder cannot be made: refused before training, not after.
+    train = ["train-detector", "--frames", "2", "--val-frames", "2", "--epochs", "1", "--quiet"]
+    assert "is a folder, not a file" in _error(capsys, [*train, "--out", str(tmp_path)])
+    err = _error(capsys, [*train, "--out", str(tmp_path / "w.pt"), "--report", str(a_file)])
+    assert "--report=" in err and "is a file" in err
+    err = _error(capsys, [*train, "--out", str(a_file / "w.pt")])
+    assert "its folder" in err and "is a file" in err
+    assert not (tmp_path / "w.pt").exists()
+
+
+def test_negative_seeds_are_refused_and_leave_no_run_behind(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert "--seed=-1: must be an integer >= 0" in _error(
+        capsys, [*VERIFY, "--seed", "-1", "--out", str(out)]
+    )
+    assert not (out / "run.json").exists()
+    for argv in (
+        ["falsify", "--scenario", "worst_case_approach", "--out", str(out), "--seed", "-2"],
+        ["size-zones", "--scenario", "worst_case_approach", "--out", str(out), "--seed", "-2"],
+        ["evaluate", "zones", "--frames", "5", "--seed", "-2", "--out", str(out)],
+        ["train-detector", "--seed", "-2", "--out", str(tmp_path / "w.pt"), "--frames", "2"],
+        ["validate-detector", "--seed", "-2"],
+    ):
+        assert "--seed=-2" in _error(capsys, argv), argv
+
+
+def test_detector_weights_are_checked_in_every_command_that_runs_the_cnn(tmp_path, capsys):
+    missing = tmp_path / "nosuch.pt"
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(np.random.default_rng(0).bytes(100))
+    for weights, problem in ((missing, "no such file"), (garbage, "could not be read")):
+        text = f"{{perception_config: {{detector: {{weights: '{weights}'}}}}}}"
+        out = tmp_path / "run"
+        rendered = "{perception: rendered, " + text[1:]
+        for argv in (
+            ["simulate", "--scenario", "one_operator", "--out", str(out), "--scenario_text", rendered],
+            [*VERIFY[:4], "rendered", *VERIFY[5:], "--out", str(out), "--scenario_text", text],
+            ["evaluate", "timing", "--perception", "rendered", "--out", str(out),
+             "--scenario_text", text],
+        ):  # fmt: skip
+            err = _error(capsys, argv)
+            assert "perception_config.detector.weights" in err and problem in err, err
+        assert not (out / "run.json").exists()
+        err = _error(capsys, ["validate-detector", "--weights", str(weights)])
+        assert "weights=" in err and problem in err
+    assert "threads=0" in _error(capsys, ["validate-detector", "--threads", "0"])
+
+
+def test_search_settings_are_checked_before_the_cell_is_built(tmp_path, capsys):
+    out = str(tmp_path / "out")
+    falsify = ["falsify", "--scenario", "worst_case_approach", "--out", out]
+    err = _error(capsys, [*falsify, "--population", "2", "--elite", "5"])
+    assert "elite=5: must be <= --population (2)" in err
+    size = ["size-zones", "--scenario", "worst_case_approach", "--out", out]
+    assert "--high=inf" in _error(capsys, [*size, "--high", "inf"])
+    assert "--grid=0.0" in _error(capsys, ["coverage", "--grid", "0", "--out", out])
+    assert "--heights" in _error(capsys, ["coverage", "--heights", "1", "inf", "0.1", "--out", out])
+    err = _error(capsys, [*VERIFY, "--out", out, "--scheduler", "notanaddress"])
+    assert "scheduler='notanaddress'" in err
+
+
+def test_perceive_refuses_bad_camera_and_joints_files(tmp_path, capsys):
+    import cv2
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "f000.png"), np.full((480, 640), 2700, np.uint16))
+    camera = tmp_path / "camera.yaml"
+    camera.write_text(
+        "width: 640\nheight: 480\nfocal: !FocalLength {x: 525.0, y: 525.0}\n"
+        "X_PB:\n  translation: [0, 0, 2.7]\n  rotation: !Rpy {deg: [180, 0, 0]}\nfps: 30\n"
+    )
+    argv = ["perceive", "--frames", str(frames), "--out", str(tmp_path / "out"), "--quiet"]
+    assert cli.main([*argv, "--camera", str(camera)]) == 0  # the good file runs
+    capsys.readouterr()
+    for text, problem in (
+        ("width: [640\n", "while parsing"),
+        ("X_PB: 7\n", "a field holds 7 where a mapping belongs"),
+        ("width: -5\n", "camera.width=-5: must be an integer > 0"),
+        ("fps: 0\n", "camera.fps=0.0: must be > 0"),
+    ):
+        bad = tmp_path / "bad_camera.yaml"
+        bad.write_text(text)
+        err = _error(capsys, [*argv, "--camera", str(bad)])
+        assert "bad_camera.yaml" in err and problem in err, err
+    joints = tmp_path / "joints.csv"
+    joints.write_bytes(b"\xff\xfe\x00")
+    err = _error(capsys, [*argv, "--camera", str(camera), "--joints", str(joints)])
+    assert "joints=" in err and "is not a text file" in err
+
+
+def test_fit_surrogate_refuses_recordings_without_frames(tmp_path, capsys):
+    (tmp_path / "runs" / "recordings").mkdir(parents=True)
+    (tmp_path / "runs" / "recordings" / "a.json").write_text("[]")
+    out = tmp_path / "statistics.json"
+    err = _error(
+        capsys, ["fit-surrogate", "--recordings", str(tmp_path / "runs"), "--out", str(out)]
+    )
+    assert "nothing to fit" in err
+    assert not out.exists()
+
+
+def test_a_corrupt_training_checkpoint_is_named(tmp_path, capsys):
+    checkpoint = tmp_path / "checkpoint.pt"
+    checkpoint.write_bytes(np.random.default_rng(1).bytes(64))
+    argv = ["train-detector", "--frames", "2", "--val-frames", "2", "--epochs", "1", "--quiet"]
+    argv += ["--out", str(tmp_path / "w.pt"), "--report", str(tmp_path / "report")]
+    err = _error(capsys, [*argv, "--checkpoint", str(checkpoint)])
+    assert "checkpoint=" in err and "could not be read" in err
+    assert not (tmp_path / "w.pt").exists()
+
+
+def test_broken_scenario_yaml_is_one_line(tmp_path, capsys):
+    err = _error(capsys, ["zones", "--scenario_text", "{duration: [1,"])
+    assert "not valid YAML" in err
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"\xff\xfe\x00")
+    assert "is not UTF-8 text" in _error(capsys, ["zones", "--scenario", str(binary)])
