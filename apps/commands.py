@@ -143,6 +143,7 @@ def cmd_architecture(args) -> int:
 
     scenario = load_scenario(None, scenario_text="{perception: rendered}")
     out = prepare_out_dir(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     dot_file = out / "architecture.dot"
     dot_file.write_text(architecture_dot(build_cell(scenario)))
     print(f"wrote {dot_file}")

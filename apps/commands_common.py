@@ -88,21 +88,27 @@ def check_weights_file(path: pathlib.Path, source: str, field: str, value) -> No
 
 
 def _folder_problem(folder: pathlib.Path) -> str:
-    """Why ``folder`` cannot take output ("" if it can), creating it if need be."""
-    if folder.exists() and not folder.is_dir():
-        return "is a file, not a folder"
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        return f"cannot be created ({e.strerror or e})"
-    if not os.access(folder, os.W_OK | os.X_OK):
-        return "is not writable"
+    """Why output cannot go into ``folder`` ("" if it can), without creating anything (a
+    command refused later leaves nothing behind): an existing folder must be writable, a new
+    one creatable in its nearest existing parent."""
+    if folder.exists():
+        if not folder.is_dir():
+            return "is a file, not a folder"
+        return "" if os.access(folder, os.W_OK | os.X_OK) else "is not writable"
+    parent = folder.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"cannot be created ({parent} is a file)"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot be created ({parent} is not writable)"
     return ""
 
 
 def prepare_out_dir(path, option: str = "--out") -> pathlib.Path:
-    """The output folder ``path``, created if need be, before any work is done: a ScenarioError
-    naming the option and the path when it is a file, cannot be created or is not writable."""
+    """The output folder ``path``, checked before any work is done (the command creates it
+    when it writes): a ScenarioError naming the option and the path when it is a file, or
+    cannot be created or written."""
     out = pathlib.Path(path)
     problem = _folder_problem(out)
     if problem:
@@ -112,7 +118,7 @@ def prepare_out_dir(path, option: str = "--out") -> pathlib.Path:
 
 def prepare_out_file(path, option: str) -> pathlib.Path:
     """An output file's path, checked before any work is done: not a folder, its folder
-    created if need be and writable (else a ScenarioError naming the option and the path)."""
+    writable or creatable (else a ScenarioError naming the option and the path)."""
     out = pathlib.Path(path)
     if out.is_dir():
         raise ScenarioError("command line", option, str(out), "is a folder, not a file")

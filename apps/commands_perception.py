@@ -145,6 +145,13 @@ def cmd_perceive(args) -> int:
     )
     for skip in summary["skipped"]:
         print(f"skipped frame {skip['frame']} ({skip['file']}): {skip['reason']}", file=sys.stderr)
+    if summary["processed"] == 0:
+        raise ScenarioError(
+            args.frames,
+            "frames",
+            args.frames,
+            f"none of its {summary['frames']} frames could be read",
+        )
     per_zone = ", ".join(f"{zone} {n}" for zone, n in summary["rows_per_zone"].items())
     stages = ", ".join(f"{stage} {ms:.1f}" for stage, ms in summary["median_ms"].items())
     print(

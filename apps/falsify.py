@@ -148,6 +148,7 @@ def cmd_falsify(args) -> int:
     worst = dataclasses.replace(
         scenario, operators=[operator(result.best_x)], duration=args.duration
     )
+    out.mkdir(parents=True, exist_ok=True)
     (out / "worst_case.yaml").write_text(scenario_to_yaml(worst))
     meshcat = Meshcat()
     log = simulate(scenario=worst, meshcat=meshcat)
@@ -222,6 +223,7 @@ def cmd_size_zones(args) -> int:
 
         verdict = coverage_verdict(sized, source=f"{name} with C = {result['C_m']:.3f} m")
         result["coverage_at_C"] = verdict or "no blind region people can reach"
+    out.mkdir(parents=True, exist_ok=True)
     (out / "size_zones.json").write_text(json.dumps(result, indent=2) + "\n")
     if result["C_m"] is None:
         print(f"no C up to {args.high} m is free of moving contact in {args.trials} trials")

@@ -247,6 +247,8 @@ def cmd_verify(args) -> int:
         return _compare(args)
     if args.out is None:
         raise ScenarioError("command line", "out", None, "is required (the run folder)")
+    if args.chunk < 1:
+        raise ScenarioError("command line", "chunk", args.chunk, "must be >= 1")
     from barrierless.verification.engine import PRIMARY_PROPERTY, RunSpec, run_verification
     from barrierless.verification.judgement import required_red_radius
     from barrierless.verification.verify_report import write_verification

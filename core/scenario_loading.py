@@ -151,7 +151,25 @@ def _check_yaml_against_schema(data: object, tp: object, field: str, source: str
 
 
 class _TagTolerantLoader(yaml.SafeLoader):
-    """A safe loader that reads Drake's type tags (!Rpy, !FocalLength, ...) as plain nodes."""
+    """A safe loader that reads Drake's type tags (!Rpy, !FocalLength, ...) as plain nodes and
+    refuses a key given twice in one mapping (YAML keeps the last one silently: a second
+    ``duration:`` further down a file would override the first unseen)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if not isinstance(key, str) or key == "<<":  # merge keys are PyYAML's to resolve
+                continue
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None,
+                    None,
+                    f"key {key!r} given twice (first on line {seen[key] + 1})",
+                    key_node.start_mark,
+                )
+            seen[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep=deep)
 
 
 def _construct_tagged(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> object:

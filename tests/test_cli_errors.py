@@ -171,3 +171,30 @@ def test_broken_scenario_yaml_is_one_line(tmp_path, capsys):
     binary = tmp_path / "binary.yaml"
     binary.write_bytes(b"\xff\xfe\x00")
     assert "is not UTF-8 text" in _error(capsys, ["zones", "--scenario", str(binary)])
+
+
+def test_a_key_given_twice_is_refused(capsys):
+    err = _error(capsys, ["zones", "--scenario_text", "{duration: 5, mode: static, duration: 9}"])
+    assert "key 'duration' given twice" in err
+
+
+def test_verify_refuses_results_without_their_run_and_a_chunk_of_zero(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "trials.jsonl").write_text('{"index": 0}\n')
+    err = _error(capsys, [*VERIFY, "--out", str(out)])
+    assert "holds trial results but no run.json" in err
+    assert not (out / "run.json").exists()
+    assert "chunk=0" in _error(capsys, [*VERIFY, "--out", str(tmp_path / "b"), "--chunk", "0"])
+
+
+def test_perceive_refuses_a_folder_of_unreadable_frames(tmp_path, capsys):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "f000.png").write_bytes(b"not a png")
+    camera = tmp_path / "camera.yaml"
+    camera.write_text("width: 640\nheight: 480\nfps: 30\n")
+    argv = ["perceive", "--frames", str(frames), "--camera", str(camera), "--quiet"]
+    assert cli.main([*argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "skipped frame 0" in err and "none of its 1 frames could be read" in err

@@ -81,7 +81,9 @@ def test_a_frame_set_replays_from_seed_and_index_and_the_output_reads_the_last_c
 
 
 def test_a_scenario_with_several_cameras_gets_the_fused_surrogate():
-    scenario = load_scenario(scenario_text=TWO_CAMERAS + "perception: surrogate\n")
+    scenario = load_scenario(
+        scenario_text=TWO_CAMERAS.replace("perception: rendered", "perception: surrogate")
+    )
     controller = make_safety_controller(scenario)
     assert isinstance(controller.GetSubsystemByName("perception_surrogate"), SurrogateHeads)
     assert controller.HasSubsystemNamed("world_tracker")

@@ -17,10 +17,9 @@ from barrierless.diagrams.simulate import simulate
 from barrierless.scenario_loading import load_scenario
 from barrierless.zone_names import Zone
 
+# Perception and duration are the caller's (a key given twice in one text is refused).
 WALK = """
-perception: rendered
 cameras: []
-duration: 3.5
 random_seed: 3
 coverage: {allow_blind_regions: true}
 operators:
@@ -35,7 +34,8 @@ operators:
 
 def _run(fusion: str, duration: float):
     scenario = load_scenario(
-        scenario_text=WALK + f"perception_config: {{fusion: {fusion}}}\nduration: {duration}"
+        scenario_text=WALK
+        + f"perception: rendered\nperception_config: {{fusion: {fusion}}}\nduration: {duration}"
     )
     return simulate(scenario=scenario)
 

@@ -330,6 +330,14 @@ def _open_run(spec: RunSpec, out: pathlib.Path, *, resume: bool) -> dict[int, di
                 "--resume needs the same ones",
             )
         return read_results(results_file, repair=True)
+    if results_file.exists() and results_file.stat().st_size > 0:
+        raise ScenarioError(
+            str(results_file),
+            "out",
+            str(out),
+            f"holds trial results but no {RUN_FILE}: they belong to a run that cannot be "
+            "checked against this one; move them away or choose another --out",
+        )
     run_file.write_text(
         json.dumps(
             {
