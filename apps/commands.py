@@ -18,7 +18,7 @@ from barrierless.apps.commands_common import (
     prepare_detector,
     prepare_out_dir,
 )
-from barrierless.scenario import scenario_ssm
+from barrierless.scenario import ScenarioError, scenario_ssm
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
 
@@ -79,6 +79,8 @@ def cmd_risk(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    if args.threads < 1:  # checked whatever the perception (prepare_detector: rendered only)
+        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
     scenario = load_scenario_args(args)
     overrides = {}
     if args.mode is not None:

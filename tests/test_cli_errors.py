@@ -198,3 +198,19 @@ def test_perceive_refuses_a_folder_of_unreadable_frames(tmp_path, capsys):
     assert cli.main([*argv, "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "skipped frame 0" in err and "none of its 1 frames could be read" in err
+
+
+def test_a_run_whose_scenario_does_not_load_is_blamed_on_its_run_json(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "run"
+    out.mkdir()
+    record = {"key": "k", "scenario_yaml": "duration: -1\n", "seed": 1, "duration_s": 1.0}
+    (out / "run.json").write_text(json.dumps(record))
+    err = _error(capsys, ["verify", "--replay", str(out), "0"])
+    assert "run.json: scenario_yaml: duration=-1.0" in err, err
+
+
+def test_simulate_checks_threads_whatever_the_perception(tmp_path, capsys):
+    argv = ["simulate", "--scenario", "one_operator", "--threads", "0", "--out", str(tmp_path)]
+    assert "threads=0: must be >= 1" in _error(capsys, argv)

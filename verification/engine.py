@@ -364,19 +364,27 @@ def load_run(out: pathlib.Path, *, option: str = "replay") -> RunSpec:
             field of the error where ``out`` holds no run.
 
     Raises:
-        ScenarioError: ``out`` holds no run.json, or a damaged one
-            (:func:`~barrierless.verification.run_files.read_run_record`).
+        ScenarioError: ``out`` holds no run.json, a damaged one
+            (:func:`~barrierless.verification.run_files.read_run_record`), or one whose
+            scenario does not load (named as run.json's).
     """
     run_file = pathlib.Path(out) / RUN_FILE
     if not run_file.is_file():
         raise ScenarioError(str(run_file), option, str(out), "is not a verification run folder")
     recorded = read_run_record(run_file)
-    return RunSpec(
+    spec = RunSpec(
         scenario_yaml=recorded["scenario_yaml"],
         seed=recorded["seed"],
         duration=float(recorded["duration_s"]),
         scenario_name=recorded.get("scenario_name", ""),
     )
+    try:
+        spec.scenario()  # loaded here, so that a bad one is blamed on run.json
+    except ScenarioError as e:
+        raise ScenarioError(
+            str(run_file), f"scenario_yaml: {e.field}", e.value, e.problem
+        ) from None
+    return spec
 
 
 def _chunks(indices: list[int], size: int) -> list[list[int]]:
