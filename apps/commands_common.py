@@ -36,8 +36,28 @@ def coverage_warning(scenario, name: str) -> str:
 
 
 def load_scenario_args(args):
-    """The scenario of the command line's --scenario and --scenario_text."""
-    return load_scenario(args.scenario, scenario_text=args.scenario_text)
+    """The scenario of the command line's --scenario and --scenario_text (with surrogate
+    perception, its statistics checked: :func:`check_surrogate_file`)."""
+    scenario = load_scenario(args.scenario, scenario_text=args.scenario_text)
+    check_surrogate_file(scenario, scenario_source(args))
+    return scenario
+
+
+def check_surrogate_file(scenario, source: str) -> None:
+    """With ``perception: surrogate``, the surrogate's statistics file loads (a ScenarioError
+    naming ``source``, the field and the value otherwise), before a cell is built or a run
+    folder written; the scenario's validation checked only that it exists."""
+    if scenario.perception != "surrogate":
+        return
+    # Deferred: the systems package (the surrogate's module) is not needed by every command.
+    from barrierless.systems.perception_surrogate import SurrogateStatistics
+
+    value = scenario.perception_config.surrogate
+    try:
+        SurrogateStatistics.load(resolve_weights_path(value))
+    except ValueError as e:
+        problem = " ".join(str(e).split())[:300]
+        raise ScenarioError(source, "perception_config.surrogate", value, problem) from None
 
 
 def scenario_source(args) -> str:

@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import sys
 
 from barrierless.apps.commands_common import (
     check_seed,
+    check_surrogate_file,
     check_weights_file,
     load_scenario_args,
     prepare_detector,
     prepare_out_dir,
     prepare_out_file,
+    scenario_source,
 )
 from barrierless.scenario import ScenarioError, scenario_ssm
 
@@ -48,7 +51,7 @@ def cmd_fit_surrogate(args) -> int:
 
 
 def cmd_train_detector(args) -> int:
-    from barrierless.learning.training import train_detector  # deferred: torch
+    from barrierless.learning.training import load_checkpoint, train_detector  # deferred: torch
 
     if args.threads is not None and args.threads < 1:
         raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
@@ -63,6 +66,10 @@ def cmd_train_detector(args) -> int:
     report = prepare_out_dir(args.report, "--report")
     data_cache = prepare_out_dir(args.data_cache, "--data-cache") if args.data_cache else None
     checkpoint = prepare_out_file(args.checkpoint, "--checkpoint") if args.checkpoint else None
+    if checkpoint is not None and checkpoint.is_file():
+        # It must load before the training data is made (minutes); that it belongs to this
+        # run is checked once the run's key is known.
+        load_checkpoint(checkpoint)
     metrics = train_detector(
         seed=args.seed,
         num_train=args.frames,
@@ -123,6 +130,8 @@ def cmd_validate_detector(args) -> int:
     except ValueError as e:
         raise ScenarioError("command line", "weights", args.weights, str(e)) from None
     check_weights_file(weights, "command line", "weights", args.weights)
+    if args.write_metadata:  # the weights file is rewritten after the validation
+        prepare_out_file(weights, "--weights")
     validate_families_report(args, weights=weights, write_metadata=args.write_metadata)
     return 0
 
@@ -184,6 +193,7 @@ def cmd_evaluate_timing(args) -> int:
     perception = args.perception or base.perception
     if perception == "rendered":
         prepare_detector(args, base)
+    check_surrogate_file(dataclasses.replace(base, perception=perception), scenario_source(args))
     report = run_timing(
         base,
         people=people,

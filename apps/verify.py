@@ -12,6 +12,7 @@ import sys
 from barrierless.apps.commands_common import (
     check_detector_weights,
     check_seed,
+    check_surrogate_file,
     coverage_warning,
     prepare_out_dir,
     scenario_source,
@@ -166,9 +167,10 @@ def scenario_from_args(args):
     if overrides:
         scenario = dataclasses.replace(scenario, **overrides)
         validate_scenario(scenario, source="command line")
+    # Refused here, not in the first worker's cell build.
     if scenario.perception == "rendered":
-        # Refused here, not in the first worker's cell build.
         check_detector_weights(scenario, scenario_source(args))
+    check_surrogate_file(scenario, scenario_source(args))
     return scenario
 
 

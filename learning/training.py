@@ -128,6 +128,24 @@ def evaluate(
     return loss_sum / max(weight_sum, 1.0), metrics
 
 
+def load_checkpoint(path: pathlib.Path) -> dict:
+    """A training checkpoint's state (``run``, ``net``, ``optimizer``, ...).
+
+    Raises:
+        ScenarioError: the file does not load, or holds no checkpoint (named).
+    """
+    try:
+        state = torch.load(path, weights_only=True)
+    except Exception as e:  # torch raises many kinds for a corrupt file
+        reason = (str(e).strip().splitlines() or [""])[0].split(". ")[0]
+        raise ScenarioError(
+            str(path), "checkpoint", str(path), f"could not be read ({type(e).__name__}: {reason})"
+        ) from None
+    if not isinstance(state, dict) or "run" not in state:
+        raise ScenarioError(str(path), "checkpoint", str(path), "is no training checkpoint")
+    return state
+
+
 def _save_checkpoint(path: pathlib.Path, **state) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".partial")
@@ -290,20 +308,7 @@ def train_detector(
             }
             first_epoch = 1
             if checkpoint is not None and pathlib.Path(checkpoint).is_file():
-                try:
-                    state = torch.load(checkpoint, weights_only=True)
-                except Exception as e:  # torch raises many kinds for a corrupt file
-                    reason = (str(e).strip().splitlines() or [""])[0].split(". ")[0]
-                    raise ScenarioError(
-                        str(checkpoint),
-                        "checkpoint",
-                        str(checkpoint),
-                        f"could not be read ({type(e).__name__}: {reason})",
-                    ) from None
-                if not isinstance(state, dict) or "run" not in state:
-                    raise ScenarioError(
-                        str(checkpoint), "checkpoint", str(checkpoint), "is no training checkpoint"
-                    )
+                state = load_checkpoint(checkpoint)
                 if state["run"] != json.loads(json.dumps(run_key)):
                     raise ScenarioError(
                         str(checkpoint),

@@ -214,3 +214,17 @@ def test_a_run_whose_scenario_does_not_load_is_blamed_on_its_run_json(tmp_path, 
 def test_simulate_checks_threads_whatever_the_perception(tmp_path, capsys):
     argv = ["simulate", "--scenario", "one_operator", "--threads", "0", "--out", str(tmp_path)]
     assert "threads=0: must be >= 1" in _error(capsys, argv)
+
+
+def test_surrogate_statistics_that_do_not_load_are_refused_before_a_run_folder(tmp_path, capsys):
+    bad = tmp_path / "statistics.json"
+    bad.write_text('{"x": 1}')
+    text = f"{{perception: surrogate, perception_config: {{surrogate: '{bad}'}}}}"
+    simulate = ["simulate", "--scenario", "one_operator", "--duration", "0.5", "--quiet"]
+    err = _error(capsys, [*simulate, "--out", str(tmp_path / "sim"), "--scenario_text", text])
+    assert "perception_config.surrogate=" in err and "unknown fields" in err
+    out = tmp_path / "run"
+    verify = [*VERIFY[:4], "surrogate", *VERIFY[5:]]
+    err = _error(capsys, [*verify, "--out", str(out), "--scenario_text", text])
+    assert "perception_config.surrogate=" in err
+    assert not out.exists()
