@@ -9,7 +9,7 @@ the models package itself is a layer up and is not imported here.
 import functools
 import pathlib
 
-from pydrake.multibody.parsing import PackageMap
+from pydrake.multibody.parsing import LoadModelDirectives, PackageMap
 
 from barrierless.scenario import Scenario, ScenarioError
 from barrierless.scenario_checks import MODELS_DIR
@@ -38,7 +38,8 @@ def _resolve_ours(url: str, source: str, field: str) -> pathlib.Path:
 
 def _validate_directives_file(url: str, source: str) -> None:
     """A ``package://`` or ``file://`` URL (Drake's parser takes no plain path) that resolves
-    to a file. Other packages' URLs (Drake's own, fetched on demand) are left to the parser."""
+    to a file of model directives. Other packages' URLs (Drake's own, fetched on demand) are
+    left to the parser."""
     field = "directives_file"
     scheme, sep, rest = url.partition("://")
     if not sep or scheme not in ("package", "model", "file"):
@@ -49,15 +50,24 @@ def _validate_directives_file(url: str, source: str) -> None:
             "must be a package:// or file:// URL (e.g. package://barrierless/cell.dmd.yaml, "
             "file:///abs/path/cell.dmd.yaml)",
         )
-    if scheme == "file":
-        _resolve_ours(url, source, field)
-        return
     package = rest.partition("/")[0]
-    if package == PACKAGE_NAME:
-        _resolve_ours(url, source, field)
+    if scheme == "file" or package == PACKAGE_NAME:
+        _check_directives(_resolve_ours(url, source, field), url, source)
     elif not _package_map().Contains(package):
         known = ", ".join(sorted(_package_map().GetPackageNames()))
         raise ScenarioError(source, field, url, f"names an unknown package (known: {known})")
+
+
+def _check_directives(path: pathlib.Path, url: str, source: str) -> None:
+    """The file reads as model directives (its YAML; the models it names are the parser's to
+    find when the cell is built)."""
+    try:
+        LoadModelDirectives(str(path))
+    except RuntimeError as e:
+        message = " ".join(str(e).split())[:300]
+        raise ScenarioError(
+            source, "directives_file", url, f"not model directives ({message})"
+        ) from None
 
 
 def _validate_surrogate_file(path_or_url: str, source: str) -> None:

@@ -228,3 +228,11 @@ def test_surrogate_statistics_that_do_not_load_are_refused_before_a_run_folder(t
     err = _error(capsys, [*verify, "--out", str(out), "--scenario_text", text])
     assert "perception_config.surrogate=" in err
     assert not out.exists()
+
+
+def test_a_directives_file_that_is_not_model_directives_is_refused(tmp_path, capsys):
+    bad = tmp_path / "bad.dmd.yaml"
+    bad.write_text("directives: 7\n")
+    text = f"{{directives_file: 'file://{bad}'}}"
+    err = _error(capsys, ["zones", "--scenario_text", text])
+    assert "directives_file=" in err and "not model directives" in err
