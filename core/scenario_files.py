@@ -70,22 +70,32 @@ def _check_directives(path: pathlib.Path, url: str, source: str) -> None:
         ) from None
 
 
+def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
+    """Maps ``package://barrierless/<file>`` to the models folder; other strings are paths
+    (the detector's weights, the surrogate's statistics; ``barrierless.models`` re-exports it).
+
+    Raises:
+        ValueError: A ``package://`` URL of another package.
+    """
+    text = str(path_or_url)
+    if text.startswith("package://"):
+        package, _, relative = text[len("package://") :].partition("/")
+        if package != PACKAGE_NAME or not relative:
+            raise ValueError(
+                f"weights={text!r}: only package://{PACKAGE_NAME}/<file> URLs are known"
+            )
+        return MODELS_DIR / relative
+    return pathlib.Path(text)
+
+
 def _validate_surrogate_file(path_or_url: str, source: str) -> None:
     """The surrogate's statistics: a ``package://barrierless/`` URL or a path, to a file (as
     ``SurrogateStatistics.load(resolve_weights_path(...))`` reads it when the cell is built)."""
     field = "perception_config.surrogate"
-    if path_or_url.startswith("package://"):
-        package = path_or_url[len("package://") :].partition("/")[0]
-        if package != PACKAGE_NAME:
-            raise ScenarioError(
-                source,
-                field,
-                path_or_url,
-                f"only package://{PACKAGE_NAME}/<file> URLs are known",
-            )
-        _resolve_ours(path_or_url, source, field)
-        return
-    path = pathlib.Path(path_or_url)
+    try:
+        path = resolve_weights_path(path_or_url)
+    except ValueError as e:
+        raise ScenarioError(source, field, path_or_url, str(e)) from None
     if not path.exists():
         raise ScenarioError(source, field, path_or_url, f"no such file ({path.absolute()})")
     if not path.is_file():

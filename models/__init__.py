@@ -23,10 +23,12 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
+# Defined in core, where the scenario's checks resolve the same paths; re-exported here.
+from barrierless.scenario_files import PACKAGE_NAME, resolve_weights_path  # noqa: F401
+
 MODELS_DIR: pathlib.Path = pathlib.Path(__file__).resolve().parent
 """The folder of the ``barrierless`` package (the one holding ``package.xml``)."""
 
-PACKAGE_NAME = "barrierless"
 CELL_DIRECTIVES_URL = "package://barrierless/cell.dmd.yaml"
 UR3_URDF_URL = "package://barrierless/ur3.urdf"
 GRIPPER_URDF_URL = "package://barrierless/gripper_2f85.urdf"
@@ -72,23 +74,6 @@ def add_package_paths(package_map: PackageMap) -> None:
     """
     if not package_map.Contains(PACKAGE_NAME):
         package_map.AddPackageXml(str(MODELS_DIR / "package.xml"))
-
-
-def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
-    """Maps ``package://barrierless/<file>`` to the models folder; other strings are paths.
-
-    Raises:
-        ValueError: A ``package://`` URL of another package.
-    """
-    text = str(path_or_url)
-    if text.startswith("package://"):
-        package, _, relative = text[len("package://") :].partition("/")
-        if package != PACKAGE_NAME or not relative:
-            raise ValueError(
-                f"weights={text!r}: only package://{PACKAGE_NAME}/<file> URLs are known"
-            )
-        return MODELS_DIR / relative
-    return pathlib.Path(text)
 
 
 def make_parser(plant: MultibodyPlant) -> Parser:
