@@ -369,12 +369,14 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", required=True, metavar="DIR", help="output folder")
     evaluate.add_argument(
         "--family",
-        choices=["training", "heldout"],
+        choices=["training", "heldout", "heldout_noise"],
         default="training",
         help="how the camera sees the operators: 'training' the cell's cylinder-and-sphere "
         "operators (the kind the detector was trained on), 'heldout' the held-out family's "
-        "anthropometric mesh bodies, never used for training (default training). Use one "
-        "--out per family: the report is written there",
+        "anthropometric mesh bodies, never used for training, through the cell's Kinect error "
+        "model, 'heldout_noise' those bodies through the held-out family's own depth errors "
+        "(sharing no code with the training errors) (default training). Use one --out per "
+        "family: the report is written there",
     )
     evaluate.add_argument(
         "--walks",

@@ -40,7 +40,7 @@ from barrierless.verification.evaluation_scenarios import make_evaluation_scenar
 from barrierless.verification.perception_eval import (
     add_depth_grabber,
     add_perception_probe,
-    operator_bodies_of,
+    scene_family,
 )
 
 
@@ -55,7 +55,7 @@ def record(scenario, family: str):
             cell=cell,
         )
 
-    simulate(scenario=scenario, prebuild_callback=add, operator_bodies=operator_bodies_of(family))
+    simulate(scenario=scenario, prebuild_callback=add, **scene_family(family))
     n = min(len(holder["probe"].records), len(holder["grabber"].frames))
     cell = holder["cell"]
     return (

@@ -40,6 +40,7 @@ from barrierless.models import GRIPPER_MODEL_NAME, UR3_MODEL_NAME
 from barrierless.scenario import Operator, Scenario, scenario_ssm
 from barrierless.scenario_checks import validate_operators
 from barrierless.ssm import SsmResult
+from barrierless.systems.camera import DepthErrors
 from barrierless.systems.low_poly import low_poly_shape
 from barrierless.systems.nominal_path import NominalPath
 from barrierless.systems.operators import OperatorMotion, PerceptionBodies
@@ -402,6 +403,7 @@ def build_cell(
     max_operators: int | None = None,
     prebuild_callback: Callable[[DiagramBuilder, CellDiagram], None] | None = None,
     operator_bodies: PerceptionBodies | None = None,
+    depth_errors: DepthErrors | None = None,
     logged_signals: Sequence[str] | None = None,
     separation_monitor: bool = True,
 ) -> CellDiagram:
@@ -421,6 +423,8 @@ def build_cell(
             just before the Diagram is built; add or connect systems there.
         operator_bodies: what the cameras see of the operators (see :func:`make_station`);
             None: the cylinder and sphere.
+        depth_errors: the cameras' depth error model in place of the scenario's (see
+            :func:`make_station`).
         logged_signals: which of :data:`LOGGED_SIGNALS` get a logger (default: all the cell
             has). A verification cell logs only what its judgement reads: an output nobody
             logs or reads is not computed, and a logger costs its samples (about 4 % of a
@@ -449,7 +453,11 @@ def build_cell(
     builder = DiagramBuilder()
     station = builder.AddSystem(
         make_station(
-            scenario, meshcat=meshcat, max_operators=num_slots, operator_bodies=operator_bodies
+            scenario,
+            meshcat=meshcat,
+            max_operators=num_slots,
+            operator_bodies=operator_bodies,
+            depth_errors=depth_errors,
         )
     )
     controller = builder.AddSystem(

@@ -180,6 +180,7 @@ def simulate(
     chunk_s: float = 0.25,
     prebuild_callback=None,
     operator_bodies=None,
+    depth_errors=None,
 ) -> SimulationLog:
     """Builds the cell of `scenario` and simulates it.
 
@@ -195,6 +196,8 @@ def simulate(
         prebuild_callback: passed to :func:`build_cell` (add probes or other systems).
         operator_bodies: passed to :func:`build_cell`: what the cameras see of the operators
             (None: the cylinder and sphere).
+        depth_errors: passed to :func:`build_cell`: the cameras' depth error model (None: the
+            scenario's ``depth_noise``).
 
     Returns:
         The run's logs.
@@ -204,6 +207,7 @@ def simulate(
         meshcat=meshcat,
         prebuild_callback=prebuild_callback,
         operator_bodies=operator_bodies,
+        depth_errors=depth_errors,
     )
     return TrialRunner(cell).run(
         duration=duration, meshcat=meshcat, progress=progress, chunk_s=chunk_s

@@ -67,7 +67,7 @@ from barrierless.models import (
     add_package_paths,
 )
 from barrierless.scenario import ARMS, Scenario, scene_cameras
-from barrierless.systems.camera import add_depth_camera
+from barrierless.systems.camera import DepthErrors, add_depth_camera
 from barrierless.systems.low_poly import simplify_perception_geometry
 from barrierless.systems.operators import (
     OperatorMotion,
@@ -405,6 +405,7 @@ def make_station(
     hardware: bool = False,
     max_operators: int | None = None,
     operator_bodies: PerceptionBodies | None = None,
+    depth_errors: DepthErrors | None = None,
 ) -> Diagram:
     """Builds the station Diagram of a scenario (see the module docstring for its ports).
 
@@ -416,6 +417,9 @@ def make_station(
             scenario's operator count.
         operator_bodies: what the cameras see of the operators (``OperatorMotion``'s
             ``perception_bodies``); None: the cylinder and sphere that the judge uses.
+        depth_errors: the cameras' depth error model in place of the scenario's
+            ``depth_noise`` (`KinectDepthModel`'s ``errors``, e.g. a held-out scene family's);
+            None: the scenario's.
 
     Returns:
         The station Diagram, named :data:`STATION_NAME`; :func:`station_parts` gives handles to
@@ -461,6 +465,7 @@ def make_station(
             seed=scenario.random_seed,
             plant=plant,
             stream=stream,
+            errors=depth_errors,
         )
         builder.ExportOutput(
             camera.model.GetOutputPort("depth_image_16u"), camera_port_name(camera_config.name)

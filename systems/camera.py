@@ -14,6 +14,7 @@ configured intrinsics.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -49,6 +50,12 @@ from barrierless.systems.pinhole import camera_intrinsics
 # convention; see make_render_cameras (checked by tests/test_camera.py).
 RENDER_PIXEL_OFFSET = 0.5
 
+DepthErrors = Callable[[np.ndarray, float, np.random.Generator], np.ndarray]
+"""A depth error model other than the cell's: ``errors(depth_m, focal_px, rng)`` turns a rendered
+(H, W) depth image (metres; inf or 0 where nothing was hit) into uint16 millimetres (0 = no
+depth), drawing every random choice from ``rng``. `KinectDepthModel` takes one in place of
+:func:`apply_kinect_noise` (e.g. the held-out scene family's own errors)."""
+
 # Largest seed a float64 numeric parameter holds exactly.
 _MAX_SEED = 2**53
 
@@ -62,7 +69,8 @@ class KinectDepthModel(WitnessFreeLeafSystem):
     """Samples rendered depth and labels at the camera's frame rate and adds Kinect v1 errors.
 
     A periodic unrestricted update at ``1 / fps`` (offset ``capture_offset``) reads the rendered
-    depth and label images, applies :func:`apply_kinect_noise` with the generator
+    depth and label images, applies :func:`apply_kinect_noise` (or the constructor's ``errors``)
+    with the generator
     ``np.random.default_rng([seed, frame_index])`` (frame_index = round(t * fps), so any frame
     can be replayed on its own; the seed is a numeric parameter of the Context, the
     constructor's ``seed`` by default, see :meth:`set_seed`) and stores the noisy millimetre image, the labels and the
@@ -94,6 +102,7 @@ class KinectDepthModel(WitnessFreeLeafSystem):
         seed: int,
         capture_offset: float = 0.0,
         stream: int = 0,
+        errors: DepthErrors | None = None,
     ):
         """
         Args:
@@ -107,10 +116,14 @@ class KinectDepthModel(WitnessFreeLeafSystem):
             stream: Which camera of the cell this is (0, 1, ...): camera k > 0 draws from
                 ``default_rng([seed, frame_index, k])``, so that the cameras of one cell draw
                 independent noise from the one seed; camera 0 draws as a cell's only camera.
+            errors: None (default): ``noise`` through :func:`apply_kinect_noise`. Otherwise
+                another error model (:data:`DepthErrors`), called with the same per-frame
+                generator in its place; ``noise`` is then not used.
 
         Raises:
             ValueError: If a size, the focal length or the frame rate is not > 0, the seed is
-                negative, the offset is negative or a noise parameter is out of range.
+                negative, the offset is negative, a noise parameter is out of range or
+                ``errors`` is not callable.
         """
         super().__init__()
         for name, value in (("width", width), ("height", height)):
@@ -126,7 +139,10 @@ class KinectDepthModel(WitnessFreeLeafSystem):
         if int(stream) != stream or not stream >= 0:
             raise ValueError(f"stream={stream!r} must be an integer >= 0")
         self._stream = int(stream)
-        if noise.enabled:
+        if errors is not None and not callable(errors):
+            raise ValueError(f"errors={errors!r} must be callable (see DepthErrors) or None")
+        self._errors = errors
+        if noise.enabled and errors is None:
             check_noise(noise)
         self._width = int(width)
         self._height = int(height)
@@ -235,9 +251,17 @@ class KinectDepthModel(WitnessFreeLeafSystem):
             )
         entropy = [self.get_seed(context), self.frame_index(t)]
         rng = np.random.default_rng(entropy + [self._stream] if self._stream else entropy)
-        mm = apply_kinect_noise(
-            depth.data[:, :, 0], noise=self._noise, focal_px=self._focal_px, rng=rng
-        )
+        if self._errors is None:
+            mm = apply_kinect_noise(
+                depth.data[:, :, 0], noise=self._noise, focal_px=self._focal_px, rng=rng
+            )
+        else:
+            mm = np.asarray(self._errors(depth.data[:, :, 0], self._focal_px, rng))
+            if mm.shape != (self._height, self._width) or mm.dtype != np.uint16:
+                raise ValueError(
+                    f"the depth error model gave a {mm.dtype} array of shape {mm.shape}, not "
+                    f"uint16 of shape {(self._height, self._width)}"
+                )
         state.get_mutable_abstract_state(self._depth_state).get_mutable_value().mutable_data[
             :, :, 0
         ] = mm
@@ -408,6 +432,7 @@ def add_depth_camera(
     seed: int,
     plant: MultibodyPlant | None = None,
     stream: int = 0,
+    errors: DepthErrors | None = None,
 ) -> DepthCamera:
     """Adds an overhead depth camera: a VTK RgbdSensor and its KinectDepthModel.
 
@@ -426,6 +451,7 @@ def add_depth_camera(
         seed: Seed of the depth noise.
         plant: The finalized plant, when ``X_PB.base_frame`` names one of its frames.
         stream: The camera's index in the cell (its noise stream, see KinectDepthModel).
+        errors: Another depth error model in place of ``noise`` (see KinectDepthModel).
 
     Returns:
         The handles (sensor, model, intrinsics, X_WC, K, render cameras).
@@ -446,6 +472,7 @@ def add_depth_camera(
             seed=seed,
             capture_offset=camera.capture_offset,
             stream=stream,
+            errors=errors,
         )
     )
     model.set_name(f"{camera.name}_kinect")

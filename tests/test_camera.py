@@ -273,6 +273,38 @@ def test_seed_is_a_context_parameter():
         model.set_seed(model.CreateDefaultContext(), -1)
 
 
+def test_another_error_model_replaces_the_kinect_model():
+    """``errors`` is called in place of apply_kinect_noise with the frame's own generator
+    (replayable from the seed and frame index); a model that returns the wrong image is
+    refused with its shape and type named."""
+    calls = []
+
+    def errors(depth_m, focal_px, rng):
+        calls.append((depth_m.shape, focal_px))
+        return np.full(depth_m.shape, 1000 + int(rng.integers(0, 1000)), np.uint16)
+
+    def frame(model, t: float) -> np.ndarray:
+        context = model.CreateDefaultContext()
+        model.GetInputPort("depth_image_32f").FixValue(context, ImageDepth32F(64, 48, 2.0))
+        model.GetInputPort("label_image").FixValue(context, ImageLabel16I(64, 48))
+        Simulator(model, context).AdvanceTo(t)
+        return model.GetOutputPort("depth_image_16u").Eval(context).data[:, :, 0].copy()
+
+    arguments = dict(width=64, height=48, focal_px=50.0, fps=30.0, noise=DepthNoise(), seed=3)
+    model = KinectDepthModel(**arguments, errors=errors)
+    first = frame(model, 0.0)
+    assert calls == [((48, 64), 50.0)]
+    expected = 1000 + int(np.random.default_rng([3, 0]).integers(0, 1000))
+    np.testing.assert_array_equal(first, np.full((48, 64), expected, np.uint16))
+    later = frame(model, 0.04)  # frames 0 and 1
+    assert later[0, 0] == 1000 + int(np.random.default_rng([3, 1]).integers(0, 1000))
+    with pytest.raises(ValueError, match="callable"):
+        KinectDepthModel(**arguments, errors="kinect")
+    wrong = KinectDepthModel(**arguments, errors=lambda d, f, rng: np.zeros(d.shape, np.float32))
+    with pytest.raises(ValueError, match="float32 array of shape \\(48, 64\\)"):
+        frame(wrong, 0.0)
+
+
 HEAD_LABEL = 100
 HEAD_XY = (0.05, -1.08)
 HEAD_TOP = 1.75

@@ -203,6 +203,49 @@ def test_closed_loop_cell_renders_heldout_operators():
     assert 0.7 < records[-1].visible_fraction[0] <= 1.0
 
 
+def test_heldout_noise_family_sees_through_the_heldout_depth_errors():
+    """``heldout_noise``: the same held-out bodies, and the station's camera applies the
+    held-out family's own depth errors instead of the cell's model (``heldout`` keeps the
+    cell's): its ragged right border (2-6 px without depth, a row's own width) where the
+    cell's model cuts a straight 8 px band."""
+    from barrierless.diagrams.simulate import simulate
+    from barrierless.scenario_loading import load_scenario
+    from barrierless.verification.perception_eval import (
+        FAMILIES,
+        add_depth_grabber,
+        scene_family,
+    )
+
+    assert scene_family("heldout_noise")["depth_errors"] is kinect_like
+    assert scene_family("heldout")["depth_errors"] is None
+    assert scene_family("heldout_noise")["operator_bodies"] is operator_bodies
+    assert scene_family("training") == {"operator_bodies": None, "depth_errors": None}
+    assert set(FAMILIES) == {"training", "heldout", "heldout_noise"}
+    with pytest.raises(ValueError, match="family='bogus'"):
+        scene_family("bogus")
+    scenario = load_scenario(
+        "one_operator",
+        scenario_text="{perception: rendered, cameras: [], duration: 0.1, random_seed: 5, operators: ["
+        "{name: a, height: 1.70, path: [{xy: [0.30, -1.00]}]}]}",
+    )
+    frames = {}
+    for family in ("heldout", "heldout_noise"):
+        holder = {}
+
+        def add(builder, cell, holder=holder):
+            holder["grabber"] = add_depth_grabber(builder, cell, scenario)
+
+        simulate(scenario=scenario, prebuild_callback=add, **scene_family(family))
+        frames[family] = np.array(holder["grabber"].frames)
+    assert len(frames["heldout_noise"]) >= 2
+    captured = frames
+    assert not captured["heldout"][:, :, -8:].any()
+    assert (captured["heldout"][:, 10:470, -9] > 0).mean() > 0.9
+    right = (captured["heldout_noise"][:, 10:470, -8:] > 0).mean(axis=(0, 1))
+    assert right[0] > 0.9 and 0.05 < right[4] < 0.9 and right[-1] == 0.0, right
+    assert not np.array_equal(captured["heldout"], captured["heldout_noise"])
+
+
 def test_score_detector_counts_hits_misses_and_the_robot():
     from barrierless.verification.detection_metrics import score_detector
 

@@ -48,8 +48,8 @@ from barrierless.verification.perception_eval import (
     cached_json,
     evaluate_recordings,
     head_views,
-    operator_bodies_of,
     recording_key,
+    scene_family,
 )
 from barrierless.verification.zone_metrics import detection_metrics
 
@@ -312,7 +312,7 @@ def record_fused_perception(
         scenario=scenario,
         progress=progress,
         prebuild_callback=add_probe,
-        operator_bodies=operator_bodies_of(family),
+        **scene_family(family),
     )
     return holder["probe"].frames
 

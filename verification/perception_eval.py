@@ -23,6 +23,7 @@ from barrierless.systems.pinhole import (
 )
 from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
 from barrierless.verification.heldout.bodies import operator_bodies
+from barrierless.verification.heldout.noise import kinect_like
 from barrierless.verification.zone_metrics import (
     LABELS,
     PAPER_TABLE_IV,
@@ -160,19 +161,26 @@ class PerceptionProbe(WitnessFreeLeafSystem):
         )
 
 
-FAMILIES = ("training", "heldout")
+FAMILIES = ("training", "heldout", "heldout_noise")
 """Scene families the operators can be drawn in: ``training`` the cell's own cylinder-and-sphere
 operators (what the detector's training family includes), ``heldout`` the held-out family's
-anthropometric mesh bodies (`barrierless.verification.heldout.bodies`)."""
+anthropometric mesh bodies (`barrierless.verification.heldout.bodies`) seen through the cell's
+Kinect error model, ``heldout_noise`` the same bodies seen through the held-out family's own
+depth errors (`barrierless.verification.heldout.noise.kinect_like`), which share no code with
+the error models the detector was trained on."""
 
 
-def operator_bodies_of(family: str):
-    """The station's ``operator_bodies`` for a family (None: the cell's own operators)."""
+def scene_family(family: str) -> dict:
+    """What the station draws for a family: the ``operator_bodies`` and ``depth_errors``
+    keywords of :func:`~barrierless.diagrams.simulate.simulate` (None: the cell's own)."""
     if family not in FAMILIES:
         raise ValueError(f"family={family!r} must be one of {FAMILIES}")
-    if family == "heldout":
-        return operator_bodies
-    return None
+    if family == "training":
+        return {"operator_bodies": None, "depth_errors": None}
+    return {
+        "operator_bodies": operator_bodies,
+        "depth_errors": kinect_like if family == "heldout_noise" else None,
+    }
 
 
 def record_perception(
@@ -180,15 +188,13 @@ def record_perception(
 ) -> list[FrameRecord]:
     """Simulates the cell of a rendered-perception scenario and records every camera frame,
     with the operators drawn as the scene ``family`` (see :data:`FAMILIES`) draws them."""
-    bodies = operator_bodies_of(family)
+    looks = scene_family(family)
     holder = {}
 
     def add_probe(builder, cell):
         holder["probe"] = add_perception_probe(builder, cell, scenario)
 
-    simulate(
-        scenario=scenario, progress=progress, prebuild_callback=add_probe, operator_bodies=bodies
-    )
+    simulate(scenario=scenario, progress=progress, prebuild_callback=add_probe, **looks)
     return holder["probe"].records
 
 
