@@ -6,6 +6,7 @@ runs the same chain on rendered frames. The stages are the same functions the ce
 LeafSystems call.
 """
 
+import contextlib
 import csv
 import dataclasses
 import io
@@ -285,7 +286,8 @@ def perceive_folder(
     Columns: frame (index in name order), track_id, x_m, y_m (head position in the robot base
     frame), height_m (standing height above the floor, which lies `base_height` below the
     base), zone, predicted (1 = coasting through missed detections). Frames that cannot be
-    read, or have the wrong dtype or size, are reported and skipped.
+    read, or have the wrong dtype or size, are reported and skipped; when none can be read,
+    neither ``out_dir`` nor tracks.csv is created (``tracks_csv`` is None).
 
     With ``joints_file`` (:func:`read_joints_csv`) the robot self-filter runs: a detection on
     the arm or the gripper of the cell model ``directives_url``, posed by the frame's joint
@@ -325,20 +327,26 @@ def perceive_folder(
         X_WC_robot=X_WC_robot,
     )
     out_dir = pathlib.Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     skipped, timings, track_ids = [], {stage: [] for stage in STAGES}, set()
     rows_per_zone = dict.fromkeys(ZONE_NAMES.values(), 0)
     iterator = paths
     if progress:
         iterator = tqdm(paths, desc="perceive", unit="frame")
-    with open(out_dir / "tracks.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["frame", "track_id", "x_m", "y_m", "height_m", "zone", "predicted"])
+    with contextlib.ExitStack() as files:
+        writer = None  # tracks.csv is opened at the first readable frame: none, no file
         for index, path in enumerate(iterator):
             depth, why = read_depth_png(path, width=camera.width, height=camera.height)
             if depth is None:
                 skipped.append({"frame": index, "file": path.name, "reason": why})
                 continue
+            if writer is None:
+                out_dir.mkdir(parents=True, exist_ok=True)
+                writer = csv.writer(
+                    files.enter_context(open(out_dir / "tracks.csv", "w", newline=""))
+                )
+                writer.writerow(
+                    ["frame", "track_id", "x_m", "y_m", "height_m", "zone", "predicted"]
+                )
             result = chain.process(depth, q_arm=None if joints is None else joints[path.name])
             for stage in STAGES:
                 timings[stage].append(result.seconds[stage])
@@ -366,7 +374,7 @@ def perceive_folder(
         "median_ms": {
             s: 1000 * float(np.median(v)) if v else float("nan") for s, v in timings.items()
         },
-        "tracks_csv": str(out_dir / "tracks.csv"),
+        "tracks_csv": str(out_dir / "tracks.csv") if len(skipped) < len(paths) else None,
         "robot_filter": (
             {"joints": str(joints_file), "dropped_on_robot": chain.dropped_on_robot}
             if robot is not None

@@ -198,6 +198,7 @@ def test_perceive_refuses_a_folder_of_unreadable_frames(tmp_path, capsys):
     assert cli.main([*argv, "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "skipped frame 0" in err and "none of its 1 frames could be read" in err
+    assert not (tmp_path / "out").exists()  # no empty tracks.csv left behind
 
 
 def test_a_run_whose_scenario_does_not_load_is_blamed_on_its_run_json(tmp_path, capsys):
