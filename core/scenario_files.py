@@ -58,16 +58,41 @@ def _validate_directives_file(url: str, source: str) -> None:
         raise ScenarioError(source, field, url, f"names an unknown package (known: {known})")
 
 
-def _check_directives(path: pathlib.Path, url: str, source: str) -> None:
-    """The file reads as model directives (its YAML; the models it names are the parser's to
-    find when the cell is built)."""
+def _check_directives(
+    path: pathlib.Path, url: str, source: str, seen: frozenset = frozenset()
+) -> None:
+    """The file reads as model directives (its YAML), and the model files it adds, and the
+    directives files it includes, exist (ours and ``file://`` ones are resolved here; another
+    package's URL must name a known package)."""
     try:
-        LoadModelDirectives(str(path))
+        directives = LoadModelDirectives(str(path))
     except RuntimeError as e:
         message = " ".join(str(e).split())[:300]
         raise ScenarioError(
             source, "directives_file", url, f"not model directives ({message})"
         ) from None
+    seen = seen | {path.resolve()}
+    for k, directive in enumerate(directives.directives):
+        for kind in ("add_model", "add_directives"):
+            entry = getattr(directive, kind)
+            if entry is None:
+                continue
+            field = f"directives[{k}].{kind}.file"
+            scheme, sep, rest = entry.file.partition("://")
+            package = rest.partition("/")[0]
+            if not sep or scheme not in ("package", "model", "file"):
+                raise ScenarioError(
+                    str(path), field, entry.file, "must be a package:// or file:// URL"
+                )
+            if scheme == "file" or package == PACKAGE_NAME:
+                target = _resolve_ours(entry.file, str(path), field)
+                if kind == "add_directives" and target.resolve() not in seen:
+                    _check_directives(target, entry.file, str(path), seen)
+            elif not _package_map().Contains(package):
+                known = ", ".join(sorted(_package_map().GetPackageNames()))
+                raise ScenarioError(
+                    str(path), field, entry.file, f"names an unknown package (known: {known})"
+                )
 
 
 def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:

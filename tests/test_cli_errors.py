@@ -237,3 +237,25 @@ def test_a_directives_file_that_is_not_model_directives_is_refused(tmp_path, cap
     text = f"{{directives_file: 'file://{bad}'}}"
     err = _error(capsys, ["zones", "--scenario_text", text])
     assert "directives_file=" in err and "not model directives" in err
+
+
+def test_a_directives_file_whose_models_are_missing_is_refused(tmp_path, capsys):
+    """Valid directives whose added model (or included directives file) does not exist: the
+    directives file and the entry are named, before the cell is built."""
+    missing = tmp_path / "gone.urdf"
+    bad = tmp_path / "bad.dmd.yaml"
+    bad.write_text(f"directives:\n- add_model:\n    name: x\n    file: file://{missing}\n")
+    err = _error(capsys, ["zones", "--scenario_text", f"{{directives_file: 'file://{bad}'}}"])
+    assert f"{bad}: directives[0].add_model.file='file://{missing}'" in err
+    assert "no such file" in err
+    outer = tmp_path / "outer.dmd.yaml"
+    outer.write_text(
+        "directives:\n- add_model:\n    name: floor\n    file: package://barrierless/floor.urdf\n"
+        f"- add_directives:\n    file: file://{bad}\n"
+    )
+    err = _error(capsys, ["zones", "--scenario_text", f"{{directives_file: 'file://{outer}'}}"])
+    assert f"{bad}: directives[0].add_model.file=" in err
+    plain = tmp_path / "plain.dmd.yaml"
+    plain.write_text("directives:\n- add_model:\n    name: x\n    file: models/ur3.urdf\n")
+    err = _error(capsys, ["zones", "--scenario_text", f"{{directives_file: 'file://{plain}'}}"])
+    assert "directives[0].add_model.file='models/ur3.urdf'" in err and "URL" in err
