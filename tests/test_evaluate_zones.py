@@ -132,6 +132,10 @@ def test_heldout_family_is_recorded_apart(tmp_path, fake_recorder, capsys):
     assert fake_recorder == [("heldout", 300), 300]
     assert cli.main([*argv, "--family", "heldout"]) == 0
     assert fake_recorder == [("heldout", 300), 300]
+    # The held-out bodies through the held-out errors: a third file.
+    assert cli.main([*argv, "--family", "heldout_noise"]) == 0
+    assert fake_recorder == [("heldout", 300), 300, ("heldout_noise", 300)]
+    assert (out / "recordings" / "heldout_noise_seed_300.json").is_file()
     with pytest.raises(SystemExit):
         cli.main([*argv, "--family", "other"])
 
