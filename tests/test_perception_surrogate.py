@@ -263,7 +263,11 @@ def test_probability_of_a_few_heads_equals_the_array_lookup():
     from barrierless.models import MODELS_DIR
 
     rng = np.random.default_rng(2)
-    for name in ("perception_surrogate.json", "perception_surrogate_heldout.json"):
+    for name in (
+        "perception_surrogate.json",
+        "perception_surrogate_heldout.json",
+        "perception_surrogate_heldout_noise.json",
+    ):
         stats = SurrogateStatistics.load(MODELS_DIR / name)
         edges_v, edges_b = list(stats.visibility_edges), list(stats.border_edges_px)
         # Random values, the bin edges themselves, beyond both ends, and NaN.
@@ -300,6 +304,27 @@ def test_the_shipped_statistics_load_and_the_heldout_ones_err_more():
     # Most of the held-out error is the person's constant offset (hair, headwear).
     offset = np.sqrt(np.diag(heldout.horizontal_offset_covariance_m2))
     assert (offset > np.sqrt(np.diag(heldout.horizontal_covariance_m2))).all()
+
+
+def test_the_heldout_noise_fit_sees_fewer_cut_heads_and_the_same_people():
+    """The fit through the held-out family's own depth errors (the same recordings' walks and
+    bodies as the held-out fit): a head cut by the image border (a quarter to three quarters
+    visible) is found less often, a whole head as often, and the people's constant offsets
+    are the same within 10 %."""
+    from barrierless.models import MODELS_DIR
+
+    heldout = SurrogateStatistics.load(MODELS_DIR / "perception_surrogate_heldout.json")
+    noise = SurrogateStatistics.load(MODELS_DIR / "perception_surrogate_heldout_noise.json")
+    assert "heldout_noise" in noise.source and noise.frames == heldout.frames
+    cut = np.array([0.3, 0.6]), np.array([200.0, 200.0])
+    assert (noise.probability(*cut) < heldout.probability(*cut)).all()
+    whole = np.array([1.0]), np.array([200.0])
+    assert noise.probability(*whole)[0] > 0.99
+    np.testing.assert_allclose(
+        np.diag(noise.horizontal_offset_covariance_m2),
+        np.diag(heldout.horizontal_offset_covariance_m2),
+        rtol=0.1,
+    )
 
 
 def _reference_update(system, context):
