@@ -136,6 +136,20 @@ def cmd_validate_detector(args) -> int:
     return 0
 
 
+def _drawn(seeds: list[int], make) -> list:
+    """The recordings' scenarios, ``make(seed)`` each; a seed whose walks cannot be drawn is
+    refused by name (the sampler's RuntimeError)."""
+    scenarios = []
+    for seed in seeds:
+        try:
+            scenarios.append(make(seed))
+        except RuntimeError as e:
+            raise ScenarioError(
+                "command line", "seed", seed, f"its recording cannot be drawn ({e}); skip it"
+            ) from None
+    return scenarios
+
+
 def cmd_perceive(args) -> int:
     from barrierless.apps.perceive import perceive_folder  # deferred: torch
 
@@ -253,7 +267,9 @@ def cmd_evaluate(args) -> int:
     )
 
     seeds = list(range(args.seed, args.seed + args.recordings))
-    scenarios = [make_evaluation_scenario(seed=s, frames=args.frames, base=base) for s in seeds]
+    scenarios = _drawn(
+        seeds, lambda s: make_evaluation_scenario(seed=s, frames=args.frames, base=base)
+    )
     prepare_detector(args, scenarios[0])
     _check_evaluation_seeds(args, scenarios[0], seeds)
     out = prepare_out_dir(args.out)
@@ -314,10 +330,12 @@ def cmd_evaluate_fused(args, base) -> int:
     from barrierless.verification.perception_eval import write_zone_report
 
     seeds = list(range(args.seed, args.seed + args.recordings))
-    scenarios = [
-        make_covered_evaluation_scenario(seed=s, frames=args.frames, base=base, walks=args.walks)
-        for s in seeds
-    ]
+    scenarios = _drawn(
+        seeds,
+        lambda s: make_covered_evaluation_scenario(
+            seed=s, frames=args.frames, base=base, walks=args.walks
+        ),
+    )
     prepare_detector(args, scenarios[0])
     _check_evaluation_seeds(args, scenarios[0], seeds)
     out = prepare_out_dir(args.out)

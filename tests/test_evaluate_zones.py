@@ -235,3 +235,61 @@ def test_crossing_walks_need_a_cell_with_several_cameras(tmp_path, capsys):
     out = str(tmp_path / "zones")
     assert cli.main(zones_argv("--walks", "crossing", "--out", out)) == 2
     assert "walks='crossing'" in capsys.readouterr().err
+
+
+def test_a_seed_whose_first_draw_is_blocked_is_drawn_again_whole():
+    """Seed 509's third operator found no clear way in past the first one's walk back (the
+    draw raised, a traceback from evaluate zones); now the whole set is drawn again and its
+    bodies keep their gap. (A seed placed at the first pass draws exactly as before: the
+    recordings kept for seeds 400-419 matched their scenarios after the change.)"""
+    from barrierless.scenario import Operator, PathPoint
+    from barrierless.verification.evaluation_scenarios import (
+        MIN_OPERATOR_GAP_M,
+        _walk,
+        make_evaluation_scenario,
+        place_operators,
+    )
+
+    scenario = make_evaluation_scenario(seed=509, frames=900)
+    times = np.arange(0.0, scenario.duration, 0.05)
+    xy = [_walk(o, times) for o in scenario.operators]
+    assert len(xy) == 3
+    for i in range(3):
+        for j in range(i):
+            gap = np.min(np.linalg.norm(xy[i] - xy[j], axis=1))
+            radii = scenario.operators[i].body_radius + scenario.operators[j].body_radius
+            assert gap >= radii + MIN_OPERATOR_GAP_M - 1e-9
+
+    # Scripted draws: the second operator stands on the first twice (its two attempts), so the
+    # pass fails; the second pass places both apart.
+    script = iter([0.0, 0.1, 0.1, 0.0, 2.0])
+    calls = []
+
+    def draw(name, half, park, window):
+        calls.append(name)
+        return Operator(name=name, body_radius=0.2, path=[PathPoint(xy=[next(script), 0.0])])
+
+    duties = [("left", (0, 0), (0, 1)), ("right", (0, 0), (0, 1))]
+    placed = place_operators(duties, duration=1.0, attempts=2, seed=0, draw=draw)
+    assert calls == ["op0", "op1", "op1", "op0", "op1"]
+    assert [o.path[0].xy[0] for o in placed] == [0.0, 2.0]
+
+    def blocked(name, half, park, window):
+        return Operator(name=name, body_radius=0.2, path=[PathPoint(xy=[0.0, 0.0])])
+
+    with pytest.raises(RuntimeError, match="seed 7: could not place 2 operators"):
+        place_operators(duties, duration=1.0, attempts=2, seed=7, restarts=1, draw=blocked)
+
+
+def test_a_seed_that_cannot_be_drawn_is_refused_by_name(tmp_path, monkeypatch, capsys):
+    from barrierless.verification import evaluation_scenarios
+
+    def undrawable(*, seed, frames, base=None):
+        raise RuntimeError(f"seed {seed}: could not place 3 operators clear of one another")
+
+    monkeypatch.setattr(evaluation_scenarios, "make_evaluation_scenario", undrawable)
+    out = tmp_path / "zones"
+    assert cli.main(zones_argv("--seed", "509", "--out", str(out), "--quiet")) == 2
+    err = capsys.readouterr().err
+    assert "command line: seed=509: its recording cannot be drawn" in err
+    assert not out.exists()

@@ -166,14 +166,31 @@ def draw_duties(rng: np.random.Generator, duration: float, park_y: float) -> lis
     return duties
 
 
-def place_operators(duties, *, duration: float, attempts: int, seed: int, draw) -> list[Operator]:
+def place_operators(
+    duties, *, duration: float, attempts: int, seed: int, draw, restarts: int = 20
+) -> list[Operator]:
     """One operator per duty, ``draw(name, half, park, window)`` (None: no walk found) redrawn
-    until its walk keeps MIN_OPERATOR_GAP_M from every body placed before it.
+    until its walk keeps MIN_OPERATOR_GAP_M from every body placed before it. When one finds no
+    clear walk in ``attempts`` draws (the ones placed before it block every way, e.g. a first
+    operator still walking back when the third walks in), all of them are drawn again, up to
+    ``restarts`` times; a seed placed at the first pass draws as it always did.
 
     Raises:
-        RuntimeError: No clear walk in ``attempts`` draws.
+        RuntimeError: No clear set of walks after ``restarts`` restarts.
     """
     times = np.arange(0.0, duration + 1e-9, 0.05)
+    for _ in range(restarts + 1):
+        operators = _placed(duties, times, attempts, draw)
+        if operators is not None:
+            return operators
+    raise RuntimeError(
+        f"seed {seed}: could not place {len(duties)} operators clear of one another "
+        f"({restarts + 1} tries of {attempts} draws each)"
+    )
+
+
+def _placed(duties, times: np.ndarray, attempts: int, draw) -> list[Operator] | None:
+    """One pass of :func:`place_operators`; None when an operator finds no clear walk."""
     operators: list[Operator] = []
     walks: list[np.ndarray] = []
     for i, (half, park, window) in enumerate(duties):
@@ -191,5 +208,5 @@ def place_operators(duties, *, duration: float, attempts: int, seed: int, draw) 
                 walks.append(xy)
                 break
         else:
-            raise RuntimeError(f"seed {seed}: could not place operator {i} clear of the others")
+            return None
     return operators
