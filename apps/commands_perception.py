@@ -145,7 +145,11 @@ def _drawn(seeds: list[int], make) -> list:
             scenarios.append(make(seed))
         except RuntimeError as e:
             raise ScenarioError(
-                "command line", "seed", seed, f"its recording cannot be drawn ({e}); skip it"
+                "command line",
+                "seed",
+                seed,
+                f"its recording cannot be drawn ({e}); start --seed after it, or run the seeds before "
+                "and after it as two ranges",
             ) from None
     return scenarios
 

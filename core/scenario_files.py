@@ -59,7 +59,11 @@ def _validate_directives_file(url: str, source: str) -> None:
 
 
 def _check_directives(
-    path: pathlib.Path, url: str, source: str, seen: frozenset = frozenset()
+    path: pathlib.Path,
+    url: str,
+    source: str,
+    seen: frozenset = frozenset(),
+    field: str = "directives_file",
 ) -> None:
     """The file reads as model directives (its YAML), and the model files it adds, and the
     directives files it includes, exist (ours and ``file://`` ones are resolved here; another
@@ -68,9 +72,7 @@ def _check_directives(
         directives = LoadModelDirectives(str(path))
     except RuntimeError as e:
         message = " ".join(str(e).split())[:300]
-        raise ScenarioError(
-            source, "directives_file", url, f"not model directives ({message})"
-        ) from None
+        raise ScenarioError(source, field, url, f"not model directives ({message})") from None
     seen = seen | {path.resolve()}
     for k, directive in enumerate(directives.directives):
         for kind in ("add_model", "add_directives"):
@@ -87,7 +89,7 @@ def _check_directives(
             if scheme == "file" or package == PACKAGE_NAME:
                 target = _resolve_ours(entry.file, str(path), field)
                 if kind == "add_directives" and target.resolve() not in seen:
-                    _check_directives(target, entry.file, str(path), seen)
+                    _check_directives(target, entry.file, str(path), seen, field)
             elif not _package_map().Contains(package):
                 known = ", ".join(sorted(_package_map().GetPackageNames()))
                 raise ScenarioError(

@@ -228,8 +228,14 @@ class KinectDepthModel(WitnessFreeLeafSystem):
 
     @property
     def noise(self) -> DepthNoise:
-        """The depth error model (a copy)."""
+        """The depth error model (a copy); not applied when the constructor was given ``errors``
+        (see :attr:`errors`)."""
         return dataclasses.replace(self._noise, border_px=list(self._noise.border_px))
+
+    @property
+    def errors(self) -> DepthErrors | None:
+        """The error model applied in place of :attr:`noise`, or None (the noise is applied)."""
+        return self._errors
 
     def frame_index(self, t: float) -> int:
         """The index of the frame captured at time t: round(t * fps)."""

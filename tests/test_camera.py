@@ -292,6 +292,7 @@ def test_another_error_model_replaces_the_kinect_model():
 
     arguments = dict(width=64, height=48, focal_px=50.0, fps=30.0, noise=DepthNoise(), seed=3)
     model = KinectDepthModel(**arguments, errors=errors)
+    assert model.errors is errors and KinectDepthModel(**arguments).errors is None
     first = frame(model, 0.0)
     assert calls == [((48, 64), 50.0)]
     expected = 1000 + int(np.random.default_rng([3, 0]).integers(0, 1000))

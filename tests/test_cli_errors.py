@@ -255,6 +255,11 @@ def test_a_directives_file_whose_models_are_missing_is_refused(tmp_path, capsys)
     )
     err = _error(capsys, ["zones", "--scenario_text", f"{{directives_file: 'file://{outer}'}}"])
     assert f"{bad}: directives[0].add_model.file=" in err
+    junk = tmp_path / "junk.dmd.yaml"
+    junk.write_text("directives: 7\n")
+    outer.write_text(f"directives:\n- add_directives:\n    file: file://{junk}\n")
+    err = _error(capsys, ["zones", "--scenario_text", f"{{directives_file: 'file://{outer}'}}"])
+    assert f"{outer}: directives[0].add_directives.file=" in err and "not model directives" in err
     plain = tmp_path / "plain.dmd.yaml"
     plain.write_text("directives:\n- add_model:\n    name: x\n    file: models/ur3.urdf\n")
     err = _error(capsys, ["zones", "--scenario_text", f"{{directives_file: 'file://{plain}'}}"])

@@ -316,7 +316,7 @@ def test_the_heldout_noise_fit_sees_fewer_cut_heads_and_the_same_people():
     heldout = SurrogateStatistics.load(MODELS_DIR / "perception_surrogate_heldout.json")
     noise = SurrogateStatistics.load(MODELS_DIR / "perception_surrogate_heldout_noise.json")
     assert "heldout_noise" in noise.source and noise.frames == heldout.frames
-    cut = np.array([0.3, 0.6]), np.array([200.0, 200.0])
+    cut = np.array([0.3, 0.6]), np.array([5.0, 5.0])  # a cut head lies at the edge
     assert (noise.probability(*cut) < heldout.probability(*cut)).all()
     whole = np.array([1.0]), np.array([200.0])
     assert noise.probability(*whole)[0] > 0.99
