@@ -129,6 +129,7 @@ class OfflineChain:
             max_operators=config.max_operators,
             period=self._dt,
             head_model=head_model,
+            head_shape_hits=config.tracker.head_shape_hits if head_model == "ellipsoid" else 0,
         )
         self._memory = self._estimator.initial_memory()
 

@@ -376,6 +376,11 @@ class TrackerConfig:
     max_age: int = 10
     # Frames a new track must be matched before it is reported.
     min_hits: int = 2
+    # Frames in which a track's head must fit an upright head ellipsoid (or give no depth at
+    # all: nothing says it is not a head) before the estimator reports it; once reported it
+    # stays so. A detection on a body, a box's flat top or an arm, never fits (the fused chain's
+    # head-shape rule, in the one-camera chain). 0: off (every track SORT reports).
+    head_shape_hits: int = 0
     # Largest distance between a track's prediction and a detection that may be matched, px.
     gating_px: float = 60.0
     # Kalman filter noise: measurement sigma (px) and acceleration sigma (px/s^2). The detector's

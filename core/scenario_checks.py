@@ -320,6 +320,13 @@ def validate_tracking(s: Scenario, source: str) -> None:
         _require(_finite(value) and value > 0, source, f"{where}.{name}", value, "must be > 0")
     _require(t.max_age >= 0, source, f"{where}.max_age", t.max_age, "must be >= 0")
     _require(t.min_hits >= 1, source, f"{where}.min_hits", t.min_hits, "must be >= 1")
+    _require(
+        t.head_shape_hits >= 0,
+        source,
+        f"{where}.head_shape_hits",
+        t.head_shape_hits,
+        "must be >= 0",
+    )
 
 
 def validate_world_tracker(s: Scenario, source: str) -> None:

@@ -223,6 +223,7 @@ def _add_rendered_perception(
             max_operators=config.max_operators,
             period=period,
             offset=offset,
+            head_shape_hits=config.tracker.head_shape_hits,
         ),
     )
     builder.ConnectInput(depth_input, estimator.GetInputPort("depth_image_16u"))

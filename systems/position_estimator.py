@@ -71,10 +71,14 @@ class EstimatorMemory:
     Attributes:
         slot_ids: (max_operators,) int64 track id per operator_states slot, EMPTY_SLOT if empty.
         last_heights: last successfully measured height per live track id, m.
+        head_shapes: frames whose head looked like one, per live track id (the head-shape rule).
     """
 
     slot_ids: np.ndarray
     last_heights: dict[int, float] = dataclasses.field(default_factory=dict)
+    # Per live track id: frames whose head fitted a head (or gave no depth), up to
+    # head_shape_hits; a track at head_shape_hits is reported.
+    head_shapes: dict[int, int] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,6 +150,7 @@ class PositionEstimator(WitnessFreeLeafSystem):
         height_range: tuple[float, float] = DEFAULT_HEIGHT_RANGE,
         head_model: str = "ellipsoid",
         ellipsoid_params: EllipsoidFitParams | None = None,
+        head_shape_hits: int = 0,
     ):
         """Builds the estimator.
 
@@ -163,6 +168,9 @@ class PositionEstimator(WitnessFreeLeafSystem):
             height_range: (low, high) heights a depth read may give, m.
             head_model: "ellipsoid" or "sphere" (see the class).
             ellipsoid_params: settings of the ellipsoid fit (default EllipsoidFitParams()).
+            head_shape_hits: the head-shape rule (``TrackerConfig.head_shape_hits``): a track is
+                reported only once this many of its frames fitted an upright head ellipsoid or
+                gave no depth at all; 0 (default): every track. Needs the ellipsoid model.
 
         Raises:
             ValueError: a bad argument, quoting it.
@@ -185,6 +193,11 @@ class PositionEstimator(WitnessFreeLeafSystem):
         if head_model not in HEAD_MODELS:
             raise ValueError(f"head_model={head_model!r} must be one of {HEAD_MODELS}")
         self._head_model = head_model
+        if int(head_shape_hits) != head_shape_hits or head_shape_hits < 0:
+            raise ValueError(f"head_shape_hits={head_shape_hits!r} must be an integer >= 0")
+        if head_shape_hits and head_model != "ellipsoid":
+            raise ValueError(f"head_shape_hits={head_shape_hits!r} needs head_model='ellipsoid'")
+        self._head_shape_hits = int(head_shape_hits)
         self._ellipsoid_params = ellipsoid_params or EllipsoidFitParams()
         self._X_RC = RigidTransform(X_RC)
         self._p_RC = self._X_RC.translation().copy()
@@ -279,11 +292,17 @@ class PositionEstimator(WitnessFreeLeafSystem):
             (p_R_head (M, 3), heights (M,), measured (M,)): measured where the depth read
             succeeded.
         """
+        return self._estimate_tracks(depth_mm, pixels, predicted, last_heights)[:3]
+
+    def _estimate_tracks(self, depth_mm, pixels, predicted, last_heights):
+        """:meth:`estimate_tracks`, and (M,) ``shaped``: the track's depth was read and fitted an
+        upright head ellipsoid, or gave nothing to fit (the head-shape rule's count)."""
         pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
         m = len(pixels)
         p_heads, heights = np.zeros((m, 3)), np.zeros(m)
         measured = np.zeros(m, bool)
         read = ~np.asarray(predicted, bool).reshape(m)
+        shaped = np.zeros(m, bool)
         low, high = self._height_range
         if self._head_model == "ellipsoid" and read.any() and depth_mm.size:
             fit = fit_head_ellipsoids(
@@ -292,6 +311,7 @@ class PositionEstimator(WitnessFreeLeafSystem):
             ok = fit.measured & (fit.crown_z >= low) & (fit.crown_z <= high)
             rows = np.flatnonzero(read)[ok]
             p_heads[rows], heights[rows], measured[rows] = fit.centre_R[ok], fit.crown_z[ok], True
+            shaped[np.flatnonzero(read)] = fit.fitted | ~fit.measured
         elif self._head_model == "sphere":
             for i in np.flatnonzero(read):
                 p_head, height = self._sphere_track(depth_mm, *pixels[i])
@@ -300,7 +320,7 @@ class PositionEstimator(WitnessFreeLeafSystem):
         for i in np.flatnonzero(~measured):
             height = self._nominal_height if last_heights[i] is None else last_heights[i]
             p_heads[i], heights[i] = self._on_ray(*pixels[i], height), height
-        return p_heads, heights, measured
+        return p_heads, heights, measured, shaped
 
     def _on_ray(self, u: float, v: float, height: float) -> np.ndarray:
         """The head point on the pixel's ray for a person of the given height."""
@@ -365,9 +385,14 @@ class PositionEstimator(WitnessFreeLeafSystem):
         estimates = np.zeros((len(tracks), len(ESTIMATE_COLUMNS)))
         ids = tracks[:, 0].astype(np.int64)
         previous = [memory.last_heights.get(int(i)) for i in ids]
-        p_heads, heights, measured = self.estimate_tracks(
+        p_heads, heights, measured, shaped = self._estimate_tracks(
             depth_mm, tracks[:, 1:3], tracks[:, 5] > 0.5, previous
         )
+        needed = self._head_shape_hits
+        head_shapes = {
+            int(i): min(memory.head_shapes.get(int(i), 0) + int(ok), needed)
+            for i, ok in zip(ids, shaped, strict=True)
+        }
         last_heights = {}
         for track_id, height, ok, before in zip(ids, heights, measured, previous, strict=True):
             if ok:
@@ -378,6 +403,8 @@ class PositionEstimator(WitnessFreeLeafSystem):
         estimates[:, 1:3] = p_heads[:, :2]
         estimates[:, 3] = heights
         estimates[:, 4:7] = tracks[:, [5, 1, 2]]
+        if needed:  # the head-shape rule: only tracks whose heads looked like heads
+            estimates = estimates[[head_shapes[int(i)] >= needed for i in ids]]
         slot_ids = assign_slots(memory.slot_ids, estimates[:, 0].astype(np.int64))
         operator_states = np.zeros((self._n, STATE_SIZE))
         row_of = {int(i): r for r, i in enumerate(estimates[:, 0])}
@@ -385,7 +412,9 @@ class PositionEstimator(WitnessFreeLeafSystem):
             if track_id != EMPTY_SLOT:
                 _, x, y, height = estimates[row_of[int(track_id)], :4]
                 operator_states[slot] = [x, y, height, 1.0]
-        new_memory = EstimatorMemory(slot_ids=slot_ids, last_heights=last_heights)
+        new_memory = EstimatorMemory(
+            slot_ids=slot_ids, last_heights=last_heights, head_shapes=head_shapes if needed else {}
+        )
         return estimates, operator_states.reshape(-1), new_memory
 
     def initial_memory(self) -> EstimatorMemory:
@@ -405,7 +434,11 @@ class PositionEstimator(WitnessFreeLeafSystem):
     def _StoreMemory(self, context: Context, state: State) -> None:
         memory = self._cache.Eval(context).memory
         state.get_mutable_abstract_state(self._memory_index).set_value(
-            EstimatorMemory(slot_ids=memory.slot_ids.copy(), last_heights=dict(memory.last_heights))
+            EstimatorMemory(
+                slot_ids=memory.slot_ids.copy(),
+                last_heights=dict(memory.last_heights),
+                head_shapes=dict(memory.head_shapes),
+            )
         )
 
     def _CalcOperatorStates(self, context: Context, output: BasicVector) -> None:

@@ -105,6 +105,8 @@ def validate_tracker_config(config: TrackerConfig) -> None:
         raise ValueError(f"max_age={config.max_age!r} must be >= 0")
     if not config.min_hits >= 1:
         raise ValueError(f"min_hits={config.min_hits!r} must be >= 1")
+    if not config.head_shape_hits >= 0:
+        raise ValueError(f"head_shape_hits={config.head_shape_hits!r} must be >= 0")
     for name in ("gating_px", "measurement_sigma_px", "acceleration_sigma_px"):
         value = getattr(config, name)
         if not value > 0:

@@ -344,3 +344,57 @@ def test_estimator_before_the_first_image_keeps_tracks_present():
     # Straight below the camera (the principal point), at the nominal height.
     np.testing.assert_allclose(states[0], [0.0, -1.0, NOMINAL_HEIGHT, 1.0], atol=2e-3)
     np.testing.assert_array_equal(states[1], np.zeros(STATE_SIZE))
+
+
+def test_head_shape_rule_reports_heads_and_not_a_flat_top():
+    """``head_shape_hits``: a track is reported once that many of its frames fitted an upright
+    head (or gave no depth at all); a box's flat top at chest height never does. Off (0), every
+    track is reported at once, as before."""
+    K, X_WC = _camera()
+    radius = PerceptionConfig().head_radius
+    head_W = np.array([0.3, -1.5, 1.75 - radius])
+    depth_mm = _render_heads(K, X_WC, [head_W], radius)
+    box_uv = project(K, X_WC, np.array([-0.4, -1.0, 1.3]))
+    u0, v0 = np.round(box_uv).astype(int)
+    depth_mm[v0 - 25 : v0 + 25, u0 - 25 : u0 + 25] = FLOOR_MM - 1300  # a 0.3 m box top
+    hole_uv = project(K, X_WC, np.array([0.6, -0.6, 1.7]))
+    h0, w0 = np.round(hole_uv).astype(int)
+    depth_mm[w0 - 30 : w0 + 30, h0 - 30 : h0 + 30] = 0  # no depth at all there
+    tracks = np.array(
+        [
+            [1, *project(K, X_WC, head_W), 0.0, 0.0, 0.0],
+            [2, *box_uv, 0.0, 0.0, 0.0],
+            [3, *hole_uv, 0.0, 0.0, 0.0],
+        ]
+    )
+    reported = {}
+    for hits in (0, 2):
+        estimator = PositionEstimator(
+            K=K,
+            X_RC=X_WC,
+            head_radius=radius,
+            max_operators=3,
+            period=PERIOD,
+            head_shape_hits=hits,
+        )
+        memory, frames = estimator.initial_memory(), []
+        for _ in range(4):
+            estimates, states, memory = estimator.estimate_frame(tracks, depth_mm, memory)
+            frames.append(sorted(estimates[:, 0].astype(int).tolist()))
+            assert int(states.reshape(-1, STATE_SIZE)[:, 3].sum()) == len(frames[-1])
+        reported[hits] = frames
+    assert reported[0] == [[1, 2, 3]] * 4
+    assert reported[2] == [[], [1, 3], [1, 3], [1, 3]]
+    # The count is per live track: a track SORT no longer reports is forgotten.
+    _, _, memory = estimator.estimate_frame(tracks[:1], depth_mm, memory)
+    assert memory.head_shapes == {1: 2}
+    with pytest.raises(ValueError, match="head_shape_hits"):
+        PositionEstimator(
+            K=K,
+            X_RC=X_WC,
+            head_radius=radius,
+            max_operators=3,
+            period=PERIOD,
+            head_model="sphere",
+            head_shape_hits=1,
+        )

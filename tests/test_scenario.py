@@ -345,6 +345,11 @@ BAD_VALUES = {
         "perception_config.tracker.min_hits=0",
         "must be >= 1",
     ),
+    "tracker head shape hits": (
+        "{perception_config: {tracker: {head_shape_hits: -1}}}",
+        "perception_config.tracker.head_shape_hits=-1",
+        "must be >= 0",
+    ),
     "world tracker gating": (
         "{perception_config: {world_tracker: {gating: -1}}}",
         "perception_config.world_tracker.gating=-1.0",
