@@ -133,7 +133,8 @@ class PositionEstimator(WitnessFreeLeafSystem):
     ``depth_image_16u``: ImageDepth16U, millimetres, 0 = no depth.
     ``operator_states``: STATE_SIZE values per slot [x, y, height, present], frame R.
     ``estimates``: (M, 7) [track_id, x, y, height, predicted, u, v] per track, in input order
-    (including tracks that found no slot).
+    (including tracks that found no slot; with ``head_shape_hits``, only the tracks the
+    head-shape rule has let through).
     """
 
     def __init__(
