@@ -36,11 +36,11 @@ def _resolve_ours(url: str, source: str, field: str) -> pathlib.Path:
     return path
 
 
-def _validate_directives_file(url: str, source: str) -> None:
-    """A ``package://`` or ``file://`` URL (Drake's parser takes no plain path) that resolves
-    to a file of model directives. Other packages' URLs (Drake's own, fetched on demand) are
-    left to the parser."""
-    field = "directives_file"
+def _resolve_model_url(url: str, source: str, field: str) -> pathlib.Path | None:
+    """The file of a model or directives URL that Drake's parser will read: a ``package://``
+    or ``file://`` URL (it takes no plain path); ours and ``file://`` ones must exist and are
+    returned, another package's must be known to the package map (None: Drake's own, fetched
+    on demand, left to the parser)."""
     scheme, sep, rest = url.partition("://")
     if not sep or scheme not in ("package", "model", "file"):
         raise ScenarioError(
@@ -52,10 +52,19 @@ def _validate_directives_file(url: str, source: str) -> None:
         )
     package = rest.partition("/")[0]
     if scheme == "file" or package == PACKAGE_NAME:
-        _check_directives(_resolve_ours(url, source, field), url, source)
-    elif not _package_map().Contains(package):
+        return _resolve_ours(url, source, field)
+    if not _package_map().Contains(package):
         known = ", ".join(sorted(_package_map().GetPackageNames()))
         raise ScenarioError(source, field, url, f"names an unknown package (known: {known})")
+    return None
+
+
+def _validate_directives_file(url: str, source: str) -> None:
+    """``directives_file``: a URL (:func:`_resolve_model_url`) of a file of model directives
+    whose own files exist (:func:`_check_directives`)."""
+    path = _resolve_model_url(url, source, "directives_file")
+    if path is not None:
+        _check_directives(path, url, source)
 
 
 def _check_directives(
@@ -66,8 +75,8 @@ def _check_directives(
     field: str = "directives_file",
 ) -> None:
     """The file reads as model directives (its YAML), and the model files it adds, and the
-    directives files it includes, exist (ours and ``file://`` ones are resolved here; another
-    package's URL must name a known package)."""
+    directives files it includes, are URLs that resolve (:func:`_resolve_model_url`; included
+    directives are checked in turn)."""
     try:
         directives = LoadModelDirectives(str(path))
     except RuntimeError as e:
@@ -79,22 +88,10 @@ def _check_directives(
             entry = getattr(directive, kind)
             if entry is None:
                 continue
-            field = f"directives[{k}].{kind}.file"
-            scheme, sep, rest = entry.file.partition("://")
-            package = rest.partition("/")[0]
-            if not sep or scheme not in ("package", "model", "file"):
-                raise ScenarioError(
-                    str(path), field, entry.file, "must be a package:// or file:// URL"
-                )
-            if scheme == "file" or package == PACKAGE_NAME:
-                target = _resolve_ours(entry.file, str(path), field)
-                if kind == "add_directives" and target.resolve() not in seen:
-                    _check_directives(target, entry.file, str(path), seen, field)
-            elif not _package_map().Contains(package):
-                known = ", ".join(sorted(_package_map().GetPackageNames()))
-                raise ScenarioError(
-                    str(path), field, entry.file, f"names an unknown package (known: {known})"
-                )
+            entry_field = f"directives[{k}].{kind}.file"
+            target = _resolve_model_url(entry.file, str(path), entry_field)
+            if kind == "add_directives" and target is not None and target.resolve() not in seen:
+                _check_directives(target, entry.file, str(path), seen, entry_field)
 
 
 def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:

@@ -390,10 +390,14 @@ class PositionEstimator(WitnessFreeLeafSystem):
             depth_mm, tracks[:, 1:3], tracks[:, 5] > 0.5, previous
         )
         needed = self._head_shape_hits
-        head_shapes = {
-            int(i): min(memory.head_shapes.get(int(i), 0) + int(ok), needed)
-            for i, ok in zip(ids, shaped, strict=True)
-        }
+        head_shapes = (
+            {
+                int(i): min(memory.head_shapes.get(int(i), 0) + int(ok), needed)
+                for i, ok in zip(ids, shaped, strict=True)
+            }
+            if needed
+            else {}
+        )
         last_heights = {}
         for track_id, height, ok, before in zip(ids, heights, measured, previous, strict=True):
             if ok:
@@ -414,7 +418,7 @@ class PositionEstimator(WitnessFreeLeafSystem):
                 _, x, y, height = estimates[row_of[int(track_id)], :4]
                 operator_states[slot] = [x, y, height, 1.0]
         new_memory = EstimatorMemory(
-            slot_ids=slot_ids, last_heights=last_heights, head_shapes=head_shapes if needed else {}
+            slot_ids=slot_ids, last_heights=last_heights, head_shapes=head_shapes
         )
         return estimates, operator_states.reshape(-1), new_memory
 
