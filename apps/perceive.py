@@ -31,7 +31,12 @@ from barrierless.systems.head_suppression import suppress_duplicate_heads
 from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
 from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.robot_self_filter import RobotModelGeometry, points_on_robot
-from barrierless.systems.tracker import TrackerState, reported_tracks, sort_step
+from barrierless.systems.tracker import (
+    TrackerState,
+    continuation_thresholds,
+    reported_tracks,
+    sort_step,
+)
 from barrierless.zone_names import ZONE_NAMES, classify_distances
 
 STAGES = ("detector", "tracker", "estimator", "classifier")
@@ -106,20 +111,24 @@ class OfflineChain:
         self._p_RBase_xy = np.asarray(p_RBase_xy, dtype=float)
         self._ssm = ssm
         self._config = config
+        # With low-score continuation the detector runs down to tracker.continue_score.
+        threshold, self._start_score = continuation_thresholds(
+            config.detector.score_threshold, config.tracker
+        )
         if config.detector.kind == "geometric":
             self._raw_detect = GeometricHeadDetector(
-                K=self._K, X_WC=X_RC, score_threshold=config.detector.score_threshold
+                K=self._K, X_WC=X_RC, score_threshold=threshold
             ).detect
         elif config.detector.kind == "cnn_or_geometric":
             self._raw_detect = CombinedHeadDetector(
                 model=HeadDetectorModel.load(config.detector.weights),
                 K=self._K,
                 X_WC=X_RC,
-                score_threshold=config.detector.score_threshold,
+                score_threshold=threshold,
             ).detect
         else:
             model = HeadDetectorModel.load(config.detector.weights)
-            self._raw_detect = lambda depth: model.detect(depth, config.detector.score_threshold)
+            self._raw_detect = lambda depth: model.detect(depth, threshold)
         self._tracker_state = TrackerState()
         self._dt = 1.0 / camera.fps
         self._estimator = PositionEstimator(
@@ -155,7 +164,12 @@ class OfflineChain:
         separation = self._config.detector.min_head_separation
         if separation > 0:
             detections = suppress_duplicate_heads(
-                detections, depth_mm, self._K, self._X_RC, min_separation_m=separation
+                detections,
+                depth_mm,
+                self._K,
+                self._X_RC,
+                min_separation_m=separation,
+                start_score=self._start_score,
             )
         return detections
 
@@ -174,7 +188,11 @@ class OfflineChain:
             detections = self.detect(depth_mm, q_arm)
         t1 = time.perf_counter()
         self._tracker_state = sort_step(
-            self._tracker_state, detections, self._dt, self._config.tracker
+            self._tracker_state,
+            detections,
+            self._dt,
+            self._config.tracker,
+            start_score=self._start_score,
         )
         tracks = reported_tracks(self._tracker_state, self._config.tracker)
         t2 = time.perf_counter()

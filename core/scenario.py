@@ -381,6 +381,12 @@ class TrackerConfig:
     # stays so. A detection on a body, a box's flat top or an arm, never fits (the fused chain's
     # head-shape rule, in the one-camera chain). 0: off (every track SORT reports).
     head_shape_hits: int = 0
+    # Low-score continuation (ByteTrack's second association, Zhang et al. 2022): detections
+    # scoring at least this but under `detector.score_threshold` are matched, after the others,
+    # to reported tracks that found no detection, and never start a track. A person the
+    # detector scores lower as they stop or turn keeps a track fed by detections instead of
+    # coasting out after `max_age` frames. 0: off (the detector's threshold alone).
+    continue_score: float = 0.0
     # Largest distance between a track's prediction and a detection that may be matched, px.
     gating_px: float = 60.0
     # Kalman filter noise: measurement sigma (px) and acceleration sigma (px/s^2). The detector's

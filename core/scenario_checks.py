@@ -327,6 +327,14 @@ def validate_tracking(s: Scenario, source: str) -> None:
         t.head_shape_hits,
         "must be >= 0",
     )
+    threshold = config.detector.score_threshold
+    _require(
+        _finite(t.continue_score) and (t.continue_score == 0 or 0 < t.continue_score < threshold),
+        source,
+        f"{where}.continue_score",
+        t.continue_score,
+        f"must be 0 (off) or in (0, perception_config.detector.score_threshold={threshold!r})",
+    )
 
 
 def validate_world_tracker(s: Scenario, source: str) -> None:

@@ -128,10 +128,13 @@ def add_detection_stages(
     depth_input: str,
     exported: set[str],
     suffix: str = "",
+    start_score: float = 0.0,
 ):
     """Adds one camera's stages between its detector and the tracking: the robot self-filter
     (``robot_self_filter<suffix>``, unless ``detector.robot_margin`` is 0) and one head per
-    person (``one_head_per_person<suffix>``, unless ``detector.min_head_separation`` is 0).
+    person (``one_head_per_person<suffix>``, unless ``detector.min_head_separation`` is 0;
+    detections under ``start_score``, the SORT tracker's continuation-only ones, never
+    suppress the others).
 
     Both read the camera's exported depth input ``depth_input``; the filter reads the
     controller input ``ur3.position_measured``, exported here the first time (then in
@@ -160,7 +163,12 @@ def add_detection_stages(
     if config.min_head_separation > 0:
         one_head = builder.AddNamedSystem(
             f"one_head_per_person{suffix}",
-            OneHeadPerPerson(K=K, X_WC=X_WC, min_separation_m=config.min_head_separation),
+            OneHeadPerPerson(
+                K=K,
+                X_WC=X_WC,
+                min_separation_m=config.min_head_separation,
+                start_score=start_score,
+            ),
         )
         builder.Connect(detections, one_head.GetInputPort("detections"))
         builder.ConnectInput(depth_input, one_head.GetInputPort("depth_image_16u"))

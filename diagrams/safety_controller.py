@@ -68,7 +68,7 @@ from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.supervisor import ModeSupervisor
-from barrierless.systems.tracker import SortTracker
+from barrierless.systems.tracker import SortTracker, continuation_thresholds
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
 from barrierless.systems.zones import ZoneClassifier
 
@@ -182,7 +182,11 @@ def _add_rendered_perception(
     config = scenario.perception_config
     (camera,) = station_cameras(scenario)
     K, X_WC = model.camera_poses[camera.name]
-    threshold = config.detector.score_threshold
+    # With low-score continuation the detector runs down to tracker.continue_score and the
+    # tracker tells the full detections (score_threshold and above) from the others.
+    threshold, start_score = continuation_thresholds(
+        config.detector.score_threshold, config.tracker
+    )
     if config.detector.kind == "geometric":
         head_detector = GeometricHeadDetector(K=K, X_WC=X_WC, score_threshold=threshold)
     else:
@@ -208,11 +212,13 @@ def _add_rendered_perception(
         detections=detector.GetOutputPort("detections"),
         depth_input=depth_input,
         exported=exported,
+        start_score=start_score,
     )
     period = 1.0 / camera.fps
     offset = camera.capture_offset + config.processing_latency
     tracker = builder.AddNamedSystem(
-        "tracker", SortTracker(config=config.tracker, period=period, offset=offset)
+        "tracker",
+        SortTracker(config=config.tracker, period=period, offset=offset, start_score=start_score),
     )
     estimator = builder.AddNamedSystem(
         "position_estimator",

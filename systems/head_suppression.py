@@ -81,14 +81,20 @@ def detection_points(
 
 
 def one_head_per_person(
-    points_W: np.ndarray, *, min_separation_m: float = MIN_HEAD_BREADTH_M
+    points_W: np.ndarray,
+    *,
+    min_separation_m: float = MIN_HEAD_BREADTH_M,
+    low: np.ndarray | None = None,
 ) -> np.ndarray:
     """Which detections to keep: of points closer than ``min_separation_m`` horizontally, the
-    highest (ties: the first); points with nan are always kept and suppress nothing.
+    highest (ties: the first); points with nan are always kept and suppress nothing. Points
+    flagged in ``low`` (the tracker's continuation-only detections) come after all the others:
+    one never suppresses a full detection, however high it lies.
 
     Args:
         points_W: (M, 3) world points (z up) of the detections.
         min_separation_m: the least horizontal distance between two heads, m (> 0).
+        low: (M,) bool, or None (none is low).
 
     Returns:
         (M,) bool mask of the detections kept.
@@ -99,7 +105,10 @@ def one_head_per_person(
     keep = np.ones(len(points_W), dtype=bool)
     placed = np.flatnonzero(np.isfinite(points_W).all(axis=1))
     kept: list[int] = []
-    for i in placed[np.argsort(-points_W[placed, 2], kind="stable")]:
+    rank = -points_W[placed, 2]
+    if low is not None:
+        rank = np.where(np.asarray(low, dtype=bool)[placed], rank + 1e9, rank)
+    for i in placed[np.argsort(rank, kind="stable")]:
         if kept:
             gaps = np.hypot(*(points_W[kept, :2] - points_W[i, :2]).T)
             if gaps.min() < min_separation_m:
@@ -116,13 +125,19 @@ def suppress_duplicate_heads(
     X_WC: RigidTransform | np.ndarray,
     *,
     min_separation_m: float = MIN_HEAD_BREADTH_M,
+    start_score: float = 0.0,
 ) -> np.ndarray:
-    """The detections of one frame with one head per person (order kept)."""
+    """The detections of one frame with one head per person (order kept); those scoring
+    under ``start_score`` (continuation-only, see :func:`one_head_per_person`) never
+    suppress the others."""
     detections = np.asarray(detections, dtype=float).reshape(-1, 3)
     if len(detections) < 2:
         return detections
     points = detection_points(detections, depth_mm, K, X_WC)
-    return detections[one_head_per_person(points, min_separation_m=min_separation_m)]
+    keep = one_head_per_person(
+        points, min_separation_m=min_separation_m, low=detections[:, 2] < start_score
+    )
+    return detections[keep]
 
 
 class OneHeadPerPerson(WitnessFreeLeafSystem):
@@ -143,6 +158,8 @@ class OneHeadPerPerson(WitnessFreeLeafSystem):
         K: (3, 3) depth camera intrinsics.
         X_WC: the depth camera's pose (z up, floor at z = 0).
         min_separation_m: the least horizontal distance between two heads, m.
+        start_score: detections scoring under this are continuation-only and never
+            suppress the others (0: none is).
     """
 
     def __init__(
@@ -151,10 +168,12 @@ class OneHeadPerPerson(WitnessFreeLeafSystem):
         K: np.ndarray,
         X_WC: RigidTransform,
         min_separation_m: float = MIN_HEAD_BREADTH_M,
+        start_score: float = 0.0,
     ):
         super().__init__()
         if not min_separation_m > 0:
             raise ValueError(f"min_separation_m={min_separation_m!r} must be > 0")
+        self._start_score = float(start_score)
         self._K = check_intrinsics(K)
         self._X_WC = RigidTransform(X_WC)
         self._min_separation_m = float(min_separation_m)
@@ -179,6 +198,11 @@ class OneHeadPerPerson(WitnessFreeLeafSystem):
         depth = np.asarray(self._image_port.Eval(context).data)[:, :, 0]
         output.set_value(
             suppress_duplicate_heads(
-                detections, depth, self._K, self._X_WC, min_separation_m=self._min_separation_m
+                detections,
+                depth,
+                self._K,
+                self._X_WC,
+                min_separation_m=self._min_separation_m,
+                start_score=self._start_score,
             )
         )

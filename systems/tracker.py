@@ -29,8 +29,14 @@ Conventions, all in image pixels (u right, v down, pixel centres at integer coor
   a 1st percentile of -6.2 px (2 cm behind the person), the detection's -1.5 px, and its mean
   error 1.25 px against the detection's 0.79 px. A lag puts an approaching person farther from
   the robot than they are, the unsafe side, so the filter serves association and coasting only.
-- Detection scores are not used for association (the detector already dropped low scores); the
-  last matched score is kept on the track.
+- Detection scores are not used for association distances; the last matched score is kept on
+  the track. With ``start_score`` (the detector's ``score_threshold``) and a detector run down to
+  ``continue_score``, a frame's detections are split as in ByteTrack (Zhang et al. 2022): those
+  scoring at least ``start_score`` are associated first, with every track, and start tracks;
+  the rest are then associated, with the same gate, to the *reported* tracks still unmatched,
+  and never start a track (a tentative track, perhaps on a shoulder or a box, is not fed by
+  them). A person whom the detector scores lower while they stop, turn or hold something
+  keeps a track fed by detections instead of coasting out after ``max_age`` frames.
 """
 
 from __future__ import annotations
@@ -107,10 +113,21 @@ def validate_tracker_config(config: TrackerConfig) -> None:
         raise ValueError(f"min_hits={config.min_hits!r} must be >= 1")
     if not config.head_shape_hits >= 0:
         raise ValueError(f"head_shape_hits={config.head_shape_hits!r} must be >= 0")
+    if not 0 <= config.continue_score < 1:
+        raise ValueError(f"continue_score={config.continue_score!r} must be in [0, 1)")
     for name in ("gating_px", "measurement_sigma_px", "acceleration_sigma_px"):
         value = getattr(config, name)
         if not value > 0:
             raise ValueError(f"{name}={value!r} must be > 0")
+
+
+def continuation_thresholds(score_threshold: float, config: TrackerConfig) -> tuple[float, float]:
+    """(the score the detector runs down to, the tracker's ``start_score``) for a detector
+    threshold and the tracker settings: ``(continue_score, score_threshold)`` with low-score
+    continuation on, ``(score_threshold, 0)`` with it off."""
+    if config.continue_score > 0:
+        return float(config.continue_score), float(score_threshold)
+    return float(score_threshold), 0.0
 
 
 @functools.lru_cache(maxsize=64)
@@ -172,7 +189,12 @@ def associate(
 
 
 def sort_step(
-    state: TrackerState, detections: np.ndarray, dt: float, config: TrackerConfig
+    state: TrackerState,
+    detections: np.ndarray,
+    dt: float,
+    config: TrackerConfig,
+    *,
+    start_score: float = 0.0,
 ) -> TrackerState:
     """One SORT frame: predict, associate, update, create, delete.
 
@@ -181,6 +203,8 @@ def sort_step(
         detections: (K, 3) [u, v, score] of this frame, K >= 0.
         dt: time since the previous frame, s.
         config: the tracker settings.
+        start_score: detections scoring under this only continue reported tracks (the
+            module docstring's low-score continuation); 0: every detection is a full one.
 
     Returns:
         A new TrackerState; the input state and its arrays are left untouched.
@@ -208,7 +232,23 @@ def sort_step(
         )
 
     predicted_uv = np.array([t.mean[:2] for t in predicted]).reshape(-1, 2)
-    matches = associate(predicted_uv, detections[:, :2], config.gating_px)
+    full = np.flatnonzero(detections[:, 2] >= start_score)
+    matches = [
+        (i, int(full[k]))
+        for i, k in associate(predicted_uv, detections[full, :2], config.gating_px)
+    ]
+    low = np.flatnonzero(detections[:, 2] < start_score)
+    if len(low):
+        matched_tracks = {i for i, _ in matches}
+        waiting = [
+            i
+            for i, t in enumerate(predicted)
+            if i not in matched_tracks and t.hits >= config.min_hits
+        ]
+        matches += [
+            (waiting[j], int(low[k]))
+            for j, k in associate(predicted_uv[waiting], detections[low, :2], config.gating_px)
+        ]
 
     tracks = list(predicted)
     matched_detections = set()
@@ -231,7 +271,7 @@ def sort_step(
     initial_covariance = np.diag(
         [position_variance, position_variance, velocity_variance, velocity_variance]
     )
-    for k in range(len(detections)):
+    for k in full:
         if k in matched_detections:
             continue
         tracks.append(
@@ -289,13 +329,22 @@ class SortTracker(WitnessFreeLeafSystem):
     [track_id, u, v, du, dv, predicted] of the confirmed tracks.
     """
 
-    def __init__(self, *, config: TrackerConfig, period: float, offset: float = 0.0):
+    def __init__(
+        self,
+        *,
+        config: TrackerConfig,
+        period: float,
+        offset: float = 0.0,
+        start_score: float = 0.0,
+    ):
         """Builds the tracker.
 
         Args:
             config: the tracker settings (Scenario.perception_config.tracker).
             period: frame period, s (the detector's rate).
             offset: time of the first update, s.
+            start_score: see :func:`sort_step` (the detector's ``score_threshold`` when it
+                runs down to ``config.continue_score``; 0: every detection is a full one).
 
         Raises:
             ValueError: a setting out of range.
@@ -306,8 +355,11 @@ class SortTracker(WitnessFreeLeafSystem):
             raise ValueError(f"period={period!r} must be > 0")
         if not offset >= 0:
             raise ValueError(f"offset={offset!r} must be >= 0")
+        if not 0 <= start_score <= 1:
+            raise ValueError(f"start_score={start_score!r} must be in [0, 1]")
         self._config = dataclasses.replace(config)
         self._period = float(period)
+        self._start_score = float(start_score)
         self._detections_port = self.DeclareAbstractInputPort(
             "detections", AbstractValue.Make(np.zeros((0, 3)))
         )
@@ -342,7 +394,9 @@ class SortTracker(WitnessFreeLeafSystem):
         detections = self._detections_port.Eval(context)
         previous = context.get_abstract_state(self._state_index).get_value()
         state.get_mutable_abstract_state(self._state_index).set_value(
-            sort_step(previous, detections, self._period, self._config)
+            sort_step(
+                previous, detections, self._period, self._config, start_score=self._start_score
+            )
         )
 
     def _CalcTracks(self, context: Context, output: AbstractValue) -> None:

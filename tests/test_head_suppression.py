@@ -56,6 +56,20 @@ def test_the_highest_of_close_points_is_kept():
     assert one_head_per_person(np.zeros((0, 3))).shape == (0,)
 
 
+def test_a_low_score_detection_never_suppresses_a_full_one():
+    # A hand 6 cm from a head and 10 cm above it, scored under the detector's threshold (a
+    # continuation-only detection): the head stays, the hand goes.
+    points = np.array([[0.06, 0.0, 1.85], [0.0, 0.0, 1.75]])
+    assert one_head_per_person(points).tolist() == [True, False]
+    assert one_head_per_person(points, low=np.array([True, False])).tolist() == [False, True]
+    # Two low ones: the higher stays, as between full ones.
+    assert one_head_per_person(points, low=np.array([True, True])).tolist() == [True, False]
+    detections = _detections(points, scores=[0.3, 0.9])
+    depth = _frame([(0.06, 0.0, 1.85, 0.05), (0.0, 0.0, 1.75, 0.05)])
+    kept = suppress_duplicate_heads(detections, depth, K, X_WC, start_score=0.5)
+    np.testing.assert_array_equal(kept, detections[1:])
+
+
 def test_detection_points_read_the_depth_at_the_pixel():
     depth = _frame([(0.3, -0.2, 1.80, 0.08)])
     detections = _detections([[0.3, -0.2, 1.80], [1.0, 0.5, 0.0]])

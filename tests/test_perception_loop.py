@@ -10,7 +10,7 @@ import pytest
 from pydrake.common.yaml import yaml_dump_typed
 
 from barrierless.diagrams.simulate import simulate
-from barrierless.scenario import default_camera
+from barrierless.scenario import default_camera, scenario_ssm
 from barrierless.scenario_loading import load_scenario
 from barrierless.systems.zones import Zone
 from barrierless.verification.metrics import summarize
@@ -167,3 +167,51 @@ def test_perceive_bad_camera_file(tmp_path):
         text=True,
     )
     assert run.returncode == 2 and "camera.yaml" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_perceive_continues_a_track_on_low_scores(recorded_frames, tmp_path, monkeypatch):
+    """`perceive` with tracker.continue_score: the detector runs down to it and a reported track
+    is fed by detections under the detector's threshold; without it the track coasts out."""
+    import dataclasses
+
+    from barrierless.apps import perceive
+    from barrierless.scenario import TrackerConfig
+    from barrierless.systems.head_detector import HeadDetectorModel
+
+    folder, camera_file, capture_times = recorded_frames
+    real = HeadDetectorModel.load("package://barrierless/head_detector.pt")
+    asked = []
+
+    class Fading:
+        """The real detections, scored 0.9 for three frames and 0.35 after."""
+
+        def detect(self, depth, threshold):
+            asked.append(threshold)
+            found = real.detect(depth, 0.2)[:1].copy()
+            found[:, 2] = 0.9 if len(asked) <= 3 else 0.35
+            return found[found[:, 2] >= threshold]
+
+    monkeypatch.setattr(perceive.HeadDetectorModel, "load", staticmethod(lambda *a, **k: Fading()))
+    scenario = load_scenario("one_camera")
+    rows = {}
+    for name, continue_score in (("off", 0.0), ("on", 0.25)):
+        asked.clear()
+        config = dataclasses.replace(
+            scenario.perception_config,
+            tracker=TrackerConfig(max_age=3, continue_score=continue_score),
+        )
+        summary = perceive.perceive_folder(
+            frames_dir=folder,
+            camera_file=camera_file,
+            out_dir=tmp_path / name,
+            ssm=scenario_ssm(scenario),
+            config=config,
+            progress=False,
+        )
+        assert set(asked) == {0.25 if continue_score else 0.5}
+        with open(summary["tracks_csv"]) as f:
+            rows[name] = [(int(r["frame"]), r["predicted"]) for r in csv.DictReader(f)]
+    n = len(capture_times)
+    # Reported from the second frame; fed by detections to the end only with continuation.
+    assert rows["on"] == [(k, "0") for k in range(1, n)]
+    assert rows["off"] == [(1, "0"), (2, "0"), (3, "1"), (4, "1"), (5, "1")]

@@ -350,6 +350,16 @@ BAD_VALUES = {
         "perception_config.tracker.head_shape_hits=-1",
         "must be >= 0",
     ),
+    "tracker continue score at the threshold": (
+        "{perception_config: {tracker: {continue_score: 0.5}}}",
+        "perception_config.tracker.continue_score=0.5",
+        "must be 0 (off) or in (0, perception_config.detector.score_threshold=0.5)",
+    ),
+    "tracker continue score negative": (
+        "{perception_config: {tracker: {continue_score: -0.1}}}",
+        "perception_config.tracker.continue_score=-0.1",
+        "must be 0 (off)",
+    ),
     "world tracker gating": (
         "{perception_config: {world_tracker: {gating: -1}}}",
         "perception_config.world_tracker.gating=-1.0",

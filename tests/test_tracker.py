@@ -1,5 +1,5 @@
 """SORT tracker: identities through a crossing and missed frames, deletion, min_hits, gating,
-and the Drake system against the pure-numpy core."""
+low-score continuation, and the Drake system against the pure-numpy core."""
 
 import numpy as np
 import pytest
@@ -10,6 +10,7 @@ from barrierless.systems.tracker import (
     SortTracker,
     TrackerState,
     associate,
+    continuation_thresholds,
     reported_tracks,
     sort_step,
 )
@@ -143,6 +144,69 @@ def test_min_hits_delays_reporting():
     assert [len(r) for r in reports] == [0, 0]
 
 
+def _run_low(frames, config, start_score):
+    state = TrackerState()
+    reports = []
+    for detections in frames:
+        state = sort_step(state, detections, PERIOD, config, start_score=start_score)
+        reports.append(reported_tracks(state, config))
+    return state, reports
+
+
+def test_low_scores_keep_a_reported_track_fed_past_max_age():
+    config = TrackerConfig(max_age=3, min_hits=2, continue_score=0.25)
+    walking = [np.array([[100.0 + SPEED_PX * k, 100.0, 0.8]]) for k in range(4)]
+    # The person stops; the detector scores them 0.3-0.45 for twice max_age frames.
+    standing = [np.array([[164.0, 100.0, 0.3 + 0.02 * (k % 8)]]) for k in range(8)]
+    frames = walking + standing
+    _, off = _run_low(frames, config, start_score=0.0)  # every detection a full one
+    _, cut = _run(
+        [f[f[:, 2] >= 0.5] if len(f) else f for f in frames], config
+    )  # the detector's threshold alone
+    _, on = _run_low(frames, config, start_score=0.5)
+    assert [r[:, 0].tolist() for r in on] == [[]] + [[0.0]] * 11
+    assert all(r[0, 5] == 0.0 for r in on[1:])  # fed by detections, not coasting
+    np.testing.assert_array_equal(on[-1][0, 1:3], [164.0, 100.0])
+    assert [len(r) for r in cut] == [0, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0]  # coasted out
+    assert [r[:, 0].tolist() for r in off] == [r[:, 0].tolist() for r in on]
+
+
+def test_low_scores_never_start_or_confirm_a_track():
+    config = TrackerConfig(min_hits=2, continue_score=0.25)
+    low = [np.array([[300.0, 200.0, 0.4]])] * 5
+    state, reports = _run_low(low, config, start_score=0.5)
+    assert state.tracks == [] and all(len(r) == 0 for r in reports)
+    # A tentative track (one full hit) is not confirmed by low-score detections.
+    frames = [np.array([[300.0, 200.0, 0.9]])] + low
+    state, reports = _run_low(frames, config, start_score=0.5)
+    assert all(len(r) == 0 for r in reports)
+    assert [t.hits for t in state.tracks] == [1] and state.tracks[0].time_since_update == 5
+
+
+def test_a_full_detection_is_matched_before_a_low_one():
+    config = TrackerConfig(min_hits=1, continue_score=0.25)
+    state, _ = _run_low([np.array([[100.0, 100.0, 0.9]])] * 3, config, start_score=0.5)
+    # A low one nearer the track and a full one within the gate: the full one feeds it.
+    frame = np.array([[101.0, 100.0, 0.3], [130.0, 100.0, 0.7]])
+    state = sort_step(state, frame, PERIOD, config, start_score=0.5)
+    assert [(t.id, t.score) for t in state.tracks] == [(0, 0.7)]
+    # Two tracks, one full detection: the unmatched one takes the low one.
+    state, _ = _run_low(
+        [np.array([[100.0, 100.0, 0.9], [400.0, 100.0, 0.9]])] * 3, config, start_score=0.5
+    )
+    frame = np.array([[100.0, 100.0, 0.9], [402.0, 100.0, 0.3]])
+    state = sort_step(state, frame, PERIOD, config, start_score=0.5)
+    assert [(t.id, t.time_since_update, t.score) for t in state.tracks] == [
+        (0, 0, 0.9),
+        (1, 0, 0.3),
+    ]
+
+
+def test_continuation_thresholds():
+    assert continuation_thresholds(0.5, TrackerConfig()) == (0.5, 0.0)
+    assert continuation_thresholds(0.5, TrackerConfig(continue_score=0.25)) == (0.25, 0.5)
+
+
 def test_gating_prevents_far_match():
     config = TrackerConfig(gating_px=60.0)
     static = [np.array([[100.0, 100.0, 1.0]])] * 5
@@ -173,6 +237,10 @@ def test_bad_arguments_raise():
         SortTracker(config=TrackerConfig(min_hits=0), period=PERIOD)
     with pytest.raises(ValueError, match="period=-1"):
         SortTracker(config=TrackerConfig(), period=-1)
+    with pytest.raises(ValueError, match="continue_score=1.5"):
+        SortTracker(config=TrackerConfig(continue_score=1.5), period=PERIOD)
+    with pytest.raises(ValueError, match="start_score=2"):
+        SortTracker(config=TrackerConfig(), period=PERIOD, start_score=2)
 
 
 def test_system_in_simulator_reproduces_sort_step_and_clones_are_independent():

@@ -119,6 +119,9 @@ class PerceptionProbe(WitnessFreeLeafSystem):
         self._p_WBase_xy = np.asarray(p_WBase_xy)
         ssm = scenario_ssm(scenario)
         self._S_a, self._S_b = ssm.S_a_m, ssm.S_b_m
+        # The detector's detections: with the tracker's low-score continuation the chain
+        # passes on lower ones too, which only feed tracks (not a detector figure).
+        self._score_threshold = scenario.perception_config.detector.score_threshold
         self._true_port = self.DeclareVectorInputPort("true_states", STATE_SIZE * self._n)
         self._label_port = self.DeclareAbstractInputPort(
             "label_image", AbstractValue.Make(ImageLabel16I())
@@ -141,6 +144,7 @@ class PerceptionProbe(WitnessFreeLeafSystem):
         d_true = np.linalg.norm(states[:, 0:2] - self._p_WBase_xy, axis=1)
         estimates = np.asarray(self._est_port.Eval(context)).reshape(-1, 7)
         d_est = np.linalg.norm(estimates[:, 1:3] - self._p_WBase_xy, axis=1)
+        detections = np.asarray(self._det_port.Eval(context)).reshape(-1, 3)
         self.records.append(
             FrameRecord(
                 time=context.get_time(),
@@ -150,7 +154,7 @@ class PerceptionProbe(WitnessFreeLeafSystem):
                 true_uv=uv,
                 visible_fraction=np.minimum(visible, 1.0),
                 radius_px=radius_px,
-                detections=np.asarray(self._det_port.Eval(context)).reshape(-1, 3).copy(),
+                detections=detections[detections[:, 2] >= self._score_threshold].copy(),
                 track_ids=estimates[:, 0].astype(int),
                 track_xy=estimates[:, 1:3].copy(),
                 track_zone=_zone_names(d_est, self._S_a, self._S_b),
