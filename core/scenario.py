@@ -385,8 +385,10 @@ class TrackerConfig:
     # scoring at least this but under `detector.score_threshold` are matched, after the others,
     # to reported tracks that found no detection, and never start a track. A person the
     # detector scores lower as they stop or turn keeps a track fed by detections instead of
-    # coasting out after `max_age` frames. 0: off (the detector's threshold alone).
-    continue_score: float = 0.0
+    # coasting out after `max_age` frames. 0: off (the detector's threshold alone). The
+    # one-camera chain only (the fused chain holds interior tracks instead). Must lie below
+    # `detector.score_threshold`.
+    continue_score: float = 0.25
     # Largest distance between a track's prediction and a detection that may be matched, px.
     gating_px: float = 60.0
     # Kalman filter noise: measurement sigma (px) and acceleration sigma (px/s^2). The detector's

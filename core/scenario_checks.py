@@ -333,7 +333,8 @@ def validate_tracking(s: Scenario, source: str) -> None:
         source,
         f"{where}.continue_score",
         t.continue_score,
-        f"must be 0 (off) or in (0, perception_config.detector.score_threshold={threshold!r})",
+        f"must be 0 (off) or in (0, perception_config.detector.score_threshold={threshold!r}): "
+        "set it below the detector's threshold, or to 0",
     )
 
 

@@ -7,7 +7,8 @@ yellow). SORT in the image (fusion "auto") drops him after max_age frames: nobod
 the arm would resume beside him. The world tracker (fusion "world") holds him in red.
 
 The same with an occluder: a tall screen between the camera and the walker hides him inside
-the protective area, and the coverage check sees that shadow as blind.
+the protective area, and the coverage check sees that shadow as blind (SORT with low-score
+continuation, the default, keeps a track on the sliver of him that still shows).
 """
 
 import numpy as np
@@ -123,17 +124,28 @@ operators:
 
 
 def test_a_person_hidden_by_an_occluder_is_held_until_the_timeout():
-    def run(fusion, duration):
+    def run(fusion, duration, tracker="{}"):
         return simulate(
             scenario=load_scenario(
                 scenario_text=BEHIND_A_SCREEN
-                + f"perception_config: {{fusion: {fusion}}}\nduration: {duration}"
+                + f"perception_config: {{fusion: {fusion}, tracker: {tracker}}}\n"
+                + f"duration: {duration}"
             )
         )
 
-    sort = run("auto", 1.8)
+    # SORT without low-score continuation loses him behind the screen.
+    sort = run("auto", 1.8, tracker="{continue_score: 0}")
     k = _gone(sort)
     assert sort.times[k] < 1.4 and all(_true_zone(sort, j) == 1 for j in range(k, len(sort.times)))
+    # With it (the default) the detector's low scores on what still shows of him beside the
+    # screen keep his track, in his true zone, within 0.25 m of him, to the end.
+    kept = run("auto", 1.8)
+    late = kept.times > 1.2
+    assert np.all(kept.zones[late, 0] == int(Zone.YELLOW))
+    offset = np.linalg.norm(
+        kept.seen_states[late, 0, :2] - kept.operator_states[late, 0, :2], axis=1
+    )
+    assert offset.max() < 0.25
     world = run("world", 3.2)
     # SORT reported him max_age frames past his last detection: he was lost at about t_lost.
     config = world.scenario.perception_config

@@ -355,6 +355,11 @@ BAD_VALUES = {
         "perception_config.tracker.continue_score=0.5",
         "must be 0 (off) or in (0, perception_config.detector.score_threshold=0.5)",
     ),
+    "detector threshold under the default continue score": (
+        "{perception_config: {detector: {score_threshold: 0.2}}}",
+        "perception_config.tracker.continue_score=0.25",
+        "set it below the detector's threshold, or to 0",
+    ),
     "tracker continue score negative": (
         "{perception_config: {tracker: {continue_score: -0.1}}}",
         "perception_config.tracker.continue_score=-0.1",

@@ -203,8 +203,9 @@ def test_a_full_detection_is_matched_before_a_low_one():
 
 
 def test_continuation_thresholds():
-    assert continuation_thresholds(0.5, TrackerConfig()) == (0.5, 0.0)
+    assert continuation_thresholds(0.5, TrackerConfig(continue_score=0.0)) == (0.5, 0.0)
     assert continuation_thresholds(0.5, TrackerConfig(continue_score=0.25)) == (0.25, 0.5)
+    assert TrackerConfig().continue_score == 0.25  # on by default (README: measured)
 
 
 def test_gating_prevents_far_match():
