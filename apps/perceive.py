@@ -125,6 +125,7 @@ class OfflineChain:
                 K=self._K,
                 X_WC=X_RC,
                 score_threshold=threshold,
+                start_score=self._start_score,
             ).detect
         else:
             model = HeadDetectorModel.load(config.detector.weights)
@@ -159,7 +160,8 @@ class OfflineChain:
                 self._robot,
                 margin_m=self._config.detector.robot_margin,
             )
-            self.dropped_on_robot += int(on_robot.sum())
+            # Counted as before continuation: the detections at the detector's threshold.
+            self.dropped_on_robot += int((on_robot & (detections[:, 2] >= self._start_score)).sum())
             detections = detections[~on_robot]
         separation = self._config.detector.min_head_separation
         if separation > 0:

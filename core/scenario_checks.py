@@ -16,6 +16,7 @@ from barrierless.scenario import (
     Scenario,
     ScenarioError,
     default_camera,
+    scene_cameras,
 )
 
 # The models folder: beside core/ in the repository (and an editable install), inside the
@@ -327,7 +328,18 @@ def validate_tracking(s: Scenario, source: str) -> None:
         t.head_shape_hits,
         "must be >= 0",
     )
+    # The continuation is the one-camera SORT chain's: with several cameras (or fusion: world)
+    # the fused chain does not read it, and it is not held to the detector's threshold.
     threshold = config.detector.score_threshold
+    if len(scene_cameras(s)) > 1 or config.fusion == "world":
+        _require(
+            _finite(t.continue_score) and 0 <= t.continue_score < 1,
+            source,
+            f"{where}.continue_score",
+            t.continue_score,
+            "must be in [0, 1) (0: off)",
+        )
+        return
     _require(
         _finite(t.continue_score) and (t.continue_score == 0 or 0 < t.continue_score < threshold),
         source,

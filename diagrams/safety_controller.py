@@ -197,7 +197,7 @@ def _add_rendered_perception(
         model = HeadDetectorModel.load(config.detector.weights)
         if config.detector.kind == "cnn_or_geometric":
             head_detector = CombinedHeadDetector(
-                model=model, K=K, X_WC=X_WC, score_threshold=threshold
+                model=model, K=K, X_WC=X_WC, score_threshold=threshold, start_score=start_score
             )
         else:
             head_detector = HeadDetector(model=model, score_threshold=threshold)

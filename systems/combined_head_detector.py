@@ -40,6 +40,24 @@ def union_of_detections(first: np.ndarray, second: np.ndarray, tolerance_px: flo
     return np.vstack([first, second[gaps > tolerance_px]])
 
 
+def union_full_first(
+    first: np.ndarray, second: np.ndarray, tolerance_px: float, start_score: float
+) -> np.ndarray:
+    """:func:`union_of_detections` of the rows scoring at least ``start_score`` (the full
+    detections of the SORT tracker's low-score continuation), then those scoring lower, either
+    detector's, each only farther than ``tolerance_px`` from every row before it: a low score of
+    ``first`` never hides a full one of ``second`` on the same head. ``start_score`` 0: the
+    plain union."""
+    if start_score <= 0:
+        return union_of_detections(first, second, tolerance_px)
+    first = np.asarray(first, dtype=float).reshape(-1, 3)
+    second = np.asarray(second, dtype=float).reshape(-1, 3)
+    high_1, high_2 = first[:, 2] >= start_score, second[:, 2] >= start_score
+    full = union_of_detections(first[high_1], second[high_2], tolerance_px)
+    low = union_of_detections(first[~high_1], second[~high_2], tolerance_px)
+    return union_of_detections(full, low, tolerance_px)
+
+
 class CombinedHeadDetector(WitnessFreeLeafSystem):
     """Detects heads with the CNN and with the geometric baseline and reports both
     (:func:`union_of_detections`; the CNN's first).
@@ -62,6 +80,11 @@ class CombinedHeadDetector(WitnessFreeLeafSystem):
         tolerance_px: a baseline detection closer than this to a CNN one is the same head
             (16 px: half the radius of a 0.11 m head 1.8 m from a 525 px camera; one head per
             person, after the detector, merges what lies farther apart on one head).
+        start_score: with the SORT tracker's low-score continuation (``score_threshold`` is
+            then its ``continue_score``), the detector's own threshold: the union of both
+            detectors' detections at or above it comes first, and a lower one of either is
+            added only farther than ``tolerance_px`` from all of those (a CNN score of 0.3
+            never hides the baseline's 0.9 on the same head). 0: no such split.
     """
 
     def __init__(
@@ -72,6 +95,7 @@ class CombinedHeadDetector(WitnessFreeLeafSystem):
         X_WC: RigidTransform,
         score_threshold: float,
         tolerance_px: float = 16.0,
+        start_score: float = 0.0,
     ):
         super().__init__()
         if not tolerance_px > 0:
@@ -80,6 +104,7 @@ class CombinedHeadDetector(WitnessFreeLeafSystem):
         self._geometric = GeometricHeadDetector(K=K, X_WC=X_WC, score_threshold=score_threshold)
         self._score_threshold = float(score_threshold)
         self._tolerance_px = float(tolerance_px)
+        self._start_score = float(start_score)
         self._image_port = self.DeclareAbstractInputPort(
             "depth_image_16u", AbstractValue.Make(ImageDepth16U())
         )
@@ -91,11 +116,12 @@ class CombinedHeadDetector(WitnessFreeLeafSystem):
         )
 
     def detect(self, depth_mm: np.ndarray) -> np.ndarray:
-        """The union of both detectors' detections of one frame."""
-        return union_of_detections(
+        """The union of both detectors' detections of one frame (see ``start_score``)."""
+        return union_full_first(
             self._model.detect(depth_mm, self._score_threshold),
             self._geometric.detect(depth_mm),
             self._tolerance_px,
+            self._start_score,
         )
 
     def _CalcDetections(self, context, output):

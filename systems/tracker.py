@@ -124,8 +124,9 @@ def validate_tracker_config(config: TrackerConfig) -> None:
 def continuation_thresholds(score_threshold: float, config: TrackerConfig) -> tuple[float, float]:
     """(the score the detector runs down to, the tracker's ``start_score``) for a detector
     threshold and the tracker settings: ``(continue_score, score_threshold)`` with low-score
-    continuation on, ``(score_threshold, 0)`` with it off."""
-    if config.continue_score > 0:
+    continuation on, ``(score_threshold, 0)`` with it off (``continue_score`` 0, or not below
+    ``score_threshold``, which a validated scenario refuses for the one-camera chain)."""
+    if 0 < config.continue_score < score_threshold:
         return float(config.continue_score), float(score_threshold)
     return float(score_threshold), 0.0
 
@@ -232,12 +233,16 @@ def sort_step(
         )
 
     predicted_uv = np.array([t.mean[:2] for t in predicted]).reshape(-1, 2)
-    full = np.flatnonzero(detections[:, 2] >= start_score)
+    full = (
+        np.flatnonzero(detections[:, 2] >= start_score)
+        if start_score > 0
+        else np.arange(len(detections))
+    )
     matches = [
         (i, int(full[k]))
         for i, k in associate(predicted_uv, detections[full, :2], config.gating_px)
     ]
-    low = np.flatnonzero(detections[:, 2] < start_score)
+    low = np.flatnonzero(detections[:, 2] < start_score) if start_score > 0 else full[:0]
     if len(low):
         matched_tracks = {i for i, _ in matches}
         waiting = [

@@ -7,7 +7,11 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.scenario import DepthNoise
-from barrierless.systems.combined_head_detector import CombinedHeadDetector, union_of_detections
+from barrierless.systems.combined_head_detector import (
+    CombinedHeadDetector,
+    union_full_first,
+    union_of_detections,
+)
 from barrierless.systems.depth_noise import apply_kinect_noise
 from barrierless.systems.pinhole import project_points
 
@@ -24,6 +28,20 @@ def test_the_union_adds_only_what_the_first_did_not_find():
     np.testing.assert_array_equal(union_of_detections(cnn, np.zeros((0, 3)), 16.0), cnn)
     with pytest.raises(ValueError, match="tolerance_px=0"):
         union_of_detections(cnn, geometric, 0)
+
+
+def test_with_continuation_a_low_score_never_hides_a_full_one():
+    cnn = np.array([[100.0, 100.0, 0.3], [300.0, 200.0, 0.7], [500.0, 50.0, 0.28]])
+    geometric = np.array([[105.0, 100.0, 0.9], [302.0, 201.0, 0.4], [40.0, 40.0, 0.3]])
+    union = union_full_first(cnn, geometric, 16.0, start_score=0.5)
+    # Full ones first (the CNN's 0.7, the baseline's 0.9), then the low ones far from them.
+    np.testing.assert_array_equal(
+        union, np.vstack([cnn[[1]], geometric[[0]], cnn[[2]], geometric[[2]]])
+    )
+    # Without the split the CNN's 0.3 would have hidden the baseline's 0.9 on the same head.
+    plain = union_of_detections(cnn, geometric, 16.0)
+    assert not np.any(plain[:, 2] == 0.9)
+    np.testing.assert_array_equal(union_full_first(cnn, geometric, 16.0, 0.0), plain)
 
 
 class _BlindCnn:

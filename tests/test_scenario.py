@@ -351,19 +351,24 @@ BAD_VALUES = {
         "must be >= 0",
     ),
     "tracker continue score at the threshold": (
-        "{perception_config: {tracker: {continue_score: 0.5}}}",
+        "{cameras: [], perception_config: {tracker: {continue_score: 0.5}}}",
         "perception_config.tracker.continue_score=0.5",
         "must be 0 (off) or in (0, perception_config.detector.score_threshold=0.5)",
     ),
     "detector threshold under the default continue score": (
-        "{perception_config: {detector: {score_threshold: 0.2}}}",
+        "{cameras: [], perception_config: {detector: {score_threshold: 0.2}}}",
         "perception_config.tracker.continue_score=0.25",
         "set it below the detector's threshold, or to 0",
     ),
     "tracker continue score negative": (
-        "{perception_config: {tracker: {continue_score: -0.1}}}",
+        "{cameras: [], perception_config: {tracker: {continue_score: -0.1}}}",
         "perception_config.tracker.continue_score=-0.1",
         "must be 0 (off)",
+    ),
+    "tracker continue score of the fused cell": (
+        "{perception_config: {tracker: {continue_score: 1.5}}}",
+        "perception_config.tracker.continue_score=1.5",
+        "must be in [0, 1) (0: off)",
     ),
     "world tracker gating": (
         "{perception_config: {world_tracker: {gating: -1}}}",
@@ -391,6 +396,14 @@ def test_bad_value_is_named(case):
     message = str(info.value)
     assert message.startswith("<defaults> + --scenario_text: " + field), message
     assert problem in message
+
+
+def test_the_fused_cell_is_not_held_to_the_detector_threshold():
+    # Its chain does not read tracker.continue_score: a low detector threshold loads.
+    scenario = load_scenario(
+        None, scenario_text="{perception_config: {detector: {score_threshold: 0.2}}}"
+    )
+    assert scenario.perception_config.tracker.continue_score == 0.25
 
 
 def test_good_values_at_the_edges_load(tmp_path):
