@@ -24,16 +24,13 @@ from tqdm import tqdm
 from barrierless.scenario import PerceptionConfig, ScenarioError
 from barrierless.scenario_checks import validate_camera_config
 from barrierless.ssm import SsmResult
-from barrierless.systems.combined_head_detector import CombinedHeadDetector
-from barrierless.systems.geometric_head_detector import GeometricHeadDetector
-from barrierless.systems.head_detector import HeadDetectorModel
 from barrierless.systems.head_suppression import suppress_duplicate_heads
+from barrierless.systems.one_camera_detector import one_camera_detector
 from barrierless.systems.pinhole import camera_pose, intrinsic_matrix
 from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.robot_self_filter import RobotModelGeometry, points_on_robot
 from barrierless.systems.tracker import (
     TrackerState,
-    continuation_thresholds,
     reported_tracks,
     sort_step,
 )
@@ -111,25 +108,10 @@ class OfflineChain:
         self._p_RBase_xy = np.asarray(p_RBase_xy, dtype=float)
         self._ssm = ssm
         self._config = config
-        # With low-score continuation the detector runs down to tracker.continue_score.
-        threshold, self._start_score = continuation_thresholds(
-            config.detector.score_threshold, config.tracker
-        )
-        if config.detector.kind == "geometric":
-            self._raw_detect = GeometricHeadDetector(
-                K=self._K, X_WC=X_RC, score_threshold=threshold
-            ).detect
-        elif config.detector.kind == "cnn_or_geometric":
-            self._raw_detect = CombinedHeadDetector(
-                model=HeadDetectorModel.load(config.detector.weights),
-                K=self._K,
-                X_WC=X_RC,
-                score_threshold=threshold,
-                start_score=self._start_score,
-            ).detect
-        else:
-            model = HeadDetectorModel.load(config.detector.weights)
-            self._raw_detect = lambda depth: model.detect(depth, threshold)
+        # The safety controller's detector, built by the same function (low-score
+        # continuation: it runs down to tracker.continue_score).
+        detector, self._start_score = one_camera_detector(config, K=self._K, X_WC=X_RC)
+        self._raw_detect = detector.detect
         self._tracker_state = TrackerState()
         self._dt = 1.0 / camera.fps
         self._estimator = PositionEstimator(

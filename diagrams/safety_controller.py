@@ -59,16 +59,15 @@ from barrierless.models import (
 )
 from barrierless.scenario import Scenario, camera_rate, scenario_ssm, scene_cameras
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
-from barrierless.systems.combined_head_detector import CombinedHeadDetector
-from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.nominal_path import plan_nominal_path
+from barrierless.systems.one_camera_detector import one_camera_detector
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import PerceptionSurrogate, SurrogateStatistics
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.position_estimator import PositionEstimator
 from barrierless.systems.routine_planner import RoutinePlanner
 from barrierless.systems.supervisor import ModeSupervisor
-from barrierless.systems.tracker import SortTracker, continuation_thresholds
+from barrierless.systems.tracker import SortTracker
 from barrierless.systems.trajectory_source import SpeedScaledTrajectorySource
 from barrierless.systems.zones import ZoneClassifier
 
@@ -184,23 +183,7 @@ def _add_rendered_perception(
     K, X_WC = model.camera_poses[camera.name]
     # With low-score continuation the detector runs down to tracker.continue_score and the
     # tracker tells the full detections (score_threshold and above) from the others.
-    threshold, start_score = continuation_thresholds(
-        config.detector.score_threshold, config.tracker
-    )
-    if config.detector.kind == "geometric":
-        head_detector = GeometricHeadDetector(K=K, X_WC=X_WC, score_threshold=threshold)
-    else:
-        # Imported here: the detector brings torch (seconds to import), which a ground-truth
-        # controller never needs.
-        from barrierless.systems.head_detector import HeadDetector, HeadDetectorModel
-
-        model = HeadDetectorModel.load(config.detector.weights)
-        if config.detector.kind == "cnn_or_geometric":
-            head_detector = CombinedHeadDetector(
-                model=model, K=K, X_WC=X_WC, score_threshold=threshold, start_score=start_score
-            )
-        else:
-            head_detector = HeadDetector(model=model, score_threshold=threshold)
+    head_detector, start_score = one_camera_detector(config, K=K, X_WC=X_WC)
     detector = builder.AddNamedSystem("head_detector", head_detector)
     depth_input = camera_port_name(camera.name)
     builder.ExportInput(detector.GetInputPort("depth_image_16u"), depth_input)

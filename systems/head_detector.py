@@ -520,10 +520,15 @@ class HeadDetector(WitnessFreeLeafSystem):
             prerequisites_of_calc={self.input_port_ticket(self._image_port.get_index())},
         )
 
+    def detect(self, depth_mm: np.ndarray) -> np.ndarray:
+        """The detections of one frame at or above the score threshold (the output's
+        computation, for callers that run frames without a Context)."""
+        return self._model.detect(depth_mm, self._score_threshold)
+
     def _CalcDetections(self, context, output):
         image = self._image_port.Eval(context)
         depth = np.asarray(image.data)[:, :, 0]
         if depth.size == 0:
             output.set_value(np.zeros((0, 3)))
             return
-        output.set_value(self._model.detect(depth, self._score_threshold))
+        output.set_value(self.detect(depth))

@@ -182,8 +182,11 @@ def test_perceive_continues_a_track_on_low_scores(recorded_frames, tmp_path, mon
     real = HeadDetectorModel.load("package://barrierless/head_detector.pt")
     asked = []
 
-    class Fading:
+    class Fading(HeadDetectorModel):
         """The real detections, scored 0.9 for three frames and 0.35 after."""
+
+        def __init__(self):  # no weights of its own
+            pass
 
         def detect(self, depth, threshold):
             asked.append(threshold)
@@ -191,7 +194,7 @@ def test_perceive_continues_a_track_on_low_scores(recorded_frames, tmp_path, mon
             found[:, 2] = 0.9 if len(asked) <= 3 else 0.35
             return found[found[:, 2] >= threshold]
 
-    monkeypatch.setattr(perceive.HeadDetectorModel, "load", staticmethod(lambda *a, **k: Fading()))
+    monkeypatch.setattr(HeadDetectorModel, "load", staticmethod(lambda *a, **k: Fading()))
     scenario = load_scenario("one_camera")
     rows = {}
     for name, continue_score in (("off", 0.0), ("on", 0.25)):

@@ -213,13 +213,16 @@ def test_perceive_folder_runs_the_filter_from_a_joints_file(frames, tmp_path, mo
         + "".join(f"f{k}.png," + ",".join(f"{v:.12g}" for v in q) + "\n" for k in range(3))
     )
 
-    class FiresOnTheArm:
+    from barrierless.systems.head_detector import HeadDetectorModel
+
+    class FiresOnTheArm(HeadDetectorModel):
+        def __init__(self):  # no weights of its own
+            pass
+
         def detect(self, _depth, _threshold):
             return np.vstack([arm, head])
 
-    monkeypatch.setattr(
-        perceive.HeadDetectorModel, "load", staticmethod(lambda _w: FiresOnTheArm())
-    )
+    monkeypatch.setattr(HeadDetectorModel, "load", staticmethod(lambda _w: FiresOnTheArm()))
     scenario = load_scenario()
     kwargs = dict(
         frames_dir=folder,
