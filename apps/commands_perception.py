@@ -268,6 +268,7 @@ def cmd_evaluate(args) -> int:
         markdown_table,
         recording_cached,
         write_zone_report,
+        zone_geometry,
     )
 
     seeds = list(range(args.seed, args.seed + args.recordings))
@@ -292,7 +293,10 @@ def cmd_evaluate(args) -> int:
                 family=args.family,
             )
         )
-    metrics = {"family": args.family, **evaluate_recordings(recordings, seeds)}
+    metrics = {
+        "family": args.family,
+        **evaluate_recordings(recordings, seeds, zone_geometry(scenarios[0])),
+    }
     write_zone_report(metrics, out, scenario=scenarios[0])
     print(markdown_table(metrics), end="")
     _print_summary(metrics, seeds, args, out)

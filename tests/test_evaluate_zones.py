@@ -85,6 +85,11 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
     assert (out / "confusion_matrix.png").stat().st_size > 0
     table = (out / "zone_table.md").read_text()
     assert "95 % lower bound |" in table and "recordings as clusters" in table
+    # Beside the strict table, the same pairs with a position allowance at the boundaries.
+    bands = [entry["band_m"] for entry in metrics["zones_with_allowance"]]
+    assert bands == [0.01, 0.02, 0.05] and "| 2 cm |" in table
+    for entry in metrics["zones_with_allowance"]:
+        assert entry["zones"]["red"]["precision"] >= zones["red"]["precision"]
     assert sorted(p.name for p in (out / "recordings").iterdir()) == [
         "seed_300.json",
         "seed_301.json",
@@ -195,6 +200,7 @@ def test_a_cell_with_several_cameras_is_evaluated_per_camera_and_fused(
     assert set(metrics["cameras"]) == {"east", "north_east", "north_west", "west", "south"}
     assert metrics["fused"]["pairs"] == 40 and metrics["cameras"]["east"]["pairs"] == 20
     assert metrics["cameras"]["south"]["pairs"] == 0
+    assert len(metrics["fused"]["zones_with_allowance"]) == 3
     # Camera 0 lets go and camera 1 takes over in each recording, one identity throughout.
     assert metrics["handovers"]["handovers"] == 2
     assert metrics["handovers"]["id_switches_at_handovers"] == 0

@@ -5,6 +5,7 @@ import pytest
 
 from barrierless.verification.zone_metrics import (
     FrameRecord,
+    ZoneGeometry,
     clustered_lower_bound,
     confusion_matrix,
     detection_metrics,
@@ -247,3 +248,68 @@ def test_the_head_error_splits_into_an_offset_per_person_and_its_spread():
     # Per recording: the same operator index in another recording is another person.
     assert position_error_split([frames, frames])["people"] == 4
     assert position_error_split([[]])["people"] == 0
+
+
+GEOMETRY = ZoneGeometry(p_WBase_xy=np.array([0.0, 0.0]), S_a=0.8, S_b=1.55)
+
+
+def _seen_at(true_d, seen_d, *, ghost=False, miss=False, geometry=GEOMETRY):
+    """A frame of one person at distance true_d from the base (on -y), tracked at seen_d, its
+    zones by ``geometry``; optionally a ghost track far from everyone, or no track."""
+    true_xy, seen_xy = [0.0, -true_d], [0.0, -seen_d]
+    tracks = [] if miss else [seen_xy]
+    if ghost:
+        tracks.append([3.0, 3.0])
+    return frame(
+        true_xy=[true_xy],
+        true_zone=geometry.zones(np.array([true_xy])),
+        in_view=[True],
+        track_xy=np.array(tracks).reshape(-1, 2),
+        track_zone=geometry.zones(np.array(tracks).reshape(-1, 2)),
+    )
+
+
+def test_allowance_forgives_a_neighbouring_zone_only_within_its_band():
+    inside_red = _seen_at(0.79, 0.81)  # 1 cm inside S_a, seen 1 cm outside it
+    assert zone_pairs(inside_red) == [("red", "yellow")]
+    assert zone_pairs(inside_red, (GEOMETRY, 0.02)) == [("red", "red")]
+    assert zone_pairs(inside_red, (GEOMETRY, 0.005)) == [("red", "yellow")]
+    # Seen across S_b near it: the same; a yellow person 3 cm from S_a seen red: not forgiven.
+    assert zone_pairs(_seen_at(1.56, 1.54), (GEOMETRY, 0.02)) == [("green", "green")]
+    assert zone_pairs(_seen_at(0.83, 0.79), (GEOMETRY, 0.02)) == [("yellow", "red")]
+    # Two zones apart is never a boundary confusion, whatever the band (a narrow yellow zone,
+    # so that the track still matches the person).
+    narrow = ZoneGeometry(p_WBase_xy=np.zeros(2), S_a=0.8, S_b=0.9)
+    assert zone_pairs(_seen_at(0.79, 0.95, geometry=narrow), (narrow, 1.0)) == [("red", "green")]
+
+
+def test_allowance_leaves_misses_and_ghosts_as_they_are():
+    assert zone_pairs(_seen_at(0.79, 0.79, miss=True), (GEOMETRY, 0.05)) == [("red", "none")]
+    pairs = zone_pairs(_seen_at(0.79, 0.81, ghost=True), (GEOMETRY, 0.05))
+    assert sorted(pairs) == sorted([("red", "red"), ("none", "green")])
+
+
+def test_evaluation_reports_the_allowance_tables_beside_the_strict_one():
+    from barrierless.verification.perception_eval import evaluate_recordings, markdown_table
+
+    recordings = [
+        [_seen_at(0.795, 0.81), _seen_at(0.5, 0.5), _seen_at(1.2, 1.2)],
+        [_seen_at(0.785, 0.81), _seen_at(1.555, 1.53), _seen_at(2.0, 2.0, ghost=True)],
+    ]
+    strict = evaluate_recordings(recordings)
+    metrics = evaluate_recordings(recordings, geometry=GEOMETRY)
+    assert "zones_with_allowance" not in strict
+    assert metrics["zones"] == strict["zones"]  # the strict table is unchanged
+    assert strict["zones"]["red"]["recall"] == pytest.approx(1 / 3)
+    by_band = {entry["band_m"]: entry for entry in metrics["zones_with_allowance"]}
+    assert set(by_band) == {0.01, 0.02, 0.05}
+    # The band is on the true distance: 1 cm forgives the person 0.5 cm inside S_a seen 1 cm
+    # outside it, and the one 0.5 cm outside S_b seen 2 cm inside it; 2 cm also the one 1.5 cm
+    # inside S_a.
+    assert by_band[0.01]["zones"]["red"]["recall"] == pytest.approx(2 / 3)
+    assert by_band[0.01]["zones"]["green"]["recall"] == 1.0
+    assert by_band[0.02]["zones"]["red"]["recall"] == 1.0
+    assert by_band[0.05]["zones"]["green"]["precision"] == pytest.approx(2 / 3)  # the ghost
+    assert "zones_95_lower_bound_clustered" in by_band[0.02]
+    table = markdown_table(metrics)
+    assert "| 1 cm |" in table and "| 5 cm |" in table

@@ -360,13 +360,13 @@ def evaluate_fused_recordings(
         ]
         for c, name in enumerate(names)
     }
-    metrics = {"fused": evaluate_recordings(fused, seeds)}
+    metrics = {"fused": evaluate_recordings(fused, seeds, geometry)}
     metrics["fused"]["detector"] = detection_metrics(
         [r for recs in per_camera.values() for recording in recs for r in recording]
     )
     metrics["cameras"] = {}
     for name, recs in per_camera.items():
-        one = evaluate_recordings(recs, seeds)
+        one = evaluate_recordings(recs, seeds, geometry)
         one.pop("per_recording", None)
         metrics["cameras"][name] = one
     handovers = [

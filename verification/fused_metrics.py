@@ -39,32 +39,11 @@ from barrierless.systems.world_tracker import (
     world_step,
 )
 from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
-from barrierless.verification.zone_metrics import FrameRecord, match_tracks
-from barrierless.zone_names import ZONE_NAMES, classify_distances
+from barrierless.verification.zone_metrics import FrameRecord, ZoneGeometry, match_tracks
 
 # Frames either side of a hand-over in which an identity switch counts as at the hand-over
 # (15 frames: 0.5 s at 30 Hz, more than a tracker's coasting or confirmation takes).
 HANDOVER_WINDOW_FRAMES = 15
-
-
-@dataclasses.dataclass
-class ZoneGeometry:
-    """What turns a world position into a zone name.
-
-    Attributes:
-        p_WBase_xy: the robot base, m.
-        S_a: the red zone's outer radius, m.
-        S_b: the yellow zone's outer radius, m.
-    """
-
-    p_WBase_xy: np.ndarray
-    S_a: float
-    S_b: float
-
-    def zones(self, xy: np.ndarray) -> list[str]:
-        """Zone names of world positions (N, 2)."""
-        d = np.linalg.norm(np.asarray(xy, dtype=float).reshape(-1, 2) - self.p_WBase_xy, axis=1)
-        return [ZONE_NAMES[int(z)] for z in classify_distances(d, S_a=self.S_a, S_b=self.S_b)]
 
 
 @dataclasses.dataclass

@@ -12,6 +12,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import ImageDepth16U, ImageLabel16I
 
+from barrierless.diagrams.safety_controller import robot_model
 from barrierless.diagrams.simulate import simulate
 from barrierless.models import resolve_weights_path
 from barrierless.scenario import Scenario, scenario_ssm, scene_cameras
@@ -25,10 +26,12 @@ from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
 from barrierless.verification.heldout.bodies import operator_bodies
 from barrierless.verification.heldout.noise import kinect_like
 from barrierless.verification.zone_metrics import (
+    ALLOWANCE_BANDS_M,
     LABELS,
     PAPER_TABLE_IV,
     ZONES,
     FrameRecord,
+    ZoneGeometry,
     confusion_matrix,
     detection_metrics,
     per_zone_metrics,
@@ -271,11 +274,16 @@ def evaluate_records(records: list[FrameRecord]) -> dict:
 
 
 def evaluate_recordings(
-    recordings: list[list[FrameRecord]], seeds: list[int] | None = None
+    recordings: list[list[FrameRecord]],
+    seeds: list[int] | None = None,
+    geometry: ZoneGeometry | None = None,
 ) -> dict:
     """All perception metrics, pooled over the frames of several recordings (tracking: one
     motmetrics accumulator per recording), with 95 % lower confidence bounds on the per-zone
-    precision and recall; with more than one recording also each one's zone metrics."""
+    precision and recall; with more than one recording also each one's zone metrics. With the
+    zones' ``geometry``, also the zone tables with a position allowance at the boundaries
+    (``zones_with_allowance``, one per band of :data:`ALLOWANCE_BANDS_M`; see
+    `barrierless.verification.zone_metrics`), beside the strict one."""
     records = [r for recording in recordings for r in recording]
     pairs = [pair for r in records for pair in zone_pairs(r)]
     matrix = confusion_matrix(pairs)
@@ -300,6 +308,10 @@ def evaluate_recordings(
             "per_person": position_error_split(recordings),
         },
     }
+    if geometry is not None:
+        metrics["zones_with_allowance"] = [
+            allowance_metrics(recordings, geometry, band) for band in ALLOWANCE_BANDS_M
+        ]
     if len(recordings) > 1:
         metrics["per_recording"] = []
         matrices = [
@@ -321,6 +333,35 @@ def evaluate_recordings(
                 }
             )
     return metrics
+
+
+def zone_geometry(scenario: Scenario) -> ZoneGeometry:
+    """The zones' geometry of a cell: its robot base and zone radii (as the probe uses them)."""
+    ssm = scenario_ssm(scenario)
+    p_WBase_xy = np.asarray(robot_model(scenario).p_WBase[:2], dtype=float)
+    return ZoneGeometry(p_WBase_xy=p_WBase_xy, S_a=ssm.S_a_m, S_b=ssm.S_b_m)
+
+
+def allowance_metrics(
+    recordings: list[list[FrameRecord]], geometry: ZoneGeometry, band_m: float
+) -> dict:
+    """The zone table of ``recordings`` with a position allowance of ``band_m`` at the
+    boundaries: per-zone metrics, confusion matrix, pooled and (with more than one recording)
+    clustered 95 % lower bounds."""
+    matrices = [
+        confusion_matrix([pair for r in recording for pair in zone_pairs(r, (geometry, band_m))])
+        for recording in recordings
+    ]
+    matrix = np.sum(matrices, axis=0)
+    result = {
+        "band_m": float(band_m),
+        "zones": per_zone_metrics(matrix),
+        "zones_95_lower_bound": zone_confidence_bounds(matrix),
+        "rows_true_columns_predicted": matrix.tolist(),
+    }
+    if len(recordings) > 1:
+        result["zones_95_lower_bound_clustered"] = zone_clustered_bounds(matrices)
+    return result
 
 
 def recording_cached(
@@ -394,6 +435,33 @@ def markdown_table(metrics: dict) -> str:
             for zone in ZONES:
                 cells += [f"{100 * bounds[zone][measure]:.1f} %", "-"]
             lines.append(f"| {measure}, {label} | " + " | ".join(cells) + " |")
+    allowances = metrics.get("zones_with_allowance")
+    if allowances:
+        lines += [
+            "",
+            "With a position allowance at the zone boundaries (a person within the band of a "
+            "boundary, seen in the zone on its other side, counts as seen in his own zone; "
+            "misses and ghosts as above). Precision / recall (95 % lower bounds, pooled; "
+            "clustered):",
+            "",
+            "| allowance | green | yellow | red |",
+            "|---|---|---|---|",
+        ]
+        for entry in allowances:
+            cells = []
+            for zone in ZONES:
+                value, pooled = entry["zones"][zone], entry["zones_95_lower_bound"][zone]
+                clustered = entry.get("zones_95_lower_bound_clustered", {}).get(zone)
+                bounds = [pooled] + ([clustered] if clustered else [])
+                cells.append(
+                    " / ".join(
+                        f"{100 * value[m]:.2f} % ("
+                        + "; ".join(f"{100 * b[m]:.2f}" for b in bounds)
+                        + ")"
+                        for m in ("precision", "recall")
+                    )
+                )
+            lines.append(f"| {100 * entry['band_m']:g} cm | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

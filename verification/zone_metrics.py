@@ -21,6 +21,13 @@ How a frame-operator pair is counted (the unit of the zone table):
 5. Per zone Z, one-vs-rest over all pairs: TP = true Z and predicted Z; FN = true Z, predicted
    not Z; FP = predicted Z, true not Z; TN = the rest. accuracy = (TP + TN) / pairs, precision
    = TP / (TP + FP), recall = TP / (TP + FN), F1 their harmonic mean.
+
+**With a position allowance** (:func:`zone_pairs` with ``allowance``; the tables beside the
+strict one, never instead of it): an in-view operator whose true distance from the robot base
+lies within ``band_m`` of a zone boundary (S_a or S_b) and whose track is in either zone beside
+that boundary counts as seen in his true zone. This is how ISO/TS 15066 treats a sensor's
+position error: the allowance Z_d is added to the protective distance, so a person within Z_d of
+a boundary may be measured on either side of it. Misses and ghosts count as before.
 """
 
 import dataclasses
@@ -31,7 +38,7 @@ from scipy.stats import beta
 from scipy.stats import t as student_t
 
 from barrierless.verification.detection_metrics import match_detections
-from barrierless.zone_names import ZONE_ORDER
+from barrierless.zone_names import ZONE_NAMES, ZONE_ORDER, classify_distances
 
 ZONES = ZONE_ORDER
 NONE = "none"
@@ -44,6 +51,48 @@ PAPER_TABLE_IV = {
     "yellow": {"accuracy": 0.919, "precision": 0.994, "recall": 0.819, "f1": 0.898},
     "red": {"accuracy": 0.979, "precision": 0.995, "recall": 0.915, "f1": 0.953},
 }
+
+
+# The allowances the reports show beside the strict table, m: 1 and 2 cm bracket the head
+# position's 95th-percentile error on the held-out family (2.1-2.5 cm), 5 cm is its target.
+ALLOWANCE_BANDS_M = (0.01, 0.02, 0.05)
+
+
+@dataclasses.dataclass
+class ZoneGeometry:
+    """What turns a world position into a zone name.
+
+    Attributes:
+        p_WBase_xy: the robot base, m.
+        S_a: the red zone's outer radius, m.
+        S_b: the yellow zone's outer radius, m.
+    """
+
+    p_WBase_xy: np.ndarray
+    S_a: float
+    S_b: float
+
+    def distances(self, xy: np.ndarray) -> np.ndarray:
+        """Horizontal distances of world positions (N, 2) from the robot base, m."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        return np.linalg.norm(xy - np.asarray(self.p_WBase_xy, dtype=float), axis=1)
+
+    def zones(self, xy: np.ndarray) -> list[str]:
+        """Zone names of world positions (N, 2)."""
+        d = self.distances(xy)
+        return [ZONE_NAMES[int(z)] for z in classify_distances(d, S_a=self.S_a, S_b=self.S_b)]
+
+    def allowed(self, true_xy: np.ndarray, true_zone: str, seen_zone: str, band_m: float) -> bool:
+        """Whether a person at ``true_xy`` (in ``true_zone``) seen in ``seen_zone`` lies within
+        ``band_m`` of the boundary between those two zones (which must be neighbours)."""
+        pair = {true_zone, seen_zone}
+        if pair == {"red", "yellow"}:
+            boundary = self.S_a
+        elif pair == {"yellow", "green"}:
+            boundary = self.S_b
+        else:
+            return False
+        return abs(float(self.distances(true_xy)[0]) - boundary) <= band_m
 
 
 @dataclasses.dataclass
@@ -96,8 +145,13 @@ def match_tracks(record: FrameRecord) -> list[tuple[int, int]]:
     ]
 
 
-def zone_pairs(record: FrameRecord) -> list[tuple[str, str]]:
-    """The (true zone, predicted zone) pairs of one frame (module docstring, rule 4)."""
+def zone_pairs(
+    record: FrameRecord, allowance: tuple[ZoneGeometry, float] | None = None
+) -> list[tuple[str, str]]:
+    """The (true zone, predicted zone) pairs of one frame (module docstring, rule 4); with
+    ``allowance`` = (the zones' geometry, band in m), a person seen in the neighbouring zone
+    within the band of their common boundary is counted in his true zone (the docstring's
+    "position allowance")."""
     matches = match_tracks(record)
     track_of = dict(matches)
     matched_tracks = {j for _, j in matches}
@@ -105,7 +159,12 @@ def zone_pairs(record: FrameRecord) -> list[tuple[str, str]]:
     for i in range(len(record.true_xy)):
         if record.in_view[i]:
             j = track_of.get(i)
-            pairs.append((record.true_zone[i], record.track_zone[j] if j is not None else NONE))
+            true, seen = record.true_zone[i], record.track_zone[j] if j is not None else NONE
+            if allowance is not None and seen not in (true, NONE):
+                geometry, band_m = allowance
+                if geometry.allowed(record.true_xy[i], true, seen, band_m):
+                    seen = true
+            pairs.append((true, seen))
     for j in range(len(record.track_xy)):
         if j not in matched_tracks:
             pairs.append((NONE, record.track_zone[j]))
