@@ -109,7 +109,9 @@ def cmd_simulate(args) -> int:
         meshcat = Meshcat()
         if args.meshcat:
             print(f"Meshcat live view: {meshcat.web_url()}", file=sys.stderr)
-    log = simulate(scenario=scenario, meshcat=meshcat, progress=not args.quiet)
+    log = simulate(
+        scenario=scenario, meshcat=meshcat, progress=not args.quiet, partial_on_interrupt=True
+    )
     log.scenario_name = name
     summary = write_report(log, out, meshcat=None if args.no_replay else meshcat, warning=warning)
     state = "INTERRUPTED after" if log.interrupted else "simulated"

@@ -112,6 +112,10 @@ def _collect(
     # logger samples at the same period, so any of them gives the times.
     times = np.array(next(iter(logs.values())).sample_times())
     n = cell.operators.num_operators
+    if interrupted:
+        # Stopped between two loggers' publications of one instant: the samples every logger
+        # has.
+        times = times[: min(log.num_samples() for log in logs.values())]
     T = len(times)
 
     def data(name: str, select=None) -> np.ndarray | None:
@@ -119,6 +123,8 @@ def _collect(
         if name not in logs:
             return None
         values = np.array(logs[name].data().T)
+        if interrupted:
+            values = values[:T]
         if values.shape[0] != T:
             raise RuntimeError(f"log {name} has {values.shape[0]} samples, expected {T}")
         return values if select is None else select(values)
@@ -181,11 +187,12 @@ def simulate(
     prebuild_callback=None,
     operator_bodies=None,
     depth_errors=None,
+    partial_on_interrupt: bool = False,
 ) -> SimulationLog:
     """Builds the cell of `scenario` and simulates it.
 
-    Ctrl-C stops the run early; the log then covers the time simulated so far and says
-    ``interrupted=True``.
+    Ctrl-C raises KeyboardInterrupt; with ``partial_on_interrupt`` it stops the run early
+    instead, and the log then covers the time simulated so far and says ``interrupted=True``.
 
     Args:
         scenario: the scenario.
@@ -210,7 +217,11 @@ def simulate(
         depth_errors=depth_errors,
     )
     return TrialRunner(cell).run(
-        duration=duration, meshcat=meshcat, progress=progress, chunk_s=chunk_s
+        duration=duration,
+        meshcat=meshcat,
+        progress=progress,
+        chunk_s=chunk_s,
+        partial_on_interrupt=partial_on_interrupt,
     )
 
 
@@ -241,6 +252,7 @@ class TrialRunner:
         meshcat: Meshcat | None = None,
         progress: bool = False,
         chunk_s: float = 0.25,
+        partial_on_interrupt: bool = False,
     ) -> SimulationLog:
         """Runs one trial from time 0.
 
@@ -251,9 +263,16 @@ class TrialRunner:
             meshcat: when given (the one the cell was built with), the run is recorded there.
             progress: show a progress bar on stderr.
             chunk_s: simulated seconds between progress updates.
+            partial_on_interrupt: on Ctrl-C (KeyboardInterrupt) return the log of the time
+                simulated so far, marked ``interrupted`` (what ``barrierless simulate``
+                reports); False (default): the interrupt propagates, so that no caller takes a
+                cut-short trial for a finished one.
 
         Returns:
             The trial's logs; their ``scenario`` holds this trial's operators and seed.
+
+        Raises:
+            KeyboardInterrupt: interrupted, unless ``partial_on_interrupt``.
         """
         cell = self.cell
         scenario = cell.scenario
@@ -295,6 +314,10 @@ class TrialRunner:
                     bar.n = t
                     bar.refresh()
         except KeyboardInterrupt:
+            if not partial_on_interrupt:
+                if bar is not None:
+                    bar.close()
+                raise
             interrupted = True
         wall = time.perf_counter() - start
         if bar is not None:
