@@ -10,6 +10,7 @@ import contextlib
 import csv
 import dataclasses
 import io
+import os
 import pathlib
 import time
 
@@ -335,39 +336,46 @@ def perceive_folder(
     iterator = paths
     if progress:
         iterator = tqdm(paths, desc="perceive", unit="frame")
-    with contextlib.ExitStack() as files:
-        writer = None  # tracks.csv is opened at the first readable frame: none, no file
-        for index, path in enumerate(iterator):
-            depth, why = read_depth_png(path, width=camera.width, height=camera.height)
-            if depth is None:
-                skipped.append({"frame": index, "file": path.name, "reason": why})
-                continue
-            if writer is None:
-                out_dir.mkdir(parents=True, exist_ok=True)
-                writer = csv.writer(
-                    files.enter_context(open(out_dir / "tracks.csv", "w", newline=""))
-                )
-                writer.writerow(
-                    ["frame", "track_id", "x_m", "y_m", "height_m", "zone", "predicted"]
-                )
-            result = chain.process(depth, q_arm=None if joints is None else joints[path.name])
-            for stage in STAGES:
-                timings[stage].append(result.seconds[stage])
-            for estimate, zone in zip(result.estimates, result.zones, strict=True):
-                track_id, x, y, height, predicted = estimate[:5]
-                writer.writerow(
-                    [
-                        index,
-                        int(track_id),
-                        f"{x:.4f}",
-                        f"{y:.4f}",
-                        f"{height:.4f}",
-                        zone,
-                        int(predicted > 0.5),
-                    ]
-                )
-                track_ids.add(int(track_id))
-                rows_per_zone[zone] += 1
+    # Written beside tracks.csv and put in its place once every frame is done: an interrupted
+    # run leaves no part that looks whole, and an earlier run's file stays as it was.
+    partial = out_dir / "tracks.csv.partial"
+    try:
+        with contextlib.ExitStack() as files:
+            writer = None  # tracks.csv is opened at the first readable frame: none, no file
+            for index, path in enumerate(iterator):
+                depth, why = read_depth_png(path, width=camera.width, height=camera.height)
+                if depth is None:
+                    skipped.append({"frame": index, "file": path.name, "reason": why})
+                    continue
+                if writer is None:
+                    out_dir.mkdir(parents=True, exist_ok=True)
+                    writer = csv.writer(files.enter_context(open(partial, "w", newline="")))
+                    writer.writerow(
+                        ["frame", "track_id", "x_m", "y_m", "height_m", "zone", "predicted"]
+                    )
+                result = chain.process(depth, q_arm=None if joints is None else joints[path.name])
+                for stage in STAGES:
+                    timings[stage].append(result.seconds[stage])
+                for estimate, zone in zip(result.estimates, result.zones, strict=True):
+                    track_id, x, y, height, predicted = estimate[:5]
+                    writer.writerow(
+                        [
+                            index,
+                            int(track_id),
+                            f"{x:.4f}",
+                            f"{y:.4f}",
+                            f"{height:.4f}",
+                            zone,
+                            int(predicted > 0.5),
+                        ]
+                    )
+                    track_ids.add(int(track_id))
+                    rows_per_zone[zone] += 1
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    if partial.exists():
+        os.replace(partial, out_dir / "tracks.csv")
     return {
         "frames": len(paths),
         "processed": len(paths) - len(skipped),

@@ -1,6 +1,7 @@
 """The rendered perception chain in the closed loop, and `barrierless perceive` on PNG frames."""
 
 import csv
+import pathlib
 import subprocess
 import sys
 
@@ -218,3 +219,38 @@ def test_perceive_continues_a_track_on_low_scores(recorded_frames, tmp_path, mon
     # Reported from the second frame; fed by detections to the end only with continuation.
     assert rows["on"] == [(k, "0") for k in range(1, n)]
     assert rows["off"] == [(1, "0"), (2, "0"), (3, "1"), (4, "1"), (5, "1")]
+
+
+def test_an_interrupted_perceive_keeps_the_earlier_tracks_file(
+    recorded_frames, tmp_path, monkeypatch
+):
+    """Ctrl-C in the middle of the frames: no tracks.csv part that looks whole, and the file of
+    an earlier run in the same folder is left as it was."""
+    from barrierless.apps import perceive
+
+    folder, camera_file, _ = recorded_frames
+    scenario = load_scenario("one_camera")
+    kwargs = dict(
+        frames_dir=folder,
+        camera_file=camera_file,
+        out_dir=tmp_path / "out",
+        ssm=scenario_ssm(scenario),
+        config=scenario.perception_config,
+        progress=False,
+    )
+    summary = perceive.perceive_folder(**kwargs)
+    before = pathlib.Path(summary["tracks_csv"]).read_bytes()
+    assert before.count(b"\n") > 2
+    real, calls = perceive.OfflineChain.process, []
+
+    def interrupted(self, *args, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(self, *args, **kw)
+
+    monkeypatch.setattr(perceive.OfflineChain, "process", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        perceive.perceive_folder(**kwargs)
+    assert (tmp_path / "out" / "tracks.csv").read_bytes() == before
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["tracks.csv"]
