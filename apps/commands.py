@@ -19,7 +19,12 @@ from barrierless.apps.commands_common import (
     prepare_out_dir,
 )
 from barrierless.scenario import ScenarioError, scenario_ssm
-from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
+from barrierless.scenario_loading import (
+    coverage_step_problem,
+    load_scenario,
+    resolve_scenario_path,
+    validate_scenario,
+)
 from barrierless.ssm import PAPER_RISK_ASSESSMENT, required_performance_level
 
 
@@ -165,6 +170,10 @@ def cmd_architecture(args) -> int:
     return 0
 
 
+# The most head heights `coverage --heights` checks (a few dozen cover 1.0-1.95 m in 5 cm).
+MAX_COVERAGE_HEIGHTS = 200
+
+
 def cmd_coverage(args) -> int:
     import numpy as np
 
@@ -180,6 +189,18 @@ def cmd_coverage(args) -> int:
         )
         return 2
     check_finite(args.grid, "--grid", positive=True)
+    head_radius = scenario.perception_config.head_radius
+    for option, value, limit in (("grid", args.grid, head_radius), ("heights STEP", step, None)):
+        problem = coverage_step_problem(value, limit)
+        if problem:
+            raise ScenarioError("command line", option, value, problem)
+    if (high - low) / step > MAX_COVERAGE_HEIGHTS:
+        raise ScenarioError(
+            "command line",
+            "heights",
+            list(args.heights),
+            f"asks for more than {MAX_COVERAGE_HEIGHTS} heights",
+        )
     out = prepare_out_dir(args.out)
     heights = np.round(np.arange(low, high + 1e-9, step), 4)
     result = compute_coverage(scenario, heights_m=heights, grid_step_m=args.grid)

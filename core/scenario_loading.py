@@ -543,6 +543,9 @@ def validate_scenario(
     for name in ("height_step", "grid_step"):
         value = getattr(s.coverage, name)
         _require(_finite(value) and value > 0, source, f"coverage.{name}", value, "must be > 0")
+        limit = s.perception_config.head_radius if name == "grid_step" else None
+        problem = coverage_step_problem(value, limit)
+        _require(not problem, source, f"coverage.{name}", value, problem)
     validate_operators(s, source, floor_bounds)
     _validate_verification(s, source)
     # The zone boundaries must be computable (S_b > S_a is guaranteed by clearance > 0 above).
@@ -550,6 +553,26 @@ def validate_scenario(
         scenario_ssm(s)
     except ValueError as e:
         raise ScenarioError(source, "ssm", dc.asdict(s.ssm), str(e)) from None
+
+
+# The finest coverage grid, m: finer ones cost memory by the square and resolve nothing a head
+# could hide in.
+MIN_COVERAGE_STEP_M = 0.005
+
+
+def coverage_step_problem(step_m: float, head_radius_m: float | None) -> str:
+    """Why a coverage grid or height step cannot serve ("" if it can): at least
+    :data:`MIN_COVERAGE_STEP_M`, and a floor grid's at most the head radius (then every place
+    a head fits holds a grid point, and no blind pocket falls between two of them; None: no
+    upper bound, as for the height step)."""
+    if head_radius_m is not None and step_m > head_radius_m:
+        return (
+            f"must be at most the head radius perception_config.head_radius={head_radius_m!r} m "
+            "(a coarser grid can step over a blind place a head fits in)"
+        )
+    if step_m < MIN_COVERAGE_STEP_M:
+        return f"must be at least {MIN_COVERAGE_STEP_M} m"
+    return ""
 
 
 def scenario_to_yaml(scenario: Scenario) -> str:

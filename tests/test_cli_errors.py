@@ -110,6 +110,17 @@ def test_search_settings_are_checked_before_the_cell_is_built(tmp_path, capsys):
     assert "--high=inf" in _error(capsys, [*size, "--high", "inf"])
     assert "--grid=0.0" in _error(capsys, ["coverage", "--grid", "0", "--out", out])
     assert "--heights" in _error(capsys, ["coverage", "--heights", "1", "inf", "0.1", "--out", out])
+    # A grid coarser than a head could step over a blind place (it passed blind cells), and a
+    # grid or a height count too fine to hold in memory is refused before any work.
+    coverage = ["coverage", "--scenario", "one_camera", "--out", out]
+    assert "grid=3.0: must be at most the head radius" in _error(capsys, [*coverage, "--grid", "3"])
+    assert "must be at least 0.005 m" in _error(capsys, [*coverage, "--grid", "1e-5"])
+    heights = [*coverage, "--heights", "1", "1e12", "0.01"]
+    assert "more than 200 heights" in _error(capsys, heights)
+    zones = ["zones", "--scenario", "one_camera", "--scenario_text"]
+    err = _error(capsys, [*zones, "{coverage: {grid_step: 3}}"])
+    assert "coverage.grid_step=3.0: must be at most the head radius" in err
+    assert not (tmp_path / "out").exists()
     err = _error(capsys, [*VERIFY, "--out", out, "--scheduler", "notanaddress"])
     assert "scheduler='notanaddress'" in err
 
