@@ -13,6 +13,7 @@ from pydrake.geometry import Meshcat
 
 from barrierless.apps.commands_common import (
     check_finite,
+    check_threads,
     coverage_warning,
     load_scenario_args,
     prepare_detector,
@@ -84,8 +85,7 @@ def cmd_risk(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    if args.threads < 1:  # checked whatever the perception (prepare_detector: rendered only)
-        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    check_threads(args.threads)  # whatever the perception (prepare_detector: rendered only)
     scenario = load_scenario_args(args)
     overrides = {}
     if args.mode is not None:
@@ -103,7 +103,17 @@ def cmd_simulate(args) -> int:
     # Deferred: the cell's modules take seconds to import; `zones`, `risk` and `--help` do
     # not need them.
     from barrierless.diagrams.simulate import simulate
+    from barrierless.verification.engine import RUN_FILE
     from barrierless.verification.report import write_report
+
+    if (out / RUN_FILE).exists():
+        raise ScenarioError(
+            "command line",
+            "out",
+            str(out),
+            f"holds a verification run ({RUN_FILE}), whose files a report would overwrite: "
+            "choose another --out",
+        )
 
     # Safe by construction: a cell with blind regions people can reach is refused, unless the
     # scenario says it is an experiment; then every report says so first.

@@ -70,8 +70,7 @@ def prepare_detector(args, scenario) -> None:
     """Checks what the scenario's detector needs before anything is built: the CNN's weights
     file exists and loads (:func:`check_detector_weights`) and torch runs with ``--threads``
     threads. Nothing is done for a ground-truth or a geometric-detector run."""
-    if args.threads < 1:
-        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    check_threads(args.threads)
     if check_detector_weights(scenario, scenario_source(args)):
         import torch  # deferred: seconds to import, and only a CNN run needs it
 
@@ -150,11 +149,30 @@ def prepare_out_file(path, option: str) -> pathlib.Path:
     return out
 
 
+# The largest seed: a scenario's random_seed is held to [0, 2^53] (a float64 represents every
+# integer up to there), and the command-line seeds become scenario or training seeds.
+MAX_SEED = 2**53
+
+
 def check_seed(seed: int, option: str = "--seed") -> int:
-    """A seed from the command line: numpy's SeedSequence takes integers >= 0."""
-    if seed < 0:
-        raise ScenarioError("command line", option, seed, "must be an integer >= 0")
+    """A seed from the command line: an integer in [0, 2^53] (numpy's SeedSequence takes
+    integers >= 0; the scenarios and torch's generator refuse larger ones)."""
+    if not 0 <= seed <= MAX_SEED:
+        raise ScenarioError("command line", option, seed, "must be an integer in [0, 2^53]")
     return seed
+
+
+def check_threads(threads: int | None, option: str = "threads") -> int | None:
+    """A thread count from the command line (None: not given): at least 1 and at most four
+    times this machine's cores (torch crashed with a segmentation fault at 100,000)."""
+    if threads is None:
+        return None
+    most = 4 * (os.cpu_count() or 1)
+    if not 1 <= threads <= most:
+        raise ScenarioError(
+            "command line", option, threads, f"must be in [1, {most}] (4 x this machine's cores)"
+        )
+    return threads
 
 
 def check_finite(value: float, option: str, *, positive: bool = False) -> float:

@@ -10,6 +10,7 @@ import sys
 from barrierless.apps.commands_common import (
     check_seed,
     check_surrogate_file,
+    check_threads,
     check_weights_file,
     load_scenario_args,
     prepare_detector,
@@ -18,6 +19,9 @@ from barrierless.apps.commands_common import (
     scenario_source,
 )
 from barrierless.scenario import ScenarioError, scenario_ssm
+
+# The most recordings `evaluate zones` draws (each is 30 s to minutes; all are drawn first).
+MAX_RECORDINGS = 10_000
 
 
 def cmd_fit_surrogate(args) -> int:
@@ -53,8 +57,7 @@ def cmd_fit_surrogate(args) -> int:
 def cmd_train_detector(args) -> int:
     from barrierless.learning.training import load_checkpoint, train_detector  # deferred: torch
 
-    if args.threads is not None and args.threads < 1:
-        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    check_threads(args.threads)
     for name, value in (("epochs", args.epochs), ("frames", args.frames)):
         if value < 1:
             raise ScenarioError("command line", name, value, "must be >= 1")
@@ -121,8 +124,7 @@ def cmd_validate_detector(args) -> int:
     for name in ("val_frames", "heldout_frames"):
         if getattr(args, name) < 1:
             raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
-    if args.threads is not None and args.threads < 1:
-        raise ScenarioError("command line", "threads", args.threads, "must be >= 1")
+    check_threads(args.threads)
     check_seed(args.seed)
     prepare_out_dir(args.report, "--report")
     try:
@@ -245,8 +247,10 @@ def cmd_evaluate(args) -> int:
         return cmd_evaluate_timing(args)
     if args.frames < 1:
         raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
-    if args.recordings < 1:
-        raise ScenarioError("command line", "recordings", args.recordings, "must be >= 1")
+    if not 1 <= args.recordings <= MAX_RECORDINGS:
+        raise ScenarioError(
+            "command line", "recordings", args.recordings, f"must be in [1, {MAX_RECORDINGS}]"
+        )
     check_seed(args.seed)
     base = load_scenario_args(args)  # no --scenario: the default cell (five cameras, fused)
     from barrierless.diagrams.safety_controller import uses_world_tracker  # deferred: drake

@@ -65,7 +65,7 @@ def test_output_paths_are_checked_before_the_work(tmp_path, a_file, capsys):
 
 def test_negative_seeds_are_refused_and_leave_no_run_behind(tmp_path, capsys):
     out = tmp_path / "run"
-    assert "--seed=-1: must be an integer >= 0" in _error(
+    assert "--seed=-1: must be an integer in [0, 2^53]" in _error(
         capsys, [*VERIFY, "--seed", "-1", "--out", str(out)]
     )
     assert not (out / "run.json").exists()
@@ -225,7 +225,7 @@ def test_a_run_whose_scenario_does_not_load_is_blamed_on_its_run_json(tmp_path, 
 
 def test_simulate_checks_threads_whatever_the_perception(tmp_path, capsys):
     argv = ["simulate", "--scenario", "one_operator", "--threads", "0", "--out", str(tmp_path)]
-    assert "threads=0: must be >= 1" in _error(capsys, argv)
+    assert "threads=0: must be in [1, " in _error(capsys, argv)
 
 
 def test_surrogate_statistics_that_do_not_load_are_refused_before_a_run_folder(tmp_path, capsys):
@@ -275,3 +275,54 @@ def test_a_directives_file_whose_models_are_missing_is_refused(tmp_path, capsys)
     plain.write_text("directives:\n- add_model:\n    name: x\n    file: models/ur3.urdf\n")
     err = _error(capsys, ["zones", "--scenario_text", f"{{directives_file: 'file://{plain}'}}"])
     assert "directives[0].add_model.file='models/ur3.urdf'" in err and "URL" in err
+
+
+def test_numbers_too_large_to_run_are_refused_before_the_work(tmp_path, capsys):
+    """Seeds past 2^53, thread counts past the machine, trial and recording counts that would
+    fill memory: one line each, nothing written (they were tracebacks, a segmentation fault at
+    --threads 100000, and a MemoryError after run.json was written)."""
+    out = tmp_path / "run"
+    big = str(2**53 + 1)
+    for argv in (
+        ["evaluate", "zones", "--frames", "5", "--seed", big, "--out", str(out)],
+        ["train-detector", "--seed", "9" * 23, "--out", str(tmp_path / "w.pt"), "--frames", "2"],
+        [*VERIFY, "--seed", big, "--out", str(out)],
+    ):
+        assert "must be an integer in [0, 2^53]" in _error(capsys, argv), argv
+    for argv in (
+        ["validate-detector", "--threads", "100000"],
+        ["perceive", "--frames", str(tmp_path), "--camera", "c.yaml", "--threads", "100000"]
+        + ["--out", str(out)],
+        ["simulate", "--scenario", "one_operator", "--threads", "100000", "--out", str(out)],
+    ):
+        assert "threads=100000: must be in [1, " in _error(capsys, argv), argv
+    err = _error(capsys, [*VERIFY[:-3], "--trials", str(10**12), "--quiet", "--out", str(out)])
+    assert "trials=1000000000000: must be in [1, 10,000,000]" in err
+    err = _error(capsys, ["evaluate", "zones", "--recordings", str(10**8), "--out", str(out)])
+    assert "recordings=100000000: must be in [1, 10000]" in err
+    assert not out.exists()
+
+
+def test_run_folders_of_another_kind_are_not_overwritten(tmp_path, capsys):
+    """--resume needs a run to go on with; verify does not write into a simulate report, nor
+    simulate into a verification run (each would replace the other's scenario.yaml)."""
+    empty = tmp_path / "empty"
+    err = _error(capsys, [*VERIFY, "--resume", "--out", str(empty)])
+    assert "resume=True: the folder holds no verification run (run.json)" in err
+    assert not (empty / "run.json").exists()
+    report = tmp_path / "report"
+    report.mkdir()
+    (report / "summary.json").write_text("{}\n")
+    (report / "scenario.yaml").write_text("mine\n")
+    assert "holds a simulate report (summary.json)" in _error(
+        capsys, [*VERIFY, "--out", str(report)]
+    )
+    assert (report / "scenario.yaml").read_text() == "mine\n"
+    assert sorted(p.name for p in report.iterdir()) == ["scenario.yaml", "summary.json"]
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text("{}\n")
+    simulate = ["simulate", "--scenario", "one_operator", "--duration", "0.5", "--no-replay"]
+    err = _error(capsys, [*simulate, "--quiet", "--out", str(run)])
+    assert "holds a verification run (run.json)" in err
+    assert sorted(p.name for p in run.iterdir()) == ["run.json"]

@@ -308,6 +308,12 @@ def _json_ready(value):
     return value
 
 
+# The most trials a run may ask for (ten million: weeks on two cores; more only fill memory).
+MAX_TRIALS = 10_000_000
+# The file whose presence marks a folder as a `barrierless simulate` report (written last).
+SIMULATE_REPORT = "summary.json"
+
+
 def _open_run(spec: RunSpec, out: pathlib.Path, *, resume: bool) -> dict[int, dict]:
     out.mkdir(parents=True, exist_ok=True)
     run_file, results_file = out / RUN_FILE, out / RESULTS_FILE
@@ -330,6 +336,22 @@ def _open_run(spec: RunSpec, out: pathlib.Path, *, resume: bool) -> dict[int, di
                 "--resume needs the same ones",
             )
         return read_results(results_file, repair=True)
+    if resume:
+        raise ScenarioError(
+            str(out),
+            "resume",
+            True,
+            f"the folder holds no verification run ({RUN_FILE}) to go on with: leave out "
+            "--resume to start one there",
+        )
+    if (out / SIMULATE_REPORT).exists():
+        raise ScenarioError(
+            str(out),
+            "out",
+            str(out),
+            f"holds a simulate report ({SIMULATE_REPORT}), whose files a run would overwrite: "
+            "choose another --out",
+        )
     if results_file.exists() and results_file.stat().st_size > 0:
         raise ScenarioError(
             str(results_file),
@@ -469,8 +491,8 @@ def run_verification(
             one (run.json, or a complete line of trials.jsonl, that is not what a run writes).
         KeyboardInterrupt: after writing every finished trial (resume goes on from there).
     """
-    if trials < 1:
-        raise ScenarioError("command line", "trials", trials, "must be >= 1")
+    if not 1 <= trials <= MAX_TRIALS:
+        raise ScenarioError("command line", "trials", trials, f"must be in [1, {MAX_TRIALS:,}]")
     if workers < 1:
         raise ScenarioError("command line", "workers", workers, "must be >= 1")
     out = pathlib.Path(out)
