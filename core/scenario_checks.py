@@ -6,6 +6,7 @@ import math
 import pathlib
 import xml.etree.ElementTree as ET
 
+import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
 from barrierless.guards import first_crossing
@@ -190,6 +191,11 @@ def _validate_depth_noise(noise, source: str, where: str) -> None:
 _DEFAULT_CAMERA_YAML = yaml_dump_typed(default_camera())
 
 
+def _pose_text(camera) -> str:
+    """The camera pose's translation, as an error message shows it."""
+    return f"translation {[float(x) for x in np.asarray(camera.X_PB.translation).ravel()]}"
+
+
 def validate_camera_config(camera, source: str, where: str) -> None:
     """One camera's image size, intrinsics (focal_x/focal_y, as the station reads them) and
     frame rate: what Drake's CameraInfo and the depth model would refuse only once built."""
@@ -225,6 +231,21 @@ def validate_camera_config(camera, source: str, where: str) -> None:
     _require(
         _finite(camera.fps) and camera.fps > 0, source, f"{where}.fps", camera.fps, "must be > 0"
     )
+    for near, far in (("z_near", "z_far"), ("clipping_near", "clipping_far")):
+        low, high = getattr(camera, near), getattr(camera, far)
+        _require(
+            _finite(low) and _finite(high) and 0 < low < high,
+            source,
+            f"{where}.{near}",
+            [low, high],
+            f"must satisfy 0 < {near} < {far}, both finite (m)",
+        )
+    try:
+        X_PB = camera.X_PB.GetDeterministicValue()
+        finite = bool(np.all(np.isfinite(X_PB.GetAsMatrix4())))
+    except (RuntimeError, ValueError, TypeError) as e:  # NaN angles, a malformed rotation
+        raise ScenarioError(source, f"{where}.X_PB", _pose_text(camera), str(e)[:200]) from None
+    _require(finite, source, f"{where}.X_PB", _pose_text(camera), "must be finite")
 
 
 def validate_cameras(s: Scenario, source: str) -> None:

@@ -42,6 +42,8 @@ SCENARIOS_DIR = MODELS_DIR / "scenarios"
 # The largest random_seed: integers a double holds exactly (the cameras' seed parameter is one;
 # systems/camera.py checks the same range).
 _MAX_SEED = 2**53
+# MultibodyPlantConfig's discrete_contact_approximation values ("" = Drake's default).
+_CONTACT_APPROXIMATIONS = ("", "tamsi", "sap", "similar", "lagged")
 
 
 def resolve_scenario_path(name_or_file: str) -> pathlib.Path:
@@ -377,6 +379,14 @@ def validate_scenario(
     for name in ("control_period", "log_period", "visualization_period"):
         value = getattr(s.rates, name)
         _require(_finite(value) and value > 0, source, f"rates.{name}", value, "must be > 0")
+    approximation = s.plant_config.discrete_contact_approximation
+    _require(
+        approximation in _CONTACT_APPROXIMATIONS,
+        source,
+        "plant_config.discrete_contact_approximation",
+        approximation,
+        f"must be one of {list(_CONTACT_APPROXIMATIONS)}",
+    )
     step = s.plant_config.time_step
     _require(
         _finite(step) and step > 0,
@@ -482,7 +492,13 @@ def validate_scenario(
         "(a category-2 stop no gentler than the routine's own speed changes)",
     )
     r = s.routine
-    _require(len(r.home_q) == 6, source, "routine.home_q", r.home_q, "must have 6 joint positions")
+    _require(
+        len(r.home_q) == 6 and all(_finite(q) for q in r.home_q),
+        source,
+        "routine.home_q",
+        r.home_q,
+        "must be 6 finite joint positions (rad)",
+    )
     for name in ("pick_xyz", "place_xyz"):
         value = getattr(r, name)
         _require(
@@ -493,9 +509,19 @@ def validate_scenario(
             "must be 3 numbers [x, y, z]",
         )
     _require(
-        r.approach_height >= 0, source, "routine.approach_height", r.approach_height, "must be >= 0"
+        _finite(r.approach_height) and r.approach_height >= 0,
+        source,
+        "routine.approach_height",
+        r.approach_height,
+        "must be finite and >= 0",
     )
-    _require(r.dwell >= 0, source, "routine.dwell", r.dwell, "must be >= 0")
+    _require(
+        _finite(r.dwell) and r.dwell >= 0,
+        source,
+        "routine.dwell",
+        r.dwell,
+        "must be finite and >= 0",
+    )
     if r.joint_waypoints:
         for i, q in enumerate(r.joint_waypoints):
             _require(

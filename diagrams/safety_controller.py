@@ -57,7 +57,13 @@ from barrierless.models import (
     make_cell_plant,
     resolve_weights_path,
 )
-from barrierless.scenario import Scenario, camera_rate, scenario_ssm, scene_cameras
+from barrierless.scenario import (
+    Scenario,
+    ScenarioError,
+    camera_rate,
+    scenario_ssm,
+    scene_cameras,
+)
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
 from barrierless.systems.nominal_path import plan_nominal_path
 from barrierless.systems.one_camera_detector import one_camera_detector
@@ -119,6 +125,14 @@ def _velocity_limits(plant: MultibodyPlant, instance) -> np.ndarray:
     return np.asarray(plant.GetVelocityUpperLimits()[starts])
 
 
+def _routine_text(routine) -> str:
+    """The routine's poses, as an error message names them."""
+    return (
+        f"pick_xyz={list(routine.pick_xyz)}, place_xyz={list(routine.place_xyz)}, "
+        f"approach_height={routine.approach_height}"
+    )
+
+
 def robot_model(scenario: Scenario) -> RobotModel:
     """Loads the scenario's cell into a plant of the controller's own and reads the robot off it.
 
@@ -136,14 +150,19 @@ def robot_model(scenario: Scenario) -> RobotModel:
         q_waypoints = np.asarray(routine.joint_waypoints, dtype=float)
         gripper_closed = list(routine.joint_gripper_closed) or [False] * len(q_waypoints)
     else:
-        plan = plan_routine_waypoints(
-            plant,
-            plant_context,
-            pick_xyz=routine.pick_xyz,
-            place_xyz=routine.place_xyz,
-            approach_height=routine.approach_height,
-            home_q=routine.home_q,
-        )
+        try:
+            plan = plan_routine_waypoints(
+                plant,
+                plant_context,
+                pick_xyz=routine.pick_xyz,
+                place_xyz=routine.place_xyz,
+                approach_height=routine.approach_height,
+                home_q=routine.home_q,
+            )
+        except ValueError as e:  # a pose the arm cannot reach: the scenario's routine says so
+            raise ScenarioError(
+                "scenario", "routine", _routine_text(routine), " ".join(str(e).split())[:300]
+            ) from None
         q_waypoints, gripper_closed = plan.q_waypoints, plan.gripper_closed
     camera_poses = {}
     for camera in scenario_cameras(scenario):

@@ -385,7 +385,49 @@ BAD_VALUES = {
         "perception_config.world_tracker.min_hits=0",
         "must be >= 1",
     ),
+    # Found by a helper's audit: each was a traceback once the cell was built.
+    "approach height infinite": (
+        "{routine: {approach_height: .inf}}",
+        "routine.approach_height=inf",
+        "must be finite",
+    ),
+    "dwell infinite": ("{routine: {dwell: .inf}}", "routine.dwell=inf", "must be finite"),
+    "home pose not a number": (
+        "{routine: {home_q: [.nan, 0, 0, 0, 0, 0]}}",
+        "routine.home_q=[nan",
+        "must be 6 finite joint positions",
+    ),
+    "contact approximation": (
+        "{plant_config: {discrete_contact_approximation: foo}}",
+        "plant_config.discrete_contact_approximation='foo'",
+        "must be one of",
+    ),
+    "depth range reversed": (
+        "{camera: {z_near: 5, z_far: 1}}",
+        "camera.z_near=[5.0, 1.0]",
+        "0 < z_near < z_far",
+    ),
+    "camera pose not a number": (
+        "{camera: {X_PB: {translation: [0, 0, .nan]}}}",
+        "camera.X_PB='translation [0.0, 0.0, nan]'",
+        "must be finite",
+    ),
+    "camera angles not a number": (
+        "{camera: {X_PB: {rotation: !Rpy {deg: [.nan, 0, 0]}}}}",
+        "camera.X_PB=",
+        "NaN",
+    ),
 }
+
+
+def test_a_routine_the_arm_cannot_reach_is_named():
+    """The pick pose out of reach: planned when the cell is built, refused as the routine's
+    (it was a ValueError traceback)."""
+    from barrierless.diagrams.safety_controller import robot_model
+
+    scenario = load_scenario(None, scenario_text="{routine: {pick_xyz: [5, 5, 5]}}")
+    with pytest.raises(ScenarioError, match=r"routine=.*pick_xyz=\[5.0, 5.0, 5.0\].*unreachable"):
+        robot_model(scenario)
 
 
 @pytest.mark.parametrize("case", sorted(BAD_VALUES))
