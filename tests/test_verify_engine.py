@@ -316,6 +316,7 @@ def test_a_run_json_that_is_not_an_object_or_lacks_a_field_is_refused(small_run,
     for field, value, problem in [
         ("scenario_yaml", None, "is missing"),
         ("seed", "0", "must be an integer"),
+        ("seed", -4, "must be an integer in [0, 2^53]"),
         ("duration_s", -1.0, "must be a number > 0"),
     ]:
         damaged = dict(recorded) | {field: value}
@@ -326,6 +327,13 @@ def test_a_run_json_that_is_not_an_object_or_lacks_a_field_is_refused(small_run,
             engine.load_run(run)
         assert (raised.value.source, raised.value.field) == (str(run / RUN_FILE), field)
         assert raised.value.problem.startswith(problem)
+
+
+def _edited(line: str, field: str, value) -> str:
+    """A trials.jsonl line with its verdict's ``field`` set to ``value``."""
+    result = json.loads(line)
+    result["verdict"][field] = value
+    return json.dumps(result) + "\n"
 
 
 def test_a_complete_line_that_is_not_a_trial_is_refused_with_its_number(
@@ -341,6 +349,21 @@ def test_a_complete_line_that_is_not_a_trial_is_refused_with_its_number(
         ("list", [first, "[1]\n"], 2, "not a JSON object"),
         ("torn", ['{"index": 0, "verd\n', first, second], 1, "is not JSON"),
         ("walkers", [first.replace('"walkers"', '"w"')], 1, 'no "walkers"'),
+        # Found by a helper's audit: each was a traceback or a nan in verification.json.
+        (
+            "violations",
+            [_edited(first, "violations", {}), second],
+            1,
+            "lack true/false for contact",
+        ),
+        (
+            "separation",
+            [first, _edited(second, "min_separation_m", "far")],
+            2,
+            "'far', not a number",
+        ),
+        ("none", [_edited(first, "min_separation_m", None), second], 1, "None, not a number"),
+        ("twice", [first, second, first], 3, "repeats trial 0"),
     ]:
         run = _copy_run(small_run, tmp_path, name)
         results_file = run / RESULTS_FILE

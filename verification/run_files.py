@@ -19,6 +19,7 @@ import pathlib
 from collections.abc import Iterable
 
 from barrierless.scenario import ScenarioError
+from barrierless.verification.judgement import PROPERTIES
 
 RUN_FILE = "run.json"
 RESULTS_FILE = "trials.jsonl"
@@ -65,8 +66,8 @@ def read_run_record(run_file: pathlib.Path) -> dict:
         if field in record and not isinstance(record[field], str):
             raise ScenarioError(source, field, record[field], "must be a string")
     seed, duration = record["seed"], record["duration_s"]
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise ScenarioError(source, "seed", seed, "must be an integer")
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= 2**53:
+        raise ScenarioError(source, "seed", seed, "must be an integer in [0, 2^53]")
     if not (
         isinstance(duration, int | float)
         and not isinstance(duration, bool)
@@ -114,6 +115,14 @@ def read_results(path: pathlib.Path, *, repair: bool = False) -> dict[int, dict]
                 f"{problem}: the file is damaged (an interrupted run leaves only its last line "
                 "unfinished); mend or delete the line, and --resume reruns what is missing",
             )
+        if result["index"] in results:
+            raise ScenarioError(
+                str(path),
+                f"line {number}",
+                _excerpt(line),
+                f"repeats trial {result['index']}: the file is damaged (a run writes each trial "
+                "once); delete one of the two lines",
+            )
         results[result["index"]] = result
     if repair and torn:
         with path.open("r+b") as f:
@@ -139,7 +148,18 @@ def trial_problem(result: object) -> str | None:
         and "min_separation_m" in verdict
     ):
         return 'is not a trial\'s result (no "verdict" with "violations" and "min_separation_m")'
+    violations = verdict["violations"]
+    missing = [p for p in PROPERTIES if not isinstance(violations.get(p), bool)]
+    if missing:
+        return f"is not a trial's result (its violations lack true/false for {', '.join(missing)})"
+    separation = verdict["min_separation_m"]
+    if not _is_number(separation) or math.isnan(separation):
+        return f"is not a trial's result (min_separation_m is {separation!r}, not a number)"
     return None
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 def recorded_trial(out: pathlib.Path, index: int) -> dict:
