@@ -191,10 +191,19 @@ def make_parser() -> argparse.ArgumentParser:
         "frequency of exposure (F1 rare / F2 frequent) and possibility of avoidance "
         "(P1 possible / P2 scarcely possible).",
     )
-    risk.add_argument("--severity", choices=["S1", "S2"], required=True)
-    risk.add_argument("--frequency", choices=["F1", "F2"], required=True)
-    risk.add_argument("--avoidance", choices=["P1", "P2"], required=True)
-    risk.add_argument("--json", action="store_true")
+    risk.add_argument(
+        "--severity", choices=["S1", "S2"], required=True, help="S1 slight, S2 serious injury"
+    )
+    risk.add_argument(
+        "--frequency", choices=["F1", "F2"], required=True, help="exposure F1 rare, F2 frequent"
+    )
+    risk.add_argument(
+        "--avoidance",
+        choices=["P1", "P2"],
+        required=True,
+        help="avoiding the hazard P1 possible, P2 scarcely possible",
+    )
+    risk.add_argument("--json", action="store_true", help="print the result as JSON")
     risk.set_defaults(func=cmd_risk)
 
     train = sub.add_parser(
@@ -210,7 +219,13 @@ def make_parser() -> argparse.ArgumentParser:
         "--val-frames", type=int, default=800, help="validation frames (default 800)"
     )
     train.add_argument("--epochs", type=int, default=15, help="epochs (default 15)")
-    train.add_argument("--out", default="models/head_detector.pt", help="weights file to write")
+    train.add_argument(
+        "--out",
+        default="models/head_detector.pt",
+        help="weights file to write (default models/head_detector.pt, relative to the current "
+        "folder: run from the repository root, the defaults rewrite the shipped weights, as "
+        "they were made)",
+    )
     train.add_argument(
         "--report",
         default="out/train_detector",
@@ -257,16 +272,26 @@ def make_parser() -> argparse.ArgumentParser:
         "the robot, per score threshold, into DIR/families.json and DIR/families_table.md.",
     )
     validate.add_argument(
-        "--weights", default="package://barrierless/head_detector.pt", help="weights file"
+        "--weights",
+        default="package://barrierless/head_detector.pt",
+        help="weights file: a path or package://barrierless/<file> (default the shipped weights)",
     )
-    validate.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    validate.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the training seed whose validation frames are scored (data seed SEED * 1000 + 2; "
+        "default 0)",
+    )
     validate.add_argument(
         "--val-frames", type=int, default=1000, help="training-family frames (default 1000)"
     )
     validate.add_argument(
         "--heldout-frames", type=int, default=500, help="held-out frames (default 500)"
     )
-    validate.add_argument("--threads", type=int, metavar="N", help="torch threads")
+    validate.add_argument(
+        "--threads", type=int, metavar="N", help="torch threads (default: torch's own choice)"
+    )
     validate.add_argument(
         "--report", default="out/validate_detector", metavar="DIR", help="output folder"
     )
@@ -355,23 +380,25 @@ def make_parser() -> argparse.ArgumentParser:
         choices=["ground_truth", "rendered", "surrogate"],
         help="timing: perception to run with (default: the scenario's)",
     )
-    evaluate.add_argument("--frames", type=int, default=900, help="camera frames (default 900)")
     evaluate.add_argument(
-        "--seed", type=int, default=100, help="recording seed, the first one (default 100)"
+        "--frames", type=int, default=900, help="zones: camera frames a recording (default 900)"
+    )
+    evaluate.add_argument(
+        "--seed", type=int, default=100, help="zones: recording seed, the first one (default 100)"
     )
     evaluate.add_argument(
         "--recordings",
         type=int,
         default=1,
         metavar="N",
-        help="recordings to pool, seeds SEED .. SEED+N-1 (default 1)",
+        help="zones: recordings to pool, seeds SEED .. SEED+N-1 (default 1)",
     )
     evaluate.add_argument("--out", required=True, metavar="DIR", help="output folder")
     evaluate.add_argument(
         "--family",
         choices=["training", "heldout", "heldout_noise"],
         default="training",
-        help="how the camera sees the operators: 'training' the cell's cylinder-and-sphere "
+        help="zones: how the camera sees the operators: 'training' the cell's cylinder-and-sphere "
         "operators (the kind the detector was trained on), 'heldout' the held-out family's "
         "anthropometric mesh bodies, never used for training, through the cell's Kinect error "
         "model, 'heldout_noise' those bodies through the held-out family's own depth errors "

@@ -37,7 +37,12 @@ bound 1 - 0.05^(1/N) (N = 299 for 1 %, 2995 for 0.1 %).
 
 
 def _common(p) -> None:
-    p.add_argument("--scenario", default="two_operators", metavar="NAME_OR_FILE")
+    p.add_argument(
+        "--scenario",
+        default="two_operators",
+        metavar="NAME_OR_FILE",
+        help="a shipped scenario's name or a YAML file (default two_operators)",
+    )
     p.add_argument("--scenario_text", default="", metavar="YAML", help="YAML overriding fields")
     p.add_argument(
         "--mode",
@@ -68,7 +73,13 @@ def add_search_parsers(sub) -> None:
     f.add_argument("--iterations", type=int, default=6, help="iterations (default 6)")
     f.add_argument("--population", type=int, default=16, help="candidates per iteration (16)")
     f.add_argument("--elite", type=int, default=4, help="candidates kept per iteration (4)")
-    f.add_argument("--duration", type=float, default=6.0, metavar="S", help="s a trial (6)")
+    f.add_argument(
+        "--duration",
+        type=float,
+        default=6.0,
+        metavar="S",
+        help="simulated seconds a trial (default 6)",
+    )
     f.set_defaults(func=cmd_falsify)
 
     z = sub.add_parser(
@@ -81,7 +92,14 @@ def add_search_parsers(sub) -> None:
     z.add_argument("--trials", type=int, default=299, help="trials per C (default 299: 1 %%)")
     z.add_argument("--low", type=float, default=0.0, metavar="M", help="least C tried (0)")
     z.add_argument("--high", type=float, default=1.2, metavar="M", help="largest C tried (1.2)")
-    z.add_argument("--tolerance", type=float, default=0.05, metavar="M", help="(default 0.05)")
+    z.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.05,
+        metavar="M",
+        help="the bisection over C stops when its bracket is this narrow, m (default 0.05); "
+        "each C's trials last verification.trial_duration (10 s)",
+    )
     z.add_argument("--workers", type=int, default=1, metavar="W", help="local processes (1)")
     z.set_defaults(func=cmd_size_zones)
 

@@ -69,7 +69,8 @@ def _validate_verification(s: Scenario, source: str) -> None:
     _require(
         1 <= v.operators_min <= v.operators_max <= 6,
         source,
-        field("operators_max"),
+        # The field that breaks the rule (operators_min when it alone is out of range).
+        field("operators_min" if not 1 <= v.operators_min <= 6 else "operators_max"),
         [v.operators_min, v.operators_max],
         "needs 1 <= operators_min <= operators_max <= 6",
     )

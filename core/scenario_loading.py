@@ -10,6 +10,7 @@ the values (speeds >= 0, S_b > S_a, paths on the floor ...).
 
 import dataclasses as dc
 import pathlib
+import re
 import types
 import typing
 
@@ -183,6 +184,13 @@ def _construct_tagged(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> 
 
 
 _TagTolerantLoader.add_multi_constructor("!", _construct_tagged)
+# Numbers in exponent form without a point (1e3, 5e-1): YAML 1.2 and Drake's loader read them
+# as numbers, PyYAML's YAML 1.1 rule as strings (which the checks here then refused).
+_TagTolerantLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 
 
 def _parse_yaml(text: str, source: str) -> object:

@@ -463,3 +463,12 @@ def test_good_values_at_the_edges_load(tmp_path):
     assert scenario.random_seed == 2**53 and scenario.directives_file == cell
     missing = tmp_path / "nosuch.json"
     load_scenario(None, scenario_text=f"{{perception_config: {{surrogate: '{missing}'}}}}")
+
+
+def test_numbers_in_exponent_form_are_numbers():
+    """1e3 and 5e-1 are numbers to Drake's loader (YAML 1.2); PyYAML's YAML 1.1 rule read them
+    as strings, which the checks then refused ("expected a number")."""
+    scenario = load_scenario(
+        None, scenario_text="{duration: 1e3, verification: {trial_duration: 5e-1}}"
+    )
+    assert scenario.duration == 1000.0 and scenario.verification.trial_duration == 0.5
