@@ -111,6 +111,7 @@ def cmd_falsify(args) -> int:
     from barrierless.diagrams.simulate import simulate
     from barrierless.verification import engine
     from barrierless.verification.falsify import (
+        NEVER_MOVED_M,
         PARAMETERS,
         approach_operator,
         cross_entropy_search,
@@ -179,16 +180,26 @@ def cmd_falsify(args) -> int:
         "note": "chosen samples, not i.i.d.: no probability bound follows from them",
         "parameters": dict(zip(PARAMETERS, result.best_x.tolist(), strict=True)),
         "robustness_m": result.best_value,
+        # False: no trial saw the arm move, and robustness_m is the stand-in NEVER_MOVED_M.
+        "arm_moved": bool(result.best_value < NEVER_MOVED_M),
         "evaluations": result.evaluations,
         "history": result.history,
         "verdict": engine._json_ready(verdict),
         "replay": f"barrierless simulate --scenario {out / 'worst_case.yaml'}",
     }
     (out / "falsify.json").write_text(json.dumps(found, indent=2) + "\n")
-    print(
-        f"worst case after {result.evaluations} trials: least separation while moving "
-        f"{result.best_value:.3f} m ({', '.join(f'{k} {v:.3g}' for k, v in found['parameters'].items())})"
-    )
+    parameters = ", ".join(f"{k} {v:.3g}" for k, v in found["parameters"].items())
+    if result.best_value >= NEVER_MOVED_M:  # the stand-in value: no trial saw the arm move
+        print(
+            f"worst case after {result.evaluations} trials: the arm never moved in any trial "
+            f"(no least separation while moving; is --duration={args.duration:g} s too short "
+            f"for the routine?) ({parameters})"
+        )
+    else:
+        print(
+            f"worst case after {result.evaluations} trials: least separation while moving "
+            f"{result.best_value:.3f} m ({parameters})"
+        )
     print(
         f"  contact while moving: {summary['contact_while_moving']}; replay: {out}/worst_case/replay.html"
     )
