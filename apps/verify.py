@@ -251,13 +251,28 @@ def cmd_verify(args) -> int:
         raise ScenarioError("command line", "out", None, "is required (the run folder)")
     if args.chunk < 1:
         raise ScenarioError("command line", "chunk", args.chunk, "must be >= 1")
-    from barrierless.verification.engine import PRIMARY_PROPERTY, RunSpec, run_verification
+    from barrierless.verification.engine import (
+        PRIMARY_PROPERTY,
+        RUN_FILE,
+        RunSpec,
+        run_verification,
+    )
     from barrierless.verification.judgement import required_red_radius
     from barrierless.verification.verify_report import write_verification
 
     check_seed(args.seed)
     scenario = scenario_from_args(args)
     out = prepare_out_dir(args.out)
+    if args.resume and not (out / RUN_FILE).exists():
+        # The engine's resume goes on where a run is and starts one where none is (size-zones
+        # resumes so); a user's --resume means a run to go on with.
+        raise ScenarioError(
+            str(out),
+            "resume",
+            True,
+            f"the folder holds no verification run ({RUN_FILE}) to go on with: leave out "
+            "--resume to start one there",
+        )
     name = resolve_scenario_path(args.scenario).stem
     warning = coverage_warning(scenario, name)  # a blind cell: refused, or said first
     spec = RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration, name=name)

@@ -336,14 +336,6 @@ def _open_run(spec: RunSpec, out: pathlib.Path, *, resume: bool) -> dict[int, di
                 "--resume needs the same ones",
             )
         return read_results(results_file, repair=True)
-    if resume:
-        raise ScenarioError(
-            str(out),
-            "resume",
-            True,
-            f"the folder holds no verification run ({RUN_FILE}) to go on with: leave out "
-            "--resume to start one there",
-        )
     if (out / SIMULATE_REPORT).exists():
         raise ScenarioError(
             str(out),
