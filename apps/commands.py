@@ -204,7 +204,7 @@ def cmd_coverage(args) -> int:
         problem = coverage_step_problem(value, limit)
         if problem:
             raise ScenarioError("command line", option, value, problem)
-    if (high - low) / step > MAX_COVERAGE_HEIGHTS:
+    if (high - low) / step + 1 > MAX_COVERAGE_HEIGHTS:
         raise ScenarioError(
             "command line",
             "heights",

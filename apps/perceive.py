@@ -63,7 +63,7 @@ def load_camera_file(path: pathlib.Path):
             str(path), "camera", path.name, " ".join(str(e).split())[:300]
         ) from None
     # Image size, intrinsics and rate as a scenario's camera is checked.
-    validate_camera_config(camera, str(path), "camera")
+    validate_camera_config(camera, str(path), "camera", rendered=False)  # never rendered
     return camera
 
 
@@ -339,6 +339,7 @@ def perceive_folder(
     # Written beside tracks.csv and put in its place once every frame is done: an interrupted
     # run leaves no part that looks whole, and an earlier run's file stays as it was.
     partial = out_dir / "tracks.csv.partial"
+    partial.unlink(missing_ok=True)  # a killed run's (SIGKILL leaves it): never renamed in
     try:
         with contextlib.ExitStack() as files:
             writer = None  # tracks.csv is opened at the first readable frame: none, no file

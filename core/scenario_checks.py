@@ -194,12 +194,17 @@ _DEFAULT_CAMERA_YAML = yaml_dump_typed(default_camera())
 
 def _pose_text(camera) -> str:
     """The camera pose's translation, as an error message shows it."""
-    return f"translation {[float(x) for x in np.asarray(camera.X_PB.translation).ravel()]}"
+    translation = camera.X_PB.translation
+    if not isinstance(translation, np.ndarray):  # a random distribution
+        return "translation (a random distribution)"
+    return f"translation {[float(x) for x in translation.ravel()]}"
 
 
-def validate_camera_config(camera, source: str, where: str) -> None:
-    """One camera's image size, intrinsics (focal_x/focal_y, as the station reads them) and
-    frame rate: what Drake's CameraInfo and the depth model would refuse only once built."""
+def validate_camera_config(camera, source: str, where: str, *, rendered: bool = True) -> None:
+    """One camera's image size, intrinsics (focal_x/focal_y, as the station reads them), frame
+    rate and pose: what Drake's CameraInfo and the depth model would refuse only once built;
+    with ``rendered`` (a camera the simulation renders, not a recorded one's file) also its
+    depth and clipping ranges."""
     for name in ("width", "height"):
         value = getattr(camera, name)
         _require(
@@ -232,7 +237,8 @@ def validate_camera_config(camera, source: str, where: str) -> None:
     _require(
         _finite(camera.fps) and camera.fps > 0, source, f"{where}.fps", camera.fps, "must be > 0"
     )
-    for near, far in (("z_near", "z_far"), ("clipping_near", "clipping_far")):
+    ranges = (("z_near", "z_far"), ("clipping_near", "clipping_far")) if rendered else ()
+    for near, far in ranges:
         low, high = getattr(camera, near), getattr(camera, far)
         _require(
             _finite(low) and _finite(high) and 0 < low < high,
@@ -240,6 +246,10 @@ def validate_camera_config(camera, source: str, where: str) -> None:
             f"{where}.{near}",
             [low, high],
             f"must satisfy 0 < {near} < {far}, both finite (m)",
+        )
+    if not camera.X_PB.IsDeterministic():  # Drake's GetDeterministicValue exits the process
+        raise ScenarioError(
+            source, f"{where}.X_PB", _pose_text(camera), "must be a fixed pose, not a random one"
         )
     try:
         X_PB = camera.X_PB.GetDeterministicValue()

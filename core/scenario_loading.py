@@ -43,6 +43,7 @@ SCENARIOS_DIR = MODELS_DIR / "scenarios"
 # The largest random_seed: integers a double holds exactly (the cameras' seed parameter is one;
 # systems/camera.py checks the same range).
 _MAX_SEED = 2**53
+_EXPONENT_NUMBER = re.compile(r"[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+")
 # MultibodyPlantConfig's discrete_contact_approximation values ("" = Drake's default).
 _CONTACT_APPROXIMATIONS = ("", "tamsi", "sap", "similar", "lagged")
 
@@ -143,7 +144,10 @@ def _check_yaml_against_schema(data: object, tp: object, field: str, source: str
             raise ScenarioError(source, field, data, "expected an integer")
         return
     if tp is float:
-        if isinstance(data, bool) or not isinstance(data, int | float):
+        # A number in exponent form without a point (1e3, 5e-1) is a string to PyYAML's YAML
+        # 1.1 rule and a number to Drake's loader, which reads the field.
+        exponent = isinstance(data, str) and _EXPONENT_NUMBER.fullmatch(data) is not None
+        if isinstance(data, bool) or not (isinstance(data, int | float) or exponent):
             raise ScenarioError(source, field, data, "expected a number")
         return
     if tp is str:
@@ -184,13 +188,6 @@ def _construct_tagged(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> 
 
 
 _TagTolerantLoader.add_multi_constructor("!", _construct_tagged)
-# Numbers in exponent form without a point (1e3, 5e-1): YAML 1.2 and Drake's loader read them
-# as numbers, PyYAML's YAML 1.1 rule as strings (which the checks here then refused).
-_TagTolerantLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
 
 
 def _parse_yaml(text: str, source: str) -> object:

@@ -289,6 +289,9 @@ def test_numbers_too_large_to_run_are_refused_before_the_work(tmp_path, capsys):
         [*VERIFY, "--seed", big, "--out", str(out)],
     ):
         assert "must be an integer in [0, 2^53]" in _error(capsys, argv), argv
+    # Recording k's seed is SEED + k: the last one is checked too.
+    argv = ["evaluate", "zones", "--seed", str(2**53), "--recordings", "2", "--out", str(out)]
+    assert "--seed + --recordings - 1=" in _error(capsys, argv)
     for argv in (
         ["validate-detector", "--threads", "100000"],
         ["perceive", "--frames", str(tmp_path), "--camera", "c.yaml", "--threads", "100000"]

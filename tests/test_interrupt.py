@@ -94,14 +94,20 @@ def test_verify_keeps_only_finished_trials_when_a_trial_is_interrupted(tmp_path)
 
 def test_an_interrupted_recording_is_not_kept(tmp_path, monkeypatch):
     """evaluate zones: Ctrl-C while a recording simulates leaves no cache file behind (a kept
-    part would be read back as the whole recording)."""
+    part was read back as the whole recording)."""
+    from barrierless.diagrams import simulate as simulate_module
     from barrierless.verification import perception_eval
 
-    def interrupted(**_):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(perception_eval, "simulate", interrupted)
-    scenario = load_scenario("one_camera")
+    real = simulate_module.Simulator
+    monkeypatch.setattr(
+        simulate_module,
+        "Simulator",
+        lambda diagram: InterruptingSimulator(real(diagram), after_s=0.2),
+    )
+    scenario = load_scenario(
+        "one_camera",
+        scenario_text="{duration: 0.6, perception_config: {detector: {kind: geometric}}}",
+    )
     cache = tmp_path / "recordings" / "seed_1.json"
     with pytest.raises(KeyboardInterrupt):
         perception_eval.recording_cached(scenario, cache)

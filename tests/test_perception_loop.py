@@ -254,3 +254,28 @@ def test_an_interrupted_perceive_keeps_the_earlier_tracks_file(
         perceive.perceive_folder(**kwargs)
     assert (tmp_path / "out" / "tracks.csv").read_bytes() == before
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["tracks.csv"]
+
+
+def test_a_killed_runs_partial_file_is_never_taken_for_the_tracks(tmp_path):
+    """A SIGKILL leaves tracks.csv.partial behind: a later run that reads no frame must not
+    rename it into tracks.csv."""
+    from barrierless.apps import perceive
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "f0.png").write_bytes(b"not a png")
+    camera_file = tmp_path / "camera.yaml"
+    camera_file.write_text(yaml_dump_typed(default_camera()))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "tracks.csv.partial").write_text("frame,track_id\n0,7\n")
+    scenario = load_scenario("one_camera")
+    summary = perceive.perceive_folder(
+        frames_dir=frames,
+        camera_file=camera_file,
+        out_dir=out,
+        ssm=scenario_ssm(scenario),
+        config=scenario.perception_config,
+        progress=False,
+    )
+    assert summary["tracks_csv"] is None and not (out / "tracks.csv").exists()

@@ -412,6 +412,11 @@ BAD_VALUES = {
         "camera.X_PB='translation [0.0, 0.0, nan]'",
         "must be finite",
     ),
+    "camera pose random": (
+        "{camera: {X_PB: {translation: !UniformVector {min: [0, 0, 3], max: [0, 0, 3.5]}}}}",
+        "camera.X_PB='translation (a random distribution)'",
+        "must be a fixed pose",
+    ),
     "camera angles not a number": (
         "{camera: {X_PB: {rotation: !Rpy {deg: [.nan, 0, 0]}}}}",
         "camera.X_PB=",
@@ -472,3 +477,24 @@ def test_numbers_in_exponent_form_are_numbers():
         None, scenario_text="{duration: 1e3, verification: {trial_duration: 5e-1}}"
     )
     assert scenario.duration == 1000.0 and scenario.verification.trial_duration == 0.5
+
+
+def test_a_name_in_exponent_form_stays_a_name():
+    """Only number fields read 1e3 as a number; a name that looks like one is its text."""
+    scenario = load_scenario(
+        "one_operator", scenario_text="{operators: [{name: 1e3, path: [{xy: [1.0, -1.5]}]}]}"
+    )
+    assert scenario.operators[0].name == "1e3"
+
+
+def test_a_recorded_cameras_file_needs_no_render_ranges():
+    """perceive's camera file describes a recording: its depth and clipping ranges are not
+    rendered, so they are not checked (a rendered camera's are)."""
+    from barrierless.scenario import default_camera
+    from barrierless.scenario_checks import validate_camera_config
+
+    camera = default_camera()
+    camera.z_near = 0.0
+    validate_camera_config(camera, "camera.yaml", "camera", rendered=False)
+    with pytest.raises(ScenarioError, match="camera.z_near"):
+        validate_camera_config(camera, "camera.yaml", "camera")

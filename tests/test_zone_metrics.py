@@ -270,13 +270,16 @@ def _seen_at(true_d, seen_d, *, ghost=False, miss=False, geometry=GEOMETRY):
 
 
 def test_allowance_forgives_a_neighbouring_zone_only_within_its_band():
-    inside_red = _seen_at(0.79, 0.81)  # 1 cm inside S_a, seen 1 cm outside it
+    inside_red = _seen_at(0.792, 0.808)  # 0.8 cm inside S_a, seen 0.8 cm outside it
     assert zone_pairs(inside_red) == [("red", "yellow")]
     assert zone_pairs(inside_red, (GEOMETRY, 0.02)) == [("red", "red")]
     assert zone_pairs(inside_red, (GEOMETRY, 0.005)) == [("red", "yellow")]
     # Seen across S_b near it: the same; a yellow person 3 cm from S_a seen red: not forgiven.
-    assert zone_pairs(_seen_at(1.56, 1.54), (GEOMETRY, 0.02)) == [("green", "green")]
+    assert zone_pairs(_seen_at(1.556, 1.544), (GEOMETRY, 0.02)) == [("green", "green")]
     assert zone_pairs(_seen_at(0.83, 0.79), (GEOMETRY, 0.02)) == [("yellow", "red")]
+    # An error larger than the band is not forgiven, however near the boundary the truth is.
+    assert zone_pairs(_seen_at(0.795, 1.25), (GEOMETRY, 0.01)) == [("red", "yellow")]
+    assert zone_pairs(_seen_at(0.79, 0.815), (GEOMETRY, 0.02)) == [("red", "yellow")]
     # Two zones apart is never a boundary confusion, whatever the band (a narrow yellow zone,
     # so that the track still matches the person).
     narrow = ZoneGeometry(p_WBase_xy=np.zeros(2), S_a=0.8, S_b=0.9)
@@ -293,8 +296,8 @@ def test_evaluation_reports_the_allowance_tables_beside_the_strict_one():
     from barrierless.verification.perception_eval import evaluate_recordings, markdown_table
 
     recordings = [
-        [_seen_at(0.795, 0.81), _seen_at(0.5, 0.5), _seen_at(1.2, 1.2)],
-        [_seen_at(0.785, 0.81), _seen_at(1.555, 1.53), _seen_at(2.0, 2.0, ghost=True)],
+        [_seen_at(0.796, 0.804), _seen_at(0.5, 0.5), _seen_at(1.2, 1.2)],
+        [_seen_at(0.785, 0.801), _seen_at(1.556, 1.544), _seen_at(2.0, 2.0, ghost=True)],
     ]
     strict = evaluate_recordings(recordings)
     metrics = evaluate_recordings(recordings, geometry=GEOMETRY)
@@ -303,12 +306,12 @@ def test_evaluation_reports_the_allowance_tables_beside_the_strict_one():
     assert strict["zones"]["red"]["recall"] == pytest.approx(1 / 3)
     by_band = {entry["band_m"]: entry for entry in metrics["zones_with_allowance"]}
     assert set(by_band) == {0.01, 0.02, 0.05}
-    # The band is on the true distance: 1 cm forgives the person 0.5 cm inside S_a seen 1 cm
-    # outside it, and the one 0.5 cm outside S_b seen 2 cm inside it; 2 cm also the one 1.5 cm
-    # inside S_a.
+    # 1 cm forgives the person 0.4 cm inside S_a seen 0.4 cm outside it; 2 cm also the one 1.5
+    # cm inside S_a seen 1.6 cm farther out and the one 0.6 cm outside S_b seen 1.2 cm nearer.
     assert by_band[0.01]["zones"]["red"]["recall"] == pytest.approx(2 / 3)
-    assert by_band[0.01]["zones"]["green"]["recall"] == 1.0
+    assert by_band[0.01]["zones"]["green"]["recall"] == pytest.approx(1 / 2)
     assert by_band[0.02]["zones"]["red"]["recall"] == 1.0
+    assert by_band[0.02]["zones"]["green"]["recall"] == 1.0
     assert by_band[0.05]["zones"]["green"]["precision"] == pytest.approx(2 / 3)  # the ghost
     assert "zones_95_lower_bound_clustered" in by_band[0.02]
     table = markdown_table(metrics)

@@ -66,8 +66,8 @@ def read_run_record(run_file: pathlib.Path) -> dict:
         if field in record and not isinstance(record[field], str):
             raise ScenarioError(source, field, record[field], "must be a string")
     seed, duration = record["seed"], record["duration_s"]
-    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= 2**53:
-        raise ScenarioError(source, "seed", seed, "must be an integer in [0, 2^53]")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ScenarioError(source, "seed", seed, "must be an integer >= 0")
     if not (
         isinstance(duration, int | float)
         and not isinstance(duration, bool)
@@ -153,7 +153,8 @@ def trial_problem(result: object) -> str | None:
     if missing:
         return f"is not a trial's result (its violations lack true/false for {', '.join(missing)})"
     separation = verdict["min_separation_m"]
-    if not _is_number(separation) or math.isnan(separation):
+    # As the engine writes it: a number, "inf" / "-inf", or null for NaN.
+    if not (_is_number(separation) or separation in ("inf", "-inf", None)):
         return f"is not a trial's result (min_separation_m is {separation!r}, not a number)"
     return None
 

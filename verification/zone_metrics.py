@@ -23,11 +23,12 @@ How a frame-operator pair is counted (the unit of the zone table):
    = TP / (TP + FP), recall = TP / (TP + FN), F1 their harmonic mean.
 
 **With a position allowance** (:func:`zone_pairs` with ``allowance``; the tables beside the
-strict one, never instead of it): an in-view operator whose true distance from the robot base
-lies within ``band_m`` of a zone boundary (S_a or S_b) and whose track is in either zone beside
-that boundary counts as seen in his true zone. This is how ISO/TS 15066 treats a sensor's
-position error: the allowance Z_d is added to the protective distance, so a person within Z_d of
-a boundary may be measured on either side of it. Misses and ghosts count as before.
+strict one, never instead of it): an in-view operator seen in the zone on the other side of a
+boundary (S_a or S_b) counts as seen in his true zone when his true and his seen distance from
+the robot base both lie within ``band_m`` of that boundary and within ``band_m`` of each other.
+This is how ISO/TS 15066 treats a sensor's position error: the allowance Z_d is added to the
+protective distance, so a person within Z_d of a boundary, measured within Z_d of where he is,
+may be seen on either side of it. Misses and ghosts count as before.
 """
 
 import dataclasses
@@ -82,9 +83,18 @@ class ZoneGeometry:
         d = self.distances(xy)
         return [ZONE_NAMES[int(z)] for z in classify_distances(d, S_a=self.S_a, S_b=self.S_b)]
 
-    def allowed(self, true_xy: np.ndarray, true_zone: str, seen_zone: str, band_m: float) -> bool:
-        """Whether a person at ``true_xy`` (in ``true_zone``) seen in ``seen_zone`` lies within
-        ``band_m`` of the boundary between those two zones (which must be neighbours)."""
+    def allowed(
+        self,
+        true_xy: np.ndarray,
+        seen_xy: np.ndarray,
+        true_zone: str,
+        seen_zone: str,
+        band_m: float,
+    ) -> bool:
+        """Whether a person at ``true_xy`` (in ``true_zone``), seen at ``seen_xy`` in the
+        neighbouring ``seen_zone``, is a confusion within ``band_m``: both distances from the
+        base within ``band_m`` of the boundary between the two zones, and no farther apart than
+        ``band_m`` (an error larger than the band is not forgiven, however near the truth)."""
         pair = {true_zone, seen_zone}
         if pair == {"red", "yellow"}:
             boundary = self.S_a
@@ -92,7 +102,12 @@ class ZoneGeometry:
             boundary = self.S_b
         else:
             return False
-        return abs(float(self.distances(true_xy)[0]) - boundary) <= band_m
+        d_true, d_seen = self.distances(np.vstack([true_xy, seen_xy]))
+        return (
+            abs(d_true - boundary) <= band_m
+            and abs(d_seen - boundary) <= band_m
+            and abs(d_seen - d_true) <= band_m
+        )
 
 
 @dataclasses.dataclass
@@ -162,7 +177,7 @@ def zone_pairs(
             true, seen = record.true_zone[i], record.track_zone[j] if j is not None else NONE
             if allowance is not None and seen not in (true, NONE):
                 geometry, band_m = allowance
-                if geometry.allowed(record.true_xy[i], true, seen, band_m):
+                if geometry.allowed(record.true_xy[i], record.track_xy[j], true, seen, band_m):
                     seen = true
             pairs.append((true, seen))
     for j in range(len(record.track_xy)):
