@@ -251,9 +251,9 @@ def cmd_evaluate(args) -> int:
         raise ScenarioError(
             "command line", "recordings", args.recordings, f"must be in [1, {MAX_RECORDINGS}]"
         )
+    check_seed(args.seed)
     # Recording k's seed is SEED + k: the last one must be a seed too.
     check_seed(args.seed + args.recordings - 1, "--seed + --recordings - 1")
-    check_seed(args.seed)
     base = load_scenario_args(args)  # no --scenario: the default cell (five cameras, fused)
     from barrierless.diagrams.safety_controller import uses_world_tracker  # deferred: drake
 

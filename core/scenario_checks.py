@@ -524,3 +524,62 @@ def validate_operators(
                 f"walks from here to {op.path[j + 1].xy!r} through guards[{k}] "
                 f"({s.guards[k].name!r}): nobody walks through a fence",
             )
+
+
+def validate_routine(s: Scenario, source: str) -> None:
+    """The pick-and-place routine: its poses and times finite, or a closed loop of joint
+    waypoints (whether the arm reaches the poses is found when the routine is planned)."""
+    r = s.routine
+    _require(
+        len(r.home_q) == 6 and all(_finite(q) for q in r.home_q),
+        source,
+        "routine.home_q",
+        r.home_q,
+        "must be 6 finite joint positions (rad)",
+    )
+    for name in ("pick_xyz", "place_xyz"):
+        value = getattr(r, name)
+        _require(
+            len(value) == 3 and all(_finite(v) for v in value),
+            source,
+            f"routine.{name}",
+            value,
+            "must be 3 numbers [x, y, z]",
+        )
+    _require(
+        _finite(r.approach_height) and r.approach_height >= 0,
+        source,
+        "routine.approach_height",
+        r.approach_height,
+        "must be finite and >= 0",
+    )
+    _require(
+        _finite(r.dwell) and r.dwell >= 0,
+        source,
+        "routine.dwell",
+        r.dwell,
+        "must be finite and >= 0",
+    )
+    if r.joint_waypoints:
+        for i, q in enumerate(r.joint_waypoints):
+            _require(
+                len(q) == 6,
+                source,
+                f"routine.joint_waypoints[{i}]",
+                q,
+                "must have 6 joint positions",
+            )
+        _require(
+            len(r.joint_waypoints) >= 2 and r.joint_waypoints[0] == r.joint_waypoints[-1],
+            source,
+            "routine.joint_waypoints",
+            r.joint_waypoints,
+            "must be a closed loop of >= 2 waypoints (first == last)",
+        )
+        _require(
+            len(r.joint_gripper_closed) in (0, len(r.joint_waypoints)),
+            source,
+            "routine.joint_gripper_closed",
+            r.joint_gripper_closed,
+            f"must be empty or have one entry per joint waypoint ({len(r.joint_waypoints)})",
+        )
