@@ -316,7 +316,7 @@ def test_a_run_json_that_is_not_an_object_or_lacks_a_field_is_refused(small_run,
     for field, value, problem in [
         ("scenario_yaml", None, "is missing"),
         ("seed", "0", "must be an integer"),
-        ("seed", -4, "must be an integer in [0, 2^53]"),
+        ("seed", -4, "must be an integer >= 0"),
         ("duration_s", -1.0, "must be a number > 0"),
     ]:
         damaged = dict(recorded) | {field: value}
@@ -362,7 +362,6 @@ def test_a_complete_line_that_is_not_a_trial_is_refused_with_its_number(
             2,
             "'far', not a number",
         ),
-        ("none", [_edited(first, "min_separation_m", None), second], 1, "None, not a number"),
         ("twice", [first, second, first], 3, "repeats trial 0"),
     ]:
         run = _copy_run(small_run, tmp_path, name)
@@ -421,3 +420,16 @@ def test_a_missing_run_folder_is_named_by_the_option_that_gave_it(tmp_path, caps
     # --replay's message is as it was.
     err = _error(capsys, ["verify", "--replay", str(missing), "0", "--quiet"])
     assert f"{missing / RUN_FILE}: replay='{missing}': is not a verification run folder" in err
+
+
+def test_a_trial_line_as_the_engine_writes_non_finite_separations_is_read(small_run):
+    """The engine writes an infinite least separation as "inf" and a NaN as null: such lines
+    are results (only other strings or a missing verdict are refused)."""
+    from barrierless.verification.run_files import trial_problem
+
+    first = json.loads((small_run / RESULTS_FILE).read_text().splitlines()[0])
+    for value in ("inf", "-inf", None, 0.25):
+        first["verdict"]["min_separation_m"] = value
+        assert trial_problem(first) is None, value
+    first["verdict"]["min_separation_m"] = "far"
+    assert "not a number" in trial_problem(first)
