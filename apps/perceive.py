@@ -51,6 +51,8 @@ def load_camera_file(path: pathlib.Path):
     path = pathlib.Path(path)
     if not path.is_file():
         raise ScenarioError(str(path), "camera", str(path), "no such file")
+    if not os.access(path, os.R_OK):
+        raise ScenarioError(str(path), "camera", str(path), "cannot be read (permission denied)")
     try:
         camera = yaml_load_typed(schema=CameraConfig, filename=str(path), defaults=CameraConfig())
     except AssertionError as e:  # pydrake's loader, on a scalar where a mapping belongs
@@ -231,6 +233,10 @@ def read_joints_csv(path: pathlib.Path, frame_names: list[str]) -> dict[str, np.
         text = path.read_text()
     except UnicodeDecodeError as e:
         raise ScenarioError(str(path), "joints", str(path), f"is not a text file ({e})") from None
+    except OSError as e:  # unreadable (permission denied, a device)
+        raise ScenarioError(
+            str(path), "joints", str(path), f"cannot be read ({e.strerror})"
+        ) from None
     with io.StringIO(text, newline="") as f:
         reader = csv.DictReader(f)
         missing = [c for c in ("file", *JOINT_COLUMNS) if c not in (reader.fieldnames or [])]

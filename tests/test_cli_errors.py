@@ -155,6 +155,35 @@ def test_perceive_refuses_bad_camera_and_joints_files(tmp_path, capsys):
     assert "joints=" in err and "is not a text file" in err
 
 
+def test_perceive_names_a_camera_or_joints_file_it_may_not_read(tmp_path, capsys, monkeypatch):
+    """Unreadable files (permission denied; stood in for, as the tests may run as root) are
+    named with their field, exit status 2 (an Errno line with exit status 1 before)."""
+    import pathlib
+
+    from barrierless.apps import perceive
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    camera, joints = tmp_path / "camera.yaml", tmp_path / "joints.csv"
+    camera.write_text("width: 640\n")
+    joints.write_text("file,q0,q1,q2,q3,q4,q5\n")
+    argv = ["perceive", "--frames", str(frames), "--out", str(tmp_path / "out"), "--quiet"]
+    with monkeypatch.context() as m:
+        m.setattr(perceive.os, "access", lambda path, mode: pathlib.Path(path) != camera)
+        err = _error(capsys, [*argv, "--camera", str(camera)])
+    assert "camera=" in err and "cannot be read (permission denied)" in err
+    real_read = pathlib.Path.read_text
+
+    def denied(self, *args, **kwargs):
+        if self == joints:
+            raise PermissionError(13, "Permission denied")
+        return real_read(self, *args, **kwargs)
+
+    monkeypatch.setattr(pathlib.Path, "read_text", denied)
+    with pytest.raises(perceive.ScenarioError, match="joints=.*cannot be read .Permission denied"):
+        perceive.read_joints_csv(joints, ["f0.png"])
+
+
 def test_fit_surrogate_refuses_recordings_without_frames(tmp_path, capsys):
     (tmp_path / "runs" / "recordings").mkdir(parents=True)
     (tmp_path / "runs" / "recordings" / "a.json").write_text("[]")
