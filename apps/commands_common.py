@@ -9,7 +9,7 @@ import pathlib
 
 from barrierless.models import resolve_weights_path
 from barrierless.scenario import ScenarioError
-from barrierless.scenario_loading import load_scenario, resolve_scenario_path
+from barrierless.scenario_loading import MAX_SEED, load_scenario, resolve_scenario_path
 
 
 class BlindCellError(Exception):
@@ -149,14 +149,10 @@ def prepare_out_file(path, option: str) -> pathlib.Path:
     return out
 
 
-# The largest seed: a scenario's random_seed is held to [0, 2^53] (a float64 represents every
-# integer up to there), and the command-line seeds become scenario or training seeds.
-MAX_SEED = 2**53
-
-
 def check_seed(seed: int, option: str = "--seed") -> int:
-    """A seed from the command line: an integer in [0, 2^53] (numpy's SeedSequence takes
-    integers >= 0; the scenarios and torch's generator refuse larger ones)."""
+    """A seed from the command line: an integer in [0, 2^53], the range of a scenario's
+    random_seed (:data:`~barrierless.scenario_loading.MAX_SEED`), which command-line seeds
+    become (numpy's SeedSequence takes any integer >= 0; torch's generator refuses more)."""
     if not 0 <= seed <= MAX_SEED:
         raise ScenarioError("command line", option, seed, "must be an integer in [0, 2^53]")
     return seed

@@ -43,7 +43,7 @@ from barrierless.scenario_files import validate_scenario_files
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
 # The largest random_seed: integers a double holds exactly (the cameras' seed parameter is one;
 # systems/camera.py checks the same range).
-_MAX_SEED = 2**53
+MAX_SEED = 2**53
 _EXPONENT_NUMBER = re.compile(r"[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+")
 # MultibodyPlantConfig's discrete_contact_approximation values ("" = Drake's default).
 _CONTACT_APPROXIMATIONS = ("", "tamsi", "sap", "similar", "lagged")
@@ -372,7 +372,7 @@ def validate_scenario(
     _require(
         isinstance(s.random_seed, int)
         and not isinstance(s.random_seed, bool)
-        and 0 <= s.random_seed <= _MAX_SEED,
+        and 0 <= s.random_seed <= MAX_SEED,
         source,
         "random_seed",
         s.random_seed,

@@ -54,8 +54,8 @@ PAPER_TABLE_IV = {
 }
 
 
-# The allowances the reports show beside the strict table, m: 1 and 2 cm bracket the head
-# position's 95th-percentile error on the held-out family (2.1-2.5 cm), 5 cm is its target.
+# The allowances the reports show beside the strict table, m: about the head position's mean
+# error on held-out bodies (0.9-1.2 cm), its 95th percentile (1.9-2.5 cm), its target (5 cm).
 ALLOWANCE_BANDS_M = (0.01, 0.02, 0.05)
 
 
