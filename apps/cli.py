@@ -416,7 +416,7 @@ def make_parser() -> argparse.ArgumentParser:
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_threads_arg(evaluate)
-    evaluate.set_defaults(func=cmd_evaluate)
+    evaluate.set_defaults(func=cmd_evaluate, default_of=evaluate.get_default)
 
     add_verify_parser(sub)
     add_search_parsers(sub)

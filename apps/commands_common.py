@@ -106,6 +106,17 @@ def check_weights_file(path: pathlib.Path, source: str, field: str, value) -> No
         raise ScenarioError(source, field, value, " ".join(str(e).split())[:300]) from None
 
 
+def refuse_unused_options(args, names, why: str) -> None:
+    """A ScenarioError for the first option of ``names`` (argparse dests) given a value other
+    than its default, where the command would ignore it (``why`` says so). The parser must have
+    set ``default_of`` (its ``get_default``) in the namespace."""
+    for name in names:
+        value = getattr(args, name)
+        if value != args.default_of(name):
+            flag = "--" + (name if name == "scenario_text" else name.replace("_", "-"))
+            raise ScenarioError("command line", flag, value, why)
+
+
 def _folder_problem(folder: pathlib.Path) -> str:
     """Why output cannot go into ``folder`` ("" if it can), without creating anything (a
     command refused later leaves nothing behind): an existing folder must be writable, a new

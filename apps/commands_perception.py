@@ -16,6 +16,7 @@ from barrierless.apps.commands_common import (
     prepare_detector,
     prepare_out_dir,
     prepare_out_file,
+    refuse_unused_options,
     scenario_source,
 )
 from barrierless.scenario import ScenarioError, scenario_ssm
@@ -242,9 +243,16 @@ def _check_evaluation_seeds(args, scenario, seeds: list[int]) -> None:
             )
 
 
+# The options only one experiment reads (the other would ignore them silently).
+_ZONES_ONLY = ("frames", "seed", "recordings", "family", "walks")
+_TIMING_ONLY = ("people", "changes", "perception")
+
+
 def cmd_evaluate(args) -> int:
     if args.experiment == "timing":
+        refuse_unused_options(args, _ZONES_ONLY, "an option of `evaluate zones`, not of timing")
         return cmd_evaluate_timing(args)
+    refuse_unused_options(args, _TIMING_ONLY, "an option of `evaluate timing`, not of zones")
     if args.frames < 1:
         raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
     if not 1 <= args.recordings <= MAX_RECORDINGS:

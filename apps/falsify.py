@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 
 from barrierless.apps.commands_common import (
     check_finite,
@@ -111,7 +112,6 @@ def cmd_falsify(args) -> int:
     from barrierless.diagrams.simulate import simulate
     from barrierless.verification import engine
     from barrierless.verification.falsify import (
-        NEVER_MOVED_M,
         PARAMETERS,
         approach_operator,
         cross_entropy_search,
@@ -141,9 +141,13 @@ def cmd_falsify(args) -> int:
             scenario, x, routine_period=worker.routine_period, p_base_xy=p_base
         )
 
+    moved = []  # per trial: did the arm move (a finite least separation while moving)?
+
     def evaluate(x):
         log = worker.runner.run(operators=[operator(x)], duration=args.duration)
-        return robustness(engine.judge_log(worker, log))
+        verdict = engine.judge_log(worker, log)
+        moved.append(math.isfinite(float(verdict["min_separation_while_moving_m"])))
+        return robustness(verdict)
 
     def report(entry):
         if not args.quiet:
@@ -181,7 +185,7 @@ def cmd_falsify(args) -> int:
         "parameters": dict(zip(PARAMETERS, result.best_x.tolist(), strict=True)),
         "robustness_m": result.best_value,
         # False: no trial saw the arm move, and robustness_m is the stand-in NEVER_MOVED_M.
-        "arm_moved": bool(result.best_value < NEVER_MOVED_M),
+        "arm_moved": any(moved),
         "evaluations": result.evaluations,
         "history": result.history,
         "verdict": engine._json_ready(verdict),
@@ -189,7 +193,7 @@ def cmd_falsify(args) -> int:
     }
     (out / "falsify.json").write_text(json.dumps(found, indent=2) + "\n")
     parameters = ", ".join(f"{k} {v:.3g}" for k, v in found["parameters"].items())
-    if result.best_value >= NEVER_MOVED_M:  # the stand-in value: no trial saw the arm move
+    if not any(moved):  # robustness_m is the stand-in value NEVER_MOVED_M
         print(
             f"worst case after {result.evaluations} trials: the arm never moved in any trial "
             f"(no least separation while moving; is --duration={args.duration:g} s too short "

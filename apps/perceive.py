@@ -314,8 +314,13 @@ def perceive_folder(
     paths = sorted(frames_dir.glob("*.png"))
     if not paths:
         raise ScenarioError(str(frames_dir), "frames", str(frames_dir), "holds no .png frames")
-    if not np.isfinite(base_height):
-        raise ScenarioError("command line", "base-height", base_height, "must be a number")
+    if not (np.isfinite(base_height) and base_height >= 0.0):
+        raise ScenarioError(
+            "command line",
+            "base-height",
+            base_height,
+            "must be a number >= 0 (the robot base's height above the floor, m)",
+        )
     # Work in the frame F under the base, on the floor: x, y as in the base frame, z from the
     # floor (heights are standing heights).
     X_FC = RigidTransform([0.0, 0.0, float(base_height)]) @ camera_pose(camera)

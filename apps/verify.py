@@ -15,6 +15,7 @@ from barrierless.apps.commands_common import (
     check_surrogate_file,
     coverage_warning,
     prepare_out_dir,
+    refuse_unused_options,
     scenario_source,
 )
 from barrierless.scenario import MODES, ScenarioError
@@ -151,7 +152,25 @@ def add_verify_parser(sub) -> None:
         "differences",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_verify)
+    p.set_defaults(func=cmd_verify, default_of=p.get_default)
+
+
+# The options of a new run: --replay and --compare read the run's own (run.json) instead.
+_RUN_OPTIONS = (
+    "scenario",
+    "scenario_text",
+    "mode",
+    "perception",
+    "arm",
+    "trials",
+    "seed",
+    "duration",
+    "out",
+    "workers",
+    "scheduler",
+    "chunk",
+    "resume",
+)
 
 
 def scenario_from_args(args):
@@ -195,10 +214,10 @@ def _replay(args) -> int:
     spec = load_run(folder)
     recorded = recorded_trial(folder, index)  # one of the run's trials, or a clear error
     scenario, trial = trial_scenario(spec, index)
+    out = prepare_out_dir(folder / f"replay_{index}", "replay")  # before the simulation
     meshcat = None if args.no_replay_html else Meshcat()
     log = simulate(scenario=scenario, meshcat=meshcat, progress=not args.quiet)
     log.scenario_name = f"{spec.scenario_name or 'verify'}_trial_{index}"
-    out = folder / f"replay_{index}"
     summary = write_report(log, out, meshcat=meshcat)
     (out / "trial.json").write_text(
         json.dumps({"seed": spec.seed, "index": index, "walkers": trial.walkers}, indent=2) + "\n"
@@ -243,10 +262,20 @@ def _compare(args) -> int:
 
 def cmd_verify(args) -> int:
     """`barrierless verify` (see DESCRIPTION)."""
+    if args.replay is not None and args.compare is not None:
+        raise ScenarioError("command line", "--compare", args.compare, "not with --replay")
     if args.replay is not None:
+        refuse_unused_options(
+            args, _RUN_OPTIONS, "not used with --replay (the trial is the run's: run.json)"
+        )
         return _replay(args)
     if args.compare is not None:
+        refuse_unused_options(
+            args, (*_RUN_OPTIONS, "no_replay_html"), "not used with --compare (the runs' own)"
+        )
         return _compare(args)
+    if args.no_replay_html:
+        raise ScenarioError("command line", "--no-replay-html", True, "only with --replay")
     if args.out is None:
         raise ScenarioError("command line", "out", None, "is required (the run folder)")
     if args.chunk < 1:

@@ -214,6 +214,19 @@ def validate_camera_config(camera, source: str, where: str, *, rendered: bool = 
             value,
             "must be an integer > 0 (pixels)",
         )
+    fov = camera.focal
+    if isinstance(fov, type(camera).FovDegrees):
+        for axis in ("x", "y"):
+            angle = getattr(fov, axis)
+            # tan() of an angle past 180 degrees wraps to a positive focal length (540 gives
+            # 6e-14 px), so the angle itself is held to a lens's range.
+            _require(
+                angle is None or (_finite(angle) and 0.0 < angle < 180.0),
+                source,
+                f"{where}.focal.{axis}",
+                angle,
+                "must be a field of view in (0, 180) degrees",
+            )
     try:
         focal_px = (camera.focal_x(), camera.focal_y())
     except (RuntimeError, ValueError) as e:  # a FocalLength or FovDegrees with neither x nor y

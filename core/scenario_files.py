@@ -8,6 +8,7 @@ the models package itself is a layer up and is not imported here.
 
 import functools
 import pathlib
+import re
 
 from pydrake.multibody.parsing import LoadModelDirectives, PackageMap
 
@@ -15,6 +16,7 @@ from barrierless.scenario import Scenario, ScenarioError
 from barrierless.scenario_checks import MODELS_DIR
 
 PACKAGE_NAME = "barrierless"  # the name in models/package.xml
+_URL_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*://")
 
 
 @functools.cache
@@ -98,8 +100,10 @@ def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
     """Maps ``package://barrierless/<file>`` to the models folder; other strings are paths
     (the detector's weights, the surrogate's statistics; ``barrierless.models`` re-exports it).
 
+    ``file:///abs/path`` is the path ``/abs/path``.
+
     Raises:
-        ValueError: A ``package://`` URL of another package.
+        ValueError: A ``package://`` URL of another package, or a URL of another scheme.
     """
     text = str(path_or_url)
     if text.startswith("package://"):
@@ -109,6 +113,17 @@ def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
                 f"weights={text!r}: only package://{PACKAGE_NAME}/<file> URLs are known"
             )
         return MODELS_DIR / relative
+    if text.startswith("file://"):
+        if not text.startswith("file:///"):
+            raise ValueError(
+                f"weights={text!r}: a file URL needs an absolute path (file:///abs/path)"
+            )
+        return pathlib.Path(text[len("file://") :])
+    if _URL_SCHEME.match(text):
+        raise ValueError(
+            f"weights={text!r}: only package://{PACKAGE_NAME}/<file> and file:/// URLs are "
+            "known; nothing is downloaded (give a local path)"
+        )
     return pathlib.Path(text)
 
 

@@ -44,6 +44,7 @@ SCENARIOS_DIR = MODELS_DIR / "scenarios"
 # The largest random_seed: integers a double holds exactly (the cameras' seed parameter is one;
 # systems/camera.py checks the same range).
 MAX_SEED = 2**53
+_MAX_REACH_M = 5.0  # ssm.robot_reach: a value past it is a unit slip (mm for m), not an arm
 _EXPONENT_NUMBER = re.compile(r"[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+")
 # MultibodyPlantConfig's discrete_contact_approximation values ("" = Drake's default).
 _CONTACT_APPROXIMATIONS = ("", "tamsi", "sap", "similar", "lagged")
@@ -63,11 +64,12 @@ def resolve_scenario_path(name_or_file: str) -> pathlib.Path:
     if path.is_file():
         return path
     known = ", ".join(sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml")))
+    problem = "is a folder, not a scenario file" if path.is_dir() else "no such file"
     raise ScenarioError(
         str(name_or_file),
         "scenario",
         name_or_file,
-        f"no such file, and not a shipped scenario (shipped: {known})",
+        f"{problem}, and not a shipped scenario (shipped: {known})",
     )
 
 
@@ -466,6 +468,13 @@ def validate_scenario(
         value = getattr(s.ssm, f.name)
         _require(_finite(value) and value >= 0, source, f"ssm.{f.name}", value, "must be >= 0")
     _require(s.ssm.human_speed > 0, source, "ssm.human_speed", s.ssm.human_speed, "must be > 0")
+    _require(
+        s.ssm.robot_reach <= _MAX_REACH_M,
+        source,
+        "ssm.robot_reach",
+        s.ssm.robot_reach,
+        f"must be <= {_MAX_REACH_M:g} m (metres: the longest industrial arms reach about 4 m)",
+    )
     _require(
         s.ssm.clearance > 0,
         source,

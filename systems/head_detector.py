@@ -362,6 +362,15 @@ class HeadDetectorModel:
                 f"head detector weights {str(path_or_url)!r} not found (looked for {path}); "
                 "train them with `barrierless train-detector`"
             )
+        with open(path, "rb") as f:
+            head = f.read(8)
+        # torch.save writes a zip archive (legacy files: a pickle, protocol 2+); anything else
+        # is some other file, which torch's unpickler reports as a bare KeyError or IndexError.
+        if not (head.startswith(b"PK\x03\x04") or head[:1] == b"\x80"):
+            raise ValueError(
+                f"head detector weights {str(path)!r} could not be read: not a torch file "
+                f"(torch.save writes a zip archive; this file begins {head!r})"
+            )
         try:
             data = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # torch raises many kinds for a corrupt file.

@@ -101,6 +101,32 @@ def test_detector_weights_are_checked_in_every_command_that_runs_the_cnn(tmp_pat
     assert "threads=0" in _error(capsys, ["validate-detector", "--threads", "0"])
 
 
+def test_weights_that_are_no_torch_file_or_a_url_are_named_for_what_they_are(tmp_path, capsys):
+    text_file = tmp_path / "notes.pt"
+    text_file.write_text("hello\n")
+    simulate = ["simulate", "--scenario", "one_operator", "--out", str(tmp_path / "run")]
+    cases = (
+        (str(text_file), "not a torch file (torch.save writes a zip archive; this file begins"),
+        (f"file://{text_file}", "not a torch file"),
+        (f"file://{tmp_path / 'nosuch.pt'}", f"no such file ({tmp_path / 'nosuch.pt'})"),
+        ("file://relative/w.pt", "a file URL needs an absolute path"),
+        ("https://example.com/w.pt", "nothing is downloaded"),
+    )
+    for weights, problem in cases:
+        text = (
+            f"{{perception: rendered, perception_config: {{detector: {{weights: '{weights}'}}}}}}"
+        )
+        err = _error(capsys, [*simulate, "--scenario_text", text])
+        assert "perception_config.detector.weights" in err and problem in err, err
+    err = _error(capsys, ["validate-detector", "--weights", str(text_file)])
+    assert "not a torch file" in err, err
+
+
+def test_a_folder_given_as_the_scenario_is_called_a_folder(tmp_path, capsys):
+    err = _error(capsys, ["simulate", "--scenario", str(tmp_path), "--out", str(tmp_path / "r")])
+    assert "is a folder, not a scenario file" in err, err
+
+
 def test_search_settings_are_checked_before_the_cell_is_built(tmp_path, capsys):
     out = str(tmp_path / "out")
     falsify = ["falsify", "--scenario", "worst_case_approach", "--out", out]
@@ -153,6 +179,9 @@ def test_perceive_refuses_bad_camera_and_joints_files(tmp_path, capsys):
     joints.write_bytes(b"\xff\xfe\x00")
     err = _error(capsys, [*argv, "--camera", str(camera), "--joints", str(joints)])
     assert "joints=" in err and "is not a text file" in err
+    for height in ("-0.1", "nan"):
+        err = _error(capsys, [*argv, "--camera", str(camera), "--base-height", height])
+        assert f"base-height={float(height)}: must be a number >= 0" in err, err
 
 
 def test_perceive_names_a_camera_or_joints_file_it_may_not_read(tmp_path, capsys, monkeypatch):
@@ -250,6 +279,28 @@ def test_a_run_whose_scenario_does_not_load_is_blamed_on_its_run_json(tmp_path, 
     (out / "run.json").write_text(json.dumps(record))
     err = _error(capsys, ["verify", "--replay", str(out), "0"])
     assert "run.json: scenario_yaml: duration=-1.0" in err, err
+
+
+def test_options_a_command_would_ignore_are_refused(tmp_path, capsys):
+    out = str(tmp_path / "out")
+    timing = ["evaluate", "timing", "--out", out]
+    assert "--frames=100: an option of `evaluate zones`" in _error(
+        capsys, [*timing, "--frames", "100"]
+    )
+    assert "--family='heldout'" in _error(capsys, [*timing, "--family", "heldout"])
+    zones = ["evaluate", "zones", "--out", out]
+    err = _error(capsys, [*zones, "--people", "1"])
+    assert "--people='1': an option of `evaluate timing`, not of zones" in err
+    replay = ["verify", "--replay", out, "0"]
+    err = _error(capsys, [*replay, "--trials", "5"])
+    assert "--trials=5: not used with --replay" in err, err
+    assert "--scenario_text='{}'" in _error(capsys, [*replay, "--scenario_text", "{}"])
+    compare = ["verify", "--compare", out, out]
+    assert "--seed=3: not used with --compare" in _error(capsys, [*compare, "--seed", "3"])
+    assert "not with --replay" in _error(capsys, [*replay, "--compare", out, out])
+    err = _error(capsys, [*VERIFY, "--out", out, "--no-replay-html"])
+    assert "--no-replay-html=True: only with --replay" in err
+    assert not (tmp_path / "out").exists()
 
 
 def test_simulate_checks_threads_whatever_the_perception(tmp_path, capsys):

@@ -83,6 +83,7 @@ def test_falsify_command_finds_moving_contact_in_the_worst_case_cell(tmp_path):
     found = json.loads((out / "falsify.json").read_text())
     assert found["evaluations"] == 8
     assert found["robustness_m"] < 0.0  # the extended, sweeping arm is hit while moving
+    assert found["arm_moved"] is True
     assert found["verdict"]["violations"]["contact_while_moving"]
     assert (out / "worst_case" / "replay.html").stat().st_size > 0
     replay = load_scenario(str(out / "worst_case.yaml"))

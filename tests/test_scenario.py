@@ -68,6 +68,7 @@ BAD = {
         ">= 0",
     ),
     "S_b <= S_a": (OPERATOR + "ssm: {clearance: -0.2}\n", "ssm.clearance=-0.2", "S_b"),
+    "reach in mm": (OPERATOR + "ssm: {robot_reach: 662.8}\n", "ssm.robot_reach=662.8", "<= 5 m"),
     "path off the floor": (
         "operators: [{name: a, path: [{xy: [9.0, 0.0], speed: 1.0}, {xy: [0.5, 0.0]}]}]\n",
         "operators[0].path[0].xy=[9.0, 0.0]",
@@ -254,8 +255,13 @@ BAD_VALUES = {
     ),
     "camera field of view": (
         "{camera: {focal: !FovDegrees {y: 200}}}",
-        "camera.focal=FovDegrees(x=None, y=200.0)",
-        "must be > 0 and finite",
+        "camera.focal.y=200.0",
+        "in (0, 180) degrees",
+    ),
+    "camera field of view wrapping to a positive focal length": (
+        "{camera: {focal: !FovDegrees {x: 540}}}",
+        "camera.focal.x=540.0",
+        "in (0, 180) degrees",
     ),
     "camera centre": ("{camera: {center_x: 700}}", "camera.center_x=700.0", "(0, 640)"),
     "camera fps": ("{camera: {fps: .nan}}", "camera.fps=nan", "must be > 0"),

@@ -410,6 +410,22 @@ def test_replay_of_an_index_the_run_does_not_hold_is_refused(small_run, tmp_path
     assert index_ranges(range(0, 40, 2)).endswith("14, ...")
 
 
+def test_replay_checks_its_report_folder_before_it_simulates(
+    small_run, tmp_path, capsys, monkeypatch
+):
+    import barrierless.diagrams.simulate as simulate_module
+
+    run = _copy_run(small_run, tmp_path)
+    (run / "replay_1").write_text("in the way\n")
+
+    def must_not_run(**_):
+        raise AssertionError("simulated before the report folder was checked")
+
+    monkeypatch.setattr(simulate_module, "simulate", must_not_run)
+    err = _error(capsys, ["verify", "--replay", str(run), "1", "--quiet"])
+    assert f"replay='{run / 'replay_1'}': is a file, not a folder" in err, err
+
+
 def test_a_missing_run_folder_is_named_by_the_option_that_gave_it(tmp_path, capsys):
     missing = tmp_path / "missing"
     with pytest.raises(ScenarioError) as raised:
