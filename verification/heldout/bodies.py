@@ -244,12 +244,10 @@ def _arms(person: HeldoutPerson, body: MeshBuilder, B: np.ndarray, shoulder_z: f
             )
 
 
-def operator_bodies(shape, slot: int) -> list[tuple[str, object, object]]:
-    """The held-out perception geometry of the cell's operator ``shape`` (an ``OperatorShape``) in
-    slot ``slot``: ``(name, Mesh, X_FG)`` of its head and body, for ``OperatorMotion``'s
-    ``perception_bodies``. Drawn from a hash of the shape and slot (a trial's operators keep
-    their bodies); the head's centre is at ``(0, 0, height - head_radius)`` of the operator's
-    frame, the head's half height is ``head_radius``."""
+def operator_person(shape, slot: int) -> tuple[HeldoutPerson, float]:
+    """The held-out person that :func:`operator_bodies` dresses the cell's operator ``shape``
+    in slot ``slot`` as, and the yaw of its head and body in the world (rad; the operator's
+    frame only translates, so the head faces that way all trial long)."""
     key = f"{shape.name}|{slot}|{shape.height:.6f}|{shape.head_radius:.6f}|{shape.body_radius:.6f}"
     seed = int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little")
     rng = np.random.default_rng(seed)
@@ -261,7 +259,17 @@ def operator_bodies(shape, slot: int) -> list[tuple[str, object, object]]:
     person.top = shape.height
     person.stature = shape.height
     person.bend = float(rng.uniform(0.0, 0.35)) if rng.random() < 0.3 else 0.0
-    yaw = rng.uniform(-math.pi, math.pi)
+    return person, float(rng.uniform(-math.pi, math.pi))
+
+
+def operator_bodies(shape, slot: int) -> list[tuple[str, object, object]]:
+    """The held-out perception geometry of the cell's operator ``shape`` (an ``OperatorShape``) in
+    slot ``slot``: ``(name, Mesh, X_FG)`` of its head and body, for ``OperatorMotion``'s
+    ``perception_bodies``. Drawn from a hash of the shape and slot (a trial's operators keep
+    their bodies); the head's centre is at ``(0, 0, height - head_radius)`` of the operator's
+    frame, the head's half height is ``head_radius``."""
+    person, yaw = operator_person(shape, slot)
+    r = shape.head_radius
     centre = transform(person.head_center_body[None], pose(yaw=yaw) @ person.bent())[0]
     X = pose(p=(-centre[0], -centre[1], 0.0)) @ pose(yaw=yaw)
     head, body, p_head = person_meshes(person, X)
