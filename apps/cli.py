@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from barrierless.apps.commands import (
@@ -432,6 +433,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, BlindCellError) as e:
         print(f"barrierless: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader of the output went away (`| head`): nothing is wrong with the run. Python
+        # would report the pipe again when it flushes stdout at exit; point it at /dev/null.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports a process its pipe closed on
     except OSError as e:  # a file the checks before the work could not foresee (a full disk)
         print(f"barrierless: error: {e}", file=sys.stderr)
         return 1

@@ -409,3 +409,26 @@ def test_run_folders_of_another_kind_are_not_overwritten(tmp_path, capsys):
     err = _error(capsys, [*simulate, "--quiet", "--out", str(run)])
     assert "holds a verification run (run.json)" in err
     assert sorted(p.name for p in run.iterdir()) == ["run.json"]
+
+
+def test_a_closed_output_pipe_ends_the_command_quietly():
+    """`barrierless ... | head`: the reader going away is no error of the command (exit 141,
+    as a shell reports SIGPIPE, and nothing on stderr; an `[Errno 32] Broken pipe` error
+    with exit status 1 before)."""
+    import os
+    import subprocess
+    import sys
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        run = subprocess.run(
+            [sys.executable, "-m", "barrierless.apps", "zones"],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        os.close(write_end)
+    assert run.returncode == 141 and run.stderr == "", (run.returncode, run.stderr)
