@@ -205,7 +205,8 @@ def test_a_cell_with_several_cameras_is_evaluated_per_camera_and_fused(
     assert metrics["handovers"]["handovers"] == 2
     assert metrics["handovers"]["id_switches_at_handovers"] == 0
     table = (out / "fused_table.md").read_text()
-    assert table.count("\n| ") == 6 and "| fused | 40 |" in table
+    views = table.split("Fused. With a position allowance")[0]
+    assert views.count("\n| ") == 6 and "| fused | 40 |" in table and "| 2 cm |" in table
     assert (out / "zone_table.md").exists() and (out / "confusion_matrix.png").exists()
     assert "| fused | 40 |" in capsys.readouterr().out
     # Resumed from the kept recordings: nothing is simulated again.

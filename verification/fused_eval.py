@@ -45,6 +45,7 @@ from barrierless.verification.fused_metrics import (
 )
 from barrierless.verification.perception_eval import (
     _PROBE_DELAY,
+    allowance_table_lines,
     cached_json,
     evaluate_recordings,
     head_views,
@@ -428,6 +429,9 @@ def fused_markdown_table(metrics: dict) -> str:
             )
             + "."
         )
+    fused_allowance = allowance_table_lines(metrics["fused"].get("zones_with_allowance"))
+    if fused_allowance:
+        lines += [fused_allowance[0], "Fused. " + fused_allowance[1], *fused_allowance[2:]]
     h = metrics["handovers"]
     lines.append("")
     lines.append(

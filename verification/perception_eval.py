@@ -435,7 +435,14 @@ def markdown_table(metrics: dict) -> str:
             for zone in ZONES:
                 cells += [f"{100 * bounds[zone][measure]:.1f} %", "-"]
             lines.append(f"| {measure}, {label} | " + " | ".join(cells) + " |")
-    allowances = metrics.get("zones_with_allowance")
+    lines += allowance_table_lines(metrics.get("zones_with_allowance"))
+    return "\n".join(lines) + "\n"
+
+
+def allowance_table_lines(allowances: list[dict] | None) -> list[str]:
+    """The markdown lines of the zone tables with a position allowance (``zones_with_allowance``
+    of :func:`evaluate_recordings`), a blank line first; none without them."""
+    lines = []
     if allowances:
         lines += [
             "",
@@ -462,7 +469,7 @@ def markdown_table(metrics: dict) -> str:
                     )
                 )
             lines.append(f"| {100 * entry['band_m']:g} cm | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
