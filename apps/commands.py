@@ -18,6 +18,7 @@ from barrierless.apps.commands_common import (
     load_scenario_args,
     prepare_detector,
     prepare_out_dir,
+    refuse_a_run_folder,
 )
 from barrierless.scenario import ScenarioError, scenario_ssm
 from barrierless.scenario_loading import (
@@ -58,6 +59,11 @@ def cmd_zones(args) -> int:
         f"  reach with gripper {p.robot_reach * 1000:.1f} mm -> margin {result['reach_margin_m'] * 1000:.2f} mm, "
         f"t_collision = {result['t_collision_s'] * 1000:.2f} ms"
     )
+    if result["reach_margin_m"] < 0:
+        print(
+            f"  WARNING: S_a lies {-result['reach_margin_m'] * 1000:.1f} mm inside the robot's "
+            "reach: a person the cell sees in yellow can be within reach of the arm"
+        )
     s, f, a = PAPER_RISK_ASSESSMENT
     print(
         f"  ISO 13849 risk graph for the paper's assessment {s}/{f}/{a}: "
@@ -103,17 +109,9 @@ def cmd_simulate(args) -> int:
     # Deferred: the cell's modules take seconds to import; `zones`, `risk` and `--help` do
     # not need them.
     from barrierless.diagrams.simulate import simulate
-    from barrierless.verification.engine import RUN_FILE
     from barrierless.verification.report import write_report
 
-    if (out / RUN_FILE).exists():
-        raise ScenarioError(
-            "command line",
-            "out",
-            str(out),
-            f"holds a verification run ({RUN_FILE}), whose files a report would overwrite: "
-            "choose another --out",
-        )
+    refuse_a_run_folder(out)
 
     # Safe by construction: a cell with blind regions people can reach is refused, unless the
     # scenario says it is an experiment; then every report says so first.
@@ -175,11 +173,23 @@ def cmd_architecture(args) -> int:
         )
         return 1
     png = out / "architecture.png"
-    subprocess.run([dot, "-Tpng", "-Gdpi=110", str(dot_file), "-o", str(png)], check=True)
+    drawn = subprocess.run(
+        [dot, "-Tpng", "-Gdpi=110", str(dot_file), "-o", str(png)], capture_output=True, text=True
+    )
+    if drawn.returncode != 0:
+        reason = (drawn.stderr.strip().splitlines() or [f"exit status {drawn.returncode}"])[0]
+        print(
+            f"barrierless: error: Graphviz's `dot` ({dot}) could not draw architecture.png: "
+            f"{reason}",
+            file=sys.stderr,
+        )
+        return 1
     print(f"wrote {png}")
     return 0
 
 
+# The highest head `coverage --heights` checks, m (the tallest people stand about 2.1 m).
+_MAX_HEAD_HEIGHT_M = 3.0
 # The most head heights `coverage --heights` checks (a few dozen cover 1.0-1.95 m in 5 cm).
 MAX_COVERAGE_HEIGHTS = 200
 
@@ -192,12 +202,15 @@ def cmd_coverage(args) -> int:
 
     scenario = load_scenario_args(args)
     low, high, step = args.heights
-    if not (all(map(np.isfinite, args.heights)) and 0 < low <= high and step > 0):
-        print(
-            f"barrierless: error: --heights {low} {high} {step}: need 0 < LOW <= HIGH, STEP > 0",
-            file=sys.stderr,
+    if not (
+        all(map(np.isfinite, args.heights)) and 0 < low <= high <= _MAX_HEAD_HEIGHT_M and step > 0
+    ):
+        raise ScenarioError(
+            "command line",
+            "--heights",
+            list(args.heights),
+            f"need 0 < LOW <= HIGH <= {_MAX_HEAD_HEIGHT_M:g} and STEP > 0 (metres)",
         )
-        return 2
     check_finite(args.grid, "--grid", positive=True)
     head_radius = scenario.perception_config.head_radius
     for option, value, limit in (("grid", args.grid, head_radius), ("heights STEP", step, None)):

@@ -182,6 +182,52 @@ def check_threads(threads: int | None, option: str = "threads") -> int | None:
     return threads
 
 
+# One depth frame of the frame generators' default camera, 640 x 480 uint16: what a frame set
+# holds in memory at least, before any copy for training.
+_FRAME_BYTES = 640 * 480 * 2
+
+
+def check_frames_fit(counts: dict[str, int]) -> None:
+    """A ScenarioError if the frames ``counts`` asks for together (option -> frames; they are
+    held at once) would take more than half this machine's memory: caught before the work,
+    not as a MemoryError after hours of it."""
+    total = sum(counts.values())
+    need = total * _FRAME_BYTES
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # no sysconf (Windows): no check
+        return
+    if need > memory / 2:
+        raise ScenarioError(
+            "command line",
+            " + ".join(counts),
+            total,
+            f"{total} frames take {need / 2**30:.1f} GiB as depth images alone, over half this "
+            f"machine's {memory / 2**30:.1f} GiB",
+        )
+
+
+def check_workers(workers: int, option: str = "workers") -> int:
+    """A local worker-process count from the command line: at least 1 and at most four times
+    this machine's cores (each worker builds a cell of its own: hundreds of MB)."""
+    return check_threads(workers, option)
+
+
+def refuse_a_run_folder(out: pathlib.Path) -> None:
+    """A ScenarioError if ``out`` holds a verification run (its ``run.json``), whose files a
+    report written there would overwrite or mix with."""
+    from barrierless.verification.run_files import RUN_FILE
+
+    if (out / RUN_FILE).exists():
+        raise ScenarioError(
+            "command line",
+            "out",
+            str(out),
+            f"holds a verification run ({RUN_FILE}), whose files a report would overwrite: "
+            "choose another --out",
+        )
+
+
 def check_finite(value: float, option: str, *, positive: bool = False) -> float:
     """A number from the command line that must be finite (and > 0 with ``positive``)."""
     if not math.isfinite(value) or (positive and not value > 0):

@@ -8,6 +8,7 @@ import pathlib
 import sys
 
 from barrierless.apps.commands_common import (
+    check_frames_fit,
     check_seed,
     check_surrogate_file,
     check_threads,
@@ -64,6 +65,12 @@ def cmd_train_detector(args) -> int:
             raise ScenarioError("command line", name, value, "must be >= 1")
     if args.val_frames < 1:
         raise ScenarioError("command line", "val-frames", args.val_frames, "must be >= 1")
+    if args.heldout_frames < 0:
+        raise ScenarioError(
+            "command line", "heldout-frames", args.heldout_frames, "must be >= 0 (0: no check)"
+        )
+    check_frames_fit({"--frames": args.frames, "--val-frames": args.val_frames})
+    check_frames_fit({"--val-frames": args.val_frames, "--heldout-frames": args.heldout_frames})
     check_seed(args.seed)
     # Every output path is checked before training (hours on a CPU), not after it.
     out = prepare_out_file(args.out, "--out")
@@ -125,6 +132,7 @@ def cmd_validate_detector(args) -> int:
     for name in ("val_frames", "heldout_frames"):
         if getattr(args, name) < 1:
             raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
+    check_frames_fit({"--val-frames": args.val_frames, "--heldout-frames": args.heldout_frames})
     check_threads(args.threads)
     check_seed(args.seed)
     prepare_out_dir(args.report, "--report")
@@ -208,8 +216,12 @@ def cmd_evaluate_timing(args) -> int:
     for count in people:
         if count not in (1, 2):
             raise ScenarioError("command line", "people", args.people, "each must be 1 or 2")
-    if args.changes < 2 or args.changes % 2:
-        raise ScenarioError("command line", "changes", args.changes, "must be even and >= 2")
+    if len(set(people)) != len(people):
+        raise ScenarioError("command line", "people", args.people, "names a head count twice")
+    if not (2 <= args.changes <= _MAX_CHANGES and args.changes % 2 == 0):
+        raise ScenarioError(
+            "command line", "changes", args.changes, f"must be even and in [2, {_MAX_CHANGES}]"
+        )
     base = load_scenario_args(args)
     perception = args.perception or base.perception
     if perception == "rendered":
@@ -221,6 +233,7 @@ def cmd_evaluate_timing(args) -> int:
         changes=args.changes,
         perception=perception,
         out=prepare_out_dir(args.out),
+        progress=not args.quiet,
     )
     print(f"perception: {report['perception']}")
     print(timing_table(report), end="")
@@ -243,18 +256,25 @@ def _check_evaluation_seeds(args, scenario, seeds: list[int]) -> None:
             )
 
 
+# evaluate timing's zone changes (each a walk of seconds) and evaluate zones' frames a recording
+# (90,000: 50 minutes of camera at 30 Hz, held in memory with their truth).
+_MAX_CHANGES = 10_000
+_MAX_RECORDING_FRAMES = 90_000
 # The options only one experiment reads (the other would ignore them silently).
 _ZONES_ONLY = ("frames", "seed", "recordings", "family", "walks")
 _TIMING_ONLY = ("people", "changes", "perception")
 
 
 def cmd_evaluate(args) -> int:
+    check_threads(args.threads)
     if args.experiment == "timing":
         refuse_unused_options(args, _ZONES_ONLY, "an option of `evaluate zones`, not of timing")
         return cmd_evaluate_timing(args)
     refuse_unused_options(args, _TIMING_ONLY, "an option of `evaluate timing`, not of zones")
-    if args.frames < 1:
-        raise ScenarioError("command line", "frames", args.frames, "must be >= 1")
+    if not 1 <= args.frames <= _MAX_RECORDING_FRAMES:
+        raise ScenarioError(
+            "command line", "frames", args.frames, f"must be in [1, {_MAX_RECORDING_FRAMES}]"
+        )
     if not 1 <= args.recordings <= MAX_RECORDINGS:
         raise ScenarioError(
             "command line", "recordings", args.recordings, f"must be in [1, {MAX_RECORDINGS}]"

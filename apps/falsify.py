@@ -10,12 +10,24 @@ import math
 from barrierless.apps.commands_common import (
     check_finite,
     check_seed,
+    check_workers,
     coverage_warning,
     prepare_out_dir,
+    refuse_a_run_folder,
 )
 from barrierless.apps.verify import scenario_from_args
 from barrierless.scenario import MODES, ScenarioError
-from barrierless.scenario_loading import resolve_scenario_path, scenario_to_yaml
+from barrierless.scenario_loading import (
+    resolve_scenario_path,
+    scenario_to_yaml,
+    validate_scenario,
+)
+
+# The most candidates an iteration, and iterations, of the search (arrays of the population
+# times the parameters are held at once).
+_MAX_SEARCH_SIZE = 10_000
+# size-zones names each C's run folder to the millimetre (C_0.125).
+_C_RESOLUTION_M = 0.001
 
 FALSIFY_DESCRIPTION = """\
 Search for the worst single-operator approach: the cross-entropy method over the approach's
@@ -79,7 +91,8 @@ def add_search_parsers(sub) -> None:
         type=float,
         default=6.0,
         metavar="S",
-        help="simulated seconds a trial (default 6)",
+        help="simulated seconds a trial (default 6, whatever the scenario's duration and "
+        "verification.trial_duration say)",
     )
     f.set_defaults(func=cmd_falsify)
 
@@ -122,8 +135,9 @@ def cmd_falsify(args) -> int:
     from barrierless.verification.report import write_report
 
     for name in ("iterations", "population", "elite"):
-        if getattr(args, name) < 1:
-            raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
+        value = getattr(args, name)
+        if not 1 <= value <= _MAX_SEARCH_SIZE:
+            raise ScenarioError("command line", name, value, f"must be in [1, {_MAX_SEARCH_SIZE}]")
     if args.elite > args.population:
         raise ScenarioError(
             "command line", "elite", args.elite, f"must be <= --population ({args.population})"
@@ -131,6 +145,7 @@ def cmd_falsify(args) -> int:
     check_seed(args.seed)
     scenario = scenario_from_args(args)
     out = prepare_out_dir(args.out)
+    refuse_a_run_folder(out)
     warning = coverage_warning(scenario, resolve_scenario_path(args.scenario).stem)
     spec = engine.RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
     worker = engine.worker_cell(spec.scenario_yaml, slots=1)
@@ -214,15 +229,30 @@ def cmd_size_zones(args) -> int:
     """`barrierless size-zones`."""
     from barrierless.verification.size_zones import size_zones
 
-    if args.trials < 1:
+    if args.trials < 1:  # the engine refuses more than it can run, before the first trial
         raise ScenarioError("command line", "trials", args.trials, "must be >= 1")
     check_finite(args.high, "--high")
     if not 0 <= args.low < args.high:
         raise ScenarioError("command line", "low", [args.low, args.high], "need 0 <= low < high")
-    if not args.tolerance > 0:
-        raise ScenarioError("command line", "tolerance", args.tolerance, "must be > 0")
+    # Each C runs in a folder named to the millimetre (C_0.125): a finer bisection would
+    # reuse a folder for two values of C.
+    if not args.tolerance >= _C_RESOLUTION_M:
+        raise ScenarioError(
+            "command line",
+            "tolerance",
+            args.tolerance,
+            f"must be >= {_C_RESOLUTION_M} m (each C's run folder is named to the millimetre)",
+        )
+    check_workers(args.workers)
     check_seed(args.seed)
     scenario = scenario_from_args(args)
+    # The largest C must give zones a cell can have (and the coverage check can grid).
+    validate_scenario(
+        dataclasses.replace(
+            scenario, ssm=dataclasses.replace(scenario.ssm, intrusion_distance=args.high)
+        ),
+        source=f"command line: --high={args.high!r}",
+    )
     out = prepare_out_dir(args.out)
     name = resolve_scenario_path(args.scenario).stem
     warning = coverage_warning(scenario, name)

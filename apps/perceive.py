@@ -10,6 +10,7 @@ import contextlib
 import csv
 import dataclasses
 import io
+import math
 import os
 import pathlib
 import time
@@ -50,7 +51,8 @@ def load_camera_file(path: pathlib.Path):
     """
     path = pathlib.Path(path)
     if not path.is_file():
-        raise ScenarioError(str(path), "camera", str(path), "no such file")
+        problem = "is a folder, not a file" if path.is_dir() else "no such file"
+        raise ScenarioError(str(path), "camera", str(path), problem)
     if not os.access(path, os.R_OK):
         raise ScenarioError(str(path), "camera", str(path), "cannot be read (permission denied)")
     try:
@@ -215,6 +217,8 @@ def read_depth_png(path: pathlib.Path, *, width: int, height: int) -> tuple[np.n
 
 
 JOINT_COLUMNS = ("q0", "q1", "q2", "q3", "q4", "q5")
+# A UR joint turns at most two turns either way: a value past it is in degrees.
+_MAX_JOINT_RAD = 4 * math.pi
 
 
 def read_joints_csv(path: pathlib.Path, frame_names: list[str]) -> dict[str, np.ndarray]:
@@ -228,7 +232,8 @@ def read_joints_csv(path: pathlib.Path, frame_names: list[str]) -> dict[str, np.
     """
     path = pathlib.Path(path)
     if not path.is_file():
-        raise ScenarioError(str(path), "joints", str(path), "no such file")
+        problem = "is a folder, not a file" if path.is_dir() else "no such file"
+        raise ScenarioError(str(path), "joints", str(path), problem)
     try:
         text = path.read_text()
     except UnicodeDecodeError as e:
@@ -259,6 +264,14 @@ def read_joints_csv(path: pathlib.Path, frame_names: list[str]) -> dict[str, np.
             if not np.isfinite(q).all():
                 bad = JOINT_COLUMNS[int(np.argmin(np.isfinite(q)))]
                 raise ScenarioError(f"{path}:{line}", bad, row[bad], "must be finite")
+            if np.abs(q).max() > _MAX_JOINT_RAD:
+                bad = JOINT_COLUMNS[int(np.argmax(np.abs(q)))]
+                raise ScenarioError(
+                    f"{path}:{line}",
+                    bad,
+                    row[bad],
+                    f"is past two turns ({_MAX_JOINT_RAD:.2f} rad): radians, not degrees",
+                )
             if row["file"] in joints:
                 raise ScenarioError(f"{path}:{line}", "file", row["file"], "named twice")
             joints[row["file"]] = q
@@ -310,7 +323,8 @@ def perceive_folder(
     camera = load_camera_file(camera_file)
     frames_dir = pathlib.Path(frames_dir)
     if not frames_dir.is_dir():
-        raise ScenarioError(str(frames_dir), "frames", str(frames_dir), "no such folder")
+        problem = "is a file, not a folder" if frames_dir.exists() else "no such folder"
+        raise ScenarioError(str(frames_dir), "frames", str(frames_dir), problem)
     paths = sorted(frames_dir.glob("*.png"))
     if not paths:
         raise ScenarioError(str(frames_dir), "frames", str(frames_dir), "holds no .png frames")

@@ -18,7 +18,13 @@ from barrierless.verification.timing import (
 
 
 def run_timing(
-    base: Scenario, *, people: list[int], changes: int, perception: str, out: pathlib.Path
+    base: Scenario,
+    *,
+    people: list[int],
+    changes: int,
+    perception: str,
+    out: pathlib.Path,
+    progress: bool = True,
 ) -> dict:
     """Runs the walk for each head count, writes DIR/timing.json and returns it."""
     report = {"perception": perception, "changes": changes, "runs": {}}
@@ -26,7 +32,7 @@ def run_timing(
         scenario = timing_scenario(
             dataclasses.replace(base, perception=perception), people=count, changes=changes
         )
-        log = simulate(scenario=scenario, progress=True)
+        log = simulate(scenario=scenario, progress=progress)
         fps, capture_offset = camera_rate(scenario)
         results = measure_timing(log, capture_period=1.0 / fps, capture_offset=capture_offset)
         report["runs"][str(count)] = {

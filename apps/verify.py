@@ -13,6 +13,7 @@ from barrierless.apps.commands_common import (
     check_detector_weights,
     check_seed,
     check_surrogate_file,
+    check_workers,
     coverage_warning,
     prepare_out_dir,
     refuse_unused_options,
@@ -280,6 +281,11 @@ def cmd_verify(args) -> int:
         raise ScenarioError("command line", "out", None, "is required (the run folder)")
     if args.chunk < 1:
         raise ScenarioError("command line", "chunk", args.chunk, "must be >= 1")
+    check_workers(args.workers)
+    if args.scheduler:
+        refuse_unused_options(
+            args, ("workers",), "not used with --scheduler (the cluster's workers run the trials)"
+        )
     from barrierless.verification.engine import (
         PRIMARY_PROPERTY,
         RUN_FILE,
@@ -287,6 +293,7 @@ def cmd_verify(args) -> int:
         run_verification,
     )
     from barrierless.verification.judgement import required_red_radius
+    from barrierless.verification.sampler import short_trial_warning
     from barrierless.verification.verify_report import write_verification
 
     check_seed(args.seed)
@@ -305,6 +312,9 @@ def cmd_verify(args) -> int:
     name = resolve_scenario_path(args.scenario).stem
     warning = coverage_warning(scenario, name)  # a blind cell: refused, or said first
     spec = RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration, name=name)
+    too_short = short_trial_warning(scenario, spec.duration)
+    if too_short:
+        print(too_short)
     client = None
     if args.scheduler:
         from distributed import Client  # deferred: only with a cluster
@@ -339,6 +349,7 @@ def cmd_verify(args) -> int:
         if client is not None:
             client.close()
     header = {"warning": warning} if warning else {}
+    header |= {"trial_warning": too_short} if too_short else {}
     header |= {
         "scenario": name,
         "mode": scenario.mode,
@@ -372,6 +383,8 @@ def cmd_verify(args) -> int:
     print(f"  least separation: min {q['0']:.3f} m, 1 % {q['0.01']:.3f} m, median {q['0.5']:.3f} m")
     if summary["worst_trials"]:
         print(f"  worst trial: {summary['worst_trials'][0]['replay']}")
+    if too_short:
+        print(f"  {too_short}")
     print(
         f"  report: {out}/verification.json, min_separation.png, violations_by_bearing.png, violations_by_phase.png"
     )

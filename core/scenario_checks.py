@@ -53,19 +53,30 @@ def read_floor_bounds(
     )
 
 
+# A camera's largest frame rate (a depth camera gives 30-90) and its farthest place from the
+# robot base (a cell is metres across), for the unit slips (mm for m) that pass every other check.
+_MAX_FPS = 1000.0
+_MAX_CAMERA_DISTANCE_M = 20.0
+# The longest simulated run, s (a day; five seconds of CPU a simulated second or more).
+MAX_DURATION_S = 86_400.0
+
+
+def duration_problem(duration: float, control_period: float) -> str:
+    """Why a simulated duration cannot serve ("" if it can): a number of seconds from one
+    controller cycle (shorter runs end before the first speed command) to a day."""
+    if not (_finite(duration) and control_period <= duration <= MAX_DURATION_S):
+        return f"must be a number of seconds in [{control_period:g}, {MAX_DURATION_S:g}]"
+    return ""
+
+
 def _validate_verification(s: Scenario, source: str) -> None:
     v = s.verification
 
     def field(name: str) -> str:
         return f"verification.{name}"
 
-    _require(
-        _finite(v.trial_duration) and v.trial_duration > 0,
-        source,
-        field("trial_duration"),
-        v.trial_duration,
-        "must be > 0",
-    )
+    problem = duration_problem(v.trial_duration, s.rates.control_period)
+    _require(not problem, source, field("trial_duration"), v.trial_duration, problem)
     _require(
         1 <= v.operators_min <= v.operators_max <= 6,
         source,
@@ -248,7 +259,11 @@ def validate_camera_config(camera, source: str, where: str, *, rendered: bool = 
             f"must be in (0, {size}) px (inside the image) or unset (the image centre)",
         )
     _require(
-        _finite(camera.fps) and camera.fps > 0, source, f"{where}.fps", camera.fps, "must be > 0"
+        _finite(camera.fps) and 0 < camera.fps <= _MAX_FPS,
+        source,
+        f"{where}.fps",
+        camera.fps,
+        f"must be in (0, {_MAX_FPS:g}] frames a second",
     )
     ranges = (("z_near", "z_far"), ("clipping_near", "clipping_far")) if rendered else ()
     for near, far in ranges:
@@ -270,6 +285,15 @@ def validate_camera_config(camera, source: str, where: str, *, rendered: bool = 
     except (RuntimeError, ValueError, TypeError) as e:  # NaN angles, a malformed rotation
         raise ScenarioError(source, f"{where}.X_PB", _pose_text(camera), str(e)[:200]) from None
     _require(finite, source, f"{where}.X_PB", _pose_text(camera), "must be finite")
+    distance = float(np.linalg.norm(X_PB.translation()))
+    _require(
+        distance <= _MAX_CAMERA_DISTANCE_M,
+        source,
+        f"{where}.X_PB",
+        _pose_text(camera),
+        f"puts the camera {distance:.4g} m from the robot base, over {_MAX_CAMERA_DISTANCE_M:g} m "
+        "(metres: a translation in mm?)",
+    )
 
 
 def validate_cameras(s: Scenario, source: str) -> None:

@@ -25,6 +25,7 @@ from barrierless.scenario import (
     Scenario,
     ScenarioError,
     SsmParameters,
+    protective_radius,
     scenario_ssm,
 )
 from barrierless.scenario_checks import (
@@ -32,6 +33,7 @@ from barrierless.scenario_checks import (
     _finite,
     _require,
     _validate_verification,
+    duration_problem,
     validate_cameras,
     validate_operators,
     validate_routine,
@@ -45,6 +47,9 @@ SCENARIOS_DIR = MODELS_DIR / "scenarios"
 # systems/camera.py checks the same range).
 MAX_SEED = 2**53
 _MAX_REACH_M = 5.0  # ssm.robot_reach: a value past it is a unit slip (mm for m), not an arm
+# The largest protective radius (S_b, or reach + C + v_h x response) of a cell, m: the floor
+# models are metres across; past this the ssm block holds a unit slip.
+MAX_PROTECTIVE_RADIUS_M = 20.0
 _EXPONENT_NUMBER = re.compile(r"[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+")
 # MultibodyPlantConfig's discrete_contact_approximation values ("" = Drake's default).
 _CONTACT_APPROXIMATIONS = ("", "tamsi", "sap", "similar", "lagged")
@@ -370,7 +375,6 @@ def validate_scenario(
         detector.robot_margin,
         "must be in [0, 0.1] m (0: off)",
     )
-    _require(_finite(s.duration) and s.duration > 0, source, "duration", s.duration, "must be > 0")
     _require(
         isinstance(s.random_seed, int)
         and not isinstance(s.random_seed, bool)
@@ -387,6 +391,8 @@ def validate_scenario(
     for name in ("control_period", "log_period", "visualization_period"):
         value = getattr(s.rates, name)
         _require(_finite(value) and value > 0, source, f"rates.{name}", value, "must be > 0")
+    problem = duration_problem(s.duration, s.rates.control_period)
+    _require(not problem, source, "duration", s.duration, problem)
     approximation = s.plant_config.discrete_contact_approximation
     _require(
         approximation in _CONTACT_APPROXIMATIONS,
@@ -541,6 +547,18 @@ def validate_scenario(
         scenario_ssm(s)
     except ValueError as e:
         raise ScenarioError(source, "ssm", dc.asdict(s.ssm), str(e)) from None
+    # A length in mm or a time in ms passes every check above and gives zones of kilometres
+    # (the coverage check's grid over them would take more memory than any machine has).
+    radius = protective_radius(s)
+    _require(
+        radius <= MAX_PROTECTIVE_RADIUS_M,
+        source,
+        "ssm",
+        {f.name: getattr(s.ssm, f.name) for f in dc.fields(SsmParameters)},
+        f"gives a protective radius of {radius:.4g} m (S_b, or the reach plus C plus v_h times "
+        f"the response time), over {MAX_PROTECTIVE_RADIUS_M:g} m: a length in mm or a time in "
+        "ms for metres and seconds?",
+    )
 
 
 # The finest coverage grid, m: finer ones cost memory by the square and resolve nothing a head

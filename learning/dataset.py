@@ -22,6 +22,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
+import sys
+import zipfile
 
 import numpy as np
 import torch
@@ -122,12 +124,23 @@ def load_or_generate(
         )
         for n, f in cached:
             if n >= num_frames:
-                with np.load(f) as data:
-                    counts = data["counts"]
-                    heads = np.split(data["heads"], np.cumsum(counts)[:-1]) if len(counts) else []
-                    return data["depth_mm"][:num_frames], [
-                        h.reshape(-1, 4) for h in heads[:num_frames]
-                    ]
+                try:
+                    with np.load(f) as data:
+                        counts = data["counts"]
+                        heads = (
+                            np.split(data["heads"], np.cumsum(counts)[:-1]) if len(counts) else []
+                        )
+                        return data["depth_mm"][:num_frames], [
+                            h.reshape(-1, 4) for h in heads[:num_frames]
+                        ]
+                except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
+                    # Written whole or not at all (a rename), so damaged by something else: the
+                    # frames are made again (and a cache of this size written anew).
+                    print(
+                        f"barrierless: data cache {f} cannot be read ({type(e).__name__}: {e}); "
+                        "making its frames again",
+                        file=sys.stderr,
+                    )
     frames = generate_frames(
         num_frames=num_frames, seed=seed, noise_variety=NOISE_VARIETY, progress=progress
     )

@@ -2,6 +2,8 @@
 status 2, before any work is done: output paths, seeds, detector weights, camera and joints files,
 search settings. (Scenario fields: tests/test_scenario.py; run folders: tests/test_verify_engine.py.)"""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -141,8 +143,10 @@ def test_search_settings_are_checked_before_the_cell_is_built(tmp_path, capsys):
     coverage = ["coverage", "--scenario", "one_camera", "--out", out]
     assert "grid=3.0: must be at most the head radius" in _error(capsys, [*coverage, "--grid", "3"])
     assert "must be at least 0.005 m" in _error(capsys, [*coverage, "--grid", "1e-5"])
-    heights = [*coverage, "--heights", "1", "1e12", "0.01"]
+    heights = [*coverage, "--heights", "1", "2.9", "0.005"]
     assert "more than 200 heights" in _error(capsys, heights)
+    in_mm = _error(capsys, [*coverage, "--heights", "1000", "1950", "50"])
+    assert "--heights=[1000.0, 1950.0, 50.0]: need 0 < LOW <= HIGH <= 3" in in_mm
     zones = ["zones", "--scenario", "one_camera", "--scenario_text"]
     err = _error(capsys, [*zones, "{coverage: {grid_step: 3}}"])
     assert "coverage.grid_step=3.0: must be at most the head radius" in err
@@ -169,7 +173,7 @@ def test_perceive_refuses_bad_camera_and_joints_files(tmp_path, capsys):
         ("width: [640\n", "while parsing"),
         ("X_PB: 7\n", "a field holds 7 where a mapping belongs"),
         ("width: -5\n", "camera.width=-5: must be an integer > 0"),
-        ("fps: 0\n", "camera.fps=0.0: must be > 0"),
+        ("fps: 0\n", "camera.fps=0.0: must be in (0, 1000]"),
     ):
         bad = tmp_path / "bad_camera.yaml"
         bad.write_text(text)
@@ -432,3 +436,79 @@ def test_a_closed_output_pipe_ends_the_command_quietly():
     finally:
         os.close(write_end)
     assert run.returncode == 141 and run.stderr == "", (run.returncode, run.stderr)
+
+
+def test_a_failing_graphviz_is_one_line_naming_it(tmp_path, capsys, monkeypatch):
+    fake = tmp_path / "bin" / "dot"
+    fake.parent.mkdir()
+    fake.write_text("#!/bin/sh\necho 'Error: a broken install' >&2\nexit 3\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{fake.parent}:{os.environ['PATH']}")
+    assert cli.main(["architecture", "--out", str(tmp_path / "arch")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0, err
+    assert err.endswith("could not draw architecture.png: Error: a broken install"), err
+    assert (tmp_path / "arch" / "architecture.dot").is_file()  # the text is written first
+
+
+def test_sizes_past_what_a_run_can_hold_and_unit_slips_are_refused(tmp_path, capsys):
+    """Values that passed before and then crashed (out of memory), ran for ever or gave a
+    report about nothing: the second audit's list."""
+    out = str(tmp_path / "out")
+    for argv, expected in (
+        (["simulate", "--scenario", "one_operator", "--duration", "1e-9"], "[0.008, 86400]"),
+        (["simulate", "--scenario", "one_operator", "--duration", "inf"], "[0.008, 86400]"),
+        ([*VERIFY, "--workers", "100000"], "workers=100000: must be in [1, "),
+        ([*VERIFY, "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"], "--scheduler"),
+        (["size-zones", "--tolerance", "0.0001"], "tolerance=0.0001: must be >= 0.001 m"),
+        (["size-zones", "--high", "500"], "--high=500.0: ssm="),
+        (["size-zones", "--workers", "0"], "workers=0: must be in [1, "),
+        (["falsify", "--population", "1000000000", "--elite", "1"], "must be in [1, 10000]"),
+        (["evaluate", "timing", "--people", "1,1"], "names a head count twice"),
+        (["evaluate", "timing", "--changes", "1000000000"], "even and in [2, 10000]"),
+        (["evaluate", "timing", "--threads", "0"], "threads=0: must be in [1, "),
+        (["evaluate", "zones", "--frames", "1000000000"], "frames=1000000000: must be in [1, "),
+        (["train-detector", "--heldout-frames", "-5"], "heldout-frames=-5: must be >= 0"),
+        (["train-detector", "--frames", "10000000"], "GiB as depth images alone"),
+        (["validate-detector", "--heldout-frames", "10000000"], "GiB as depth images alone"),
+    ):
+        err = _error(
+            capsys, [*argv, "--out" if argv[0] != "validate-detector" else "--report", out]
+        )
+        assert expected in err, (argv, err)
+    assert not (tmp_path / "out").exists()
+
+
+def test_zones_warns_when_the_red_zone_lies_inside_the_reach(capsys):
+    assert cli.main(["zones", "--scenario_text", "{ssm: {stop_time: 0.04}}"]) == 0
+    assert "WARNING: S_a lies 529.4 mm inside the robot's reach" in capsys.readouterr().out
+    assert cli.main(["zones"]) == 0
+    assert "WARNING" not in capsys.readouterr().out
+
+
+def test_falsify_will_not_write_into_a_verification_run(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text("{}")
+    argv = ["falsify", "--scenario", "worst_case_approach", "--out", str(run)]
+    assert "holds a verification run (run.json)" in _error(capsys, argv)
+
+
+def test_perceive_names_a_file_given_as_the_frames_and_joints_in_degrees(tmp_path, capsys):
+    import cv2
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "f000.png"), np.full((480, 640), 2700, np.uint16))
+    camera = tmp_path / "camera.yaml"
+    camera.write_text(
+        "width: 640\nheight: 480\nfocal: !FocalLength {x: 525.0, y: 525.0}\n"
+        "X_PB:\n  translation: [0, 0, 2.7]\n  rotation: !Rpy {deg: [180, 0, 0]}\nfps: 30\n"
+    )
+    argv = ["perceive", "--out", str(tmp_path / "out"), "--quiet", "--camera", str(camera)]
+    assert "frames=" in (err := _error(capsys, [*argv, "--frames", str(camera)]))
+    assert "is a file, not a folder" in err
+    joints = tmp_path / "joints.csv"
+    joints.write_text("file,q0,q1,q2,q3,q4,q5\nf000.png,180,-90,90,-90,-90,0\n")
+    err = _error(capsys, [*argv, "--frames", str(frames), "--joints", str(joints)])
+    assert "q0='180': is past two turns (12.57 rad): radians, not degrees" in err, err

@@ -462,3 +462,18 @@ def test_train_detector_command_passes_threads_and_checkpoint(tmp_path, monkeypa
     seen.clear()
     assert cli.main([*argv, "--threads", "0"]) == 2
     assert "threads=0" in capsys.readouterr().err and not seen
+
+
+def test_a_damaged_data_cache_is_named_and_its_frames_made_again(tmp_path, capsys):
+    from barrierless.learning.dataset import NOISE_VARIETY, load_or_generate
+
+    stem = f"head_frames_{'varied_' if NOISE_VARIETY else ''}seed7"
+    damaged = tmp_path / f"{stem}_n3.npz"
+    damaged.write_bytes(b"PK\x03\x04 cut short")
+    depth, heads = load_or_generate(num_frames=1, seed=7, data_cache=tmp_path, progress=False)
+    assert depth.shape == (1, 480, 640) and len(heads) == 1
+    err = capsys.readouterr().err
+    assert f"data cache {damaged} cannot be read" in err and "making its frames again" in err
+    # The frames made again are cached under their own count, and read back from there.
+    again, _ = load_or_generate(num_frames=1, seed=7, data_cache=tmp_path, progress=False)
+    np.testing.assert_array_equal(again, depth)

@@ -13,6 +13,7 @@ from barrierless.verification.sampler import (
     draw_bearing_deg,
     keep_out_footprint,
     sample_trial,
+    short_trial_warning,
     table_footprint,
     trial_seed_sequence,
     walk_until_contact,
@@ -185,3 +186,12 @@ def test_bad_verification_fields_are_refused_with_file_field_and_value():
     with pytest.raises(ValueError, match=r"verification\.approch_speed=2: unknown field"):
         _scenario("{verification: {approch_speed: 2}}")
     assert dataclasses.asdict(_scenario().verification)["approach_speed"] == 1.6
+
+
+def test_trials_too_short_for_any_walker_to_reach_red_are_called_so():
+    scenario = _scenario()  # enters 2.6 m from the base at 1.6 m/s, S_a 0.799 m: 1.13 s
+    warning = short_trial_warning(scenario, 1.0)
+    assert warning.startswith("TRIALS TOO SHORT") and "1.13 s" in warning
+    assert short_trial_warning(scenario, 1.2) == ""
+    near = _scenario("{verification: {start_distance: 0.7}}")  # enters inside red already
+    assert short_trial_warning(near, 0.01) == ""

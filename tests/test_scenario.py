@@ -68,6 +68,11 @@ BAD = {
         ">= 0",
     ),
     "S_b <= S_a": (OPERATOR + "ssm: {clearance: -0.2}\n", "ssm.clearance=-0.2", "S_b"),
+    "C in mm": (
+        OPERATOR + "ssm: {intrusion_distance: 850}\n",
+        "ssm={'human_speed': 1.6",
+        "protective radius of 851.5 m",
+    ),
     "reach in mm": (OPERATOR + "ssm: {robot_reach: 662.8}\n", "ssm.robot_reach=662.8", "<= 5 m"),
     "path off the floor": (
         "operators: [{name: a, path: [{xy: [9.0, 0.0], speed: 1.0}, {xy: [0.5, 0.0]}]}]\n",
@@ -264,7 +269,13 @@ BAD_VALUES = {
         "in (0, 180) degrees",
     ),
     "camera centre": ("{camera: {center_x: 700}}", "camera.center_x=700.0", "(0, 640)"),
-    "camera fps": ("{camera: {fps: .nan}}", "camera.fps=nan", "must be > 0"),
+    "camera fps": ("{camera: {fps: .nan}}", "camera.fps=nan", "must be in (0, 1000]"),
+    "camera fps past any depth camera": ("{camera: {fps: 1e9}}", "camera.fps=1", "(0, 1000]"),
+    "camera pose in mm": (
+        "{camera: {X_PB: {translation: [0, -1000, 3450]}}}",
+        "camera.X_PB=",
+        "(metres: a translation in mm?)",
+    ),
     "cameras width": (
         "{cameras: [{config: {name: a, width: -5}}]}",
         "cameras[0].config.width=-5",
@@ -278,7 +289,7 @@ BAD_VALUES = {
     "cameras fps": (
         "{cameras: [{config: {name: a, fps: -30}}]}",
         "cameras[0].config.fps=-30.0",
-        "must be > 0",
+        "must be in (0, 1000]",
     ),
     "directives path": (
         "{directives_file: /tmp/nosuch.dmd.yaml}",

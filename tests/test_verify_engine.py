@@ -261,7 +261,10 @@ def test_verify_refuses_a_blind_cell_and_says_first_that_an_experiment_ran_blind
     covered = tmp_path / "covered"
     argv[2] = "one_operator"
     assert main([*argv, "--scenario_text", FAST, "--out", str(covered)]) == 0
-    assert "warning" not in json.loads((covered / "verification.json").read_text())
+    summary = json.loads((covered / "verification.json").read_text())
+    assert "warning" not in summary
+    # 1 s trials: no walker reaches red from his entry (1.13 s at least), and the report says so.
+    assert summary["trial_warning"].startswith("TRIALS TOO SHORT TO REACH THE ROBOT")
 
 
 # A damaged run folder is refused with one line naming the file (and the line or the field),

@@ -39,6 +39,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 
 from barrierless.scenario import Scenario, ScenarioError
+from barrierless.scenario_checks import duration_problem
 from barrierless.scenario_loading import load_scenario, scenario_to_yaml
 from barrierless.verification.judgement import (
     JUDGED_AFTER_SIGNALS,
@@ -88,8 +89,13 @@ class RunSpec:
         scenario = logged_at_control_period(scenario)
         if duration is None:
             duration = scenario.verification.trial_duration
-        if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
-            raise ScenarioError("command line", "duration", duration, "must be > 0")
+        problem = (
+            duration_problem(duration, scenario.rates.control_period)
+            if isinstance(duration, int | float)
+            else "must be a number of seconds"
+        )
+        if problem:
+            raise ScenarioError("command line", "duration", duration, problem)
         return RunSpec(
             scenario_yaml=scenario_to_yaml(scenario),
             seed=int(seed),

@@ -37,6 +37,11 @@ def load_recordings(folder: str | pathlib.Path) -> list[list[FrameRecord]]:
         ValueError: no recording there, or a file that is not one.
     """
     folder = pathlib.Path(folder)
+    if not folder.is_dir():
+        raise ValueError(
+            f"{str(folder)!r}: "
+            + ("is a file, not a folder" if folder.exists() else "no such folder")
+        )
     files = sorted((folder / "recordings").glob("*.json")) or sorted(folder.glob("*.json"))
     if not files:
         raise ValueError(f"{str(folder)!r} holds no evaluate-zones recordings (recordings/*.json)")
