@@ -228,6 +228,27 @@ def test_fit_surrogate_refuses_recordings_without_frames(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_fit_surrogate_refuses_recordings_of_another_camera(tmp_path, capsys):
+    import json
+
+    from barrierless.scenario_loading import load_scenario, scenario_to_yaml
+
+    small = "{cameras: [], camera: {width: 320, height: 240}}"
+    text = scenario_to_yaml(load_scenario("one_operator", scenario_text=small))
+    (tmp_path / "runs" / "recordings").mkdir(parents=True)
+    recording = tmp_path / "runs" / "recordings" / "a.json"
+    recording.write_text(json.dumps({"scenario": text, "records": []}))
+    out = tmp_path / "statistics.json"
+    argv = ["fit-surrogate", "--recordings", str(tmp_path / "runs"), "--out", str(out)]
+    err = _error(capsys, [*argv, "--scenario", "one_camera"])
+    assert f"{recording}: was recorded with 1 camera(s)" in err and "scenario.yaml" in err
+    # With the scenario they were made with, the check passes (and nothing is left to fit).
+    made_with = tmp_path / "made_with.yaml"
+    made_with.write_text(text)
+    assert "nothing to fit" in _error(capsys, [*argv, "--scenario", str(made_with)])
+    assert not out.exists()
+
+
 def test_a_corrupt_training_checkpoint_is_named(tmp_path, capsys):
     checkpoint = tmp_path / "checkpoint.pt"
     checkpoint.write_bytes(np.random.default_rng(1).bytes(64))

@@ -30,8 +30,12 @@ BORDER_EDGES_PX = (0.0, 10.0, 20.0, 40.0, 80.0, 1e9)
 _ON_HEAD_SHARE, _ON_HEAD_FLOOR_PX = 0.5, 4.0
 
 
-def load_recordings(folder: str | pathlib.Path) -> list[list[FrameRecord]]:
-    """The FrameRecords of every recording an ``evaluate zones`` run kept in ``folder``.
+def load_recordings(
+    folder: str | pathlib.Path, *, scenarios: list | None = None
+) -> list[list[FrameRecord]]:
+    """The FrameRecords of every recording an ``evaluate zones`` run kept in ``folder``; with
+    ``scenarios`` (a list), also (file, the scenario YAML it was recorded with, or None for a
+    file without one) per recording, appended to it.
 
     Raises:
         ValueError: no recording there, or a file that is not one.
@@ -51,6 +55,8 @@ def load_recordings(folder: str | pathlib.Path) -> list[list[FrameRecord]]:
             data = json.loads(path.read_text())
             frames = data["records"] if isinstance(data, dict) else data
             recordings.append([record_from_json(frame) for frame in frames])
+            if scenarios is not None:
+                scenarios.append((path, data.get("scenario") if isinstance(data, dict) else None))
         except (KeyError, ValueError, TypeError) as error:
             raise ValueError(f"{path}: not an evaluate-zones recording: {error}") from error
     return recordings
