@@ -23,8 +23,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.sensors import CameraConfig
 from tqdm import tqdm
 
+from barrierless.camera_checks import validate_camera_config
 from barrierless.scenario import PerceptionConfig, ScenarioError
-from barrierless.scenario_checks import validate_camera_config
 from barrierless.ssm import SsmResult
 from barrierless.systems.head_suppression import suppress_duplicate_heads
 from barrierless.systems.one_camera_detector import one_camera_detector

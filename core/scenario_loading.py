@@ -17,6 +17,7 @@ import typing
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
+from barrierless.camera_checks import validate_cameras
 from barrierless.scenario import (
     ARMS,
     DETECTOR_KINDS,
@@ -34,7 +35,6 @@ from barrierless.scenario_checks import (
     _require,
     _validate_verification,
     duration_problem,
-    validate_cameras,
     validate_operators,
     validate_routine,
     validate_tracking,

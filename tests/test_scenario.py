@@ -507,8 +507,8 @@ def test_a_name_in_exponent_form_stays_a_name():
 def test_a_recorded_cameras_file_needs_no_render_ranges():
     """perceive's camera file describes a recording: its depth and clipping ranges are not
     rendered, so they are not checked (a rendered camera's are)."""
+    from barrierless.camera_checks import validate_camera_config
     from barrierless.scenario import default_camera
-    from barrierless.scenario_checks import validate_camera_config
 
     camera = default_camera()
     camera.z_near = 0.0
