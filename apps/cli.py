@@ -429,7 +429,10 @@ def main(argv: list[str] | None = None) -> int:
     found no answer, 2 bad input, 130 interrupted)."""
     args = make_parser().parse_args(argv)
     try:
-        return args.func(args)
+        status = args.func(args)
+        # Into the pipe now, not at exit: a reader gone away is then caught below.
+        sys.stdout.flush()
+        return status
     except (ScenarioError, BlindCellError) as e:
         print(f"barrierless: error: {e}", file=sys.stderr)
         return 2

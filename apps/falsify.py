@@ -234,14 +234,16 @@ def cmd_size_zones(args) -> int:
     check_finite(args.high, "--high")
     if not 0 <= args.low < args.high:
         raise ScenarioError("command line", "low", [args.low, args.high], "need 0 <= low < high")
-    # Each C runs in a folder named to the millimetre (C_0.125): a finer bisection would
-    # reuse a folder for two values of C.
-    if not args.tolerance >= _C_RESOLUTION_M:
+    # Each C runs in a folder named to the millimetre (C_0.125). The bisection's C (rounded to
+    # 0.1 mm) lies more than half the tolerance less 0.05 mm from every C tried before it, and
+    # two values more than 1 mm apart never share a name: 3 mm keeps each C in its own folder.
+    if not args.tolerance >= 3 * _C_RESOLUTION_M:
         raise ScenarioError(
             "command line",
             "tolerance",
             args.tolerance,
-            f"must be >= {_C_RESOLUTION_M} m (each C's run folder is named to the millimetre)",
+            f"must be >= {3 * _C_RESOLUTION_M:g} m (each C's run folder is named to the "
+            "millimetre, and the bisection's last step is half the tolerance)",
         )
     check_workers(args.workers)
     check_seed(args.seed)

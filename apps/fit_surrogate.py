@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import pathlib
 
-from pydrake.common.yaml import yaml_dump_typed
-
-from barrierless.scenario import Scenario, scene_cameras
+from barrierless.scenario import Scenario, ScenarioError, scene_cameras
 from barrierless.scenario_loading import load_scenario
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.verification.surrogate_fit import fit_surrogate, load_recordings
@@ -51,22 +49,27 @@ def fit_surrogate_command(*, folders: list[str], out: pathlib.Path, scenario: Sc
     }
 
 
-def _camera_text(camera) -> str:
-    """What of a scene camera the fit reads: its CameraConfig and the depth border band."""
-    return yaml_dump_typed(camera.config) + f"border_px: {list(camera.depth_noise.border_px)}\n"
+def _what_the_fit_reads(camera) -> tuple:
+    """What of a scene camera the fit reads: the image size and the depth border band."""
+    return (int(camera.config.width), int(camera.config.height), list(camera.depth_noise.border_px))
 
 
 def _check_same_camera(path: pathlib.Path, recorded_scenario: str | None, camera) -> None:
-    """A ValueError if the recording at ``path`` was made with another camera than ``camera``
-    (the fit would read the wrong image size and border band); a recording that keeps no
-    scenario is taken as it is."""
+    """A ValueError if the recording at ``path`` was made with a camera of another image size
+    or border band than ``camera`` (the fit would read the wrong ones); a recording that keeps
+    no scenario, or one that no longer loads here, is taken as it is."""
     if recorded_scenario is None:
         return
-    cameras = scene_cameras(load_scenario(None, scenario_text=recorded_scenario))
-    if len(cameras) != 1 or _camera_text(cameras[0]) != _camera_text(camera):
+    try:
+        cameras = scene_cameras(load_scenario(None, scenario_text=recorded_scenario))
+    except ScenarioError:
+        return
+    recorded, given = _what_the_fit_reads(cameras[0]), _what_the_fit_reads(camera)
+    if len(cameras) != 1 or recorded != given:
         raise ValueError(
-            f"{path}: was recorded with {len(cameras)} camera(s) "
-            f"({cameras[0].config.name!r} first) unlike the --scenario's {camera.config.name!r} "
-            "(another camera, image size or border band): give --scenario the scenario the "
-            "recordings were made with (the scenario.yaml beside them)"
+            f"{path}: was recorded with {len(cameras)} camera(s), the first "
+            f"{recorded[0]} x {recorded[1]} px with border band {recorded[2]}, where the "
+            f"scenario (--scenario; default: the default cell's first camera) gives {given[0]} x "
+            f"{given[1]} px with {given[2]}: give --scenario the scenario the recordings were "
+            "made with (the scenario.yaml beside them)"
         )

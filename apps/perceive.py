@@ -217,8 +217,9 @@ def read_depth_png(path: pathlib.Path, *, width: int, height: int) -> tuple[np.n
 
 
 JOINT_COLUMNS = ("q0", "q1", "q2", "q3", "q4", "q5")
-# A UR joint turns at most two turns either way: a value past it is in degrees.
-_MAX_JOINT_RAD = 4 * math.pi
+# A UR3 joint turns at most one turn either way (models/ur3.urdf: +-2 pi): a value past it is
+# not radians (degrees, most likely).
+_MAX_JOINT_RAD = 2 * math.pi + 1e-6
 
 
 def read_joints_csv(path: pathlib.Path, frame_names: list[str]) -> dict[str, np.ndarray]:
@@ -270,7 +271,8 @@ def read_joints_csv(path: pathlib.Path, frame_names: list[str]) -> dict[str, np.
                     f"{path}:{line}",
                     bad,
                     row[bad],
-                    f"is past two turns ({_MAX_JOINT_RAD:.2f} rad): radians, not degrees",
+                    f"is past one turn ({_MAX_JOINT_RAD:.2f} rad, the arm's joint limit): "
+                    "radians, not degrees",
                 )
             if row["file"] in joints:
                 raise ScenarioError(f"{path}:{line}", "file", row["file"], "named twice")

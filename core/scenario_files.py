@@ -109,20 +109,16 @@ def resolve_weights_path(path_or_url: str | pathlib.Path) -> pathlib.Path:
     if text.startswith("package://"):
         package, _, relative = text[len("package://") :].partition("/")
         if package != PACKAGE_NAME or not relative:
-            raise ValueError(
-                f"weights={text!r}: only package://{PACKAGE_NAME}/<file> URLs are known"
-            )
+            raise ValueError(f"only package://{PACKAGE_NAME}/<file> URLs are known")
         return MODELS_DIR / relative
     if text.startswith("file://"):
         if not text.startswith("file:///"):
-            raise ValueError(
-                f"weights={text!r}: a file URL needs an absolute path (file:///abs/path)"
-            )
+            raise ValueError("a file URL needs an absolute path (file:///abs/path)")
         return pathlib.Path(text[len("file://") :])
     if _URL_SCHEME.match(text):
         raise ValueError(
-            f"weights={text!r}: only package://{PACKAGE_NAME}/<file> and file:/// URLs are "
-            "known; nothing is downloaded (give a local path)"
+            f"only package://{PACKAGE_NAME}/<file> and file:/// URLs are known; nothing is "
+            "downloaded (give a local path)"
         )
     return pathlib.Path(text)
 

@@ -241,7 +241,8 @@ def test_fit_surrogate_refuses_recordings_of_another_camera(tmp_path, capsys):
     out = tmp_path / "statistics.json"
     argv = ["fit-surrogate", "--recordings", str(tmp_path / "runs"), "--out", str(out)]
     err = _error(capsys, [*argv, "--scenario", "one_camera"])
-    assert f"{recording}: was recorded with 1 camera(s)" in err and "scenario.yaml" in err
+    assert f"{recording}: was recorded with 1 camera(s), the first 320 x 240 px" in err, err
+    assert "gives 640 x 480 px" in err and "scenario.yaml" in err
     # With the scenario they were made with, the check passes (and nothing is left to fit).
     made_with = tmp_path / "made_with.yaml"
     made_with.write_text(text)
@@ -444,19 +445,24 @@ def test_a_closed_output_pipe_ends_the_command_quietly():
     import subprocess
     import sys
 
-    read_end, write_end = os.pipe()
-    os.close(read_end)
-    try:
-        run = subprocess.run(
-            [sys.executable, "-m", "barrierless.apps", "zones"],
-            stdout=write_end,
-            stderr=subprocess.PIPE,
-            text=True,
-            timeout=120,
-        )
-    finally:
-        os.close(write_end)
-    assert run.returncode == 141 and run.stderr == "", (run.returncode, run.stderr)
+    for unbuffered in ("1", None):  # stdout into a pipe is block-buffered unless told not to be
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+        if unbuffered:
+            env["PYTHONUNBUFFERED"] = unbuffered
+        read_end, write_end = os.pipe()
+        os.close(read_end)
+        try:
+            run = subprocess.run(
+                [sys.executable, "-m", "barrierless.apps", "zones"],
+                stdout=write_end,
+                stderr=subprocess.PIPE,
+                text=True,
+                timeout=120,
+                env=env,
+            )
+        finally:
+            os.close(write_end)
+        assert run.returncode == 141 and run.stderr == "", (unbuffered, run.returncode, run.stderr)
 
 
 def test_a_failing_graphviz_is_one_line_naming_it(tmp_path, capsys, monkeypatch):
@@ -481,7 +487,7 @@ def test_sizes_past_what_a_run_can_hold_and_unit_slips_are_refused(tmp_path, cap
         (["simulate", "--scenario", "one_operator", "--duration", "inf"], "[0.008, 86400]"),
         ([*VERIFY, "--workers", "100000"], "workers=100000: must be in [1, "),
         ([*VERIFY, "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"], "--scheduler"),
-        (["size-zones", "--tolerance", "0.0001"], "tolerance=0.0001: must be >= 0.001 m"),
+        (["size-zones", "--tolerance", "0.0025"], "tolerance=0.0025: must be >= 0.003 m"),
         (["size-zones", "--high", "500"], "--high=500.0: ssm="),
         (["size-zones", "--workers", "0"], "workers=0: must be in [1, "),
         (["falsify", "--population", "1000000000", "--elite", "1"], "must be in [1, 10000]"),
@@ -532,4 +538,4 @@ def test_perceive_names_a_file_given_as_the_frames_and_joints_in_degrees(tmp_pat
     joints = tmp_path / "joints.csv"
     joints.write_text("file,q0,q1,q2,q3,q4,q5\nf000.png,180,-90,90,-90,-90,0\n")
     err = _error(capsys, [*argv, "--frames", str(frames), "--joints", str(joints)])
-    assert "q0='180': is past two turns (12.57 rad): radians, not degrees" in err, err
+    assert "q0='180': is past one turn (6.28 rad, the arm's joint limit)" in err, err

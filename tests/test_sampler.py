@@ -195,3 +195,6 @@ def test_trials_too_short_for_any_walker_to_reach_red_are_called_so():
     assert short_trial_warning(scenario, 1.2) == ""
     near = _scenario("{verification: {start_distance: 0.7}}")  # enters inside red already
     assert short_trial_warning(near, 0.01) == ""
+    # A random walker faster than the approach speed reaches red sooner: 1.8 m at 3 m/s.
+    fast = _scenario("{verification: {walk_speed_range: [0.5, 3.0]}}")
+    assert short_trial_warning(fast, 0.5) and short_trial_warning(fast, 0.61) == ""

@@ -121,18 +121,20 @@ def walk_until_contact(
 def short_trial_warning(scenario: Scenario, duration: float) -> str:
     """ "" if a trial of ``duration`` seconds lets the fastest walker reach the red zone; else
     the warning a run's output and its report carry: every walker enters at
-    ``verification.start_distance`` from the base and walks at most ``approach_speed``, so
+    ``verification.start_distance`` from the base and walks at most ``approach_speed`` (or the
+    random walks' fastest speed), so
     no trial can show what happens once someone is in red, and a bound from such trials says
     nothing about contact."""
     v = scenario.verification
     S_a = scenario_ssm(scenario).S_a_m
-    needed = max(v.start_distance - S_a, 0.0) / v.approach_speed
+    fastest = max(v.approach_speed, v.walk_speed_range[1])  # an approach or a random walk
+    needed = max(v.start_distance - S_a, 0.0) / fastest
     if duration >= needed:
         return ""
     return (
         f"TRIALS TOO SHORT TO REACH THE ROBOT: a trial of {duration:g} s is shorter than the "
         f"{needed:.2f} s the fastest walker needs from his entry {v.start_distance:g} m from the "
-        f"base to the red zone (S_a = {S_a:.3f} m at {v.approach_speed:g} m/s): nobody can come "
+        f"base to the red zone (S_a = {S_a:.3f} m at {fastest:g} m/s): nobody can come "
         "near the robot, and the run's bound says nothing about contact"
     )
 
