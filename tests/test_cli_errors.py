@@ -155,7 +155,9 @@ def test_search_settings_are_checked_before_the_cell_is_built(tmp_path, capsys):
     assert "scheduler='notanaddress'" in err
 
 
-def test_perceive_refuses_bad_camera_and_joints_files(tmp_path, capsys):
+@pytest.fixture
+def perceive_inputs(tmp_path):
+    """A folder of one depth frame (a floor 2.7 m under the camera) and its camera file."""
     import cv2
 
     frames = tmp_path / "frames"
@@ -166,6 +168,11 @@ def test_perceive_refuses_bad_camera_and_joints_files(tmp_path, capsys):
         "width: 640\nheight: 480\nfocal: !FocalLength {x: 525.0, y: 525.0}\n"
         "X_PB:\n  translation: [0, 0, 2.7]\n  rotation: !Rpy {deg: [180, 0, 0]}\nfps: 30\n"
     )
+    return frames, camera
+
+
+def test_perceive_refuses_bad_camera_and_joints_files(tmp_path, capsys, perceive_inputs):
+    frames, camera = perceive_inputs
     argv = ["perceive", "--frames", str(frames), "--out", str(tmp_path / "out"), "--quiet"]
     assert cli.main([*argv, "--camera", str(camera)]) == 0  # the good file runs
     capsys.readouterr()
@@ -521,17 +528,10 @@ def test_falsify_will_not_write_into_a_verification_run(tmp_path, capsys):
     assert "holds a verification run (run.json)" in _error(capsys, argv)
 
 
-def test_perceive_names_a_file_given_as_the_frames_and_joints_in_degrees(tmp_path, capsys):
-    import cv2
-
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    cv2.imwrite(str(frames / "f000.png"), np.full((480, 640), 2700, np.uint16))
-    camera = tmp_path / "camera.yaml"
-    camera.write_text(
-        "width: 640\nheight: 480\nfocal: !FocalLength {x: 525.0, y: 525.0}\n"
-        "X_PB:\n  translation: [0, 0, 2.7]\n  rotation: !Rpy {deg: [180, 0, 0]}\nfps: 30\n"
-    )
+def test_perceive_names_a_file_given_as_the_frames_and_joints_in_degrees(
+    tmp_path, capsys, perceive_inputs
+):
+    frames, camera = perceive_inputs
     argv = ["perceive", "--out", str(tmp_path / "out"), "--quiet", "--camera", str(camera)]
     assert "frames=" in (err := _error(capsys, [*argv, "--frames", str(camera)]))
     assert "is a file, not a folder" in err
