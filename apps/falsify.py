@@ -227,6 +227,7 @@ def cmd_falsify(args) -> int:
 
 def cmd_size_zones(args) -> int:
     """`barrierless size-zones`."""
+    from barrierless.verification.sampler import short_trial_warning
     from barrierless.verification.size_zones import size_zones
 
     if args.trials < 1:  # the engine refuses more than it can run, before the first trial
@@ -258,6 +259,13 @@ def cmd_size_zones(args) -> int:
     out = prepare_out_dir(args.out)
     name = resolve_scenario_path(args.scenario).stem
     warning = coverage_warning(scenario, name)
+    # At the least C the red zone is smallest: the trials must let a walker reach it there.
+    at_low = dataclasses.replace(
+        scenario, ssm=dataclasses.replace(scenario.ssm, intrusion_distance=args.low)
+    )
+    too_short = short_trial_warning(at_low, scenario.verification.trial_duration)
+    if too_short:
+        print(too_short)
 
     def step(s):
         if not args.quiet:
@@ -277,6 +285,8 @@ def cmd_size_zones(args) -> int:
         progress=not args.quiet,
     )
     result["scenario"] = name
+    if too_short:
+        result = {"trial_warning": too_short} | result
     if warning:
         result = {"warning": warning} | result
     if result["C_m"] is not None:

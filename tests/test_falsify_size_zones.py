@@ -106,3 +106,18 @@ def test_size_zones_says_whether_the_cameras_see_the_protective_area_its_zones_n
     assert "blind regions that people can reach" in result["coverage_at_C"]
     assert "C = 0.900 m" in result["coverage_at_C"]
     assert "coverage with these zones" in capsys.readouterr().out
+
+
+def test_size_zones_says_when_its_trials_are_too_short_to_reach_red(monkeypatch, tmp_path, capsys):
+    def sized(scenario, **_kwargs):
+        return {"C_m": None, "S_a_m": None, "S_b_m": None, "violation_rate_upper_95": None}
+
+    monkeypatch.setattr(sizing, "size_zones", sized)
+    argv = ["size-zones", "--scenario", "worst_case_approach", "--out", str(tmp_path), "--quiet"]
+    # (No C found: exit status 1, the report written all the same.)
+    assert main([*argv, "--scenario_text", "{verification: {trial_duration: 0.5}}"]) == 1
+    result = json.loads((tmp_path / "size_zones.json").read_text())
+    assert result["trial_warning"].startswith("TRIALS TOO SHORT TO REACH THE ROBOT")
+    assert capsys.readouterr().out.count("TRIALS TOO SHORT") == 1
+    assert main(argv) == 1  # 10 s trials: no warning
+    assert "trial_warning" not in json.loads((tmp_path / "size_zones.json").read_text())
