@@ -146,8 +146,9 @@ def cmd_falsify(args) -> int:
     scenario = scenario_from_args(args)
     out = prepare_out_dir(args.out)
     refuse_a_run_folder(out)
-    warning = coverage_warning(scenario, resolve_scenario_path(args.scenario).stem)
+    # The duration is checked here, before the coverage check's rendering (seconds).
     spec = engine.RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration)
+    warning = coverage_warning(scenario, resolve_scenario_path(args.scenario).stem)
     worker = engine.worker_cell(spec.scenario_yaml, slots=1)
     p_base = worker.p_WBase[:2]
 

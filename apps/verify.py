@@ -281,6 +281,8 @@ def cmd_verify(args) -> int:
         raise ScenarioError("command line", "out", None, "is required (the run folder)")
     if args.chunk < 1:
         raise ScenarioError("command line", "chunk", args.chunk, "must be >= 1")
+    if args.trials < 1:  # (the engine holds the most it runs, before the first trial)
+        raise ScenarioError("command line", "trials", args.trials, "must be >= 1")
     check_workers(args.workers)
     if args.scheduler:
         refuse_unused_options(
@@ -310,8 +312,9 @@ def cmd_verify(args) -> int:
             "--resume to start one there",
         )
     name = resolve_scenario_path(args.scenario).stem
-    warning = coverage_warning(scenario, name)  # a blind cell: refused, or said first
+    # The duration is checked here, before the coverage check's rendering (seconds).
     spec = RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration, name=name)
+    warning = coverage_warning(scenario, name)  # a blind cell: refused, or said first
     too_short = short_trial_warning(scenario, spec.duration)
     if too_short:
         print(too_short)
