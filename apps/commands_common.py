@@ -182,27 +182,28 @@ def check_threads(threads: int | None, option: str = "threads") -> int | None:
     return threads
 
 
-# One depth frame of the frame generators' default camera, 640 x 480 uint16: what a frame set
-# holds in memory at least, before any copy for training.
-_FRAME_BYTES = 640 * 480 * 2
-
-
-def check_frames_fit(counts: dict[str, int]) -> None:
+def check_frames_fit(counts: dict[str, int], *, labels: bool = False) -> None:
     """A ScenarioError if the frames ``counts`` asks for together (option -> frames; they are
-    held at once) would take more than half this machine's memory: caught before the work,
-    not as a MemoryError after hours of it."""
+    held at once, each a depth image of the frame generators' default camera, uint16, and
+    with ``labels`` its int16 label image too) would take more than half this machine's
+    memory: caught before the work, not as a MemoryError after hours of it."""
+    from barrierless.scenario import default_camera
+
+    camera = default_camera()
+    frame_bytes = camera.width * camera.height * (4 if labels else 2)
     total = sum(counts.values())
-    need = total * _FRAME_BYTES
+    need = total * frame_bytes
     try:
         memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):  # no sysconf (Windows): no check
         return
     if need > memory / 2:
+        what = "depth and label images" if labels else "depth images"
         raise ScenarioError(
             "command line",
             " + ".join(counts),
             total,
-            f"{total} frames take {need / 2**30:.1f} GiB as depth images alone, over half this "
+            f"{total} frames take {need / 2**30:.1f} GiB as {what} alone, over half this "
             f"machine's {memory / 2**30:.1f} GiB",
         )
 

@@ -70,7 +70,7 @@ def cmd_train_detector(args) -> int:
             "command line", "heldout-frames", args.heldout_frames, "must be >= 0 (0: no check)"
         )
     check_frames_fit({"--frames": args.frames, "--val-frames": args.val_frames})
-    check_frames_fit({"--val-frames": args.val_frames, "--heldout-frames": args.heldout_frames})
+    _check_validation_fits(args)
     check_seed(args.seed)
     # Every output path is checked before training (hours on a CPU), not after it.
     out = prepare_out_file(args.out, "--out")
@@ -97,6 +97,16 @@ def cmd_train_detector(args) -> int:
     if args.heldout_frames > 0:
         validate_families_report(args, weights=pathlib.Path(args.out), write_metadata=True)
     return 0
+
+
+def _check_validation_fits(args) -> None:
+    """The validation's two frame sets fit in memory: made one after the other, each with its
+    label images."""
+    for option, frames in (
+        ("--val-frames", args.val_frames),
+        ("--heldout-frames", args.heldout_frames),
+    ):
+        check_frames_fit({option: frames}, labels=True)
 
 
 def validate_families_report(args, *, weights: pathlib.Path, write_metadata: bool) -> dict:
@@ -132,7 +142,7 @@ def cmd_validate_detector(args) -> int:
     for name in ("val_frames", "heldout_frames"):
         if getattr(args, name) < 1:
             raise ScenarioError("command line", name, getattr(args, name), "must be >= 1")
-    check_frames_fit({"--val-frames": args.val_frames, "--heldout-frames": args.heldout_frames})
+    _check_validation_fits(args)
     check_threads(args.threads)
     check_seed(args.seed)
     prepare_out_dir(args.report, "--report")

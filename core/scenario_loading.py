@@ -554,7 +554,7 @@ def validate_scenario(
         radius <= MAX_PROTECTIVE_RADIUS_M,
         source,
         "ssm",
-        {f.name: getattr(s.ssm, f.name) for f in dc.fields(SsmParameters)},
+        dc.asdict(s.ssm),
         f"gives a protective radius of {radius:.4g} m (S_b, or the reach plus C plus v_h times "
         f"the response time), over {MAX_PROTECTIVE_RADIUS_M:g} m: a length in mm or a time in "
         "ms for metres and seconds?",

@@ -504,7 +504,8 @@ def test_sizes_past_what_a_run_can_hold_and_unit_slips_are_refused(tmp_path, cap
         (["evaluate", "zones", "--frames", "1000000000"], "frames=1000000000: must be in [1, "),
         (["train-detector", "--heldout-frames", "-5"], "heldout-frames=-5: must be >= 0"),
         (["train-detector", "--frames", "10000000"], "GiB as depth images alone"),
-        (["validate-detector", "--heldout-frames", "10000000"], "GiB as depth images alone"),
+        (["validate-detector", "--heldout-frames", "10000000"], "as depth and label images"),
+        (["train-detector", "--heldout-frames", "10000000"], "as depth and label images"),
     ):
         err = _error(
             capsys, [*argv, "--out" if argv[0] != "validate-detector" else "--report", out]
