@@ -13,7 +13,7 @@ from barrierless.apps.commands import (
     cmd_simulate,
     cmd_zones,
 )
-from barrierless.apps.commands_common import BlindCellError
+from barrierless.apps.commands_common import DEFAULT_TORCH_THREADS, BlindCellError
 from barrierless.apps.commands_perception import (
     cmd_evaluate,
     cmd_fit_surrogate,
@@ -27,8 +27,6 @@ from barrierless.models import MODELS_DIR
 from barrierless.scenario import MODES, ScenarioError
 
 DEFAULT_SCENARIO = "two_operators"
-# torch threads of the CNN detector in simulate, perceive and evaluate (benchmarks/bench_threads.py).
-DEFAULT_TORCH_THREADS = 1
 
 _EPILOG = """\
 examples:

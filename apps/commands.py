@@ -16,6 +16,7 @@ from barrierless.apps.commands_common import (
     check_threads,
     coverage_warning,
     load_scenario_args,
+    note_unused_threads,
     prepare_detector,
     prepare_out_dir,
     refuse_a_run_folder,
@@ -103,6 +104,8 @@ def cmd_simulate(args) -> int:
         validate_scenario(scenario, source="command line")
     if scenario.perception == "rendered":
         prepare_detector(args, scenario)
+    else:
+        note_unused_threads(args, f"this scenario's perception is {scenario.perception!r}")
     name = resolve_scenario_path(args.scenario).stem if args.scenario else "defaults"
     out = prepare_out_dir(args.out if args.out else pathlib.Path("out") / name)
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import sys
 
 from barrierless.models import resolve_weights_path
 from barrierless.scenario import ScenarioError
@@ -66,15 +67,30 @@ def scenario_source(args) -> str:
     return source + (" + --scenario_text" if args.scenario_text.strip() else "")
 
 
+# torch threads of the CNN detector in simulate, perceive and evaluate (benchmarks/bench_threads.py).
+DEFAULT_TORCH_THREADS = 1
+
+
 def prepare_detector(args, scenario) -> None:
     """Checks what the scenario's detector needs before anything is built: the CNN's weights
     file exists and loads (:func:`check_detector_weights`) and torch runs with ``--threads``
-    threads. Nothing is done for a ground-truth or a geometric-detector run."""
+    threads. Nothing is done for a ground-truth or a geometric-detector run but a note that
+    ``--threads`` has no effect (:func:`note_unused_threads`)."""
     check_threads(args.threads)
     if check_detector_weights(scenario, scenario_source(args)):
         import torch  # deferred: seconds to import, and only a CNN run needs it
 
         torch.set_num_threads(args.threads)
+    else:
+        kind = scenario.perception_config.detector.kind
+        note_unused_threads(args, f"this scenario's detector is {kind!r}, not a CNN")
+
+
+def note_unused_threads(args, why: str) -> None:
+    """Says on stderr that ``--threads`` does nothing in this run (``why``), when it was given
+    a value other than its default."""
+    if args.threads is not None and args.threads != DEFAULT_TORCH_THREADS:
+        print(f"note: --threads {args.threads} has no effect: {why}", file=sys.stderr)
 
 
 def check_detector_weights(scenario, source: str) -> bool:

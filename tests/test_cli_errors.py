@@ -336,6 +336,34 @@ def test_options_a_command_would_ignore_are_refused(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_threads_without_a_cnn_is_said_to_do_nothing(tmp_path, capsys):
+    import argparse
+    import dataclasses
+
+    from barrierless.apps.commands_common import prepare_detector
+    from barrierless.scenario_loading import load_scenario
+
+    scenario = load_scenario("one_operator")
+    geometric = dataclasses.replace(
+        scenario.perception_config,
+        detector=dataclasses.replace(scenario.perception_config.detector, kind="geometric"),
+    )
+    scenario = dataclasses.replace(scenario, perception_config=geometric)
+    for threads, said in ((2, True), (1, False), (None, False)):
+        args = argparse.Namespace(threads=threads, scenario="one_operator", scenario_text="")
+        prepare_detector(args, scenario)
+        err = capsys.readouterr().err
+        assert ("--threads 2 has no effect: this scenario's detector is 'geometric'" in err) == said
+    # simulate with ground truth says so too, before it simulates (a verification run folder
+    # as --out is refused after the note, so nothing runs).
+    (tmp_path / "run.json").write_text("{}")
+    argv = ["simulate", "--scenario", "one_operator", "--threads", "2", "--out", str(tmp_path)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "note: --threads 2 has no effect: this scenario's perception is 'ground_truth'" in err
+    assert "holds a verification run" in err
+
+
 def test_simulate_checks_threads_whatever_the_perception(tmp_path, capsys):
     argv = ["simulate", "--scenario", "one_operator", "--threads", "0", "--out", str(tmp_path)]
     assert "threads=0: must be in [1, " in _error(capsys, argv)
