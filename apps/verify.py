@@ -20,6 +20,7 @@ from barrierless.apps.commands_common import (
     scenario_source,
 )
 from barrierless.scenario import MODES, ScenarioError
+from barrierless.scenario_checks import duration_problem
 from barrierless.scenario_loading import load_scenario, resolve_scenario_path, validate_scenario
 
 # Perception values the command takes; "surrogate" is the perception surrogate of issue 9 (a
@@ -288,6 +289,16 @@ def cmd_verify(args) -> int:
         refuse_unused_options(
             args, ("workers",), "not used with --scheduler (the cluster's workers run the trials)"
         )
+    check_seed(args.seed)
+    scenario = scenario_from_args(args)
+    # --duration before the engine's imports (seconds); RunSpec checks it again.
+    problem = (
+        ""
+        if args.duration is None
+        else duration_problem(args.duration, scenario.rates.control_period)
+    )
+    if problem:
+        raise ScenarioError("command line", "duration", args.duration, problem)
     from barrierless.verification.engine import (
         PRIMARY_PROPERTY,
         RUN_FILE,
@@ -298,8 +309,6 @@ def cmd_verify(args) -> int:
     from barrierless.verification.sampler import short_trial_warning
     from barrierless.verification.verify_report import write_verification
 
-    check_seed(args.seed)
-    scenario = scenario_from_args(args)
     out = prepare_out_dir(args.out)
     if args.resume and not (out / RUN_FILE).exists():
         # The engine's resume goes on where a run is and starts one where none is (size-zones

@@ -521,6 +521,7 @@ def test_sizes_past_what_a_run_can_hold_and_unit_slips_are_refused(tmp_path, cap
         (["simulate", "--scenario", "one_operator", "--duration", "1e-9"], "[0.008, 86400]"),
         (["simulate", "--scenario", "one_operator", "--duration", "inf"], "[0.008, 86400]"),
         ([*VERIFY, "--workers", "100000"], "workers=100000: must be in [1, "),
+        ([*VERIFY, "--duration", "1e-9"], "duration=1e-09: must be a number of seconds in"),
         ([*VERIFY, "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"], "--scheduler"),
         (["size-zones", "--tolerance", "0.0025"], "tolerance=0.0025: must be >= 0.003 m"),
         (["size-zones", "--high", "500"], "--high=500.0: ssm="),
