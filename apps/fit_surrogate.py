@@ -21,11 +21,12 @@ def fit_surrogate_command(*, folders: list[str], out: pathlib.Path, scenario: Sc
     Returns:
         A summary: frames, heads, the detection probability table, the position error.
     """
-    recorded_with = []
-    recordings = [r for folder in folders for r in load_recordings(folder, scenarios=recorded_with)]
     camera = scene_cameras(scenario)[0]  # the recordings' camera (one-camera recordings)
-    for path, text in recorded_with:
+
+    def same_camera(path, text):  # each file as it is read: a refusal comes before the rest
         _check_same_camera(path, text, camera)
+
+    recordings = [r for folder in folders for r in load_recordings(folder, check=same_camera)]
     intrinsics = camera_intrinsics(camera.config)
     statistics = fit_surrogate(
         recordings,

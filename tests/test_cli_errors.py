@@ -245,6 +245,9 @@ def test_fit_surrogate_refuses_recordings_of_another_camera(tmp_path, capsys):
     (tmp_path / "runs" / "recordings").mkdir(parents=True)
     recording = tmp_path / "runs" / "recordings" / "a.json"
     recording.write_text(json.dumps({"scenario": text, "records": []}))
+    # A second file whose frames are damaged: the camera is refused on the first file read,
+    # before the others' frames are (they are not reached).
+    (tmp_path / "runs" / "recordings" / "b.json").write_text(json.dumps({"records": [{}]}))
     out = tmp_path / "statistics.json"
     argv = ["fit-surrogate", "--recordings", str(tmp_path / "runs"), "--out", str(out)]
     err = _error(capsys, [*argv, "--scenario", "one_camera"])
@@ -253,6 +256,9 @@ def test_fit_surrogate_refuses_recordings_of_another_camera(tmp_path, capsys):
     # With the scenario they were made with, the check passes (and nothing is left to fit).
     made_with = tmp_path / "made_with.yaml"
     made_with.write_text(text)
+    err = _error(capsys, [*argv, "--scenario", str(made_with)])
+    assert "b.json: not an evaluate-zones recording" in err, err
+    (tmp_path / "runs" / "recordings" / "b.json").unlink()
     assert "nothing to fit" in _error(capsys, [*argv, "--scenario", str(made_with)])
     assert not out.exists()
 

@@ -30,12 +30,10 @@ BORDER_EDGES_PX = (0.0, 10.0, 20.0, 40.0, 80.0, 1e9)
 _ON_HEAD_SHARE, _ON_HEAD_FLOOR_PX = 0.5, 4.0
 
 
-def load_recordings(
-    folder: str | pathlib.Path, *, scenarios: list | None = None
-) -> list[list[FrameRecord]]:
-    """The FrameRecords of every recording an ``evaluate zones`` run kept in ``folder``; with
-    ``scenarios`` (a list), also (file, the scenario YAML it was recorded with, or None for a
-    file without one) per recording, appended to it.
+def load_recordings(folder: str | pathlib.Path, *, check=None) -> list[list[FrameRecord]]:
+    """The FrameRecords of every recording an ``evaluate zones`` run kept in ``folder``.
+    ``check(file, the scenario YAML it was recorded with or None)``, if given, is called on each
+    file as it is read, before its frames are (it raises to refuse the file).
 
     Raises:
         ValueError: no recording there, or a file that is not one.
@@ -53,10 +51,14 @@ def load_recordings(
     for path in files:
         try:
             data = json.loads(path.read_text())
+            recorded_with = data.get("scenario") if isinstance(data, dict) else None
+        except ValueError as error:
+            raise ValueError(f"{path}: not an evaluate-zones recording: {error}") from error
+        if check is not None:  # outside the try: its own errors are not this file's format
+            check(path, recorded_with)
+        try:
             frames = data["records"] if isinstance(data, dict) else data
             recordings.append([record_from_json(frame) for frame in frames])
-            if scenarios is not None:
-                scenarios.append((path, data.get("scenario") if isinstance(data, dict) else None))
         except (KeyError, ValueError, TypeError) as error:
             raise ValueError(f"{path}: not an evaluate-zones recording: {error}") from error
     return recordings
