@@ -89,6 +89,7 @@ class OfflineChain:
     "sphere" (the reference the benchmarks compare against). With ``robot`` (the controller's
     model of the cell) and ``X_WC_robot`` (the camera's pose in that model's world), the robot
     self-filter runs after the detector, posed by the joint positions each frame is given.
+    ``ellipsoid_params`` (an `EllipsoidFitParams`) replaces the ellipsoid fit's defaults.
     """
 
     def __init__(
@@ -102,6 +103,7 @@ class OfflineChain:
         head_model: str = "ellipsoid",
         robot: RobotModelGeometry | None = None,
         X_WC_robot: RigidTransform | None = None,
+        ellipsoid_params=None,
     ):
         if (robot is None) != (X_WC_robot is None):
             raise ValueError("robot and X_WC_robot go together")
@@ -127,6 +129,7 @@ class OfflineChain:
             period=self._dt,
             head_model=head_model,
             head_shape_hits=config.tracker.head_shape_hits if head_model == "ellipsoid" else 0,
+            ellipsoid_params=ellipsoid_params,
         )
         self._memory = self._estimator.initial_memory()
 

@@ -4,9 +4,11 @@ Renders a short recording with 1, 2 and 5 operators in view of the default camer
 own camera model and depth noise), then runs the chain frame by frame on this CPU, as
 `barrierless perceive` does, and prints the median and 95th-percentile milliseconds per stage
 and in total, for the estimator's ellipsoid head model (today's) and, in the same run and on the
-same frames, its sphere head model (the per-track estimator it replaced), with the ratio of the
-5-person to the 1-person median total. All six chains run interleaved, frame by frame; the
-detector runs once per frame and recording, its time counted in both head models' totals. Target (issue "Perception"): median total <= 15 ms with up to 5 operators. The
+same frames, its sphere head model (the per-track estimator it replaced), the ellipsoid fit
+from one start only (``extra_starts=0``, the fit before the further starts) and with every head
+fitted again from them (``refit_misfit`` tiny: the most they can cost), with the ratio of the
+5-person to the 1-person median total. All twelve chains run interleaved, frame by frame; the
+detector runs once per frame and recording, its time counted in every chain's total. Target (issue "Perception"): median total <= 15 ms with up to 5 operators. The
 paper's whole reaction time was 35.6 ms with one person and 53.5 ms with two.
 
     python benchmarks/bench_perception.py [--frames 150] [--threads 1]
@@ -22,8 +24,17 @@ import torch
 from barrierless.apps.perceive import STAGES, OfflineChain
 from barrierless.scenario import Operator, PathPoint, scenario_ssm
 from barrierless.scenario_loading import load_scenario
-from barrierless.systems.position_estimator import HEAD_MODELS
+from barrierless.systems.head_ellipsoid import EllipsoidFitParams
 from barrierless.verification.perception_eval import record_depth_frames
+
+# The chains compared: the estimator's two head models, and the ellipsoid fit from one start.
+VARIANTS = {
+    "ellipsoid": ("ellipsoid", None),
+    "sphere": ("sphere", None),
+    "one-start": ("ellipsoid", EllipsoidFitParams(extra_starts=0)),
+    # Every head fitted again from the further starts: the most they can cost.
+    "refit-all": ("ellipsoid", EllipsoidFitParams(refit_misfit=1e-9)),
+}
 
 # Standing spots in view of the default camera, bodies clear of each other and of the table.
 SPOTS = [(-0.45, -0.75), (0.45, -0.75), (-0.45, -1.30), (0.45, -1.30), (0.0, -1.75)]
@@ -67,14 +78,15 @@ def main() -> None:
     for n in counts:
         scenario = scenario_with(n, args.frames)
         recordings[n] = record_depth_frames(scenario)
-        for head_model in HEAD_MODELS:
-            chains[n, head_model] = OfflineChain(
+        for name, (head_model, params) in VARIANTS.items():
+            chains[n, name] = OfflineChain(
                 camera=scenario.camera,
                 X_RC=recordings[n].X_WC,
                 p_RBase_xy=recordings[n].p_WBase_xy,
                 ssm=scenario_ssm(scenario),
                 config=scenario.perception_config,
                 head_model=head_model,
+                ellipsoid_params=params,
             )
     # Interleaved: frame k of every recording through every chain before frame k + 1, so that
     # a change in the machine's other load hits all of them alike.
@@ -88,10 +100,11 @@ def main() -> None:
             # comparison of the estimators.
             depth = recordings[n].depth_mm[k]
             t0 = time.perf_counter()
-            detections = chains[n, HEAD_MODELS[0]].detect(depth)
+            detections = chains[n, "ellipsoid"].detect(depth)
             detector_s = time.perf_counter() - t0
-            # Which head model runs first after the detector alternates frame by frame.
-            for head_model in HEAD_MODELS[:: 1 if k % 2 == 0 else -1]:
+            # Which chain runs first after the detector rotates frame by frame.
+            names = list(VARIANTS)
+            for head_model in names[k % len(names) :] + names[: k % len(names)]:
                 result = chains[n, head_model].process(depth, detections)
                 seconds = dict(result.seconds, detector=detector_s)
                 tracked[n, head_model].append(len(result.estimates))
@@ -100,7 +113,7 @@ def main() -> None:
                 times[n, head_model]["total"].append(1000 * sum(seconds.values()))
     totals = {}
     for n in counts:
-        for head_model in HEAD_MODELS:
+        for head_model in VARIANTS:
             t = times[n, head_model]
             totals[head_model, n] = float(np.median(t["total"]))
             cells = [
@@ -111,16 +124,24 @@ def main() -> None:
                 f"{head_model:>9} | {n:>9} | {np.mean(tracked[n, head_model]):7.1f} | "
                 + " | ".join(f"{c:>11}" for c in cells)
             )
-    for head_model in HEAD_MODELS:
+    for head_model in VARIANTS:
         ratio = totals[head_model, 5] / totals[head_model, 1]
         print(f"{head_model}: median total with 5 people / with 1 = {ratio:.2f}")
     print(
         "ellipsoid 1-person total / sphere 1-person total = "
         f"{totals['ellipsoid', 1] / totals['sphere', 1]:.2f}"
     )
+    for other in ("one-start", "refit-all"):
+        print(
+            f"ellipsoid 1-person total / {other} 1-person total = "
+            f"{totals['ellipsoid', 1] / totals[other, 1]:.2f}"
+        )
     for n in counts:
-        e, s_ = (float(np.median(times[n, m]["estimator"])) for m in ("ellipsoid", "sphere"))
-        print(f"estimator stage, {n} people: ellipsoid {e:.1f} ms, sphere {s_:.1f} ms")
+        stage = {m: float(np.median(times[n, m]["estimator"])) for m in VARIANTS}
+        print(
+            f"estimator stage, {n} people: "
+            + ", ".join(f"{m} {t:.1f} ms" for m, t in stage.items())
+        )
     print("target: 5 people <= 1.3 x 1 person; 1-person total no slower than the sphere's")
     print("target: median total <= 15 ms with up to 5 operators")
 

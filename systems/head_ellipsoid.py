@@ -36,6 +36,19 @@ step; the gate tightens over the iterations. A weak prior holds the horizontal s
 **Start**: the crown's height is a high quantile of the heights seen near the detector's pixel's
 ray; the centre starts on that ray (the detector places its pixel at the projection of the head
 centre) one ``head_half_height`` below that crown.
+
+**More than one start.** Four steps with a tightening gate go to the answer nearest the start,
+and a head can have two, a few centimetres apart (on a held-out evaluation recording one
+standing person was seen 2.3 cm off in 24 of 30 frames with the shipped weights, the fit started
+from the tracker's pixel, and within 1 cm in the other 6). A head whose first fit is refused, or fits badly (its *misfit*, the mean over
+its candidate points of the squared radial residual capped at the last gate's square, a point
+below the centre's cut-off counting the cap, exceeds ``refit_misfit`` depth-noise variances), is
+fitted again from ``extra_starts`` more starts, spread evenly on a horizontal circle of
+``start_spread_m`` around the first, in one more batch for all such heads. It keeps the accepted
+answer of least *truncated cost* (the capped residuals over the noise variance, plus the
+semi-axes' prior term: the objective the steps lower). Every start of a head sees the same
+candidate points, so the costs compare; a tie keeps the first start. ``extra_starts = 0`` is
+the single fit.
 """
 
 from __future__ import annotations
@@ -68,8 +81,14 @@ class EllipsoidFitParams:
         iterations: Levenberg-Marquardt steps.
         min_points: fewest points on the head for a fit.
         max_points: most points of a head the fit uses (spread evenly over the head).
-        max_shift_m: a fit moving the centre farther than this from its start is refused, m.
+        max_shift_m: a fit moving the centre farther than this from its start is refused, m
+            (measured from the first start, whichever start the fit came from).
         semi_axis_range: (low, high) semi-axes a fit may end with, m; outside, it is refused.
+        extra_starts: further starts of a head's fit besides the first (0: one start only).
+        start_spread_m: their horizontal distance from the first start, m.
+        refit_misfit: a head is fitted from the further starts when its first fit is refused or
+            its misfit (mean capped squared residual of its candidate points, in depth-noise
+            variances ``depth_sigma_m ** 2``) exceeds this.
     """
 
     head_half_height: float = 0.115
@@ -87,6 +106,9 @@ class EllipsoidFitParams:
     max_points: int = 400
     max_shift_m: float = 0.08
     semi_axis_range: tuple[float, float] = (0.05, 0.16)
+    extra_starts: int = 4
+    start_spread_m: float = 0.02
+    refit_misfit: float = 1.5
 
     def __post_init__(self):
         for name in (
@@ -97,12 +119,18 @@ class EllipsoidFitParams:
             "window_m",
             "crown_disc_m",
             "max_shift_m",
+            "start_spread_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value!r} must be > 0")
         if not (isinstance(self.stride_px, int) and self.stride_px >= 1):
             raise ValueError(f"stride_px={self.stride_px!r} must be an int >= 1")
+        starts = self.extra_starts
+        if not (isinstance(starts, int) and not isinstance(starts, bool) and 0 <= starts <= 16):
+            raise ValueError(f"extra_starts={self.extra_starts!r} must be an int in [0, 16]")
+        if not (self.refit_misfit > 0):  # inf: refit refused fits only
+            raise ValueError(f"refit_misfit={self.refit_misfit!r} must be > 0 (inf allowed)")
         if not 0 < self.crown_quantile <= 1:
             raise ValueError(f"crown_quantile={self.crown_quantile!r} must be in (0, 1]")
         if not (self.gates_m and all(g > 0 for g in self.gates_m)):
@@ -253,7 +281,10 @@ def fit_head_ellipsoids_of_cameras(
     Each camera's points are gathered from its own depth with its own K and pose; the
     Levenberg-Marquardt steps then run once over the heads of all cameras (their point arrays
     padded to one length with points that count for nothing). Each head's result is the one
-    :func:`fit_head_ellipsoids` gives it alone (a test compares them).
+    :func:`fit_head_ellipsoids` gives it alone (a test compares them), to rounding: the gather and
+    the sums round differently in another batch, and the choice between further starts whose
+    answers lie close and cost nearly the same can turn that into a fraction of a millimetre (a
+    head near the ``refit_misfit`` threshold could go either way).
 
     Args:
         views: per camera, (depth_mm (H, W), K (3, 3), X_RC, pixels (M_k, 2)).
@@ -342,7 +373,74 @@ def _prepare(depth_mm, K, X_RC, pixels, p: EllipsoidFitParams):
 
 
 def _solve(start, has_start, points, valid, p: EllipsoidFitParams) -> HeadEllipsoids:
-    """The Levenberg-Marquardt fit of prepared heads (of one camera or several)."""
+    """The fit of prepared heads (of one camera or several), from more starts where the first
+    one's answer is refused or fits badly (module docstring)."""
+    h0, a0 = p.head_half_height, p.horizontal_semi_axis
+    theta, ok = _levenberg_marquardt(start, has_start, points, valid, p)
+    ok &= _acceptable(theta, start, p)
+    if p.extra_starts:
+        cost, misfit = _truncated_cost(theta, points, valid, p)
+        # Heads with too few points to fit from any start are not fitted again.
+        enough = has_start & (valid.sum(axis=1) >= p.min_points)
+        again = np.flatnonzero(enough & (~ok | (misfit > p.refit_misfit)))
+    if p.extra_starts and len(again):
+        n = p.extra_starts
+        angle = 2.0 * np.pi * np.arange(n) / n
+        offsets = p.start_spread_m * np.column_stack([np.cos(angle), np.sin(angle), np.zeros(n)])
+        rows = np.repeat(again, n)
+        more, more_ok = _levenberg_marquardt(
+            (start[again, None, :] + offsets[None, :, :]).reshape(-1, 3),
+            has_start[rows],
+            points[rows],
+            valid[rows],
+            p,
+        )
+        more_ok &= _acceptable(more, start[rows], p)
+        more_cost, _ = _truncated_cost(more, points[rows], valid[rows], p)
+        costs = np.column_stack(
+            [
+                np.where(ok[again], cost[again], np.inf),
+                np.where(more_ok, more_cost, np.inf).reshape(-1, n),
+            ]
+        )
+        best = np.argmin(costs, axis=1)  # 0, the first start, on a tie or where none is accepted
+        moved = best > 0
+        pick = (np.arange(len(again)) * n + best - 1)[moved]
+        theta[again[moved]], ok[again[moved]] = more[pick], True
+    centre = np.where(ok[:, None], theta[:, :3], start)
+    semi = np.where(ok[:, None], _semi_axes(theta, h0), [a0, a0, h0])
+    return HeadEllipsoids(
+        centre_R=centre,
+        crown_z=centre[:, 2] + semi[:, 2],
+        semi_axes=semi,
+        fitted=ok,
+        measured=has_start,
+    )
+
+
+def _semi_axes(theta, h0) -> np.ndarray:
+    """(M, 3) semi-axes (major, minor, vertical) of the fitted P (NaN where not positive)."""
+    pxx, pxy, pyy = theta[:, 3], theta[:, 4], theta[:, 5]
+    trace, det = pxx + pyy, pxx * pyy - pxy * pxy
+    root = np.sqrt(np.maximum(0.25 * trace * trace - det, 0.0))
+    eig_low, eig_high = 0.5 * trace - root, 0.5 * trace + root
+    with np.errstate(divide="ignore", invalid="ignore"):
+        low = np.where(eig_low > 0, 1 / np.sqrt(np.where(eig_low > 0, eig_low, 1.0)), np.nan)
+        high = np.where(eig_high > 0, 1 / np.sqrt(np.where(eig_high > 0, eig_high, 1.0)), np.nan)
+    return np.column_stack([low, high, np.full(len(theta), h0)])
+
+
+def _acceptable(theta, start, p: EllipsoidFitParams) -> np.ndarray:
+    """(M,) whether a fit ends with a positive P, semi-axes in range and within the shift."""
+    semi = _semi_axes(theta, p.head_half_height)
+    low, high = p.semi_axis_range
+    in_range = np.all((semi >= low) & (semi <= high), axis=1)  # NaN compares False
+    return in_range & (np.linalg.norm(theta[:, :3] - start, axis=1) <= p.max_shift_m)
+
+
+def _levenberg_marquardt(start, has_start, points, valid, p: EllipsoidFitParams):
+    """The Levenberg-Marquardt steps from each row's start: theta (M, 6) and ok (M,), enough
+    points on the head at every step."""
     m = len(start)
     h0, a0 = p.head_half_height, p.horizontal_semi_axis
     # theta = [c_x, c_y, c_z, P_xx, P_xy, P_yy]; k = 1 / h^2 is stated.
@@ -359,13 +457,9 @@ def _solve(start, has_start, points, valid, p: EllipsoidFitParams) -> HeadEllips
     diagonal = np.arange(6)
     for iteration in range(p.iterations):
         gate = p.gates_m[min(iteration, len(p.gates_m) - 1)]
-        d = points - theta[:, None, :3]
+        d, s, norm, residual = _radial_residuals(theta, points, k)
         pxx, pxy, pyy = (theta[:, i, None] for i in (3, 4, 5))
         dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
-        s2 = pxx * dx * dx + 2 * pxy * dx * dy + pyy * dy * dy + k * dz * dz
-        s = np.sqrt(np.maximum(s2, 1e-12))
-        norm = np.sqrt(np.sum(d * d, axis=-1)) + 1e-12
-        residual = norm * (1.0 - 1.0 / s)
         used = valid & (np.abs(residual) <= gate) & (dz >= -p.below_centre_m)
         ok &= used.sum(axis=1) >= p.min_points
         # e = |d| (1 - 1 / s): de/dc = -(1 - 1/s) d / |d| + |d| / s^2 ds/dc, with
@@ -392,22 +486,33 @@ def _solve(start, has_start, points, valid, p: EllipsoidFitParams) -> HeadEllips
         gradient[~ok] = 0.0
         theta = theta - np.linalg.solve(normal, gradient[..., None])[..., 0]
 
-    pxx, pxy, pyy = theta[:, 3], theta[:, 4], theta[:, 5]
-    trace, det = pxx + pyy, pxx * pyy - pxy * pxy
-    root = np.sqrt(np.maximum(0.25 * trace * trace - det, 0.0))
-    eig_low, eig_high = 0.5 * trace - root, 0.5 * trace + root
-    positive = eig_low > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        semi = np.column_stack([1 / np.sqrt(eig_low), 1 / np.sqrt(eig_high), np.full(m, h0)])
-    low, high = p.semi_axis_range
-    ok &= positive & np.all((semi >= low) & (semi <= high), axis=1)
-    ok &= np.linalg.norm(theta[:, :3] - start, axis=1) <= p.max_shift_m
-    centre = np.where(ok[:, None], theta[:, :3], start)
-    semi = np.where(ok[:, None], semi, [a0, a0, h0])
-    return HeadEllipsoids(
-        centre_R=centre,
-        crown_z=centre[:, 2] + semi[:, 2],
-        semi_axes=semi,
-        fitted=ok,
-        measured=has_start,
-    )
+    return theta, ok
+
+
+def _truncated_cost(theta, points, valid, p: EllipsoidFitParams):
+    """The truncated cost (M,) of each row's ellipsoid and its misfit (M,): the mean capped
+    squared residual of the candidate points, in depth-noise variances (module docstring)."""
+    h0, a0 = p.head_half_height, p.horizontal_semi_axis
+    d, _, _, residual = _radial_residuals(theta, points, 1.0 / h0**2)
+    # The cap: the square of the gate of the last step.
+    cap = p.gates_m[min(p.iterations - 1, len(p.gates_m) - 1)] ** 2
+    capped = np.where(d[..., 2] >= -p.below_centre_m, np.minimum(residual * residual, cap), cap)
+    noise_weight = 1.0 / p.depth_sigma_m**2
+    residual_cost = noise_weight * np.sum(np.where(valid, capped, 0.0), axis=1)
+    # The prior of the steps (P = I / a0^2, weighed by the semi-axes' sigma).
+    sigma_p = 2.0 * p.horizontal_sigma / a0**3
+    prior_weight = np.array([1.0, 2.0, 1.0]) / sigma_p**2
+    prior_mean = np.array([1.0 / a0**2, 0.0, 1.0 / a0**2])
+    prior = np.sum(prior_weight * (theta[:, 3:] - prior_mean) ** 2, axis=1)
+    return residual_cost + prior, residual_cost / np.maximum(valid.sum(axis=1), 1)
+
+
+def _radial_residuals(theta, points, k):
+    """(d, s, |d|, e) of every point against each row's ellipsoid (module docstring)."""
+    d = points - theta[:, None, :3]
+    pxx, pxy, pyy = (theta[:, i, None] for i in (3, 4, 5))
+    dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
+    s2 = pxx * dx * dx + 2 * pxy * dx * dy + pyy * dy * dy + k * dz * dz
+    s = np.sqrt(np.maximum(s2, 1e-12))
+    norm = np.sqrt(np.sum(d * d, axis=-1)) + 1e-12
+    return d, s, norm, norm * (1.0 - 1.0 / s)

@@ -2,6 +2,8 @@
 upright ellipsoids (adult proportions, any yaw) and spheres with the cell's Kinect noise, against
 the sphere model it replaced."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform
@@ -123,6 +125,85 @@ def test_one_batched_fit_equals_the_fits_one_head_at_a_time():
         # ... and each head found: breadth and length to 5 mm, the centre to 5 mm.
         np.testing.assert_allclose(np.sort(together.semi_axes[i, :2]), np.sort(axes[:2]), atol=5e-3)
         assert np.linalg.norm(together.centre_R[i] - centre_W) < 0.005
+
+
+def _lagging_pixel(rng, K, X_WC, centre_W, lag_m=0.06):
+    """The pixel of a point lag_m from the head's centre, in a random direction."""
+    angle = rng.uniform(0.0, 2.0 * np.pi)
+    return project(K, X_WC, centre_W + lag_m * np.array([np.cos(angle), np.sin(angle), 0.0]))
+
+
+def test_more_starts_find_a_head_that_a_pixel_far_off_its_centre_misses():
+    # A tracker's pixel lagging a walking head by 6 cm (5 cm a frame at 1.6 m/s): from one
+    # start one head of these 30 is refused (its centre stays on the pixel's ray, 6 cm off);
+    # from five starts every head is within 3 mm.
+    rng = np.random.default_rng(1)
+    K, X_WC = _camera()
+    single = dataclasses.replace(EllipsoidFitParams(), extra_starts=0)
+    errors = {"single": [], "five": []}
+    for _ in range(30):
+        centre_W, axes, yaw = _adult_head(rng, rng.uniform([-0.6, -1.8], [0.6, -0.3]))
+        exact = render_ellipsoids(K, X_WC, [(centre_W, axes, yaw)])
+        depth_mm = apply_kinect_noise(exact, noise=NOISE, focal_px=K[0, 0], rng=rng)
+        pixel = np.array([_lagging_pixel(rng, K, X_WC, centre_W)])
+        for name, params in (("single", single), ("five", EllipsoidFitParams())):
+            fit = fit_head_ellipsoids(depth_mm, K, X_WC, pixel, params=params)
+            errors[name].append(np.linalg.norm(fit.centre_R[0] - centre_W))
+    assert max(errors["single"]) > 0.05
+    assert max(errors["five"]) < 0.003
+
+
+def test_heads_fitted_again_in_a_batch_are_each_as_fitted_alone():
+    # Good pixels and lagging ones in one frame: the heads fitted again (a second batch) and
+    # those that are not each end as when fitted alone, to a fraction of a millimetre (the
+    # batch rounds differently, and two starts' answers 0.2 mm apart cost nearly the same);
+    # with every head fitted again (the smallest misfit threshold) they keep their answer too.
+    rng = np.random.default_rng(5)
+    K, X_WC = _camera()
+    spots = [(-0.45, -0.75), (0.45, -0.75), (-0.45, -1.30), (0.45, -1.30), (0.0, -1.75)]
+    heads = [_adult_head(rng, xy) for xy in spots]
+    depth_mm = apply_kinect_noise(
+        render_ellipsoids(K, X_WC, heads), noise=NOISE, focal_px=K[0, 0], rng=rng
+    )
+    pixels = np.array(
+        [
+            _lagging_pixel(rng, K, X_WC, centre) if i % 2 else project(K, X_WC, centre)
+            for i, (centre, _, _) in enumerate(heads)
+        ]
+    )
+    together = fit_head_ellipsoids(depth_mm, K, X_WC, pixels)
+    always = fit_head_ellipsoids(
+        depth_mm, K, X_WC, pixels, params=EllipsoidFitParams(refit_misfit=1e-9)
+    )
+    assert together.fitted.all() and always.fitted.all()
+    for i, (centre_W, _, _) in enumerate(heads):
+        alone = fit_head_ellipsoids(depth_mm, K, X_WC, pixels[i : i + 1])
+        assert np.linalg.norm(together.centre_R[i] - alone.centre_R[0]) < 0.0005
+        assert np.linalg.norm(together.centre_R[i] - centre_W) < 0.005
+        assert np.linalg.norm(always.centre_R[i] - together.centre_R[i]) < 0.001
+
+
+def test_more_starts_leave_a_head_without_depth_refused_and_check_their_settings():
+    rng = np.random.default_rng(3)
+    K, X_WC = _camera()
+    heads = [_adult_head(rng, xy) for xy in [(-0.45, -0.75), (0.45, -1.30)]]
+    depth_mm = apply_kinect_noise(
+        render_ellipsoids(K, X_WC, heads), noise=NOISE, focal_px=K[0, 0], rng=rng
+    )
+    pixels = np.array([project(K, X_WC, centre) for centre, _, _ in heads])
+    # A pixel with no depth near it among them: no start, the first start's answer (refused).
+    pixels = np.vstack([pixels, [5.0, 5.0]])
+    depth_mm[:20, :20] = 0
+    fit = fit_head_ellipsoids(depth_mm, K, X_WC, pixels)
+    assert fit.fitted.tolist() == [True, True, False] and not fit.measured[2]
+    for i, (centre_W, _, _) in enumerate(heads):
+        assert np.linalg.norm(fit.centre_R[i] - centre_W) < 0.005
+    for bad in (-1, 17, 2.0, True):
+        with pytest.raises(ValueError, match="extra_starts"):
+            EllipsoidFitParams(extra_starts=bad)
+    with pytest.raises(ValueError, match="refit_misfit"):
+        EllipsoidFitParams(refit_misfit=0.0)
+    EllipsoidFitParams(refit_misfit=float("inf"))  # refit refused fits only
 
 
 def test_ellipsoid_fit_refuses_what_is_not_a_head():
