@@ -14,6 +14,7 @@ from barrierless.apps.commands_common import (
     check_threads,
     check_weights_file,
     load_scenario_args,
+    note_unused_threads,
     prepare_detector,
     prepare_out_dir,
     prepare_out_file,
@@ -236,6 +237,8 @@ def cmd_evaluate_timing(args) -> int:
     perception = args.perception or base.perception
     if perception == "rendered":
         prepare_detector(args, base)
+    else:
+        note_unused_threads(args, f"this run's perception is {perception!r}")
     check_surrogate_file(dataclasses.replace(base, perception=perception), scenario_source(args))
     report = run_timing(
         base,

@@ -321,7 +321,7 @@ def cmd_verify(args) -> int:
             "--resume to start one there",
         )
     name = resolve_scenario_path(args.scenario).stem
-    # The duration is checked here, before the coverage check's rendering (seconds).
+    # (RunSpec checks the duration again.)
     spec = RunSpec.from_scenario(scenario, seed=args.seed, duration=args.duration, name=name)
     warning = coverage_warning(scenario, name)  # a blind cell: refused, or said first
     too_short = short_trial_warning(scenario, spec.duration)

@@ -39,9 +39,9 @@ centre) one ``head_half_height`` below that crown.
 
 **More than one start.** Four steps with a tightening gate go to the answer nearest the start,
 and a head can have two, a few centimetres apart (on a held-out evaluation recording one
-standing person was seen 2.3 cm off in 24 of 30 frames with the shipped weights, the fit started
-from the tracker's pixel, and within 1 cm in the other 6). A head whose first fit is refused, or fits badly (its *misfit*, the mean over
-its candidate points of the squared radial residual capped at the last gate's square, a point
+standing person was seen 2.3 cm off in 24 of 30 frames with the shipped weights, the fit
+started from the tracker's pixel, and within 1 cm in the other 6). A head whose first fit is
+refused, or fits badly (its *misfit*, the mean over its candidate points of the squared radial residual capped at the last gate's square, a point
 below the centre's cut-off counting the cap, exceeds ``refit_misfit`` depth-noise variances), is
 fitted again from ``extra_starts`` more starts, spread evenly on a horizontal circle of
 ``start_spread_m`` around the first, in one more batch for all such heads. It keeps the accepted

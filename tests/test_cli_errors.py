@@ -368,6 +368,14 @@ def test_threads_without_a_cnn_is_said_to_do_nothing(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "note: --threads 2 has no effect: this scenario's perception is 'ground_truth'" in err
     assert "holds a verification run" in err
+    # evaluate timing too (a file as --out is refused after the note).
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    argv = ["evaluate", "timing", "--perception", "surrogate", "--threads", "2"]
+    assert cli.main([*argv, "--out", str(a_file)]) == 2
+    err = capsys.readouterr().err
+    assert "note: --threads 2 has no effect: this run's perception is 'surrogate'" in err, err
+    assert "is a file, not a folder" in err
 
 
 def test_simulate_checks_threads_whatever_the_perception(tmp_path, capsys):
