@@ -36,6 +36,12 @@ from barrierless.systems.pinhole import check_intrinsics
 from barrierless.systems.position_estimator import DEFAULT_HEIGHT_RANGE, NOMINAL_HEIGHT
 from barrierless.systems.world_tracker import HEAD_COLUMNS
 
+# The fused chain's ellipsoid fit: from the detector's pixel only (``extra_starts=0``). Its
+# head-shape rule counts the fits accepted from that pixel, and the further starts, which turn
+# some refused fits into accepted ones, gave 11 ghost pairs and 57 errors against 50 on fresh
+# covered-cell seeds 640-645 (README, "More starts, judged on fresh seeds").
+FUSED_FIT_PARAMS = EllipsoidFitParams(extra_starts=0)
+
 
 def locate_heads(
     depth_mm: np.ndarray,
@@ -59,7 +65,7 @@ def locate_heads(
         detections: (K, 3) [u, v, score].
         camera: this camera's index (the ``camera`` column).
         head_radius: m, the head sphere radius (a crown height -> the centre for the ray).
-        params: the ellipsoid fit's settings.
+        params: the ellipsoid fit's settings (default :data:`FUSED_FIT_PARAMS`).
         height_range: crown heights a depth read may give, m.
         nominal_height: crown height of a head whose depth cannot be read, m.
         fit: the detections' ellipsoid fit when already done (:func:`locate_heads_of_cameras`).
@@ -77,7 +83,7 @@ def locate_heads(
     measured = np.zeros(len(detections), bool)
     if fit is None and depth_mm.size:
         fit = fit_head_ellipsoids(
-            depth_mm, K, X_WC, detections[:, :2], params=params or EllipsoidFitParams()
+            depth_mm, K, X_WC, detections[:, :2], params=params or FUSED_FIT_PARAMS
         )
     if fit is not None:
         low, high = height_range
@@ -190,7 +196,7 @@ def locate_heads_of_cameras(
         cameras: per camera, (K, X_WC).
         detections: per camera, its (K_c, 3) [u, v, score].
         head_radius: m.
-        params: the ellipsoid fit's settings.
+        params: the ellipsoid fit's settings (default :data:`FUSED_FIT_PARAMS`).
         fit: one of :data:`LOCATOR_FITS`.
         merge_radius: m, the grouping distance of ``best_camera`` (the world tracker's).
 
@@ -199,7 +205,7 @@ def locate_heads_of_cameras(
     """
     if fit not in LOCATOR_FITS:
         raise ValueError(f"fit={fit!r} must be one of {LOCATOR_FITS}")
-    params = params or EllipsoidFitParams()
+    params = params or FUSED_FIT_PARAMS
     detections = [np.asarray(d, dtype=float).reshape(-1, 3) for d in detections]
     if fit == "every_camera" or sum(1 for d in detections if len(d)) <= 1:
         # One camera with detections: every head is its own best view.
@@ -302,7 +308,7 @@ class HeadLocator(WitnessFreeLeafSystem):
         Args:
             cameras: per camera, (K, X_WC).
             head_radius: m.
-            ellipsoid_params: the ellipsoid fit's settings.
+            ellipsoid_params: the ellipsoid fit's settings (default :data:`FUSED_FIT_PARAMS`).
             fit: one of :data:`LOCATOR_FITS` (how the heads of several cameras are fitted).
             merge_radius: m, ``best_camera``'s grouping distance (the world tracker's).
 
@@ -320,7 +326,7 @@ class HeadLocator(WitnessFreeLeafSystem):
         if not merge_radius > 0:
             raise ValueError(f"merge_radius={merge_radius!r} must be > 0")
         self._head_radius = float(head_radius)
-        self._params = ellipsoid_params or EllipsoidFitParams()
+        self._params = ellipsoid_params or FUSED_FIT_PARAMS
         self._fit, self._merge_radius = fit, float(merge_radius)
         self._detection_ports, self._depth_ports = [], []
         tickets = set()

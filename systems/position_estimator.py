@@ -168,7 +168,8 @@ class PositionEstimator(WitnessFreeLeafSystem):
             nominal_height: height assumed for a never-measured person, m.
             height_range: (low, high) heights a depth read may give, m.
             head_model: "ellipsoid" or "sphere" (see the class).
-            ellipsoid_params: settings of the ellipsoid fit (default EllipsoidFitParams()).
+            ellipsoid_params: settings of the ellipsoid fit (default EllipsoidFitParams(), from
+                one start only with ``head_shape_hits``).
             head_shape_hits: the head-shape rule (``TrackerConfig.head_shape_hits``): a track is
                 reported only once this many of its frames fitted an upright head ellipsoid or
                 gave no depth at all; 0 (default): every track. Needs the ellipsoid model.
@@ -199,7 +200,13 @@ class PositionEstimator(WitnessFreeLeafSystem):
         if head_shape_hits and head_model != "ellipsoid":
             raise ValueError(f"head_shape_hits={head_shape_hits!r} needs head_model='ellipsoid'")
         self._head_shape_hits = int(head_shape_hits)
-        self._ellipsoid_params = ellipsoid_params or EllipsoidFitParams()
+        if ellipsoid_params is None:
+            # The head-shape rule counts fits accepted from the track's pixel: the further
+            # starts, which turn refused fits into accepted ones, are off with it (as in the
+            # fused chain, head_locator.FUSED_FIT_PARAMS).
+            starts = 0 if head_shape_hits else EllipsoidFitParams().extra_starts
+            ellipsoid_params = EllipsoidFitParams(extra_starts=starts)
+        self._ellipsoid_params = ellipsoid_params
         self._X_RC = RigidTransform(X_RC)
         self._p_RC = self._X_RC.translation().copy()
         self._head_radius = float(head_radius)

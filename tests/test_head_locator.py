@@ -3,11 +3,17 @@
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
-from test_head_ellipsoid import render_ellipsoids
+from test_head_ellipsoid import _adult_head, _camera, _lagging_pixel, render_ellipsoids
 
 from barrierless.scenario import DepthNoise
 from barrierless.systems.depth_noise import apply_kinect_noise
-from barrierless.systems.head_locator import HeadLocator, best_views, locate_heads_of_cameras
+from barrierless.systems.head_ellipsoid import EllipsoidFitParams, fit_head_ellipsoids
+from barrierless.systems.head_locator import (
+    HeadLocator,
+    best_views,
+    locate_heads,
+    locate_heads_of_cameras,
+)
 from barrierless.systems.pinhole import project_points
 
 K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
@@ -171,3 +177,27 @@ def test_a_flat_box_top_at_head_height_is_measured_but_not_head_shaped():
     assert heads[on_box, 3] == 1.0 and abs(heads[on_box, 2][0] - 1.45) < 0.02  # the crown read
     assert heads[on_box, 8] == 0.0  # ... off no head
     np.testing.assert_array_equal(heads[~on_box, 8], 1.0)
+
+
+def test_the_fused_head_shape_counts_fits_from_the_detector_pixel_only():
+    """The fused chain keeps one start (FUSED_FIT_PARAMS): the further starts turn refused fits
+    into accepted ones, and its head-shape rule, which keeps false heads from becoming tracks,
+    counts accepted fits (README, "More starts, judged on fresh seeds")."""
+    rng = np.random.default_rng(1)
+    K_c, X_WC = _camera()
+    differs = 0
+    for _ in range(30):  # the lagging pixels of test_head_ellipsoid: one refused from one start
+        centre_W, axes, yaw = _adult_head(rng, rng.uniform([-0.6, -1.8], [0.6, -0.3]))
+        exact = render_ellipsoids(K_c, X_WC, [(centre_W, axes, yaw)])
+        depth_mm = apply_kinect_noise(
+            exact, noise=DepthNoise(border_px=[0, 0, 0, 0]), focal_px=K_c[0, 0], rng=rng
+        )
+        pixel = np.array([[*_lagging_pixel(rng, K_c, X_WC, centre_W), 0.9]])
+        shaped = locate_heads(depth_mm, K_c, X_WC, pixel, camera=0, head_radius=0.11)[0, 8]
+        one, more = (
+            fit_head_ellipsoids(depth_mm, K_c, X_WC, pixel[:, :2], params=params).fitted[0]
+            for params in (EllipsoidFitParams(extra_starts=0), EllipsoidFitParams())
+        )
+        assert bool(shaped) == bool(one)
+        differs += one != more
+    assert differs >= 1
