@@ -48,7 +48,9 @@ fitted again from ``extra_starts`` more starts, spread evenly on a horizontal ci
 answer of least *truncated cost* (the capped residuals over the noise variance, plus the
 semi-axes' prior term: the objective the steps lower). Every start of a head sees the same
 candidate points, so the costs compare; a tie keeps the first start. ``extra_starts = 0`` is
-the single fit.
+the single fit, which the fused chain (`barrierless.systems.head_locator.FUSED_FIT_PARAMS`) and
+the estimator's head-shape rule use: they count accepted fits, and the further starts accept
+some that one start refuses.
 """
 
 from __future__ import annotations
