@@ -133,19 +133,29 @@ def _lagging_pixel(rng, K, X_WC, centre_W, lag_m=0.06):
     return project(K, X_WC, centre_W + lag_m * np.array([np.cos(angle), np.sin(angle), 0.0]))
 
 
+def lagging_heads(count=30, seed=1):
+    """(centre_W, depth_mm, pixel (2,)) of ``count`` adult heads alone in the default camera's
+    view, each with a pixel lagging it by 6 cm: one of the 30 of seed 1 is refused from one
+    start (the tests of the further starts, here and in test_head_locator and
+    test_position_estimator, use them)."""
+    rng = np.random.default_rng(seed)
+    K, X_WC = _camera()
+    for _ in range(count):
+        centre_W, axes, yaw = _adult_head(rng, rng.uniform([-0.6, -1.8], [0.6, -0.3]))
+        exact = render_ellipsoids(K, X_WC, [(centre_W, axes, yaw)])
+        depth_mm = apply_kinect_noise(exact, noise=NOISE, focal_px=K[0, 0], rng=rng)
+        yield centre_W, depth_mm, _lagging_pixel(rng, K, X_WC, centre_W)
+
+
 def test_more_starts_find_a_head_that_a_pixel_far_off_its_centre_misses():
     # A tracker's pixel lagging a walking head by 6 cm (5 cm a frame at 1.6 m/s): from one
     # start one head of these 30 is refused (its centre stays on the pixel's ray, 6 cm off);
     # from five starts every head is within 3 mm.
-    rng = np.random.default_rng(1)
     K, X_WC = _camera()
     single = dataclasses.replace(EllipsoidFitParams(), extra_starts=0)
     errors = {"single": [], "five": []}
-    for _ in range(30):
-        centre_W, axes, yaw = _adult_head(rng, rng.uniform([-0.6, -1.8], [0.6, -0.3]))
-        exact = render_ellipsoids(K, X_WC, [(centre_W, axes, yaw)])
-        depth_mm = apply_kinect_noise(exact, noise=NOISE, focal_px=K[0, 0], rng=rng)
-        pixel = np.array([_lagging_pixel(rng, K, X_WC, centre_W)])
+    for centre_W, depth_mm, uv in lagging_heads():
+        pixel = np.array([uv])
         for name, params in (("single", single), ("five", EllipsoidFitParams())):
             fit = fit_head_ellipsoids(depth_mm, K, X_WC, pixel, params=params)
             errors[name].append(np.linalg.norm(fit.centre_R[0] - centre_W))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
-from test_head_ellipsoid import _adult_head, _camera, _lagging_pixel, render_ellipsoids
+from test_head_ellipsoid import _camera, lagging_heads, render_ellipsoids
 
 from barrierless.scenario import DepthNoise
 from barrierless.systems.depth_noise import apply_kinect_noise
@@ -183,16 +183,10 @@ def test_the_fused_head_shape_counts_fits_from_the_detector_pixel_only():
     """The fused chain keeps one start (FUSED_FIT_PARAMS): the further starts turn refused fits
     into accepted ones, and its head-shape rule, which keeps false heads from becoming tracks,
     counts accepted fits (README, "More starts, judged on fresh seeds")."""
-    rng = np.random.default_rng(1)
     K_c, X_WC = _camera()
     differs = 0
-    for _ in range(30):  # the lagging pixels of test_head_ellipsoid: one refused from one start
-        centre_W, axes, yaw = _adult_head(rng, rng.uniform([-0.6, -1.8], [0.6, -0.3]))
-        exact = render_ellipsoids(K_c, X_WC, [(centre_W, axes, yaw)])
-        depth_mm = apply_kinect_noise(
-            exact, noise=DepthNoise(border_px=[0, 0, 0, 0]), focal_px=K_c[0, 0], rng=rng
-        )
-        pixel = np.array([[*_lagging_pixel(rng, K_c, X_WC, centre_W), 0.9]])
+    for _, depth_mm, uv in lagging_heads():  # one of them refused from one start
+        pixel = np.array([[*uv, 0.9]])
         shaped = locate_heads(depth_mm, K_c, X_WC, pixel, camera=0, head_radius=0.11)[0, 8]
         one, more = (
             fit_head_ellipsoids(depth_mm, K_c, X_WC, pixel[:, :2], params=params).fitted[0]

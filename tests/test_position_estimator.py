@@ -405,21 +405,15 @@ def test_head_shape_rule_counts_fits_from_the_track_pixel_only():
     fits into accepted ones, which the rule would count): the lagging pixel that one start
     refuses (tests/test_head_ellipsoid.py) is not reported in its first frame, as it would be
     with the further starts."""
-    from test_head_ellipsoid import _adult_head, _lagging_pixel, render_ellipsoids
     from test_head_ellipsoid import _camera as ellipsoid_camera
+    from test_head_ellipsoid import lagging_heads
 
     from barrierless.systems.head_ellipsoid import EllipsoidFitParams
 
-    rng = np.random.default_rng(1)
     K, X_WC = ellipsoid_camera()
     shaped = {"default": [], "more starts": []}
-    for _ in range(30):
-        centre_W, axes, yaw = _adult_head(rng, rng.uniform([-0.6, -1.8], [0.6, -0.3]))
-        exact = render_ellipsoids(K, X_WC, [(centre_W, axes, yaw)])
-        depth_mm = apply_kinect_noise(
-            exact, noise=DepthNoise(border_px=[0, 0, 0, 0]), focal_px=K[0, 0], rng=rng
-        )
-        tracks = np.array([[1, *_lagging_pixel(rng, K, X_WC, centre_W), 0.0, 0.0, 0.0]])
+    for _, depth_mm, uv in lagging_heads():
+        tracks = np.array([[1, *uv, 0.0, 0.0, 0.0]])
         for name, params in (("default", None), ("more starts", EllipsoidFitParams())):
             estimator = PositionEstimator(
                 K=K,

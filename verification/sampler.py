@@ -119,12 +119,11 @@ def walk_until_contact(
 
 
 def short_trial_warning(scenario: Scenario, duration: float) -> str:
-    """ "" if a trial of ``duration`` seconds lets the fastest walker reach the red zone; else
-    the warning a run's output and its report carry: every walker enters at
-    ``verification.start_distance`` from the base and walks at most ``approach_speed`` (or the
-    random walks' fastest speed), so
-    no trial can show what happens once someone is in red, and a bound from such trials says
-    nothing about contact."""
+    """The warning a run's output and its report carry when a trial of ``duration`` seconds is
+    too short for the fastest walker to reach the red zone ("" when it is not): every walker
+    enters at ``verification.start_distance`` from the base and walks at most
+    ``approach_speed`` (or the random walks' fastest speed), so no such trial can show what
+    happens once someone is in red, and a bound from them says nothing about contact."""
     v = scenario.verification
     S_a = scenario_ssm(scenario).S_a_m
     fastest = max(v.approach_speed, v.walk_speed_range[1])  # an approach or a random walk
