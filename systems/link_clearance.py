@@ -249,7 +249,13 @@ class LinkClearanceMonitor(WitnessFreeLeafSystem):
         body = self._body_of[robot_id]
         X_WB = self._plant.EvalBodyPoseInWorld(self._scratch, body)
         V_WB = self._plant.EvalBodySpatialVelocityInWorld(self._scratch, body)
-        v_W = V_WB.translational() + np.cross(V_WB.rotational(), p_W_robot - X_WB.translation())
+        # w x r in floats, as np.cross computes it (its per-call cost was a fifth of a
+        # dynamic_iso trial).
+        w0, w1, w2 = V_WB.rotational().tolist()
+        r0, r1, r2 = (p_W_robot - X_WB.translation()).tolist()
+        v_W = V_WB.translational() + np.array(
+            [w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0]
+        )
         gap = p_W_operator - p_W_robot
         norm = np.linalg.norm(gap)
         if result.distance <= 0.0 or norm < 1e-9:

@@ -9,7 +9,8 @@ true operators (the judge's geometry) live in the station and are never seen her
 
 from __future__ import annotations
 
-import numpy as np
+import math
+
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     Cylinder,
@@ -79,11 +80,13 @@ class SeenOperatorGeometry(WitnessFreeLeafSystem):
         return list(self._geometry_ids)
 
     def _CalcPoses(self, context, output):
-        states = self._states_port.Eval(context).reshape(self._n, STATE_SIZE)
+        states = self._states_port.Eval(context).reshape(self._n, STATE_SIZE).tolist()
         poses = output.get_mutable_value()
-        for i, frame_id in enumerate(self._frame_ids):
-            x, y, height, present = states[i]
-            if present > 0.5 and np.all(np.isfinite([x, y, height])):
-                poses.set_value(frame_id, RigidTransform([x, y, height]))
+        # One transform re-used (constructing one costs about ten times setting it).
+        X_WF = RigidTransform()
+        for frame_id, (x, y, height, present) in zip(self._frame_ids, states, strict=True):
+            if present > 0.5 and math.isfinite(x) and math.isfinite(y) and math.isfinite(height):
+                X_WF.set_translation([x, y, height])
             else:
-                poses.set_value(frame_id, RigidTransform([0.0, 0.0, _PARKED_Z_M]))
+                X_WF.set_translation([0.0, 0.0, _PARKED_Z_M])
+            poses.set_value(frame_id, X_WF)
