@@ -249,8 +249,8 @@ class LinkClearanceMonitor(WitnessFreeLeafSystem):
         body = self._body_of[robot_id]
         X_WB = self._plant.EvalBodyPoseInWorld(self._scratch, body)
         V_WB = self._plant.EvalBodySpatialVelocityInWorld(self._scratch, body)
-        # w x r in floats, as np.cross computes it (its per-call cost was a fifth of a
-        # dynamic_iso trial).
+        # w x r in floats, np.cross's own arithmetic term for term (np.cross's overhead, over
+        # a trial's calls, was about a fifth of a profiled dynamic_iso trial).
         w0, w1, w2 = V_WB.rotational().tolist()
         r0, r1, r2 = (p_W_robot - X_WB.translation()).tolist()
         v_W = V_WB.translational() + np.array(
