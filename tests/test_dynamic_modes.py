@@ -5,7 +5,7 @@ import pytest
 from pydrake.geometry import ProximityProperties, SceneGraph, Sphere
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import SpatialInertia
+from pydrake.multibody.tree import RevoluteJoint, SpatialInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
@@ -28,19 +28,26 @@ SSM = {
 }
 
 
-def _hand_scene(sphere_xyz, sphere_radius, cylinder_radius, rule="fixed"):
-    """A plant with one welded sphere body, one seen-operator slot, and the clearance monitor."""
+def _hand_scene(sphere_xyz, sphere_radius, cylinder_radius, rule="fixed", turning_axis=None):
+    """A plant with one sphere body, one seen-operator slot, and the clearance monitor. The
+    body is welded at ``sphere_xyz``, or with ``turning_axis`` it turns on a revolute joint
+    about that axis through the world origin (q = 0: the ball at ``sphere_xyz``)."""
     builder = DiagramBuilder()
     scene_graph = builder.AddSystem(SceneGraph())
     plant = MultibodyPlant(0.0)
     plant.RegisterAsSourceForSceneGraph(scene_graph)
     body = plant.AddRigidBody("ball", SpatialInertia.SolidSphereWithMass(1.0, sphere_radius))
-    plant.WeldFrames(plant.world_frame(), body.body_frame(), RigidTransform(sphere_xyz))
+    X_BG = RigidTransform()
+    if turning_axis is None:
+        plant.WeldFrames(plant.world_frame(), body.body_frame(), RigidTransform(sphere_xyz))
+    else:
+        plant.AddJoint(RevoluteJoint("turn", plant.world_frame(), body.body_frame(), turning_axis))
+        X_BG = RigidTransform(sphere_xyz)
     plant.RegisterCollisionGeometry(
-        body, RigidTransform(), Sphere(sphere_radius), "ball", ProximityProperties()
+        body, X_BG, Sphere(sphere_radius), "ball", ProximityProperties()
     )
     plant.Finalize()
-    # The plant is not simulated: its (welded) pose reaches SceneGraph through its positions.
+    # The plant is not simulated: its pose reaches SceneGraph through its positions (q = 0).
     to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
     no_q = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_positions())))
     builder.Connect(no_q.get_output_port(), to_pose.get_input_port())
@@ -53,7 +60,7 @@ def _hand_scene(sphere_xyz, sphere_radius, cylinder_radius, rule="fixed"):
     builder.Connect(seen.get_output_port(), scene_graph.get_source_pose_port(seen.source_id))
     monitor = LinkClearanceMonitor(
         plant=plant,
-        arm_position_indices=[],
+        arm_position_indices=[] if turning_axis is None else [0],
         cylinder_ids=seen.geometry_ids,
         robot_geometry_ids=plant.GetCollisionGeometriesForBody(body),
         rule=rule,
@@ -82,6 +89,41 @@ def test_clearance_is_the_hand_computed_distance_between_cylinder_and_link(gap):
     # Nobody seen: no clearance to keep; a present operator at NaN: unknown, stop.
     assert monitor.clearance(query, np.array([x, 0, 1.7, 0.0]), np.zeros(0))[0] == np.inf
     assert monitor.clearance(query, np.array([np.nan, 0, 1.7, 1.0]), np.zeros(0))[0] == -np.inf
+
+
+# A ball 0.05 m in radius turning at 2 rad/s; D: from the ball's centre to the seen
+# operator's axis (the cylinder's radius 0.25 and a 0.3 m gap). Rows: the joint's axis, the
+# ball's centre at q = 0, the operator (x, y, seen height) and the speed of the ball's closest
+# point toward him, from v = w x p by hand (the joint through the origin).
+_D = 0.05 + 0.25 + 0.3
+_TURNING = [
+    # About z, the ball at (0.5, 0, 1) moving along +y at 1 m/s: the operator at 45 degrees in
+    # xy is approached at 1 / sqrt(2); the one on -y is left behind.
+    ([0, 0, 1], [0.5, 0, 1], [0.5 + _D / np.sqrt(2), _D / np.sqrt(2), 1.7], 1 / np.sqrt(2)),
+    ([0, 0, 1], [0.5, 0, 1], [0.5, -_D, 1.7], -1.0),
+    # About x, the ball at (0.3, 0.5, 1): its closest point toward +y, 1 m up, moves along -y
+    # at 2 m/s; an operator 0.6 m tall right under it sees it rise at 2 x 0.5 m/s.
+    ([1, 0, 0], [0.3, 0.5, 1], [0.3, 0.5 + _D, 1.7], -2.0),
+    ([1, 0, 0], [0.3, 0.5, 1], [0.3, 0.5, 0.6], -1.0),
+    # About (1, 1, 0) / sqrt(2): w = (sqrt(2), sqrt(2), 0) and the point under the ball rises
+    # at sqrt(2) (0.5 - 0.3).
+    ([1, 1, 0], [0.3, 0.5, 1], [0.3, 0.5, 0.6], -0.2 * np.sqrt(2)),
+]
+
+
+@pytest.mark.parametrize("axis, ball, operator, expected", _TURNING)
+def test_iso_speed_toward_the_operator_is_the_turning_ball_s_by_hand(
+    axis, ball, operator, expected
+):
+    diagram, scene_graph, monitor = _hand_scene(ball, 0.05, 0.25, "iso", turning_axis=axis)
+    context = diagram.CreateDefaultContext()
+    states = np.array([*operator, 1.0])
+    diagram.get_input_port(0).FixValue(context, states)
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    margin, distance, required, _, speed = monitor.clearance(query, states, np.array([0.0, 2.0]))
+    assert speed == pytest.approx(expected, abs=1e-9)
+    assert required == pytest.approx(protective_distance(expected, ssm_inputs=SSM))
+    assert margin == pytest.approx(distance - required)
 
 
 def test_iso_protective_distance_grows_with_the_links_speed_toward_the_operator():
