@@ -450,10 +450,7 @@ def _levenberg_marquardt(start, has_start, points, valid, p: EllipsoidFitParams)
     theta[:, :3] = start
     theta[:, 3] = theta[:, 5] = 1.0 / a0**2
     k = 1.0 / h0**2
-    prior_mean = theta[0, 3:].copy()
-    # 1-sigma in P from 1-sigma in the semi-axes: d(1/a^2) = 2 da / a^3.
-    sigma_p = 2.0 * p.horizontal_sigma / a0**3
-    prior_weight = np.array([1.0, 2.0, 1.0]) / sigma_p**2
+    prior_weight, prior_mean = _shape_prior(p)
     noise_weight = 1.0 / p.depth_sigma_m**2
     ok = has_start.copy()
     diagonal = np.arange(6)
@@ -491,20 +488,25 @@ def _levenberg_marquardt(start, has_start, points, valid, p: EllipsoidFitParams)
     return theta, ok
 
 
+def _shape_prior(p: EllipsoidFitParams) -> tuple[np.ndarray, np.ndarray]:
+    """The weak prior on [P_xx, P_xy, P_yy]: its weights and its mean, P = I / a0^2, with the
+    1-sigma in P from 1-sigma in the semi-axes (d(1/a^2) = 2 da / a^3)."""
+    a0 = p.horizontal_semi_axis
+    sigma_p = 2.0 * p.horizontal_sigma / a0**3
+    return np.array([1.0, 2.0, 1.0]) / sigma_p**2, np.array([1.0 / a0**2, 0.0, 1.0 / a0**2])
+
+
 def _truncated_cost(theta, points, valid, p: EllipsoidFitParams):
     """The truncated cost (M,) of each row's ellipsoid and its misfit (M,): the mean capped
     squared residual of the candidate points, in depth-noise variances (module docstring)."""
-    h0, a0 = p.head_half_height, p.horizontal_semi_axis
+    h0 = p.head_half_height
     d, _, _, residual = _radial_residuals(theta, points, 1.0 / h0**2)
     # The cap: the square of the gate of the last step.
     cap = p.gates_m[min(p.iterations - 1, len(p.gates_m) - 1)] ** 2
     capped = np.where(d[..., 2] >= -p.below_centre_m, np.minimum(residual * residual, cap), cap)
     noise_weight = 1.0 / p.depth_sigma_m**2
     residual_cost = noise_weight * np.sum(np.where(valid, capped, 0.0), axis=1)
-    # The prior of the steps (P = I / a0^2, weighed by the semi-axes' sigma).
-    sigma_p = 2.0 * p.horizontal_sigma / a0**3
-    prior_weight = np.array([1.0, 2.0, 1.0]) / sigma_p**2
-    prior_mean = np.array([1.0 / a0**2, 0.0, 1.0 / a0**2])
+    prior_weight, prior_mean = _shape_prior(p)  # the steps' prior
     prior = np.sum(prior_weight * (theta[:, 3:] - prior_mean) ** 2, axis=1)
     return residual_cost + prior, residual_cost / np.maximum(valid.sum(axis=1), 1)
 

@@ -204,8 +204,9 @@ class PositionEstimator(WitnessFreeLeafSystem):
             # The head-shape rule counts fits accepted from the track's pixel: the further
             # starts, which turn refused fits into accepted ones, are off with it (as in the
             # fused chain, head_locator.FUSED_FIT_PARAMS).
-            starts = 0 if head_shape_hits else EllipsoidFitParams().extra_starts
-            ellipsoid_params = EllipsoidFitParams(extra_starts=starts)
+            ellipsoid_params = (
+                EllipsoidFitParams(extra_starts=0) if head_shape_hits else EllipsoidFitParams()
+            )
         self._ellipsoid_params = ellipsoid_params
         self._X_RC = RigidTransform(X_RC)
         self._p_RC = self._X_RC.translation().copy()
