@@ -78,7 +78,7 @@ def prepare_detector(args, scenario) -> None:
     ``--threads`` has no effect (:func:`note_unused_threads`)."""
     check_threads(args.threads)
     if check_detector_weights(scenario, scenario_source(args)):
-        import torch  # deferred: seconds to import, and only a CNN run needs it
+        from barrierless.torch_import import torch  # deferred: seconds, only a CNN run needs it
 
         torch.set_num_threads(args.threads)
     else:

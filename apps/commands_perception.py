@@ -128,7 +128,7 @@ def validate_families_report(args, *, weights: pathlib.Path, write_metadata: boo
     (report / "families.json").write_text(json.dumps(families, indent=2) + "\n")
     (report / "families_table.md").write_text(families_table(families))
     if write_metadata:
-        import torch  # deferred: torch
+        from barrierless.torch_import import torch  # deferred: torch
 
         data = torch.load(weights, map_location="cpu", weights_only=True)
         data["validation_families"] = json.loads(json.dumps(families))

@@ -26,10 +26,10 @@ import sys
 import zipfile
 
 import numpy as np
-import torch
 
 from barrierless.learning.frames import generate_frames
 from barrierless.systems.head_detector import Preprocessing, preprocess_depth
+from barrierless.torch_import import torch
 from barrierless.verification.detection_metrics import positive_heads
 
 LABEL_VISIBLE_FRACTION = 0.3

@@ -19,7 +19,6 @@ import math
 import pathlib
 import time
 
-import torch
 import torch.nn.functional as F
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -37,6 +36,7 @@ from barrierless.learning.dataset import (
 )
 from barrierless.scenario import ScenarioError
 from barrierless.systems.head_detector import WEIGHTS_FORMAT, HeadNet, Preprocessing, decode_heatmap
+from barrierless.torch_import import torch
 from barrierless.verification.detection_metrics import (
     IN_VIEW_VISIBLE_FRACTION,
     MATCH_MIN_PX,

@@ -43,13 +43,13 @@ import numbers
 import pathlib
 
 import numpy as np
-import torch
 import torch.nn.functional as F
 from pydrake.common.value import AbstractValue
 from pydrake.systems.sensors import ImageDepth16U
 
 from barrierless.models import resolve_weights_path
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
+from barrierless.torch_import import torch
 
 WEIGHTS_FORMAT = "barrierless.head_detector/1"
 """The ``format`` entry of a weights file this module reads and writes."""

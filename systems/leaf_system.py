@@ -15,11 +15,19 @@ the virtual as not overridden in Python, caches that for the class and calls the
 (which declares no witness function): the function under the name is never called. A subclass
 that has witness functions overrides ``DoGetWitnessFunctions`` in Python as usual; its method
 is found first and called (tests/test_leaf_system.py).
+
+drake >= 1.58 binds C++ with nanobind instead of pybind11 (its wheels for Python >= 3.12):
+there the trampoline calls whatever Python attribute has the name, so the C++ function under it
+would call itself back (a stack overflow, a segmentation fault). The class then names nothing,
+and a Python subclass's override works as before.
 """
 
 from __future__ import annotations
 
 from pydrake.systems.framework import LeafSystem
+
+# pybind11's classes have this metaclass; nanobind's have nanobind.nb_type.
+PYBIND11_BINDINGS = type(LeafSystem).__name__ == "pybind11_type"
 
 
 class WitnessFreeLeafSystem(LeafSystem):
@@ -28,6 +36,7 @@ class WitnessFreeLeafSystem(LeafSystem):
     Subclass it as you would LeafSystem (every LeafSystem of this package does; a test checks).
     """
 
-    # Any C++ (pybind11) function marks the virtual as not overridden (module docstring); this
-    # one is never called in its place.
-    DoGetWitnessFunctions = LeafSystem.GetWitnessFunctions
+    if PYBIND11_BINDINGS:
+        # Any C++ (pybind11) function marks the virtual as not overridden (module docstring);
+        # this one is never called in its place.
+        DoGetWitnessFunctions = LeafSystem.GetWitnessFunctions

@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.common.value import AbstractValue
+from pydrake.common.value import AbstractValue, Value
 from pydrake.geometry import (
     CollisionFilterDeclaration,
     GeometrySet,
@@ -173,8 +173,9 @@ class SeparationMonitor(WitnessFreeLeafSystem):
         self._state_index = self.DeclareDiscreteState(
             np.array([NO_PAIR_DISTANCE, NO_PAIR_DISTANCE, -1.0])
         )
-        # None: not initialized (the bounds are then taken at each search).
-        self._layout_index = self.DeclareAbstractState(AbstractValue.Make(None))
+        # Anything but a _Layout (here ()): not initialized (the bounds are then taken at each
+        # search). Not None: drake >= 1.58's Value[object] refuses None.
+        self._layout_index = self.DeclareAbstractState(Value[object](()))
         # 1: this Context's collision filters leave exactly the monitor's pairs unfiltered
         # (open_scene_broad_phase); SceneGraph's broad phase then answers the search.
         self._scene_phase_index = self.DeclareNumericParameter(BasicVector([0.0]))
@@ -223,13 +224,13 @@ class SeparationMonitor(WitnessFreeLeafSystem):
         """
         if not self._pairs:
             return Separation(NO_PAIR_DISTANCE, -1, 0)
-        layout = None
+        layout = ()
         if context is not None:
             if context.get_numeric_parameter(self._scene_phase_index).GetAtIndex(0):
                 last = context.get_discrete_state(self._state_index).GetAtIndex(0)
                 return self._scene_search(query_object, last)
             layout = context.get_abstract_state(self._layout_index).get_value()
-        if layout is None:
+        if not isinstance(layout, _Layout):
             layout = self._layout_of(query_object.inspector())
         pose = query_object.GetPoseInWorld
         poses = [pose(frame).GetAsMatrix34() for frame in layout.frames]
