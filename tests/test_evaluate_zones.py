@@ -87,7 +87,7 @@ def test_pooled_recordings_are_reported_and_resumed(tmp_path, fake_recorder, cap
     assert "95 % lower bound |" in table and "recordings as clusters" in table
     # Beside the strict table, the same pairs with a position allowance at the boundaries.
     bands = [entry["band_m"] for entry in metrics["zones_with_allowance"]]
-    assert bands == [0.01, 0.02, 0.05] and "| 2 cm |" in table
+    assert bands == [0.01, 0.02, 0.03, 0.05] and "| 2 cm |" in table
     for entry in metrics["zones_with_allowance"]:
         assert entry["zones"]["red"]["precision"] >= zones["red"]["precision"]
     assert sorted(p.name for p in (out / "recordings").iterdir()) == [
@@ -200,7 +200,7 @@ def test_a_cell_with_several_cameras_is_evaluated_per_camera_and_fused(
     assert set(metrics["cameras"]) == {"east", "north_east", "north_west", "west", "south"}
     assert metrics["fused"]["pairs"] == 40 and metrics["cameras"]["east"]["pairs"] == 20
     assert metrics["cameras"]["south"]["pairs"] == 0
-    assert len(metrics["fused"]["zones_with_allowance"]) == 3
+    assert len(metrics["fused"]["zones_with_allowance"]) == 4
     # Camera 0 lets go and camera 1 takes over in each recording, one identity throughout.
     assert metrics["handovers"]["handovers"] == 2
     assert metrics["handovers"]["id_switches_at_handovers"] == 0

@@ -305,7 +305,7 @@ def test_evaluation_reports_the_allowance_tables_beside_the_strict_one():
     assert metrics["zones"] == strict["zones"]  # the strict table is unchanged
     assert strict["zones"]["red"]["recall"] == pytest.approx(1 / 3)
     by_band = {entry["band_m"]: entry for entry in metrics["zones_with_allowance"]}
-    assert set(by_band) == {0.01, 0.02, 0.05}
+    assert set(by_band) == {0.01, 0.02, 0.03, 0.05}
     # 1 cm forgives the person 0.4 cm inside S_a seen 0.4 cm outside it; 2 cm also the one 1.5
     # cm inside S_a seen 1.6 cm farther out and the one 0.6 cm outside S_b seen 1.2 cm nearer.
     assert by_band[0.01]["zones"]["red"]["recall"] == pytest.approx(2 / 3)

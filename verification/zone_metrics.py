@@ -55,8 +55,9 @@ PAPER_TABLE_IV = {
 
 
 # The allowances the reports show beside the strict table, m: about the head position's mean
-# error on held-out bodies (0.9-1.2 cm), its 95th percentile (1.9-2.5 cm), its target (5 cm).
-ALLOWANCE_BANDS_M = (0.01, 0.02, 0.05)
+# error on held-out bodies (0.9-1.2 cm), its 95th percentile (1.9-2.5 cm), the Z_d of the
+# shipped six_camera_cell (3 cm: above every per-person offset measured), its target (5 cm).
+ALLOWANCE_BANDS_M = (0.01, 0.02, 0.03, 0.05)
 
 
 @dataclasses.dataclass
