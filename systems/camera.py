@@ -45,6 +45,7 @@ from barrierless.scenario import DepthNoise
 from barrierless.systems.depth_noise import apply_kinect_noise, check_noise
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.pinhole import camera_intrinsics
+from barrierless.triton_first import load_triton_first
 
 # RenderEngineVtk's images sit this far (pixels, in u and v) from Drake's pixel-centre
 # convention; see make_render_cameras (checked by tests/test_camera.py).
@@ -387,6 +388,7 @@ def add_vtk_renderer(scene_graph: SceneGraph, camera: CameraConfig) -> str:
         )
     name = camera.renderer_name
     if not scene_graph.HasRenderer(name):
+        load_triton_first()  # before Mesa's LLVM (barrierless.triton_first)
         scene_graph.AddRenderer(name, MakeRenderEngineVtk(params))
     return name
 

@@ -1,6 +1,7 @@
 """WitnessFreeLeafSystem: every system of the package uses it, and witnesses still work."""
 
 import importlib
+import importlib.metadata
 import pkgutil
 
 import numpy as np
@@ -10,7 +11,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem, UnrestrictedUpdateEvent, WitnessFunctionDirection
 
 import barrierless
-from barrierless.systems.leaf_system import WitnessFreeLeafSystem
+from barrierless.systems.leaf_system import PYBIND11_BINDINGS, WitnessFreeLeafSystem
 
 _FOLDERS = ("systems", "diagrams", "verification", "learning", "apps")
 
@@ -39,6 +40,15 @@ def test_every_leaf_system_of_the_package_is_witness_free():
         if c is not WitnessFreeLeafSystem and not issubclass(c, WitnessFreeLeafSystem)
     )
     assert not plain, f"derive these from WitnessFreeLeafSystem: {plain}"
+
+
+def test_the_trick_is_on_exactly_with_pybind11_bindings():
+    # The pinned drakes: 1.51.1 (Python 3.11) binds with pybind11, 1.58.0 (>= 3.12) with
+    # nanobind; on the first the trick must not silently fall away (its 8 % a trial).
+    expected = {"1.51.1": True, "1.58.0": False}.get(importlib.metadata.version("drake"))
+    if expected is not None:
+        assert PYBIND11_BINDINGS is expected
+    assert ("DoGetWitnessFunctions" in WitnessFreeLeafSystem.__dict__) is PYBIND11_BINDINGS
 
 
 class _Counter(WitnessFreeLeafSystem):

@@ -45,6 +45,7 @@ from tqdm import tqdm
 
 from barrierless.models import GRIPPER_MODEL_NAME, TCP_FRAME_NAME, UR3_MODEL_NAME, load_cell
 from barrierless.scenario import default_camera
+from barrierless.triton_first import load_triton_first
 from barrierless.verification.heldout.bodies import HeldoutPerson, person_meshes, sample_person
 from barrierless.verification.heldout.meshes import (
     MeshBuilder,
@@ -144,6 +145,7 @@ class HeldoutSceneGenerator:
         self.gripper = plant.GetModelInstanceByName(GRIPPER_MODEL_NAME)
         self.tcp = plant.GetFrameByName(TCP_FRAME_NAME, self.gripper)
         self.wrist = plant.GetFrameByName("wrist_1_link", self.arm)
+        load_triton_first()  # before Mesa's LLVM (barrierless.triton_first)
         scene_graph.AddRenderer(
             self.camera.renderer_name, MakeRenderEngineVtk(RenderEngineVtkParams())
         )
