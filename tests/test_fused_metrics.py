@@ -173,10 +173,11 @@ def test_closed_loop_evaluation_of_two_cameras_per_camera_and_fused():
     table = fused_markdown_table(metrics)
     views, allowance = table.split("Fused. With a position allowance")
     assert views.count("\n| ") == 3 and "| fused |" in views and "| north |" in views
-    # The fused pairs with the 1, 2 and 5 cm allowance follow the views.
+    # The fused pairs with the 1, 2, 3 and 5 cm allowance follow the views.
     assert [line[:7] for line in allowance.splitlines() if line.startswith("| ")][1:] == [
         "| 1 cm ",
         "| 2 cm ",
+        "| 3 cm ",
         "| 5 cm ",
     ]
     # With two recordings (the same one twice) the fused bounds with recordings as clusters
