@@ -12,18 +12,14 @@ torch (:mod:`barrierless.torch_import`); without triton it does nothing.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import warnings
 
-_loaded = False
 
-
+@functools.cache
 def load_triton_first() -> None:
     """Imports triton if it is installed (once; 0.2 s where it is, nothing where it is not)."""
-    global _loaded
-    if _loaded:
-        return
-    _loaded = True
     if importlib.util.find_spec("triton") is None:
         return
     try:
