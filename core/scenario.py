@@ -407,10 +407,12 @@ class WorldTrackerConfig:
     becomes more cautious). Inside the protective area it is held so until it is seen again (a
     detection within gating + human_speed x the time since it was seen revives it) or
     `lost_timeout` passes (only a track that started at the edge of the covered area, or was
-    followed `interior_hold_after`, is held); outside it, it is deleted after `max_age` missed
-    frames. A detection that no track explains starts a new track; while a held track could have
-    reached it, it revives that track instead, unless it lies at the edge of the covered area
-    (within `entry_margin` of a point no camera sees: where a new person can come in).
+    followed `interior_hold_after`, is held); outside it, it is no longer reported after
+    `max_age` missed frames, but kept unreported for `lost_timeout` so that a detection within
+    `gating` of where it was lost revives it under its id. A detection that no track explains
+    starts a new track; while a held track could have reached it, it revives that track
+    instead, unless it lies at the edge of the covered area (within `entry_margin` of a point
+    no camera sees: where a new person can come in).
     """
 
     # Detections of different cameras closer than this are one head, m.

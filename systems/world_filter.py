@@ -37,6 +37,9 @@ class WorldTrack(NamedTuple):
         entered: it started at the edge of the covered area (the world tracker's ``at_edge``),
             where a person walks in; one that started inside may be a false positive
             (its ``holds``).
+        dormant: it was lost outside the protective area more than ``max_age`` frames ago:
+            kept, not reported, so that the person seen again where he was lost is this track
+            again (the world tracker's lost-track rule).
     """
 
     id: int
@@ -49,6 +52,7 @@ class WorldTrack(NamedTuple):
     cameras: tuple[int, ...] = ()
     head_hits: int = 1
     entered: bool = True
+    dormant: bool = False
 
     @property
     def mean(self) -> np.ndarray:

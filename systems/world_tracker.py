@@ -30,10 +30,14 @@ Per frame-set (one instant, every camera):
    measurements start new tracks.
 5. **Lost-track rule**: an unmatched track is reported at the point nearer the robot base of
    where it was last seen and its prediction, so its zone stays or becomes more cautious.
-   Outside the protective area it is deleted after ``max_age`` missed frames; inside, it is
-   *held* until it is seen again or ``lost_timeout`` seconds after it was last seen, if it
-   started at the edge of the covered area or has been followed ``interior_hold_after``
-   seconds (:func:`holds`; otherwise it is deleted as outside).
+   Outside the protective area it is no longer reported after ``max_age`` missed frames;
+   inside, it is *held* until it is seen again or ``lost_timeout`` seconds after it was last
+   seen, if it started at the edge of the covered area or has been followed
+   ``interior_hold_after`` seconds (:func:`holds`; otherwise it is deleted after ``max_age``).
+   Such a track lost outside is kept *dormant* (not reported, no slot) for ``lost_timeout``
+   too: a detection within ``gating`` of where it was last seen revives it under its id,
+   reported at once (a person standing at an image border, missed for a while, is the same
+   person again); nothing farther off does (a held track may be revived within reach).
 
 Reported (``min_hits`` matches that were not on something the depth says is no head:
 :func:`is_confirmed`), each track keeps its ``operator_states`` slot while it lives
@@ -352,7 +356,8 @@ def world_step(
         reach = gating + cell.human_speed * track.time_since_update * dt
         for k, m in enumerate(measurements):
             d = math.hypot(sx - m.x, sy - m.y)
-            if d <= gating or (d <= reach and not edge(k)):
+            # A dormant track only where it was lost (nothing says where it went).
+            if d <= gating or (d <= reach and not edge(k) and not track.dormant):
                 # Behind every track that is still followed: reviving comes second.
                 candidates.append((i, k, d + gating))
     matches = _assign(candidates, len(tracks), len(measurements), gating)
@@ -379,6 +384,7 @@ def world_step(
             seen=(m.x, m.y),
             cameras=m.cameras,
             head_hits=track.head_hits + (0 if m.not_head_shaped else 1),
+            dormant=False,
         )
         matched_measurements.add(k)
 
@@ -408,9 +414,13 @@ def world_step(
             kept.append(track)
         elif holds(track, config, dt) and missed * dt <= config.lost_timeout:
             x, y = _reported(track, bx, by)
-            if math.hypot(x - bx, y - by) <= cell.protective_radius:
+            if track.dormant:
                 kept.append(track)
-    ids = [t.id for t in kept if is_confirmed(t, config)]
+            elif math.hypot(x - bx, y - by) <= cell.protective_radius:
+                kept.append(track)  # held
+            else:
+                kept.append(track._replace(dormant=True))  # lost outside: kept unreported
+    ids = [t.id for t in kept if is_confirmed(t, config) and not t.dormant]
     placed = {int(i) for i in state.slot_ids.tolist() if i != EMPTY_SLOT}
     if placed == set(ids):
         slot_ids = state.slot_ids  # every reported track in its slot, as before (never changed)
@@ -460,12 +470,13 @@ def holds(track: WorldTrack, config: WorldTrackerConfig, dt: float) -> bool:
 def reported_world_tracks(
     state: WorldTrackerState, config: WorldTrackerConfig, cell: CellGeometry
 ) -> np.ndarray:
-    """(N, 8) :data:`WORLD_TRACK_COLUMNS` of the confirmed tracks, in id order; ``height`` is
-    the last measured crown height (the nominal height if never measured)."""
+    """(N, 8) :data:`WORLD_TRACK_COLUMNS` of the confirmed tracks that are not dormant, in id
+    order; ``height`` is the last measured crown height (the nominal height if never
+    measured)."""
     bx, by = cell.p_WBase_xy.tolist()
     rows = []
     for t in state.tracks:
-        if not is_confirmed(t, config):
+        if not is_confirmed(t, config) or t.dormant:
             continue
         x, y = _reported(t, bx, by)
         height = t.height if math.isfinite(t.height) else NOMINAL_HEIGHT

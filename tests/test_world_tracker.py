@@ -256,3 +256,27 @@ def test_world_step_never_changes_the_state_it_is_given():
         assert np.array_equal(t.mean, mean) and np.array_equal(t.covariance, cov)
         assert np.array_equal(t.seen_xy, seen)
     assert copy.deepcopy(state) is state
+
+
+def test_a_person_lost_outside_the_protective_area_keeps_his_id_when_seen_again_there():
+    """Lost outside the protective area, a track is not reported after max_age missed frames
+    (the rule as before) but kept, unreported, for lost_timeout: seen again within gating of
+    where he was lost, the person is his old track again, reported at once. A detection
+    anywhere else does not revive it, and after lost_timeout it is gone."""
+    outside = (1.0, 1.2)  # 1.56 m from the base: outside the 1.55 m protective radius, in view
+    assert np.hypot(*outside) > CELL.protective_radius
+    seen = [[_head(*outside, 1)] for _ in range(FOLLOWED)]
+    lost = CONFIG.max_age + 5
+    state, history = _run(seen + [[]] * lost)
+    assert [len(t) for t in history[FOLLOWED:]] == [1] * CONFIG.max_age + [0] * 5
+    assert [t.id for t in state.tracks] == [0] and state.tracks[0].dormant
+    assert int(state.slot_ids[0]) == -1  # its slot is free while it is not reported
+    _, again = _run([[_head(outside[0] + 0.05, outside[1], 1)]] * 2, state=state)
+    assert [t[:, 0].tolist() for t in again] == [[0.0], [0.0]]
+    # Elsewhere (inside, 1 m away): a new person, reported after min_hits as any.
+    _, other = _run([[_head(0.3, 0.4, 1)]] * 2, state=state)
+    assert [t[:, 0].tolist() for t in other] == [[], [1.0]]
+    # Past lost_timeout: a new track.
+    gone = int(np.ceil(CONFIG.lost_timeout / DT)) + 1 - lost
+    state, _ = _run([[]] * gone, state=state)
+    assert not state.tracks

@@ -1,7 +1,8 @@
 """The world tracker's arithmetic, held to what it computed before it was rewritten on floats.
 
-``tests/data/world_steps.npz`` (``tests/data/record_world_steps.py``, recorded at 1788385 with
-filterpy's 4 x 4 Kalman steps and numpy's fusion): the heads of five verification trials of the
+``tests/data/world_steps.npz`` (``tests/data/record_world_steps.py``, first recorded at 1788385
+with filterpy's 4 x 4 Kalman steps and numpy's fusion, re-recorded when tracks lost outside the
+protective area came to be kept dormant: the reported tracks and slots unchanged): the heads of five verification trials of the
 five- and six-camera cells and four synthetic sequences with every kind of bad read and people
 hidden from every camera (held, revived, deleted), and every step's result. The tracks must be
 the same tracks (ids, hits, misses, flags, slots: exactly) at the same places (to 1e-9 m: the
@@ -81,14 +82,15 @@ def test_world_steps_are_the_recorded_ones(n):
         live = np.array(
             [
                 [t.id, t.hits, t.time_since_update, t.head_hits, float(t.entered)]
+                + [float(t.dormant)]
                 + list(t.mean)
                 + list(t.covariance.ravel())
                 for t in state.tracks
             ]
-        ).reshape(-1, 25)
-        np.testing.assert_array_equal(live[:, :5], internals[step][:, :5])
-        np.testing.assert_allclose(live[:, 5:9], internals[step][:, 5:9], rtol=0, atol=1e-9)
-        np.testing.assert_allclose(live[:, 9:], internals[step][:, 9:], rtol=1e-9, atol=1e-15)
+        ).reshape(-1, 26)
+        np.testing.assert_array_equal(live[:, :6], internals[step][:, :6])
+        np.testing.assert_allclose(live[:, 6:10], internals[step][:, 6:10], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(live[:, 10:], internals[step][:, 10:], rtol=1e-9, atol=1e-15)
 
 
 def test_the_kalman_steps_are_filterpys_four_by_four_ones():

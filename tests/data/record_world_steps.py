@@ -13,8 +13,11 @@ Two kinds of sequences, each with the cell geometry and settings it ran with:
 
 For every step it keeps what ``world_step`` returned: the reported tracks
 (``reported_world_tracks``), the slot ids, and per live track its id, hits,
-time_since_update, head_hits, entered, mean and covariance. Recorded at 1788385 (filterpy's
-Kalman steps, numpy's fusion); the lock holds later implementations of the same arithmetic to it.
+time_since_update, head_hits, entered, dormant, mean and covariance. First recorded at 1788385
+(filterpy's Kalman steps, numpy's fusion); re-recorded when a track lost outside the protective
+area came to be kept dormant instead of deleted: against the 1788385 recording, the reported
+tracks and the slots of all 2700 steps the same, every other live track the same, and 801
+dormant rows more. The lock holds later implementations of the same arithmetic to it.
 """
 
 from __future__ import annotations
@@ -157,6 +160,7 @@ def main() -> None:
             internals.append(
                 [
                     [t.id, t.hits, t.time_since_update, t.head_hits, float(t.entered)]
+                    + [float(t.dormant)]
                     + list(t.mean)
                     + list(np.asarray(t.covariance).ravel())
                     for t in state.tracks
@@ -165,7 +169,7 @@ def main() -> None:
         key = f"s{n}_"
         data[key + "heads"], data[key + "heads_counts"] = _pack(heads, 9)
         data[key + "tracks"], data[key + "tracks_counts"] = _pack(tracks, 8)
-        data[key + "internals"], data[key + "internals_counts"] = _pack(internals, 25)
+        data[key + "internals"], data[key + "internals_counts"] = _pack(internals, 26)
         data[key + "slots"] = np.array(slots)
         data[key + "initial_slots"] = np.asarray(sequences[n][2].slot_ids)
         data[key + "config"] = np.array(
