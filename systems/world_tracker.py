@@ -30,14 +30,11 @@ Per frame-set (one instant, every camera):
    measurements start new tracks.
 5. **Lost-track rule**: an unmatched track is reported at the point nearer the robot base of
    where it was last seen and its prediction, so its zone stays or becomes more cautious.
-   Outside the protective area it is no longer reported after ``max_age`` missed frames;
-   inside, it is *held* until it is seen again or ``lost_timeout`` seconds after it was last
-   seen, if it started at the edge of the covered area or has been followed
-   ``interior_hold_after`` seconds (:func:`holds`; otherwise it is deleted after ``max_age``).
-   Such a track lost outside is kept *dormant* (not reported, no slot) for ``lost_timeout``
-   too: a detection within ``gating`` of where it was last seen revives it under its id,
-   reported at once (a person standing at an image border, missed for a while, is the same
-   person again); nothing farther off does (a held track may be revived within reach).
+   Such a track (:func:`holds`: it started at the edge of the covered area or has been
+   followed ``interior_hold_after`` seconds; any other is deleted after ``max_age`` missed
+   frames) is, after ``max_age``, *held* inside the protective area until seen again or
+   ``lost_timeout`` s after it was last seen; outside, *dormant* as long (not reported):
+   seen again within ``gating`` of where it was lost, it is that person again.
 
 Reported (``min_hits`` matches that were not on something the depth says is no head:
 :func:`is_confirmed`), each track keeps its ``operator_states`` slot while it lives
@@ -356,7 +353,7 @@ def world_step(
         reach = gating + cell.human_speed * track.time_since_update * dt
         for k, m in enumerate(measurements):
             d = math.hypot(sx - m.x, sy - m.y)
-            # A dormant track only where it was lost (nothing says where it went).
+            # A dormant track only where it was lost: nothing says where it went.
             if d <= gating or (d <= reach and not edge(k) and not track.dormant):
                 # Behind every track that is still followed: reviving comes second.
                 candidates.append((i, k, d + gating))
@@ -470,9 +467,8 @@ def holds(track: WorldTrack, config: WorldTrackerConfig, dt: float) -> bool:
 def reported_world_tracks(
     state: WorldTrackerState, config: WorldTrackerConfig, cell: CellGeometry
 ) -> np.ndarray:
-    """(N, 8) :data:`WORLD_TRACK_COLUMNS` of the confirmed tracks that are not dormant, in id
-    order; ``height`` is the last measured crown height (the nominal height if never
-    measured)."""
+    """(N, 8) :data:`WORLD_TRACK_COLUMNS` of the confirmed, not dormant tracks, in id order;
+    ``height`` is the last measured crown height (the nominal height if never measured)."""
     bx, by = cell.p_WBase_xy.tolist()
     rows = []
     for t in state.tracks:
