@@ -2,11 +2,11 @@
 
 ``tests/data/world_steps.npz`` (``tests/data/record_world_steps.py``, first recorded at 1788385
 with filterpy's 4 x 4 Kalman steps and numpy's fusion, re-recorded when tracks lost outside the
-protective area came to be kept dormant: the reported tracks and slots unchanged): the heads
-of five verification trials of the five- and six-camera cells and four synthetic sequences with every kind of bad read and people
-hidden from every camera (held, revived, deleted), and every step's result. The tracks must be
-the same tracks (ids, hits, misses, flags, slots: exactly) at the same places (to 1e-9 m: the
-two implementations round differently, not more).
+protective area came to be kept dormant: the reported tracks and slots unchanged): the heads of
+five verification trials of the five- and six-camera cells and four synthetic sequences with
+every kind of bad read and people hidden from every camera (held, revived, deleted), and every
+step's result. The tracks must be the same tracks (ids, hits, misses, flags, slots: exactly) at
+the same places (to 1e-9 m: the two implementations round differently, not more).
 """
 
 import dataclasses

@@ -17,7 +17,8 @@ time_since_update, head_hits, entered, dormant, mean and covariance. First recor
 (filterpy's Kalman steps, numpy's fusion); re-recorded when a track lost outside the protective
 area came to be kept dormant instead of deleted: against the 1788385 recording, the heads the
 same (the trials' pixel columns u, v within 1e-13 px), the reported tracks and the slots of all
-2700 steps the same, every other live track the same, and 801 dormant rows more. The lock holds later implementations of the same arithmetic to it.
+2700 steps the same, every other live track the same, and 801 dormant rows more. The lock
+holds later implementations of the same arithmetic to it.
 """
 
 from __future__ import annotations
