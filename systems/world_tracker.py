@@ -410,13 +410,11 @@ def world_step(
         if missed <= config.max_age:
             kept.append(track)
         elif holds(track, config, dt) and missed * dt <= config.lost_timeout:
-            x, y = _reported(track, bx, by)
-            if track.dormant:
-                kept.append(track)
-            elif math.hypot(x - bx, y - by) <= cell.protective_radius:
-                kept.append(track)  # held
-            else:
-                kept.append(track._replace(dormant=True))  # lost outside: kept unreported
+            if not track.dormant:  # held inside; lost outside: kept dormant (unreported)
+                x, y = _reported(track, bx, by)
+                if math.hypot(x - bx, y - by) > cell.protective_radius:
+                    track = track._replace(dormant=True)
+            kept.append(track)
     ids = [t.id for t in kept if is_confirmed(t, config) and not t.dormant]
     placed = {int(i) for i in state.slot_ids.tolist() if i != EMPTY_SLOT}
     if placed == set(ids):
