@@ -406,11 +406,13 @@ def make_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument(
         "--walks",
-        choices=["halves", "crossing"],
+        choices=["halves", "crossing", "together"],
         default="halves",
         help="zones on a cell with several cameras: how the operators walk, 'halves' each on "
         "his own side of the floor (x < 0 or x > 0), 'crossing' each all round the robot, so "
-        "that people pass one another (default halves)",
+        "that people pass one another, 'together' two people as a pair all round the robot, "
+        "side by side or one a little ahead, bodies 5-15 cm apart (a third alone in one "
+        "recording in three) (default halves)",
     )
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -214,7 +214,7 @@ def test_a_cell_with_several_cameras_is_evaluated_per_camera_and_fused(
 
 
 def test_crossing_walks_cross_the_floor_and_keep_the_bodies_apart():
-    from barrierless.verification.evaluation_scenarios import MIN_OPERATOR_GAP_M, _walk
+    from barrierless.verification.evaluation_scenarios import MIN_OPERATOR_GAP_M, walk_positions
     from barrierless.verification.fused_eval import make_covered_evaluation_scenario
 
     base = load_scenario("covered_cell")
@@ -225,7 +225,7 @@ def test_crossing_walks_cross_the_floor_and_keep_the_bodies_apart():
             scenario = make_covered_evaluation_scenario(
                 seed=seed, frames=600, base=base, walks=walks
             )
-            xy = [_walk(o, times) for o in scenario.operators]
+            xy = [walk_positions(o, times) for o in scenario.operators]
             for i in range(len(xy)):
                 sides.append({float(np.sign(p.xy[0])) for p in scenario.operators[i].path[1:-1]})
                 for j in range(i):
@@ -236,6 +236,56 @@ def test_crossing_walks_cross_the_floor_and_keep_the_bodies_apart():
         # On halves every target of a walk lies on its own side (the exit round the table's end
         # stays on it); crossing walks visit both.
         assert both == 0 if walks == "halves" else both >= len(sides) - 1, (walks, sides)
+
+
+def test_together_walks_keep_a_pair_close_and_apart_all_the_way():
+    from barrierless.verification.evaluation_scenarios import MIN_OPERATOR_GAP_M, walk_positions
+    from barrierless.verification.fused_eval import (
+        _PAIR_WALKING_GAP_M,
+        TOGETHER_GAP_M,
+        _clear_of_table,
+        make_covered_evaluation_scenario,
+    )
+
+    def arrivals(op):
+        t, out = op.start_time, []
+        for a, b in zip(op.path[:-1], op.path[1:], strict=True):
+            t += a.pause + np.hypot(*np.subtract(b.xy, a.xy)) / a.speed
+            out.append(t)
+        return np.array(out)
+
+    base = load_scenario("covered_cell")
+    counts, directions, heights = [], [], []
+    for seed in (460, 461, 462, 463):
+        scenario = make_covered_evaluation_scenario(
+            seed=seed, frames=600, base=base, walks="together"
+        )
+        ops = scenario.operators
+        counts.append(len(ops))
+        lead, own = ops[0], ops[1]
+        # At every waypoint of the first the second stands the same drawn gap away, and both
+        # get there at the same time (so they pause and walk on together).
+        offsets = np.array([q.xy for q in own.path]) - np.array([p.xy for p in lead.path])
+        gaps = np.hypot(*offsets.T) - lead.body_radius - own.body_radius
+        assert np.ptp(gaps) < 1e-9 and TOGETHER_GAP_M[0] <= gaps[0] <= TOGETHER_GAP_M[1]
+        assert [p.pause for p in own.path] == [p.pause for p in lead.path]
+        assert arrivals(own) == pytest.approx(arrivals(lead), abs=1e-9)
+        assert max(p.speed for p in own.path[:-1]) <= 2.0
+        times = np.arange(0.0, scenario.duration, 0.05)
+        xy = [walk_positions(o, times) for o in ops]
+        apart = np.linalg.norm(xy[1] - xy[0], axis=1) - lead.body_radius - own.body_radius
+        assert apart.min() >= MIN_OPERATOR_GAP_M - 1e-9 and apart.max() <= _PAIR_WALKING_GAP_M
+        clear = _clear_of_table(xy[0], lead.body_radius)
+        assert _clear_of_table(xy[1][clear], own.body_radius).all()
+        directions.append(np.arctan2(offsets[1, 1], offsets[1, 0]))
+        heights.append(abs(lead.height - own.height))
+        for j in range(2, len(ops)):  # a third walks alone, clear of both
+            for i in range(2):
+                radii = ops[i].body_radius + ops[j].body_radius
+                assert np.min(np.linalg.norm(xy[j] - xy[i], axis=1)) >= radii + MIN_OPERATOR_GAP_M
+    assert min(counts) >= 2
+    # Drawn, not fixed: the pairs stand in several directions and heights apart.
+    assert np.ptp(directions) > 0.5 and max(heights) > 0.05
 
 
 def test_crossing_walks_need_a_cell_with_several_cameras(tmp_path, capsys):
@@ -252,14 +302,14 @@ def test_a_seed_whose_first_draw_is_blocked_is_drawn_again_whole():
     from barrierless.scenario import Operator, PathPoint
     from barrierless.verification.evaluation_scenarios import (
         MIN_OPERATOR_GAP_M,
-        _walk,
         make_evaluation_scenario,
         place_operators,
+        walk_positions,
     )
 
     scenario = make_evaluation_scenario(seed=509, frames=900)
     times = np.arange(0.0, scenario.duration, 0.05)
-    xy = [_walk(o, times) for o in scenario.operators]
+    xy = [walk_positions(o, times) for o in scenario.operators]
     assert len(xy) == 3
     for i in range(3):
         for j in range(i):

@@ -55,7 +55,9 @@ def _draw_point(rng, lo, hi, band: tuple[float, float], radius: float) -> list[f
     raise RuntimeError(f"no point with a base distance in {band} is in view of the camera")
 
 
-def _walk(operator: Operator, times: np.ndarray) -> np.ndarray:
+def walk_positions(operator: Operator, times: np.ndarray) -> np.ndarray:
+    """(len(times), 2) floor positions of ``operator`` at ``times`` (parked before his start
+    and after his walk)."""
     path = WalkingPath.from_waypoints(
         xy=[p.xy for p in operator.path],
         speeds=[p.speed for p in operator.path],
@@ -198,7 +200,7 @@ def _placed(duties, times: np.ndarray, attempts: int, draw) -> list[Operator] | 
             operator = draw(f"op{i}", half, park, window)
             if operator is None:
                 continue
-            xy = _walk(operator, times)
+            xy = walk_positions(operator, times)
             if all(
                 np.min(np.linalg.norm(xy - other_xy, axis=1))
                 >= operator.body_radius + other.body_radius + MIN_OPERATOR_GAP_M

@@ -24,6 +24,7 @@ from barrierless.scenario import (
     scenario_ssm,
     scene_cameras,
 )
+from barrierless.scenario_checks import read_floor_bounds
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.world_tracker import HEAD_COLUMNS, WORLD_TRACK_COLUMNS, CellGeometry
@@ -33,6 +34,7 @@ from barrierless.verification.evaluation_scenarios import (
     draw_duties,
     place_operators,
     walk_on,
+    walk_positions,
 )
 from barrierless.verification.fused_metrics import (
     FusedFrame,
@@ -67,8 +69,10 @@ def _clear_of_table(xy: np.ndarray, radius: float) -> np.ndarray:
     return (np.abs(xy[:, 0]) > 0.6 + radius) | (np.abs(xy[:, 1]) > 0.4 + radius)
 
 
-def _segment(a, b) -> np.ndarray:
-    steps = max(2, int(np.ceil(np.hypot(*np.subtract(b, a)) / _SEGMENT_STEP_M)) + 1)
+def _segment(a, b, steps: int | None = None) -> np.ndarray:
+    """Points from a to b at most _SEGMENT_STEP_M apart (or ``steps`` points)."""
+    if steps is None:
+        steps = max(2, int(np.ceil(np.hypot(*np.subtract(b, a)) / _SEGMENT_STEP_M)) + 1)
     return np.linspace(a, b, steps)
 
 
@@ -149,9 +153,126 @@ def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Ope
 
 
 # How the multi-camera recordings' operators walk: "halves" (each on his own side of the floor,
-# x < 0 or x > 0) or "crossing" (each anywhere round the robot, targets drawn on either side:
-# people pass one another, closer than on the halves, and under one another's cameras).
-COVERED_WALKS = ("halves", "crossing")
+# x < 0 or x > 0), "crossing" (each anywhere round the robot, targets drawn on either side:
+# people pass one another, closer than on the halves, and under one another's cameras) or
+# "together" (two people walk as a pair, side by side or one behind the other, their bodies
+# TOGETHER_GAP_M apart, a short person beside a tall one as often as not).
+COVERED_WALKS = ("halves", "crossing", "together")
+# The gap between the bodies of a pair of "together" walks, m (bodies' cylinders; their
+# shoulders and arms come closer).
+TOGETHER_GAP_M = (MIN_OPERATOR_GAP_M, 0.15)
+# Head heights of a pair's second person, m (the sampler's 1.50-1.95 m: down to a 5th
+# percentile woman's stature).
+COMPANION_HEIGHT_RANGE_M = (1.50, 1.95)
+# Times at which a third walker's walk is checked against the pair's, s apart.
+_CHECK_STEP_S = 0.05
+# The widest gap between a pair's bodies while they walk from one waypoint to the next, m.
+_PAIR_WALKING_GAP_M = 0.5
+# The fastest a pair's second person walks to keep up (ISO 13855's 2.0 m/s), m/s.
+_PAIR_MAX_SPEED_M_S = 2.0
+
+
+def _companion(rng, leader: Operator, *, name: str, cell: CellGeometry, floor) -> Operator | None:
+    """A second person who walks with ``leader``: at each of the leader's waypoints he stands
+    his bodies' ``TOGETHER_GAP_M`` gap (drawn once) away, in the direction nearest the one
+    before (drawn at the start; 15 degree steps) that keeps him clear of the table and, where
+    the leader is on the floor (not parked beyond it) or in some camera's view, on the floor or
+    in view too (at his own head height);
+    between waypoints he walks straight, in the leader's time (his speeds set to match, at most
+    2 m/s; the two pause together), their bodies at least MIN_OPERATOR_GAP_M and at most
+    ``_PAIR_WALKING_GAP_M`` apart. His own height and radii. None if a waypoint has no such
+    place."""
+    radius = float(rng.uniform(0.18, 0.24))
+    height = float(rng.uniform(*COMPANION_HEIGHT_RANGE_M))
+    gap = float(rng.uniform(*TOGETHER_GAP_M))
+    distance = leader.body_radius + radius + gap
+    angle = float(rng.uniform(-np.pi, np.pi))
+    radii = leader.body_radius + radius
+    (x_min, x_max), (y_min, y_max) = floor
+    turns = np.radians(np.arange(0, 181, 15))
+    turns = np.concatenate([[0.0], np.ravel(np.column_stack([turns[1:], -turns[1:]]))])
+    points: list[PathPoint] = []
+    for k, p in enumerate(leader.path):
+        lead_seen = bool(_seen(cell, np.array([p.xy]), leader.height)[0])
+        lead_on_floor = x_min <= p.xy[0] <= x_max and y_min <= p.xy[1] <= y_max
+        for turn in turns:
+            q = np.add(p.xy, distance * np.array([np.cos(angle + turn), np.sin(angle + turn)]))
+            on_floor = x_min <= q[0] <= x_max and y_min <= q[1] <= y_max
+            if lead_on_floor and not on_floor:
+                continue
+            if lead_seen and not _seen(cell, q[None], height)[0]:
+                continue
+            if k > 0:
+                a, b = leader.path[k - 1], p
+                lead = _segment(a.xy, b.xy)
+                own = _segment(points[-1].xy, q)
+                n = max(len(lead), len(own))
+                lead, own = _segment(a.xy, b.xy, n), _segment(points[-1].xy, q, n)
+                apart = np.linalg.norm(own - lead, axis=1) - radii
+                # The same time for both walks (a standing leader: nobody moves).
+                length = np.hypot(*np.subtract(b.xy, a.xy))
+                own_length = np.hypot(*np.subtract(q, points[-1].xy))
+                speed = a.speed * own_length / length if length > 1e-9 else a.speed
+                clear = _clear_of_table(lead, leader.body_radius)
+                if not (
+                    np.all(apart >= MIN_OPERATOR_GAP_M - 1e-9)
+                    and np.all(apart <= _PAIR_WALKING_GAP_M)
+                    and _clear_of_table(own[clear], radius).all()
+                    and speed <= _PAIR_MAX_SPEED_M_S
+                    and (length > 1e-9 or own_length <= 1e-9)
+                ):
+                    continue
+                points[-1] = dataclasses.replace(points[-1], speed=float(speed))
+            elif not _clear_of_table(q[None], radius)[0]:
+                continue
+            angle += turn
+            points.append(PathPoint(xy=[float(v) for v in q], speed=p.speed, pause=p.pause))
+            break
+        else:
+            return None
+    return Operator(
+        name=name,
+        height=height,
+        body_radius=radius,
+        head_radius=float(rng.uniform(*HEAD_RADIUS_RANGE_M)),
+        start_time=leader.start_time,
+        path=points,
+    )
+
+
+def _draw_together(rng, *, duration: float, park_y: float, cell, draw, attempts: int, seed: int):
+    """Two people walking as a pair from the start (the first drawn as a crossing walk, the
+    second his :func:`_companion`), and with one draw in three a third walking alone from
+    half-way (clear of both by MIN_OPERATOR_GAP_M)."""
+    floor = read_floor_bounds()
+    times = np.arange(0.0, duration + 1e-9, _CHECK_STEP_S)
+    window = (float(rng.uniform(0.0, 2.0)), duration)
+    alone = rng.random() < 1.0 / 3.0 and duration >= 12.0
+    for _ in range(attempts):
+        leader = draw("op0", (-0.40, park_y), window)
+        if leader is None:
+            continue
+        for _ in range(20):
+            companion = _companion(rng, leader, name="op1", cell=cell, floor=floor)
+            if companion is not None:
+                break
+        else:
+            continue
+        if not alone:
+            return [leader, companion]
+        pair = [(walk_positions(o, times), o.body_radius) for o in (leader, companion)]
+        for _ in range(attempts):
+            third = draw("op2", (0.95, park_y), (duration / 2 + 3.0, duration))
+            if third is None:
+                continue
+            xy = walk_positions(third, times)
+            if all(
+                np.min(np.linalg.norm(xy - other, axis=1))
+                >= third.body_radius + r + MIN_OPERATOR_GAP_M
+                for other, r in pair
+            ):
+                return [leader, companion, third]
+    raise RuntimeError(f"seed {seed}: could not draw a pair walking together")
 
 
 def make_covered_evaluation_scenario(
@@ -190,9 +311,30 @@ def make_covered_evaluation_scenario(
     }
     half_gap = 0.24 + MIN_OPERATOR_GAP_M / 2
     halves = {"left": (-1.0, half_gap), "right": (1.0, half_gap)}
-    if walks == "crossing":
+    if walks != "halves":
         halves = {"left": (None, 0.0), "right": (None, 0.0)}
     park_y = float(cell.p_WBase_xy[1]) - 3.3
+    if walks == "together":
+        operators = _draw_together(
+            rng,
+            duration=duration,
+            park_y=park_y,
+            cell=cell,
+            attempts=200,
+            seed=seed,
+            draw=lambda name, park, window: _draw_covered_operator(
+                rng,
+                name=name,
+                half=halves["left"],
+                bands=bands,
+                park=park,
+                window=window,
+                cell=cell,
+            ),
+        )
+        return dataclasses.replace(
+            scenario, operators=operators, duration=duration, random_seed=seed
+        )
     operators = place_operators(
         draw_duties(rng, duration, park_y),
         duration=duration,
