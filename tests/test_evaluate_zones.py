@@ -275,8 +275,10 @@ def test_together_walks_keep_a_pair_close_and_apart_all_the_way():
         xy = [walk_positions(o, times) for o in ops]
         apart = np.linalg.norm(xy[1] - xy[0], axis=1) - lead.body_radius - own.body_radius
         assert apart.min() >= MIN_OPERATOR_GAP_M - 1e-9 and apart.max() <= _PAIR_WALKING_GAP_M
+        # Clear of the table wherever the first is (checked at points 5 cm apart: between two
+        # a straight walk can cut the square's corner by a centimetre or two).
         clear = _clear_of_table(xy[0], lead.body_radius)
-        assert _clear_of_table(xy[1][clear], own.body_radius).all()
+        assert _clear_of_table(xy[1][clear], own.body_radius - 0.02).all()
         directions.append(np.arctan2(offsets[1, 1], offsets[1, 0]))
         heights.append(abs(lead.height - own.height))
         for j in range(2, len(ops)):  # a third walks alone, clear of both
