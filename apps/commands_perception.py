@@ -351,6 +351,8 @@ def cmd_evaluate(args) -> int:
 
 
 def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> None:
+    from barrierless.verification.zone_metrics import ghost_line  # deferred: scipy
+
     d, t, e = metrics["detector"], metrics["tracking"], metrics["head_position_error_m"]
     print(f"detector: precision {100 * d['precision']:.2f} %, recall {100 * d['recall']:.2f} %")
     print(
@@ -367,6 +369,9 @@ def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> 
             f"max {100 * split['offset_max']:.2f} cm over {split['people']} people; "
             f"frame-to-frame spread about it: mean {100 * split['spread_mean']:.2f} cm"
         )
+    g = metrics.get("ghosts")
+    if g and g["ghost_pairs"]:
+        print(ghost_line(g))
     print(
         f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}, {args.family} family), "
         f"{metrics['frames']} frames, {metrics['pairs']} frame-operator pairs; report in {out}/"

@@ -9,6 +9,8 @@ from barrierless.verification.zone_metrics import (
     clustered_lower_bound,
     confusion_matrix,
     detection_metrics,
+    ghost_causes,
+    ghost_line,
     lower_confidence_bound,
     per_zone_metrics,
     position_error_split,
@@ -54,6 +56,40 @@ def test_pairs_count_hits_misses_ghosts_and_skip_out_of_view():
         track_zone=["red", "green", "green"],
     )
     assert sorted(zone_pairs(r)) == sorted([("red", "red"), ("yellow", "none"), ("none", "green")])
+
+
+def test_ghosts_split_into_second_tracks_on_a_person_and_the_rest():
+    geometry = ZoneGeometry(p_WBase_xy=np.zeros(2), S_a=0.8, S_b=1.55)
+    r = frame(
+        true_xy=[[1.2, 0.0], [0.0, -2.5]],  # one in view, one out of view
+        true_zone=["yellow", "green"],
+        in_view=[True, False],
+        # His own track; a box held out toward the robot (0.25 m nearer); a hand behind him
+        # (0.3 m farther); the out-of-view person's own track; a phantom 1.4 m from anyone.
+        track_xy=[[1.21, 0.0], [0.95, 0.0], [1.5, 0.0], [0.0, -2.2], [2.2, 1.0]],
+        track_zone=["yellow", "yellow", "yellow", "green", "green"],
+    )
+    # A second track on a person out of view, 0.4 m nearer the base than his head.
+    r2 = frame(
+        true_xy=[[0.0, -2.5]],
+        true_zone=["green"],
+        in_view=[False],
+        track_xy=[[0.0, -2.45], [0.0, -2.1]],
+        track_zone=["green", "green"],
+    )
+    empty = frame(
+        true_xy=[], true_zone=[], in_view=[], track_xy=[[1.0, 1.0]], track_zone=["yellow"]
+    )
+    g = ghost_causes([r, r2, empty], geometry)
+    assert g == {
+        "ghost_pairs": 3 + 1 + 1,  # r: box, hand, phantom; r2's second track; empty's
+        "on_a_person": 2 + 1,
+        "elsewhere": 1 + 1,
+        "on_a_person_nearer_the_robot": 1 + 1,  # the box; r2's
+    }
+    assert sum(1 for t, _ in zone_pairs(r) if t == "none") == 3  # the same ghosts as rule 4
+    assert "nearer" not in ghost_line(ghost_causes([r], None))
+    assert ghost_line(g).startswith("ghost pairs: 5, of them 3 on a person")
 
 
 def test_per_zone_metrics_one_vs_rest():

@@ -54,7 +54,7 @@ from barrierless.verification.perception_eval import (
     recording_key,
     scene_family,
 )
-from barrierless.verification.zone_metrics import detection_metrics
+from barrierless.verification.zone_metrics import detection_metrics, ghost_line
 
 # Green targets lie this far beyond S_b at most, m.
 _GREEN_DEPTH_M = 0.35
@@ -574,6 +574,9 @@ def fused_markdown_table(metrics: dict) -> str:
     fused_allowance = allowance_table_lines(metrics["fused"].get("zones_with_allowance"))
     if fused_allowance:
         lines += [fused_allowance[0], "Fused. " + fused_allowance[1], *fused_allowance[2:]]
+    ghosts = metrics["fused"].get("ghosts")
+    if ghosts and ghosts["ghost_pairs"]:
+        lines += ["", "Fused " + ghost_line(ghosts) + "."]
     h = metrics["handovers"]
     lines.append("")
     lines.append(

@@ -34,6 +34,7 @@ from barrierless.verification.zone_metrics import (
     ZoneGeometry,
     confusion_matrix,
     detection_metrics,
+    ghost_causes,
     per_zone_metrics,
     position_error_split,
     position_errors,
@@ -299,6 +300,7 @@ def evaluate_recordings(
             "rows_true_columns_predicted": matrix.tolist(),
         },
         "detector": detection_metrics(records),
+        "ghosts": ghost_causes(records, geometry),
         "tracking": tracking_metrics_many(recordings),
         "head_position_error_m": {
             "mean": float(errors.mean()) if errors.size else float("nan"),

@@ -251,6 +251,54 @@ def detection_metrics(records: list[FrameRecord]) -> dict[str, float]:
     }
 
 
+def ghost_causes(records: list[FrameRecord], geometry: ZoneGeometry | None = None) -> dict:
+    """The ghost pairs (rule 4: a reported track matched to nobody) split by what lies under
+    them: ``on_a_person`` when some operator's head (in view or not) is within MATCH_RADIUS_M
+    of the track, so that the track is a second one on him (he is matched to another track or,
+    out of view, to none): something he carries or holds, or a hand; ``elsewhere`` otherwise.
+    With the zones' ``geometry``, ``on_a_person_nearer_the_robot`` counts the pairs on a person
+    whose track is nearer the robot base than the nearest such head (a carried box held out
+    toward the robot is nearer than its carrier: it intrudes first).
+
+    Returns:
+        ``{"ghost_pairs", "on_a_person", "elsewhere"}`` and, with geometry,
+        ``"on_a_person_nearer_the_robot"`` (counts).
+    """
+    total = on_person = nearer = 0
+    for r in records:
+        matched = {j for _, j in match_tracks(r)}
+        for j in range(len(r.track_xy)):
+            if j in matched:
+                continue
+            total += 1
+            if len(r.true_xy) == 0:
+                continue
+            gaps = np.linalg.norm(np.asarray(r.true_xy) - r.track_xy[j], axis=1)
+            if gaps.min() > MATCH_RADIUS_M:
+                continue
+            on_person += 1
+            if geometry is not None:
+                d_track, d_head = geometry.distances(
+                    np.vstack([r.track_xy[j], r.true_xy[int(np.argmin(gaps))]])
+                )
+                nearer += int(d_track < d_head)
+    out = {"ghost_pairs": total, "on_a_person": on_person, "elsewhere": total - on_person}
+    if geometry is not None:
+        out["on_a_person_nearer_the_robot"] = nearer
+    return out
+
+
+def ghost_line(ghosts: dict) -> str:
+    """One sentence of :func:`ghost_causes`'s counts, for the reports."""
+    line = (
+        f"ghost pairs: {ghosts['ghost_pairs']}, of them {ghosts['on_a_person']} on a person (a "
+        f"second track within {MATCH_RADIUS_M} m of his head: something carried or held"
+    )
+    if "on_a_person_nearer_the_robot" in ghosts:
+        line += f"; {ghosts['on_a_person_nearer_the_robot']} nearer the robot than his head"
+    return line + f") and {ghosts['elsewhere']} elsewhere"
+
+
 def position_errors(records: list[FrameRecord]) -> np.ndarray:
     """Horizontal errors (m) of the tracks matched to in-view operators, over all frames."""
     errors = []
