@@ -80,16 +80,21 @@ def test_ghosts_split_into_second_tracks_on_a_person_and_the_rest():
     empty = frame(
         true_xy=[], true_zone=[], in_view=[], track_xy=[[1.0, 1.0]], track_zone=["yellow"]
     )
+    empty.track_predicted[:] = True  # it coasts
     g = ghost_causes([r, r2, empty], geometry)
     assert g == {
         "ghost_pairs": 3 + 1 + 1,  # r: box, hand, phantom; r2's second track; empty's
         "on_a_person": 2 + 1,
         "elsewhere": 1 + 1,
+        "elsewhere_unseen": 1,  # empty's
         "on_a_person_nearer_the_robot": 1 + 1,  # the box; r2's
     }
     assert sum(1 for t, _ in zone_pairs(r) if t == "none") == 3  # the same ghosts as rule 4
     assert "nearer" not in ghost_line(ghost_causes([r], None))
     assert ghost_line(g).startswith("ghost pairs: 5, of them 3 on a person")
+    assert ghost_line(g).endswith(
+        "2 elsewhere (1 of them held or coasting, not seen in that frame)"
+    )
 
 
 def test_per_zone_metrics_one_vs_rest():

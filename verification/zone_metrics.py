@@ -258,23 +258,24 @@ def ghost_causes(records: list[FrameRecord], geometry: ZoneGeometry | None = Non
     out of view, to none): something he carries or holds, or a hand; ``elsewhere`` otherwise.
     With the zones' ``geometry``, ``on_a_person_nearer_the_robot`` counts the pairs on a person
     whose track is nearer the robot base than the nearest such head (a carried box held out
-    toward the robot is nearer than its carrier: it intrudes first).
+    toward the robot is nearer than its carrier: it intrudes first). ``elsewhere_unseen``
+    counts the pairs elsewhere whose track was not measured in that frame (coasting, or held
+    where something was lost: the lost-track rule's cautious side).
 
     Returns:
-        ``{"ghost_pairs", "on_a_person", "elsewhere"}`` and, with geometry,
+        ``{"ghost_pairs", "on_a_person", "elsewhere", "elsewhere_unseen"}`` and, with geometry,
         ``"on_a_person_nearer_the_robot"`` (counts).
     """
-    total = on_person = nearer = 0
+    total = on_person = nearer = unseen = 0
     for r in records:
         matched = {j for _, j in match_tracks(r)}
         for j in range(len(r.track_xy)):
             if j in matched:
                 continue
             total += 1
-            if len(r.true_xy) == 0:
-                continue
-            gaps = np.linalg.norm(np.asarray(r.true_xy) - r.track_xy[j], axis=1)
-            if gaps.min() > MATCH_RADIUS_M:
+            gaps = np.linalg.norm(np.asarray(r.true_xy).reshape(-1, 2) - r.track_xy[j], axis=1)
+            if len(gaps) == 0 or gaps.min() > MATCH_RADIUS_M:
+                unseen += int(r.track_predicted[j])
                 continue
             on_person += 1
             if geometry is not None:
@@ -282,7 +283,12 @@ def ghost_causes(records: list[FrameRecord], geometry: ZoneGeometry | None = Non
                     np.vstack([r.track_xy[j], r.true_xy[int(np.argmin(gaps))]])
                 )
                 nearer += int(d_track < d_head)
-    out = {"ghost_pairs": total, "on_a_person": on_person, "elsewhere": total - on_person}
+    out = {
+        "ghost_pairs": total,
+        "on_a_person": on_person,
+        "elsewhere": total - on_person,
+        "elsewhere_unseen": unseen,
+    }
     if geometry is not None:
         out["on_a_person_nearer_the_robot"] = nearer
     return out
@@ -296,7 +302,10 @@ def ghost_line(ghosts: dict) -> str:
     )
     if "on_a_person_nearer_the_robot" in ghosts:
         line += f"; {ghosts['on_a_person_nearer_the_robot']} nearer the robot than his head"
-    return line + f") and {ghosts['elsewhere']} elsewhere"
+    line += f") and {ghosts['elsewhere']} elsewhere"
+    if ghosts.get("elsewhere_unseen"):
+        line += f" ({ghosts['elsewhere_unseen']} of them held or coasting, not seen in that frame)"
+    return line
 
 
 def position_errors(records: list[FrameRecord]) -> np.ndarray:
