@@ -381,11 +381,11 @@ def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> 
 def cmd_evaluate_fused(args, base) -> int:
     """`evaluate zones` on a cell with several cameras (the fused chain): per camera and fused."""
     # Deferred: torch and the simulator.
+    from barrierless.verification.covered_walks import make_covered_evaluation_scenario
     from barrierless.verification.fused_eval import (
         evaluate_fused_recordings,
         fused_markdown_table,
         fused_recording_cached,
-        make_covered_evaluation_scenario,
     )
     from barrierless.verification.perception_eval import write_zone_report
 

@@ -214,8 +214,8 @@ def test_a_cell_with_several_cameras_is_evaluated_per_camera_and_fused(
 
 
 def test_crossing_walks_cross_the_floor_and_keep_the_bodies_apart():
+    from barrierless.verification.covered_walks import make_covered_evaluation_scenario
     from barrierless.verification.evaluation_scenarios import MIN_OPERATOR_GAP_M, walk_positions
-    from barrierless.verification.fused_eval import make_covered_evaluation_scenario
 
     base = load_scenario("covered_cell")
     times = np.arange(0.0, 20.0, 0.05)
@@ -239,13 +239,13 @@ def test_crossing_walks_cross_the_floor_and_keep_the_bodies_apart():
 
 
 def test_together_walks_keep_a_pair_close_and_apart_all_the_way():
-    from barrierless.verification.evaluation_scenarios import MIN_OPERATOR_GAP_M, walk_positions
-    from barrierless.verification.fused_eval import (
+    from barrierless.verification.covered_walks import (
         _PAIR_WALKING_GAP_M,
         TOGETHER_GAP_M,
         _clear_of_table,
         make_covered_evaluation_scenario,
     )
+    from barrierless.verification.evaluation_scenarios import MIN_OPERATOR_GAP_M, walk_positions
 
     def arrivals(op):
         t, out = op.start_time, []

@@ -121,7 +121,7 @@ def make_evaluation_scenario(*, seed: int, frames: int, base: Scenario | None = 
         raise ValueError(
             "the one-camera recordings need a one-camera cell (e.g. the one_camera scenario, or "
             f"cameras: []); got {len(scenario.cameras)} cameras: record a cell with several "
-            "with verification.fused_eval.make_covered_evaluation_scenario"
+            "with verification.covered_walks.make_covered_evaluation_scenario"
         )
     rng = np.random.default_rng([seed, 20261214])
     ssm = scenario_ssm(scenario)
