@@ -149,14 +149,13 @@ _PAIR_MAX_SPEED_M_S = 2.0
 
 def _companion(rng, leader: Operator, *, name: str, cell: CellGeometry, floor) -> Operator | None:
     """A second person who walks with ``leader``: at each of the leader's waypoints he stands
-    his bodies' ``TOGETHER_GAP_M`` gap (drawn once) away, in the direction nearest the one
-    before (drawn at the start; 15 degree steps) that keeps him clear of the table and, where
-    the leader is on the floor (not parked beyond it) or in some camera's view, on the floor or
-    in view too (at his own head height);
-    between waypoints he walks straight, in the leader's time (his speeds set to match, at most
-    2 m/s; the two pause together), their bodies at least MIN_OPERATOR_GAP_M and at most
-    ``_PAIR_WALKING_GAP_M`` apart. His own height and radii. None if a waypoint has no such
-    place."""
+    a gap drawn from ``TOGETHER_GAP_M`` (once) from the leader's body, in the direction nearest
+    the one before (drawn at the start; 15 degree steps) that keeps him clear of the table and,
+    where the leader is on the floor (not parked beyond it) or in some camera's view, on the
+    floor or in view too (at his own head height). Between waypoints he walks straight in the
+    leader's time (his speeds set to match, at most 2 m/s; the two pause together), their
+    bodies MIN_OPERATOR_GAP_M to ``_PAIR_WALKING_GAP_M`` apart all the way. His own height and
+    radii. None if a waypoint has no such place."""
     radius = float(rng.uniform(0.18, 0.24))
     height = float(rng.uniform(*COMPANION_HEIGHT_RANGE_M))
     gap = float(rng.uniform(*TOGETHER_GAP_M))
@@ -179,14 +178,13 @@ def _companion(rng, leader: Operator, *, name: str, cell: CellGeometry, floor) -
                 continue
             if k > 0:
                 a, b = leader.path[k - 1], p
-                lead = _segment(a.xy, b.xy)
-                own = _segment(points[-1].xy, q)
-                n = max(len(lead), len(own))
+                length = np.hypot(*np.subtract(b.xy, a.xy))
+                own_length = np.hypot(*np.subtract(q, points[-1].xy))
+                # Both walks sampled at the same instants, points at most _SEGMENT_STEP_M apart.
+                n = max(2, int(np.ceil(max(length, own_length) / _SEGMENT_STEP_M)) + 1)
                 lead, own = _segment(a.xy, b.xy, n), _segment(points[-1].xy, q, n)
                 apart = np.linalg.norm(own - lead, axis=1) - radii
                 # The same time for both walks (a standing leader: nobody moves).
-                length = np.hypot(*np.subtract(b.xy, a.xy))
-                own_length = np.hypot(*np.subtract(q, points[-1].xy))
                 speed = a.speed * own_length / length if length > 1e-9 else a.speed
                 clear = _clear_of_table(lead, leader.body_radius)
                 if not (
@@ -264,7 +262,10 @@ def make_covered_evaluation_scenario(
     stays where some camera gives depth at the operator's head height; green targets lie at
     most 0.35 m beyond S_b. People start and end parked out of view, 3.3 m south of the base.
     With ``walks="crossing"`` (:data:`COVERED_WALKS`) every target is drawn on either side, so
-    people cross the floor and pass one another (their bodies still keep MIN_OPERATOR_GAP_M).
+    people cross the floor and pass one another (their bodies still keep MIN_OPERATOR_GAP_M);
+    with ``walks="together"`` two people walk a crossing walk as a pair, bodies
+    ``TOGETHER_GAP_M`` apart at every waypoint (:func:`_companion`), and in one recording in
+    three (of 12 s or more) a third walks alone from half-way.
     """
     if walks not in COVERED_WALKS:
         raise ValueError(f"walks={walks!r} must be one of {COVERED_WALKS}")
