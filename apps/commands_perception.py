@@ -372,6 +372,14 @@ def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> 
     g = metrics.get("ghosts")
     if g and g["ghost_pairs"]:
         print(ghost_line(g))
+    listed = metrics.get("errors")
+    if listed:
+        s = listed["summary"]
+        print(
+            f"missed pairs: {s['missed_pairs']} in {s['missed_runs']} runs, "
+            f"{s['missed_pairs_at_entry']} of them as people came into view; each missed run "
+            f"and ghost track in {out}/errors.md"
+        )
     print(
         f"{len(seeds)} recording(s) (seeds {seeds[0]}..{seeds[-1]}, {args.family} family), "
         f"{metrics['frames']} frames, {metrics['pairs']} frame-operator pairs; report in {out}/"

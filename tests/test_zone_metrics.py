@@ -357,3 +357,62 @@ def test_evaluation_reports_the_allowance_tables_beside_the_strict_one():
     assert "zones_95_lower_bound_clustered" in by_band[0.02]
     table = markdown_table(metrics)
     assert "| 1 cm |" in table and "| 5 cm |" in table
+
+
+def test_error_listing_gives_each_missed_run_and_ghost_track():
+    from barrierless.verification.error_listing import error_listing, error_listing_markdown
+
+    a, b = [1.2, 0.0], [0.0, -1.2]
+    far = [[9.0, 9.0]]
+
+    def f(in_view, tracks, ids=(), zones=None, predicted=()):
+        r = frame(
+            [a, b],
+            ["yellow", "yellow"],
+            in_view,
+            tracks or np.zeros((0, 2)),
+            zones or ["yellow"] * len(tracks),
+            track_ids=list(ids) or None,
+        )
+        r.track_predicted[list(predicted)] = True
+        return r
+
+    frames = [
+        f([True, False], []),  # a missed from the first frame on (an entry)
+        f([True, True], [b], ids=[2]),  # a still missed; b seen
+        f([True, True], [a], ids=[1]),  # a seen; b missed, though seen the frame before
+        f([False, True], [b, [0.0, -0.9]], ids=[2, 9]),  # a ghost 0.3 m from b
+        f([False, True], [b, [2.0, 2.0]], ids=[2, 9], zones=["yellow", "green"], predicted=[1]),
+        f([True, True], [b] + far, ids=[2, 9], zones=["yellow", "green"]),  # a walks back in
+    ]
+    listing = error_listing([frames], [7])
+    runs = [
+        (r["person"], r["first_frame"], r["last_frame"], r["frames"], r["entry"])
+        for r in listing["missed_runs"]
+    ]
+    assert runs == [(0, 0, 1, 2, True), (1, 2, 2, 1, False), (0, 5, 5, 1, True)]
+    assert listing["missed_runs"][1]["nearest_person_m"] == pytest.approx(np.hypot(1.2, 1.2))
+    assert listing["missed_runs"][1]["zones"] == {"green": 0, "yellow": 1, "red": 0}
+    (ghost,) = listing["ghost_tracks"]
+    assert (ghost["seed"], ghost["track_id"], ghost["first_frame"], ghost["last_frame"]) == (
+        7,
+        9,
+        3,
+        5,
+    )
+    assert (ghost["frames"], ghost["on_a_person"], ghost["unseen"]) == (3, 1, 1)
+    assert ghost["zones"] == {"green": 2, "yellow": 1, "red": 0}
+    assert listing["summary"] == {
+        "missed_pairs": 4,
+        "missed_runs": 3,
+        "missed_pairs_at_entry": 3,
+        "missed_runs_at_entry": 2,
+        "ghost_pairs": 3,
+        "ghost_tracks": 1,
+    }
+    text = error_listing_markdown(listing)
+    assert "| 7 | 1 | 2-2 | 0.00 | 1 | yellow 1 | no | 1.70 m |" in text
+    assert "| 7 | 9 | 3-5 | 0.00 | 3 | green 2, yellow 1 | 1 | 1 |" in text
+    # The same ghosts and misses as the zone table counts.
+    pairs = [p for r in frames for p in zone_pairs(r)]
+    assert sum(t == "none" for t, _ in pairs) == 3 and sum(s == "none" for _, s in pairs) == 4

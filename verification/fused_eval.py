@@ -204,6 +204,7 @@ def evaluate_fused_recordings(
     for name, recs in per_camera.items():
         one = evaluate_recordings(recs, seeds, geometry)
         one.pop("per_recording", None)
+        one.pop("errors", None)  # the fused chain's errors are the ones listed
         metrics["cameras"][name] = one
     handovers = [
         handover_metrics(frames, records) for frames, records in zip(recordings, fused, strict=True)

@@ -23,6 +23,7 @@ from barrierless.systems.pinhole import (
     project_points,
 )
 from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
+from barrierless.verification.error_listing import error_listing, error_listing_markdown
 from barrierless.verification.heldout.bodies import operator_bodies
 from barrierless.verification.heldout.noise import kinect_like
 from barrierless.verification.zone_metrics import (
@@ -301,6 +302,7 @@ def evaluate_recordings(
         },
         "detector": detection_metrics(records),
         "ghosts": ghost_causes(records, geometry),
+        "errors": error_listing(recordings, seeds),
         "tracking": tracking_metrics_many(recordings),
         "head_position_error_m": {
             "mean": float(errors.mean()) if errors.size else float("nan"),
@@ -505,7 +507,8 @@ def plot_confusion(metrics: dict, path: pathlib.Path) -> None:
 
 def write_zone_report(metrics: dict, out: pathlib.Path, *, scenario: Scenario) -> None:
     """zone_metrics.json (the per-zone fractions), perception_metrics.json (everything),
-    zone_table.md, confusion_matrix.png and the scenario (of the first recording)."""
+    zone_table.md, errors.md (every missed run and ghost track, `verification.error_listing`),
+    confusion_matrix.png and the scenario (of the first recording)."""
     out.mkdir(parents=True, exist_ok=True)
     zone_only = {
         zone: {k: metrics["zones"][zone][k] for k in ("accuracy", "precision", "recall", "f1")}
@@ -514,6 +517,8 @@ def write_zone_report(metrics: dict, out: pathlib.Path, *, scenario: Scenario) -
     (out / "zone_metrics.json").write_text(json.dumps(zone_only, indent=2) + "\n")
     (out / "perception_metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     (out / "zone_table.md").write_text(markdown_table(metrics))
+    if "errors" in metrics:
+        (out / "errors.md").write_text(error_listing_markdown(metrics["errors"]))
     (out / "scenario.yaml").write_text(scenario_to_yaml(scenario))
     plot_confusion(metrics, out / "confusion_matrix.png")
 
