@@ -290,6 +290,12 @@ def make_covered_evaluation_scenario(
     if walks != "halves":
         halves = {"left": (None, 0.0), "right": (None, 0.0)}
     park_y = float(cell.p_WBase_xy[1]) - 3.3
+
+    def draw(name, half, park, window):
+        return _draw_covered_operator(
+            rng, name=name, half=halves[half], bands=bands, park=park, window=window, cell=cell
+        )
+
     if walks == "together":
         operators = _draw_together(
             rng,
@@ -298,26 +304,14 @@ def make_covered_evaluation_scenario(
             cell=cell,
             attempts=200,
             seed=seed,
-            draw=lambda name, park, window: _draw_covered_operator(
-                rng,
-                name=name,
-                half=halves["left"],
-                bands=bands,
-                park=park,
-                window=window,
-                cell=cell,
-            ),
+            draw=lambda name, park, window: draw(name, "left", park, window),
         )
-        return dataclasses.replace(
-            scenario, operators=operators, duration=duration, random_seed=seed
+    else:
+        operators = place_operators(
+            draw_duties(rng, duration, park_y),
+            duration=duration,
+            attempts=200,
+            seed=seed,
+            draw=draw,
         )
-    operators = place_operators(
-        draw_duties(rng, duration, park_y),
-        duration=duration,
-        attempts=200,
-        seed=seed,
-        draw=lambda name, half, park, window: _draw_covered_operator(
-            rng, name=name, half=halves[half], bands=bands, park=park, window=window, cell=cell
-        ),
-    )
     return dataclasses.replace(scenario, operators=operators, duration=duration, random_seed=seed)
