@@ -385,7 +385,12 @@ def test_error_listing_gives_each_missed_run_and_ghost_track():
         f([False, True], [b, [2.0, 2.0]], ids=[2, 9], zones=["yellow", "green"], predicted=[1]),
         f([True, True], [b] + far, ids=[2, 9], zones=["yellow", "green"]),  # a walks back in
     ]
-    listing = error_listing([frames], [7])
+    # A person followed 3, 1 and 3 cm off, seen green in the first and last (confusions).
+    off = [
+        frame([a], ["yellow"], [True], [[x, 0.0]], [zone])
+        for x, zone in ((1.23, "green"), (1.21, "yellow"), (1.23, "green"))
+    ]
+    listing = error_listing([frames, off], [7, 8])
     runs = [
         (r["person"], r["first_frame"], r["last_frame"], r["frames"], r["entry"])
         for r in listing["missed_runs"]
@@ -409,10 +414,18 @@ def test_error_listing_gives_each_missed_run_and_ghost_track():
         "missed_runs_at_entry": 2,
         "ghost_pairs": 3,
         "ghost_tracks": 1,
+        "confused_pairs": 2,
+        "confused_people": 1,
     }
+    (confused,) = listing["confused_people"]
+    assert (confused["seed"], confused["person"], confused["followed_frames"]) == (8, 0, 3)
+    assert confused["kinds"] == {"yellow seen green": 2}
+    assert confused["offset_m"] == pytest.approx(0.07 / 3)  # over every followed frame
+    assert confused["largest_error_confused_m"] == pytest.approx(0.03)
     text = error_listing_markdown(listing)
     assert "| 7 | 1 | 2-2 | 0.00 | 1 | yellow 1 | no | 1.70 m |" in text
     assert "| 7 | 9 | 3-5 | 0.00 | 3 | green 2, yellow 1 | 1 | 1 |" in text
+    assert "| 8 | 0 | 3 | 2 | yellow seen green 2 | 2.33 cm | 3.00 cm |" in text
     # The same ghosts and misses as the zone table counts.
     pairs = [p for r in frames for p in zone_pairs(r)]
     assert sum(t == "none" for t, _ in pairs) == 3 and sum(s == "none" for _, s in pairs) == 4

@@ -13,6 +13,11 @@ when and for how long, and what the false tracks were. Counted as the table coun
 - A **ghost track** is a track id's ghost frames within a recording: how many, when, in which
   zones, how many within the match radius of some person's head (a second track on him:
   something carried or held), and how many the track was not measured in (coasting or held).
+- A **confused person** is one seen in view in another zone than his own (a boundary
+  confusion) in some frame: how many frames, of which kinds, his constant offset (the length
+  of his mean head error over the frames he was followed in view) and the largest error in a
+  confused frame. Where the offset is about the largest error, the confusions are his offset
+  at a boundary, not scatter.
 """
 
 from __future__ import annotations
@@ -34,24 +39,42 @@ def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None =
         seeds: each recording's seed (default: its index).
 
     Returns:
-        ``{"missed_runs": [...], "ghost_tracks": [...], "summary": {...}}``. A missed run:
+        ``{"missed_runs": [...], "ghost_tracks": [...], "confused_people": [...],
+        "summary": {...}}``. A missed run:
         seed, person (the operator's index), first_frame, last_frame, time_s (of its first
         frame), frames, zones (frames per true zone), entry (bool), nearest_person_m (the least
         distance to another operator over the run; None with nobody else). A ghost track: seed,
         track_id, first_frame, last_frame, time_s, frames, zones (per seen zone), on_a_person,
-        unseen. The summary: missed pairs and runs, those at entry, ghost pairs and tracks.
+        unseen. A confused person: seed, person, followed_frames (matched in view),
+        confused_frames, kinds ("<true> seen <seen>": frames), offset_m,
+        largest_error_confused_m. The summary: missed pairs and runs, those at entry, ghost
+        pairs and tracks, confused pairs and people.
     """
     seeds = list(range(len(recordings))) if seeds is None else list(seeds)
     runs: list[dict] = []
     ghosts: list[dict] = []
+    confused: list[dict] = []
     for seed, frames in zip(seeds, recordings, strict=True):
         open_runs: dict[int, dict] = {}
         tracks: dict[int, dict] = {}
+        errors: dict[int, list[np.ndarray]] = {}
+        confusions: dict[int, dict] = {}
         for k, r in enumerate(frames):
             matches = match_tracks(r)
             track_of = dict(matches)
             matched = {j for _, j in matches}
             xy = np.asarray(r.true_xy, dtype=float).reshape(-1, 2)
+            for i, j in matches:
+                if not r.in_view[i]:
+                    continue
+                error = np.asarray(r.track_xy[j], dtype=float) - xy[i]
+                errors.setdefault(i, []).append(error)
+                if r.track_zone[j] != r.true_zone[i]:
+                    c = confusions.setdefault(i, {"frames": 0, "kinds": {}, "largest_m": 0.0})
+                    kind = f"{r.true_zone[i]} seen {r.track_zone[j]}"
+                    c["frames"] += 1
+                    c["kinds"][kind] = c["kinds"].get(kind, 0) + 1
+                    c["largest_m"] = max(c["largest_m"], float(np.linalg.norm(error)))
             for i in range(len(xy)):
                 if not (r.in_view[i] and i not in track_of):
                     if i in open_runs:
@@ -106,6 +129,19 @@ def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None =
                 ghost["unseen"] += int(bool(r.track_predicted[j]))
         runs.extend(open_runs.values())
         ghosts.extend(tracks.values())
+        for i, c in sorted(confusions.items()):
+            e = np.asarray(errors[i])
+            confused.append(
+                {
+                    "seed": seed,
+                    "person": i,
+                    "followed_frames": len(e),
+                    "confused_frames": c["frames"],
+                    "kinds": c["kinds"],
+                    "offset_m": float(np.linalg.norm(e.mean(axis=0))),
+                    "largest_error_confused_m": c["largest_m"],
+                }
+            )
     runs.sort(key=lambda run: (seeds.index(run["seed"]), run["first_frame"], run["person"]))
     summary = {
         "missed_pairs": sum(run["frames"] for run in runs),
@@ -114,8 +150,15 @@ def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None =
         "missed_runs_at_entry": sum(1 for run in runs if run["entry"]),
         "ghost_pairs": sum(g["frames"] for g in ghosts),
         "ghost_tracks": len(ghosts),
+        "confused_pairs": sum(c["confused_frames"] for c in confused),
+        "confused_people": len(confused),
     }
-    return {"missed_runs": runs, "ghost_tracks": ghosts, "summary": summary}
+    return {
+        "missed_runs": runs,
+        "ghost_tracks": ghosts,
+        "confused_people": confused,
+        "summary": summary,
+    }
 
 
 def _zones_text(zones: dict[str, int]) -> str:
@@ -123,14 +166,16 @@ def _zones_text(zones: dict[str, int]) -> str:
 
 
 def error_listing_markdown(listing: dict) -> str:
-    """errors.md: the summary, then one table row per missed run and per ghost track."""
+    """errors.md: the summary, then one table row per missed run, per ghost track and per
+    confused person."""
     s = listing["summary"]
     lines = [
         "# Where the errors are",
         "",
         f"Missed pairs: {s['missed_pairs']} in {s['missed_runs']} runs; at a person's entry "
         f"into view {s['missed_pairs_at_entry']} in {s['missed_runs_at_entry']} runs. Ghost "
-        f"pairs: {s['ghost_pairs']} in {s['ghost_tracks']} tracks.",
+        f"pairs: {s['ghost_pairs']} in {s['ghost_tracks']} tracks. Zone confusions: "
+        f"{s['confused_pairs']} pairs of {s['confused_people']} people.",
         "",
         "## Missed runs",
         "",
@@ -157,5 +202,20 @@ def error_listing_markdown(listing: dict) -> str:
             f"| {g['seed']} | {g['track_id']} | {g['first_frame']}-{g['last_frame']} | "
             f"{g['time_s']:.2f} | {g['frames']} | {_zones_text(g['zones'])} | "
             f"{g['on_a_person']} | {g['unseen']} |"
+        )
+    lines += [
+        "",
+        "## Zone confusions by person",
+        "",
+        "| seed | person | frames followed | confused | kinds | his constant offset | "
+        "largest error when confused |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in listing["confused_people"]:
+        kinds = ", ".join(f"{kind} {n}" for kind, n in sorted(c["kinds"].items()))
+        lines.append(
+            f"| {c['seed']} | {c['person']} | {c['followed_frames']} | {c['confused_frames']} "
+            f"| {kinds} | {100 * c['offset_m']:.2f} cm | "
+            f"{100 * c['largest_error_confused_m']:.2f} cm |"
         )
     return "\n".join(lines) + "\n"
