@@ -1,5 +1,6 @@
-"""Where a zone evaluation's errors are: every run of missed frames of a person and every ghost
-track, one row each (pure functions on per-frame records, tested on hand-built frames).
+"""Where a zone evaluation's errors are: every run of missed frames of a person, every ghost
+track and every person seen in another zone than his own, one row each (pure functions on
+per-frame records, tested on hand-built frames).
 
 The zone table counts frame-operator pairs; a safety engineer asks which people were missed,
 when and for how long, and what the false tracks were. Counted as the table counts
@@ -32,7 +33,8 @@ def _zone_counts() -> dict[str, int]:
 
 
 def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None = None) -> dict:
-    """The missed runs and ghost tracks of several recordings (module docstring).
+    """The missed runs, ghost tracks and confused people of several recordings (module
+    docstring).
 
     Args:
         recordings: per recording, its frames in time order (one operator list throughout).
@@ -40,10 +42,10 @@ def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None =
 
     Returns:
         ``{"missed_runs": [...], "ghost_tracks": [...], "confused_people": [...],
-        "summary": {...}}``. A missed run:
-        seed, person (the operator's index), first_frame, last_frame, time_s (of its first
-        frame), frames, zones (frames per true zone), entry (bool), nearest_person_m (the least
-        distance to another operator over the run; None with nobody else). A ghost track: seed,
+        "summary": {...}}``. A missed run: seed, person (the operator's index), first_frame,
+        last_frame, time_s (of its first frame), frames, zones (frames per true zone), entry
+        (bool), nearest_person_m (the least distance to another operator over the run; None
+        with nobody else). A ghost track: seed,
         track_id, first_frame, last_frame, time_s, frames, zones (per seen zone), on_a_person,
         unseen. A confused person: seed, person, followed_frames (matched in view),
         confused_frames, kinds ("<true> seen <seen>": frames), offset_m,
