@@ -25,7 +25,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from barrierless.verification.zone_metrics import MATCH_RADIUS_M, ZONES, FrameRecord, match_tracks
+from barrierless.verification.zone_metrics import (
+    MATCH_RADIUS_M,
+    ZONES,
+    FrameRecord,
+    match_tracks,
+    person_under,
+)
 
 
 def _zone_counts() -> dict[str, int]:
@@ -58,6 +64,7 @@ def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None =
     confused: list[dict] = []
     for seed, frames in zip(seeds, recordings, strict=True):
         open_runs: dict[int, dict] = {}
+        closed: list[dict] = []
         tracks: dict[int, dict] = {}
         errors: dict[int, list[np.ndarray]] = {}
         confusions: dict[int, dict] = {}
@@ -80,7 +87,7 @@ def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None =
             for i in range(len(xy)):
                 if not (r.in_view[i] and i not in track_of):
                     if i in open_runs:
-                        runs.append(open_runs.pop(i))
+                        closed.append(open_runs.pop(i))
                     continue
                 run = open_runs.get(i)
                 if run is None:
@@ -126,10 +133,14 @@ def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None =
                 ghost["frames"] += 1
                 ghost["last_frame"] = k
                 ghost["zones"][r.track_zone[j]] += 1
-                gaps = np.linalg.norm(xy - r.track_xy[j], axis=1)
-                ghost["on_a_person"] += int(len(gaps) > 0 and gaps.min() <= MATCH_RADIUS_M)
+                ghost["on_a_person"] += int(person_under(r, j) is not None)
                 ghost["unseen"] += int(bool(r.track_predicted[j]))
-        runs.extend(open_runs.values())
+        runs.extend(
+            sorted(
+                [*closed, *open_runs.values()],
+                key=lambda run: (run["first_frame"], run["person"]),
+            )
+        )
         ghosts.extend(tracks.values())
         for i, c in sorted(confusions.items()):
             e = np.asarray(errors[i])
@@ -144,7 +155,6 @@ def error_listing(recordings: list[list[FrameRecord]], seeds: list[int] | None =
                     "largest_error_confused_m": c["largest_m"],
                 }
             )
-    runs.sort(key=lambda run: (seeds.index(run["seed"]), run["first_frame"], run["person"]))
     summary = {
         "missed_pairs": sum(run["frames"] for run in runs),
         "missed_runs": len(runs),

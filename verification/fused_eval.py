@@ -202,9 +202,9 @@ def evaluate_fused_recordings(
     )
     metrics["cameras"] = {}
     for name, recs in per_camera.items():
-        one = evaluate_recordings(recs, seeds, geometry)
+        # The fused chain's errors are the ones listed.
+        one = evaluate_recordings(recs, seeds, geometry, list_errors=False)
         one.pop("per_recording", None)
-        one.pop("errors", None)  # the fused chain's errors are the ones listed
         metrics["cameras"][name] = one
     handovers = [
         handover_metrics(frames, records) for frames, records in zip(recordings, fused, strict=True)

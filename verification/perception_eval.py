@@ -279,13 +279,17 @@ def evaluate_recordings(
     recordings: list[list[FrameRecord]],
     seeds: list[int] | None = None,
     geometry: ZoneGeometry | None = None,
+    *,
+    list_errors: bool = True,
 ) -> dict:
     """All perception metrics, pooled over the frames of several recordings (tracking: one
     motmetrics accumulator per recording), with 95 % lower confidence bounds on the per-zone
     precision and recall; with more than one recording also each one's zone metrics. With the
     zones' ``geometry``, also the zone tables with a position allowance at the boundaries
     (``zones_with_allowance``, one per band of :data:`ALLOWANCE_BANDS_M`; see
-    `barrierless.verification.zone_metrics`), beside the strict one."""
+    `barrierless.verification.zone_metrics`), beside the strict one. With ``list_errors``,
+    also every missed run, ghost track and confused person (``errors``,
+    `verification.error_listing`)."""
     records = [r for recording in recordings for r in recording]
     pairs = [pair for r in records for pair in zone_pairs(r)]
     matrix = confusion_matrix(pairs)
@@ -302,7 +306,6 @@ def evaluate_recordings(
         },
         "detector": detection_metrics(records),
         "ghosts": ghost_causes(records, geometry),
-        "errors": error_listing(recordings, seeds),
         "tracking": tracking_metrics_many(recordings),
         "head_position_error_m": {
             "mean": float(errors.mean()) if errors.size else float("nan"),
@@ -312,6 +315,8 @@ def evaluate_recordings(
             "per_person": position_error_split(recordings),
         },
     }
+    if list_errors:
+        metrics["errors"] = error_listing(recordings, seeds)
     if geometry is not None:
         metrics["zones_with_allowance"] = [
             allowance_metrics(recordings, geometry, band) for band in ALLOWANCE_BANDS_M

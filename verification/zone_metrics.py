@@ -251,6 +251,15 @@ def detection_metrics(records: list[FrameRecord]) -> dict[str, float]:
     }
 
 
+def person_under(record: FrameRecord, j: int) -> int | None:
+    """The operator whose head lies within MATCH_RADIUS_M of track ``j`` (the nearest), None if
+    nobody's does: under a ghost, the person it is a second track on."""
+    gaps = np.linalg.norm(np.asarray(record.true_xy).reshape(-1, 2) - record.track_xy[j], axis=1)
+    if len(gaps) == 0 or gaps.min() > MATCH_RADIUS_M:
+        return None
+    return int(np.argmin(gaps))
+
+
 def ghost_causes(records: list[FrameRecord], geometry: ZoneGeometry | None = None) -> dict:
     """The ghost pairs (rule 4: a reported track matched to nobody) split by what lies under
     them: ``on_a_person`` when some operator's head (in view or not) is within MATCH_RADIUS_M
@@ -273,15 +282,13 @@ def ghost_causes(records: list[FrameRecord], geometry: ZoneGeometry | None = Non
             if j in matched:
                 continue
             total += 1
-            gaps = np.linalg.norm(np.asarray(r.true_xy).reshape(-1, 2) - r.track_xy[j], axis=1)
-            if len(gaps) == 0 or gaps.min() > MATCH_RADIUS_M:
+            i = person_under(r, j)
+            if i is None:
                 unseen += int(r.track_predicted[j])
                 continue
             on_person += 1
             if geometry is not None:
-                d_track, d_head = geometry.distances(
-                    np.vstack([r.track_xy[j], r.true_xy[int(np.argmin(gaps))]])
-                )
+                d_track, d_head = geometry.distances(np.vstack([r.track_xy[j], r.true_xy[i]]))
                 nearer += int(d_track < d_head)
     out = {
         "ghost_pairs": total,
