@@ -406,13 +406,14 @@ def make_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument(
         "--walks",
-        choices=["halves", "crossing", "together"],
+        choices=["halves", "crossing", "together", "crouching"],
         default="halves",
         help="zones on a cell with several cameras: how the operators walk, 'halves' each on "
         "his own side of the floor (x < 0 or x > 0), 'crossing' each all round the robot, so "
         "that people pass one another, 'together' two people as a pair all round the robot, "
         "side by side or one a little ahead, bodies 5-15 cm apart (a third alone in one "
-        "recording in three) (default halves)",
+        "recording in three), 'crouching' crossing walks in which people crouch at 2 targets "
+        "in 5 for 2-4 s, heads down to 1.0-1.3 m (default halves)",
     )
     _add_scenario_args(evaluate, default=None)
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -34,6 +34,10 @@ class PathPoint:
     speed: float = 1.2
     # Time to stand still at this waypoint before walking on, s.
     pause: float = 0.0
+    # How far the head lowers while standing here (crouching, kneeling), metres; at most half
+    # the operator's height, and only with a pause: down over the pause's first 0.7 s (at most
+    # half of it), up over its last. None (default): stands.
+    crouch: float | None = None
 
 
 @dc.dataclass
@@ -260,6 +264,18 @@ class StationConfig:
 
 
 @dc.dataclass
+class Crouching:
+    """Crouching walkers in `barrierless verify` (VerificationConfig.crouching)."""
+
+    # At every stop of at least 1 s (an approach's dwell at the table, a random walk's pause)
+    # an operator crouches with this probability...
+    probability: float = 0.5
+    # ...his head top lowered to a height drawn uniformly from this range, m (PathPoint.crouch:
+    # down over 0.7 s, up over 0.7 s).
+    top_range: list[float] = dc.field(default_factory=lambda: [1.00, 1.30])
+
+
+@dc.dataclass
 class VerificationConfig:
     """How `barrierless verify` draws its trials (verification/sampler.py), SI units.
 
@@ -297,6 +313,9 @@ class VerificationConfig:
     walk_speed_range: list[float] = dc.field(default_factory=lambda: [0.5, 1.6])
     walk_pause_range: list[float] = dc.field(default_factory=lambda: [0.0, 2.0])
     walk_turns_max: int = 4
+    # Operators who crouch at some of their stops (Crouching); None (default): nobody
+    # crouches.
+    crouching: Crouching | None = None
     # [x_min, x_max, y_min, y_max] of the floor the random walks stay in, world frame, m.
     walk_region: list[float] = dc.field(default_factory=lambda: [-2.6, 2.6, -2.6, 2.6])
     # [x_min, x_max, y_min, y_max] of the footprint nobody walks into (world frame, m); empty:

@@ -135,6 +135,27 @@ def _validate_verification(s: Scenario, source: str) -> None:
     _require(
         v.walk_turns_max >= 1, source, field("walk_turns_max"), v.walk_turns_max, "must be >= 1"
     )
+    if v.crouching is not None:
+        c = v.crouching
+        _require(
+            _finite(c.probability) and 0 <= c.probability <= 1,
+            source,
+            field("crouching.probability"),
+            c.probability,
+            "must be in [0, 1]",
+        )
+        top = c.top_range
+        _require(
+            len(top) == 2
+            and all(_finite(x) for x in top)
+            and v.height_range[1] / 2 <= top[0] <= top[1] < v.height_range[0],
+            source,
+            field("crouching.top_range"),
+            top,
+            "must be [low, high] head-top heights, m, with half the tallest operator's height "
+            f"({v.height_range[1] / 2:g}) <= low <= high < the shortest's "
+            f"({v.height_range[0]:g}, verification.height_range)",
+        )
     for name, allow_empty in (("walk_region", False), ("keep_out", True)):
         value = getattr(v, name)
         if allow_empty and not value:
@@ -351,6 +372,21 @@ def validate_operators(
                 point.pause,
                 "must be >= 0",
             )
+            if point.crouch is not None:
+                _require(
+                    _finite(point.crouch) and 0 <= point.crouch <= op.height / 2,
+                    source,
+                    f"{pw}.crouch",
+                    point.crouch,
+                    f"must be >= 0 and <= half the operator's height ({op.height / 2:g} m)",
+                )
+                _require(
+                    point.crouch == 0 or point.pause > 0,
+                    source,
+                    f"{pw}.crouch",
+                    point.crouch,
+                    f"needs a pause > 0 at this waypoint to crouch in (pause is {point.pause!r})",
+                )
     for i, op in enumerate(s.operators):
         crossing = first_crossing([p.xy for p in op.path], s.guards) if s.guards else None
         if crossing is not None:

@@ -174,6 +174,7 @@ def operator_paths(operators) -> list[WalkingPath]:
             speeds=[p.speed for p in op.path],
             pauses=[p.pause for p in op.path],
             start_time=op.start_time,
+            crouches=[p.crouch for p in op.path],
         )
         for op in operators
     ]

@@ -280,6 +280,12 @@ class TrialJudge:
         # Each operator geometry's vertical axis: x, y (M, T).
         x = states[:, :, 0].T[op.slots] + op.offset[:, 0, None]
         y = states[:, :, 1].T[op.slots] + op.offset[:, 1, None]
+        # Its frame's z (M, T): 0.0 exactly while standing, lower while crouching (as
+        # OperatorMotion poses it).
+        heights = np.array(
+            [shape.height for shape in self.operators.trial(self._operator_context).shapes]
+        )
+        z_frame = states[:, :, 2].T[op.slots] - heights[op.slots, None]
 
         def coarse(point, z0, z1):
             # (G, M, T) distances from robot points (G, 3, T) to the operators' vertical
@@ -287,7 +293,8 @@ class TrialJudge:
             dx = point[:, None, 0, :] - x[None]
             dy = point[:, None, 1, :] - y[None]
             z = point[:, None, 2, :]
-            dz = z - np.maximum(np.minimum(z, z1[None, :, None]), z0[None, :, None])
+            top, bottom = (z1[:, None] + z_frame)[None], (z0[:, None] + z_frame)[None]
+            dz = z - np.maximum(np.minimum(z, top), bottom)
             return np.sqrt(dx * dx + dy * dy + dz * dz)
 
         robot = self._robot_radii
@@ -306,11 +313,11 @@ class TrialJudge:
         R_tg = np.moveaxis(R_WB, -1, 1).reshape(-1, 3, 3)[pair_body]
         p_tg = np.moveaxis(p_WB, -1, 1).reshape(-1, 3)[pair_body]
         w = _matmul(R_tg, self._robot_points_B[g, :, :4]) + p_tg[..., None]
-        base = np.stack([x[m, t], y[m, t], np.zeros(len(t))], axis=1)
+        base = np.stack([x[m, t], y[m, t], z_frame[m, t]], axis=1)
 
         def fine(i, z0, z1, parameters=False):
             start, end = base.copy(), base.copy()
-            start[:, 2], end[:, 2] = z0[m], z1[m]
+            start[:, 2], end[:, 2] = z0[m] + base[:, 2], z1[m] + base[:, 2]
             found = segment_distances(w[:, :, i], w[:, :, i + 1], start, end, parameters=parameters)
             return (found, start, end) if parameters else found
 
@@ -338,7 +345,7 @@ class TrialJudge:
             R_WG = _matmul(R_tg, self._robot_shapes.R[g])
             p_WG = _rotate(R_tg, self._robot_shapes.p[g]) + p_tg
             centre = base[keep]
-            centre[:, 2] = op.shapes.p[m, 2]
+            centre[:, 2] += op.shapes.p[m, 2]
             witness_lower, witness_upper = witness_bounds(
                 (self._robot_shapes.kind[g], self._robot_shapes.dims[g], R_WG, p_WG),
                 (op.shapes.kind[m], op.shapes.dims[m], centre),

@@ -25,33 +25,47 @@ from pydrake.geometry import (
     Sphere,
 )
 from pydrake.math import RigidTransform
+from pydrake.systems.framework import AbstractParameterIndex
 
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 # Values per operator in the `operator_states` vector: x, y (head centre, world frame),
-# height (top of head above the floor) and present (1 = seen / in the cell, 0 = empty slot).
+# height (top of head above the floor, lower while crouching) and present (1 = seen / in the cell, 0 = empty slot).
 STATE_SIZE = 4
 # Render labels of operator i (for label images): FIRST_OPERATOR_LABEL + i.
 FIRST_OPERATOR_LABEL = 100
+# Time a crouching operator takes to go down, and to come up again, s (at most half the
+# waypoint's pause): about a squat's descent.
+CROUCH_MOVE_S = 0.7
 
 
 @dataclasses.dataclass(frozen=True)
 class WalkingPath:
-    """A piecewise-linear walk with pauses, as times and positions of its knots.
+    """A piecewise-linear walk with pauses, as times and positions of its knots, and how far
+    the head is lowered (crouching) at each knot.
 
     Attributes:
         times: knot times, s, non-decreasing.
         xy: knot positions (len(times), 2), metres.
+        drops: how far the head top lies below standing height at each knot (len(times),),
+            metres, linear between knots; None: standing all along.
     """
 
     times: np.ndarray
     xy: np.ndarray
+    drops: np.ndarray | None = None
 
     def __post_init__(self):
         # Knot times and coordinates as float lists, for position_xy at every update.
         xy = np.asarray(self.xy, dtype=float).reshape(-1, 2)
         lists = (np.asarray(self.times, dtype=float).tolist(), xy[:, 0].tolist(), xy[:, 1].tolist())
         object.__setattr__(self, "_lists", lists)
+        drops = None
+        if self.drops is not None:
+            drops = np.asarray(self.drops, dtype=float).tolist()
+            if len(drops) != len(lists[0]):
+                raise ValueError(f"{len(drops)} drops for {len(lists[0])} knots")
+        object.__setattr__(self, "_drops", drops)
 
     @staticmethod
     def from_waypoints(
@@ -60,34 +74,60 @@ class WalkingPath:
         speeds: Sequence[float],
         pauses: Sequence[float],
         start_time: float,
+        crouches: Sequence[float | None] | None = None,
     ) -> WalkingPath:
         """Builds the knots: stand at xy[0] until start_time, pause at each waypoint, walk at
-        speeds[i] from waypoint i to i + 1.
+        speeds[i] from waypoint i to i + 1. An operator with crouches[i] > 0 lowers his head
+        by that much while pausing at waypoint i: down over the pause's first
+        :data:`CROUCH_MOVE_S` (at most half the pause), up over its last.
 
         Raises:
-            ValueError: lengths differ, or a speed on a used segment is not > 0.
+            ValueError: lengths differ, a speed on a used segment is not > 0, or a crouch is
+                < 0 or asked where the operator does not pause.
         """
         points = np.asarray(xy, dtype=float).reshape(-1, 2)
-        if not (len(points) == len(speeds) == len(pauses)) or len(points) == 0:
+        if crouches is None:
+            crouches = [None] * len(points)
+        if not (len(points) == len(speeds) == len(pauses) == len(crouches)) or len(points) == 0:
             raise ValueError(
-                f"xy, speeds and pauses must have the same, non-zero length; got "
-                f"{len(points)}, {len(speeds)}, {len(pauses)}"
+                f"xy, speeds, pauses (and crouches) must have the same, non-zero length; got "
+                f"{len(points)}, {len(speeds)}, {len(pauses)}, {len(crouches)}"
             )
         times = [0.0, float(start_time)]
         knots = [points[0], points[0]]
+        drops = [0.0, 0.0]
         t = float(start_time)
         for i in range(len(points)):
+            crouch = 0.0 if crouches[i] is None else float(crouches[i])
+            if not crouch >= 0 or (crouch > 0 and not pauses[i] > 0):
+                raise ValueError(
+                    f"crouches[{i}]={crouches[i]!r} must be >= 0, and > 0 only with a pause "
+                    f"(pauses[{i}]={pauses[i]!r})"
+                )
+            if crouch > 0:
+                move = min(CROUCH_MOVE_S, float(pauses[i]) / 2)
+                down = [t + move, t + float(pauses[i]) - move]
+                for when in down[: 1 if down[0] == down[1] else 2]:
+                    times.append(when)
+                    knots.append(points[i])
+                    drops.append(crouch)
             if pauses[i] > 0:
                 t += float(pauses[i])
                 times.append(t)
                 knots.append(points[i])
+                drops.append(0.0)
             if i + 1 < len(points):
                 if not speeds[i] > 0:
                     raise ValueError(f"speeds[{i}]={speeds[i]!r} must be > 0")
                 t += float(np.linalg.norm(points[i + 1] - points[i])) / float(speeds[i])
                 times.append(t)
                 knots.append(points[i + 1])
-        return WalkingPath(times=np.asarray(times), xy=np.asarray(knots))
+                drops.append(0.0)
+        return WalkingPath(
+            times=np.asarray(times),
+            xy=np.asarray(knots),
+            drops=np.asarray(drops) if any(drops) else None,
+        )
 
     def position(self, t: float) -> np.ndarray:
         """Position at time t (held at the ends)."""
@@ -109,6 +149,21 @@ class WalkingPath:
         if j == len(times) - 1 or times[j] == t:
             return xs[j], ys[j]
         return _lerp(t, times, xs, j), _lerp(t, times, ys, j)
+
+    def drop(self, t: float) -> float:
+        """How far the head top lies below standing height at time t, m (0.0 exactly while
+        standing; held at the ends)."""
+        if self._drops is None:
+            return 0.0
+        times, drops = self._lists[0], self._drops
+        if t <= times[0] or t != t:
+            return drops[0]
+        if t >= times[-1]:
+            return drops[-1]
+        j = bisect.bisect_right(times, t) - 1
+        if times[j] == t or drops[j] == drops[j + 1]:
+            return drops[j]
+        return _lerp(t, times, drops, j)
 
     def velocity(self, t: float) -> np.ndarray:
         """Velocity at time t (zero while standing)."""
@@ -151,7 +206,8 @@ class OperatorMotion(WitnessFreeLeafSystem):
     """Operators walking their paths, as SceneGraph geometry: a cylinder body and a sphere head.
 
     The system has ``num_slots`` operator slots, each with its own frame (on the floor, at its
-    body axis) and two geometries with proximity and perception roles; the perception role
+    body axis; lowered by as much as the head while the operator crouches, so that his body
+    sinks into the floor as a rigid whole) and two geometries with proximity and perception roles; the perception role
     carries RenderLabel(100 + i), so a label image tells operators apart. Operators are not drawn
     by the illustration role: the cell's ZoneMeshcatVisualizer draws them coloured by their
     zone. The operator geometry must be collision-filtered against the plant (see
@@ -171,8 +227,9 @@ class OperatorMotion(WitnessFreeLeafSystem):
         - geometry_pose
         - operator_states
 
-    ``operator_states`` holds ``STATE_SIZE`` values per slot: head centre x, y (world), height,
-    present (1 for a slot in use, 0 for an unused one).
+    ``operator_states`` holds ``STATE_SIZE`` values per slot: head centre x, y (world), height
+    (of the head top: the shape's, less the path's crouch, :meth:`WalkingPath.drop`), present (1
+    for a slot in use, 0 for an unused one).
     """
 
     def __init__(
@@ -250,7 +307,10 @@ class OperatorMotion(WitnessFreeLeafSystem):
             "geometry_pose",
             lambda: AbstractValue.Make(self._MakeFramePoses(np.zeros(STATE_SIZE * num_slots))),
             self._CalcFramePoses,
-            prerequisites_of_calc={self.xd_ticket()},
+            prerequisites_of_calc={
+                self.xd_ticket(),
+                self.abstract_parameter_ticket(AbstractParameterIndex(self._trial_index)),
+            },
         )
         # The state itself, copied by Drake (no Python callback).
         self._states_port = self.DeclareStateOutputPort("operator_states", self._state_index)
@@ -382,14 +442,24 @@ class OperatorMotion(WitnessFreeLeafSystem):
 
     def _CalcFramePoses(self, context, output):
         states = context.get_discrete_state(self._state_index).value()
+        shapes = self.trial(context).shapes
         poses = output.get_mutable_value()
         # One transform re-used (constructing one costs ~10 us, setting its translation ~1).
         X_WF = RigidTransform()
         p_WF = np.zeros(3)
         for i, frame_id in enumerate(self._frame_ids):
             p_WF[:2] = states[STATE_SIZE * i : STATE_SIZE * i + 2]
+            # A crouching operator's frame sinks (the whole body lowered: what an overhead view
+            # sees of a crouch); 0.0 exactly while standing.
+            p_WF[2] = frame_height(states[STATE_SIZE * i + 2], shapes[i])
             X_WF.set_translation(p_WF)
             poses.set_value(frame_id, X_WF)
+
+
+def frame_height(height: float, shape: OperatorShape) -> float:
+    """The z of an operator's frame whose head top stands at ``height`` (its state's height):
+    0.0 exactly when he stands at his shape's height, lower while he crouches."""
+    return float(height) - shape.height
 
 
 def _lerp(t: float, times: list, values: list, j: int) -> float:
@@ -438,5 +508,7 @@ def _states_at(trial: OperatorTrial, t: float) -> np.ndarray:
             x, y, present = PARKED_XY[0] + 10.0 * i, PARKED_XY[1], 0.0
         else:
             (x, y), present = path.position_xy(t), 1.0
-        values += [x, y, shape.height, present]
+        # Crouching lowers the head top (shape.height exactly while standing).
+        height = shape.height if path is None else shape.height - path.drop(t)
+        values += [x, y, height, present]
     return np.array(values, dtype=float)

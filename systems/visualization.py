@@ -10,7 +10,7 @@ from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform
 
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
-from barrierless.systems.operators import STATE_SIZE, OperatorShape
+from barrierless.systems.operators import STATE_SIZE, OperatorShape, frame_height
 from barrierless.systems.zones import ZONE_COLORS_RGBA, Zone
 
 _PREFIX = "/ssm"
@@ -112,10 +112,12 @@ class ZoneMeshcatVisualizer(WitnessFreeLeafSystem):
     def _Publish(self, context):
         t = context.get_time()
         truth = self._true_port.Eval(context).reshape(-1, STATE_SIZE)
-        for i in range(len(self._shapes)):
-            x, y = truth[i, 0:2]
+        for i, shape in enumerate(self._shapes):
+            x, y, height = truth[i, 0:3]
             self._meshcat.SetTransform(
-                f"{_PREFIX}/truth/operator_{i}", RigidTransform([x, y, 0.0]), time_in_recording=t
+                f"{_PREFIX}/truth/operator_{i}",
+                RigidTransform([x, y, frame_height(height, shape)]),
+                time_in_recording=t,
             )
         seen = self._seen_port.Eval(context).reshape(-1, STATE_SIZE)
         zones = self._zones_port.Eval(context)

@@ -290,6 +290,51 @@ def test_together_walks_keep_a_pair_close_and_apart_all_the_way():
     assert np.ptp(directions) > 0.5 and max(heights) > 0.05
 
 
+def test_crouching_walks_crouch_in_view_at_some_targets_and_walk_as_crossing_walks():
+    from barrierless.diagrams.fused_perception import cell_geometry
+    from barrierless.diagrams.safety_controller import robot_model
+    from barrierless.diagrams.station import operator_paths
+    from barrierless.verification.covered_walks import (
+        CROUCH_PAUSE_S,
+        CROUCH_TOP_M,
+        _seen,
+        make_covered_evaluation_scenario,
+    )
+
+    base = load_scenario("covered_cell")
+    cell = cell_geometry(base, robot_model(base))
+    crouches, targets = [], 0
+    for seed in (460, 461, 462):
+        scenario = make_covered_evaluation_scenario(
+            seed=seed, frames=600, base=base, walks="crouching"
+        )
+        crossing = make_covered_evaluation_scenario(
+            seed=seed, frames=600, base=base, walks="crossing"
+        )
+        assert scenario.operators != crossing.operators
+        for op, path in zip(scenario.operators, operator_paths(scenario.operators), strict=True):
+            targets += len(op.path) - 2
+            for p in op.path:
+                if p.crouch is None:
+                    assert p.pause <= 1.0
+                    continue
+                top = op.height - p.crouch
+                assert CROUCH_TOP_M[0] <= top <= CROUCH_TOP_M[1]
+                assert CROUCH_PAUSE_S[0] <= p.pause <= CROUCH_PAUSE_S[1]
+                assert _seen(cell, np.array([p.xy]), top)[0]  # some camera sees his head
+                crouches.append(top)
+            # The operator states follow: his head goes down to each crouch and back up.
+            times = np.arange(0.0, scenario.duration, 0.05)
+            heights = op.height - np.array([path.drop(t) for t in times])
+            assert heights.max() == op.height
+            if any(p.crouch for p in op.path):
+                assert heights.min() == pytest.approx(
+                    min(op.height - (p.crouch or 0) for p in op.path)
+                )
+    # Drawn at about 2 targets in 5 (not every one, not none), to several depths.
+    assert 0.2 < len(crouches) / targets < 0.6 and np.ptp(crouches) > 0.1
+
+
 def test_crossing_walks_need_a_cell_with_several_cameras(tmp_path, capsys):
     out = str(tmp_path / "zones")
     assert cli.main(zones_argv("--walks", "crossing", "--out", out)) == 2

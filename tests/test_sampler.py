@@ -188,6 +188,44 @@ def test_bad_verification_fields_are_refused_with_file_field_and_value():
     assert dataclasses.asdict(_scenario().verification)["approach_speed"] == 1.6
 
 
+def test_crouching_walkers_crouch_at_their_long_stops_and_walk_as_the_others():
+    plain = _scenario("{verification: {operators_max: 3}}")
+    text = "{verification: {operators_max: 3, crouching: {probability: %s}}}"
+    tops, stops, crouched = [], 0, 0
+    for index in range(60):
+        draw = dict(seed=3, index=index, routine_period=5.0, p_base_xy=BASE)
+        walked = sample_trial(plain, **draw).operators[-1]
+        always = sample_trial(_scenario(text % 1.0), **draw).operators[-1]
+        half = sample_trial(_scenario(text % 0.5), **draw)
+        # The crouches are drawn from their own stream: the same walks, only crouching.
+        for op in (always, half.operators[-1]):
+            assert [(p.xy, p.speed, p.pause) for p in op.path] == [
+                (p.xy, p.speed, p.pause) for p in walked.path
+            ]
+            assert (op.height, op.body_radius, op.start_time) == (
+                walked.height,
+                walked.body_radius,
+                walked.start_time,
+            )
+        for p in always.path:
+            assert (p.crouch is not None) == (p.pause >= 1.0)
+            if p.crouch is not None:
+                tops.append(always.height - p.crouch)
+        stops += sum(p.pause >= 1.0 for p in walked.path)
+        crouched += sum(p.crouch is not None for p in half.operators[-1].path)
+        assert half.walkers[-1]["crouch_tops_m"] == [
+            pytest.approx(half.operators[-1].height - p.crouch)
+            for p in half.operators[-1].path
+            if p.crouch is not None
+        ]
+    assert stops > 30 and 0.3 < crouched / stops < 0.7
+    assert 1.0 <= min(tops) and max(tops) <= 1.3 and np.ptp(tops) > 0.2
+    with pytest.raises(ValueError, match=r"verification\.crouching\.top_range=\[0\.5, 1\.3\]"):
+        _scenario("{verification: {crouching: {top_range: [0.5, 1.3]}}}")
+    with pytest.raises(ValueError, match=r"verification\.crouching\.probability=2\.0"):
+        _scenario("{verification: {crouching: {probability: 2}}}")
+
+
 def test_trials_too_short_for_any_walker_to_reach_red_are_called_so():
     scenario = _scenario()  # enters 2.6 m from the base at 1.6 m/s, S_a 0.799 m: 1.13 s
     warning = short_trial_warning(scenario, 1.0)

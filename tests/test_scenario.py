@@ -91,6 +91,16 @@ BAD = {
         "must be >= robot_limits.acceleration",
     ),
     "not yaml": ("duration: [1,\n", "line", "not valid YAML"),
+    "crouch without a pause": (
+        "operators: [{name: a, path: [{xy: [2.0, 0.0], crouch: 0.5}]}]\n",
+        "operators[0].path[0].crouch=0.5",
+        "needs a pause > 0",
+    ),
+    "crouch deeper than half the height": (
+        "operators: [{name: a, height: 1.6, path: [{xy: [2.0, 0.0], pause: 2.0, crouch: 0.9}]}]\n",
+        "operators[0].path[0].crouch=0.9",
+        "half the operator's height (0.8 m)",
+    ),
 }
 
 

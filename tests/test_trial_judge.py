@@ -205,6 +205,40 @@ def test_the_judge_gives_the_monitors_separation_bit_for_bit(slots):
         judge.separation_bounds(fine.run(operators=WALKERS, duration=0.5))
 
 
+def _crouching(walker, crouch):
+    """The walker, crouching by ``crouch`` of his height during a 2 s pause at his last
+    waypoint."""
+    end = dataclasses.replace(walker.path[-1], pause=2.0, crouch=crouch * walker.height)
+    return dataclasses.replace(walker, path=[*walker.path[:-1], end])
+
+
+def test_the_judge_follows_a_crouching_operator_bit_for_bit():
+    """A crouch lowers the operator's frame (the head top and the whole body): the monitor's
+    SceneGraph and the judge's bounds and exact values must see the same lowered operator."""
+    scenario = logged_at_control_period(
+        load_scenario("worst_case_approach", scenario_text=KINEMATIC)
+    )
+    cell = build_cell(scenario, max_operators=2)
+    runner = TrialRunner(cell)
+    standing = runner.run(operators=[_crouching(w, 0.0) for w in WALKERS])
+    log = runner.run(operators=[_crouching(w, 0.5) for w in WALKERS])
+    heights = log.operator_states[:, :2, 2]
+    np.testing.assert_allclose(heights.min(axis=0), [1.95 / 2, 1.50 / 2])
+    np.testing.assert_array_equal(standing.operator_states[:, :2, 2].min(axis=0), [1.95, 1.50])
+    crouched = (heights < [1.95 - 0.3, 1.50 - 0.3]).any(axis=1)
+    # The monitor saw them lower: the least distance changed while they were down.
+    changed = np.abs(log.separation[1:] - standing.separation[1:])[crouched[:-1]]
+    assert changed.max() > 0.05
+    judge = TrialJudge(cell.scenario, num_slots=2)
+    bounds = judge.separation_bounds(log)
+    exact = np.array([bounds.exact(k) for k in range(len(log.times))])
+    np.testing.assert_array_equal(exact, log.separation)
+    inner = slice(1, None)
+    assert np.all(bounds.lower[inner] <= log.separation[inner])
+    assert np.all(log.separation[inner] <= bounds.upper[inner])
+    assert np.median(bounds.upper[inner] - bounds.lower[inner]) < 0.08
+
+
 def test_a_cell_judged_after_its_runs_gives_the_monitors_verdicts():
     text = (
         "{perception: ground_truth, station: {arm: kinematic}, "

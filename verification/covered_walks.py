@@ -80,12 +80,30 @@ def _draw_target(rng, *, sign, x_min, band, start, radius, height, cell, tries=3
     return None
 
 
-def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Operator | None:
+def _crouch_at(rng, path: list[PathPoint], t: float, *, height: float, cell) -> float:
+    """With probability CROUCH_P, the operator crouches at the waypoint just reached (the last
+    of ``path``): his pause there is drawn from CROUCH_PAUSE_S and his head top lowered to a
+    height drawn from CROUCH_TOP_M, if some camera gives depth at his head there. Returns ``t``
+    advanced by the longer pause."""
+    if rng.random() >= CROUCH_P:
+        return t
+    pause, top = float(rng.uniform(*CROUCH_PAUSE_S)), float(rng.uniform(*CROUCH_TOP_M))
+    point = path[-1]
+    if not _seen(cell, np.array([point.xy]), top)[0]:
+        return t
+    path[-1] = dataclasses.replace(point, pause=pause, crouch=height - top)
+    return t + pause - point.pause
+
+
+def _draw_covered_operator(
+    rng, *, name, half, bands, park, window, cell, crouching=False
+) -> Operator | None:
     """An operator who walks in from `park` at window[0] and visits green, yellow, red, yellow
     ... targets at any bearing on its half of the floor (x <= -half or x >= half) until
     window[1], along straight segments that clear the table and that the cameras see all along
-    (at his head height), then walks back to `park` (round the table's end). A target the straight walk cannot reach
-    is approached by up to 5 detours through the yellow zone; None if that fails."""
+    (at his head height), then walks back to `park` (round the table's end). A target the
+    straight walk cannot reach is approached by up to 5 detours through the yellow zone; None
+    if that fails. ``crouching``: he may crouch at each target (:func:`_crouch_at`)."""
     sign, x_min = half
     radius = float(rng.uniform(0.18, 0.24))
     height = float(rng.uniform(1.55, 1.95))
@@ -110,6 +128,8 @@ def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Ope
             if xy is None:
                 return None
             t = walk_on(rng, path, xy, t)
+            if crouching:
+                t = _crouch_at(rng, path, t, height=height, cell=cell)
             if t >= window[1]:
                 break
     if not _clear_of_table(_segment(path[-1].xy, park), radius).all():
@@ -131,8 +151,15 @@ def _draw_covered_operator(rng, *, name, half, bands, park, window, cell) -> Ope
 # x < 0 or x > 0), "crossing" (each anywhere round the robot, targets drawn on either side:
 # people pass one another, closer than on the halves, and under one another's cameras) or
 # "together" (two people walk as a pair, side by side or one a little ahead, their bodies
-# TOGETHER_GAP_M apart at every waypoint, a short person beside a tall one as often as not).
-COVERED_WALKS = ("halves", "crossing", "together")
+# TOGETHER_GAP_M apart at every waypoint, a short person beside a tall one as often as not) or
+# "crouching" (crossing walks whose people crouch at some of their targets, see CROUCH_P).
+COVERED_WALKS = ("halves", "crossing", "together", "crouching")
+# A "crouching" walker crouches at a target with this probability, pausing there for a time
+# drawn from CROUCH_PAUSE_S (s), his head top lowered to a height drawn from CROUCH_TOP_M (m:
+# the held-out frames' crouching heads, down to the cameras' lowest head height).
+CROUCH_P = 0.4
+CROUCH_PAUSE_S = (2.0, 4.0)
+CROUCH_TOP_M = (1.00, 1.30)
 # The gap between the bodies of a pair of "together" walks, m (bodies' cylinders; their
 # shoulders and arms come closer).
 TOGETHER_GAP_M = (MIN_OPERATOR_GAP_M, 0.15)
@@ -265,7 +292,8 @@ def make_covered_evaluation_scenario(
     people cross the floor and pass one another (their bodies still keep MIN_OPERATOR_GAP_M);
     with ``walks="together"`` two people walk a crossing walk as a pair, bodies
     ``TOGETHER_GAP_M`` apart at every waypoint (:func:`_companion`), and in one recording in
-    three (of 12 s or more) a third walks alone from half-way.
+    three (of 12 s or more) a third walks alone from half-way; ``walks="crouching"`` walks
+    crossing walks whose people crouch at some targets (:func:`_crouch_at`).
     """
     if walks not in COVERED_WALKS:
         raise ValueError(f"walks={walks!r} must be one of {COVERED_WALKS}")
@@ -293,7 +321,14 @@ def make_covered_evaluation_scenario(
 
     def draw(name, half, park, window):
         return _draw_covered_operator(
-            rng, name=name, half=halves[half], bands=bands, park=park, window=window, cell=cell
+            rng,
+            name=name,
+            half=halves[half],
+            bands=bands,
+            park=park,
+            window=window,
+            cell=cell,
+            crouching=walks == "crouching",
         )
 
     if walks == "together":

@@ -17,6 +17,11 @@ Each operator of a trial walks one of two ways (``Scenario.verification``):
   from their ranges; a leg that would enter the table or meet a guard ends where the body meets
   it.
 
+With a ``crouching`` block a walker crouches at some of his stops of 1 s or more (the
+approach's dwell at the table, a random walk's pauses), his head lowered to a drawn height;
+the crouches are drawn from a stream of their own (the trial sequence's first child), so the
+trials are those of the same run without crouching, every walker crouching where he stops.
+
 Every walker starts outside the protective area, as a real person enters a cell: nobody
 appears next to the moving arm without having walked there (an earlier version started random
 walks anywhere outside the table, even overlapping the gripper's sweep at t = 0).
@@ -194,6 +199,11 @@ def _on_floor(p: np.ndarray, margin: float = 0.01) -> np.ndarray:
     )
 
 
+# The shortest stop at which a walker may crouch (VerificationConfig.crouching), s:
+# time to go down and come up again (PathPoint.crouch).
+CROUCH_MIN_PAUSE_S = 1.0
+
+
 def approach_path(
     *,
     p_base_xy,
@@ -281,6 +291,23 @@ def _random_walk(rng, scenario: Scenario, p_base: np.ndarray, rect, radius: floa
     return path, {"waypoints": len(points), "entry_bearing_deg": math.degrees(bearing)}
 
 
+def _crouches(rng, crouching, path: list[PathPoint], height: float):
+    """The path with a crouch at each stop of at least CROUCH_MIN_PAUSE_S drawn with
+    probability ``crouching.probability`` (head top lowered to a height drawn from
+    ``crouching.top_range``; both drawn at every such stop), and the crouches' head-top
+    heights."""
+    crouched, tops = [], []
+    for point in path:
+        if point.pause >= CROUCH_MIN_PAUSE_S:
+            crouch = rng.uniform() < crouching.probability
+            top = _uniform(rng, crouching.top_range)
+            if crouch:
+                point = dataclasses.replace(point, crouch=height - top)
+                tops.append(top)
+        crouched.append(point)
+    return crouched, tops
+
+
 def sample_trial(
     scenario: Scenario, *, seed: int, index: int, routine_period: float, p_base_xy
 ) -> Trial:
@@ -305,6 +332,9 @@ def sample_trial(
     rect = keep_out_footprint(scenario)
     p_base = np.asarray(p_base_xy, dtype=float)[:2]
     count = int(rng.integers(v.operators_min, v.operators_max + 1))
+    # The crouches from a stream of their own (the trial's first child sequence), so that a
+    # run with crouching walks the same trials as one without, only crouching.
+    crouch_rng = np.random.default_rng(sequence.spawn(1)[0])
     operators, walkers = [], []
     for k in range(count):
         kind = APPROACH if rng.uniform() < v.approach_fraction else RANDOM_WALK
@@ -315,6 +345,8 @@ def sample_trial(
             path, drawn = _approach(rng, scenario, p_base, rect, radius)
         else:
             path, drawn = _random_walk(rng, scenario, p_base, rect, radius)
+        if v.crouching is not None:
+            path, drawn["crouch_tops_m"] = _crouches(crouch_rng, v.crouching, path, height)
         operators.append(
             Operator(
                 name=f"op{k}",
