@@ -40,6 +40,7 @@ EXPECTED_SEQUENCES = {
         "bob": ["green", "yellow", "green", "yellow", "red", "yellow", "green"],
     },
     "worst_case_approach": {"walker": ["green", "yellow", "red", "yellow", "green"]},
+    "crouching_operator": {"carol": ["green", "yellow", "red", "yellow", "green"]},
 }
 
 
@@ -131,7 +132,7 @@ def test_yellow_halves_the_speed(runs):
 
 
 def test_no_contact_in_the_walkthroughs(runs):
-    for name in ("one_operator", "two_operators"):
+    for name in ("one_operator", "two_operators", "crouching_operator"):
         summary = runs[name][1]
         assert not summary["contact"] and summary["min_separation_m"] > 0.05
 

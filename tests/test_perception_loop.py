@@ -40,6 +40,27 @@ def test_operator_walking_into_red_stops_the_robot_through_the_camera():
     assert np.linalg.norm(seen[:, 0:2] - truth[:, 0:2], axis=1).max() < 0.05
 
 
+def test_the_camera_follows_a_crouching_operator_down_and_keeps_the_robot_stopped():
+    """crouching_operator through the one camera (which sees the table's -y edge where he
+    crouches): from 3.3 s to 7.0 s his head top stays 0.75 m down, at 1.05 m."""
+    scenario = load_scenario(
+        "crouching_operator",
+        scenario_text="{cameras: [], coverage: {allow_blind_regions: true}, duration: 7.5}",
+    )
+    log = simulate(scenario=scenario)
+    truth, seen = log.operator_states[:, 0], log.seen_states[:, 0]
+    down = truth[:, 2] < 1.80 - 0.7
+    assert down.sum() * scenario.rates.log_period > 3.0
+    # Seen in every sample while down, in red, the head's height followed down to within 8 cm.
+    assert np.all(seen[down, 3] == 1.0)
+    assert np.all(log.closest[down, 1] == Zone.RED)
+    assert np.abs(seen[down, 2] - truth[down, 2]).max() < 0.08
+    assert np.linalg.norm(seen[down, 0:2] - truth[down, 0:2], axis=1).max() < 0.05
+    # The arm stands still beside him.
+    settled = down & (log.times > log.times[down][0] + scenario.ssm.stop_time)
+    assert np.abs(log.arm_v[settled]).max() < 0.01
+
+
 # The walker of `recorded_frames`, in the world frame (= the robot base frame in x, y: the base
 # stands at the world origin): from START at WALK_SPEED straight to END, then standing there.
 START, END, WALK_SPEED = np.array([0.40, -1.90]), np.array([0.25, -0.68]), 1.0
