@@ -30,7 +30,8 @@ from pydrake.systems.framework import AbstractParameterIndex
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 # Values per operator in the `operator_states` vector: x, y (head centre, world frame),
-# height (top of head above the floor, lower while crouching) and present (1 = seen / in the cell, 0 = empty slot).
+# height (top of head above the floor, lower while crouching) and present (1 = seen / in the
+# cell, 0 = empty slot).
 STATE_SIZE = 4
 # Render labels of operator i (for label images): FIRST_OPERATOR_LABEL + i.
 FIRST_OPERATOR_LABEL = 100
@@ -207,11 +208,11 @@ class OperatorMotion(WitnessFreeLeafSystem):
 
     The system has ``num_slots`` operator slots, each with its own frame (on the floor, at its
     body axis; lowered by as much as the head while the operator crouches, so that his body
-    sinks into the floor as a rigid whole) and two geometries with proximity and perception roles; the perception role
-    carries RenderLabel(100 + i), so a label image tells operators apart. Operators are not drawn
-    by the illustration role: the cell's ZoneMeshcatVisualizer draws them coloured by their
-    zone. The operator geometry must be collision-filtered against the plant (see
-    :meth:`filter_collisions_with`).
+    sinks into the floor as a rigid whole) and two geometries with proximity and perception
+    roles; the perception role carries RenderLabel(100 + i), so a label image tells operators
+    apart. Operators are not drawn by the illustration role: the cell's ZoneMeshcatVisualizer
+    draws them coloured by their zone. The operator geometry must be collision-filtered
+    against the plant (see :meth:`filter_collisions_with`).
 
     Who walks where lives in the Context (an abstract parameter holding an
     :class:`OperatorTrial`), so one built cell runs trial after trial: :meth:`set_operators`
