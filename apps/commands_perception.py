@@ -351,6 +351,7 @@ def cmd_evaluate(args) -> int:
 
 
 def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> None:
+    from barrierless.verification.posture_metrics import posture_line  # deferred: scipy
     from barrierless.verification.zone_metrics import ghost_line  # deferred: scipy
 
     d, t, e = metrics["detector"], metrics["tracking"], metrics["head_position_error_m"]
@@ -372,6 +373,8 @@ def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> 
     g = metrics.get("ghosts")
     if g and g["ghost_pairs"]:
         print(ghost_line(g))
+    if posture_line(metrics.get("postures")):
+        print(posture_line(metrics.get("postures")))
     listed = metrics.get("errors")
     if listed:
         s = listed["summary"]

@@ -429,3 +429,39 @@ def test_error_listing_gives_each_missed_run_and_ghost_track():
     # The same ghosts and misses as the zone table counts.
     pairs = [p for r in frames for p in zone_pairs(r)]
     assert sum(t == "none" for t, _ in pairs) == 3 and sum(s == "none" for _, s in pairs) == 4
+
+
+def test_postures_split_pairs_into_standing_moving_and_down():
+    from barrierless.verification.posture_metrics import posture_line, posture_split
+
+    # Person 0 stands at 1.80 m, goes down to 1.10 m over two frames, stays down (missed in
+    # the second frame down), and person 1 stands throughout at 1.60 m; person 2 is out of
+    # view (never counted).
+    heights = [[1.80, 1.60, 1.7], [1.45, 1.60, 1.7], [1.10, 1.60, 1.7], [1.10, 1.60, 1.7]]
+    records = []
+    for k, h in enumerate(heights):
+        tracks = [[0.01, -1.0], [1.0, -1.0]] if k != 3 else [[1.0, -1.0]]
+        r = frame(
+            true_xy=[[0.0, -1.0], [1.0, -1.0], [3.0, 3.0]],
+            true_zone=["yellow", "yellow", "green"],
+            in_view=[True, True, False],
+            track_xy=tracks,
+            track_zone=["yellow"] * len(tracks),
+            t=k / 30,
+        )
+        r.true_height = np.array(h)
+        r.track_height = np.array(h[: len(tracks)]) + 0.03 if k != 3 else np.array([1.63])
+        records.append(r)
+    split = posture_split([records])
+    assert {k: (v["pairs"], v["found"]) for k, v in split.items()} == {
+        "standing": (5, 5),  # person 0 in frame 0, person 1 in all four
+        "moving": (2, 2),  # person 0 in frames 1 and 2 (his height changed)
+        "down": (1, 0),  # person 0 in frame 3, missed
+    }
+    assert split["moving"]["horizontal_p95_m"] == pytest.approx(0.01)
+    assert split["standing"]["height_error_mean_m"] == pytest.approx(0.03)
+    assert "down 0 of 1 found (0.00 %)" in posture_line(split)
+    # Without true heights, no split; nobody going down or up, no line.
+    records[0].true_height = None
+    assert posture_split([records]) is None
+    assert posture_line(posture_split([records[1:2]])) == ""

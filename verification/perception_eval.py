@@ -26,6 +26,7 @@ from barrierless.verification.detection_metrics import IN_VIEW_VISIBLE_FRACTION
 from barrierless.verification.error_listing import error_listing, error_listing_markdown
 from barrierless.verification.heldout.bodies import operator_bodies
 from barrierless.verification.heldout.noise import kinect_like
+from barrierless.verification.posture_metrics import posture_split
 from barrierless.verification.zone_metrics import (
     ALLOWANCE_BANDS_M,
     LABELS,
@@ -315,6 +316,9 @@ def evaluate_recordings(
             "per_person": position_error_split(recordings),
         },
     }
+    postures = posture_split(recordings)
+    if postures is not None:
+        metrics["postures"] = postures
     if list_errors:
         metrics["errors"] = error_listing(recordings, seeds)
     if geometry is not None:
