@@ -20,7 +20,7 @@ Each operator of a trial walks one of two ways (``Scenario.verification``):
 With a ``crouching`` block a walker crouches at some of his stops of 1 s or more (the
 approach's dwell at the table, a random walk's pauses), his head lowered to a drawn height;
 the crouches are drawn from a stream of their own (the trial sequence's first child), so the
-trials are those of the same run without crouching, every walker crouching where he stops.
+trials are those of the same run without crouching, with crouches added.
 
 Every walker starts outside the protective area, as a real person enters a cell: nobody
 appears next to the moving arm without having walked there (an earlier version started random
