@@ -373,8 +373,9 @@ def _print_summary(metrics: dict, seeds: list[int], args, out: pathlib.Path) -> 
     g = metrics.get("ghosts")
     if g and g["ghost_pairs"]:
         print(ghost_line(g))
-    if posture_line(metrics.get("postures")):
-        print(posture_line(metrics.get("postures")))
+    postures = posture_line(metrics.get("postures"))
+    if postures:
+        print(postures)
     listed = metrics.get("errors")
     if listed:
         s = listed["summary"]

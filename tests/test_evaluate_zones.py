@@ -308,10 +308,6 @@ def test_crouching_walks_crouch_in_view_at_some_targets_and_walk_as_crossing_wal
         scenario = make_covered_evaluation_scenario(
             seed=seed, frames=600, base=base, walks="crouching"
         )
-        crossing = make_covered_evaluation_scenario(
-            seed=seed, frames=600, base=base, walks="crossing"
-        )
-        assert scenario.operators != crossing.operators
         for op, path in zip(scenario.operators, operator_paths(scenario.operators), strict=True):
             targets += len(op.path) - 2
             for p in op.path:

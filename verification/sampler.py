@@ -334,7 +334,7 @@ def sample_trial(
     count = int(rng.integers(v.operators_min, v.operators_max + 1))
     # The crouches from a stream of their own (the trial's first child sequence), so that a
     # run with crouching walks the same trials as one without, only crouching.
-    crouch_rng = np.random.default_rng(sequence.spawn(1)[0])
+    crouch_rng = np.random.default_rng(sequence.spawn(1)[0]) if v.crouching else None
     operators, walkers = [], []
     for k in range(count):
         kind = APPROACH if rng.uniform() < v.approach_fraction else RANDOM_WALK
