@@ -395,6 +395,10 @@ class WorldTrackerConfig:
     # when lost only once it has been followed this long, s: a person walks in past the edge, a
     # detector's brief false positive inside does not.
     interior_hold_after: float = 0.5
+    # Low-score continuation: with 0 < continue_score < detector.score_threshold the detector
+    # reports down to this score, and heads under its threshold only continue reported tracks
+    # (ByteTrack's second stage, as tracker.continue_score in the one-camera chain); 0: off.
+    continue_score: float = 0.0
 
 
 @dc.dataclass

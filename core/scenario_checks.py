@@ -269,6 +269,26 @@ def validate_world_tracker(s: Scenario, source: str) -> None:
         _require(_finite(value) and value >= 0, source, f"{where}.{name}", value, "must be >= 0")
     _require(w.max_age >= 0, source, f"{where}.max_age", w.max_age, "must be >= 0")
     _require(w.min_hits >= 1, source, f"{where}.min_hits", w.min_hits, "must be >= 1")
+    # The fused chain's continuation, held to the detector's threshold where that chain runs.
+    threshold = config.detector.score_threshold
+    if len(scene_cameras(s)) > 1 or config.fusion == "world":
+        _require(
+            _finite(w.continue_score)
+            and (w.continue_score == 0 or 0 < w.continue_score < threshold),
+            source,
+            f"{where}.continue_score",
+            w.continue_score,
+            f"must be 0 (off) or in (0, perception_config.detector.score_threshold={threshold!r})"
+            ": set it below the detector's threshold, or to 0",
+        )
+    else:
+        _require(
+            _finite(w.continue_score) and 0 <= w.continue_score < 1,
+            source,
+            f"{where}.continue_score",
+            w.continue_score,
+            "must be in [0, 1) (0: off)",
+        )
 
 
 def validate_operators(

@@ -7,6 +7,11 @@ of an instant, world-frame heads per camera, one tracker in world coordinates.
     detector.robot_margin / min_head_separation is 0) -> head_locator (ellipsoid fit per camera,
     world frame) -> world_tracker (fusion, identities, lost-track rule) -> operator_states
 
+With low-score continuation (``world_tracker.continue_score`` between 0 and the detector's
+``score_threshold``; :func:`fused_thresholds`) the detectors report down to
+``continue_score`` and the heads under ``score_threshold`` only continue the world tracker's
+reported tracks.
+
 The detector and the locator are computed from the images (cached per new frame-set); the
 tracker updates ``perception_config.processing_latency`` after each capture, as the one-camera
 chain's SORT tracker and estimator do.
@@ -65,9 +70,22 @@ def cell_geometry(scenario: Scenario, model: RobotModel) -> CellGeometry:
     )
 
 
-def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotModel) -> list:
-    """The detector(s): per camera, (the depth input port, the detections output port)."""
+def fused_thresholds(scenario: Scenario) -> tuple[float, float]:
+    """(the score the fused chain's detectors run down to, the world tracker's
+    ``start_score``): ``(world_tracker.continue_score, detector.score_threshold)`` with
+    low-score continuation on, ``(detector.score_threshold, 0)`` with it off."""
     config = scenario.perception_config
+    threshold, low = config.detector.score_threshold, config.world_tracker.continue_score
+    if 0 < low < threshold:
+        return float(low), float(threshold)
+    return float(threshold), 0.0
+
+
+def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotModel) -> list:
+    """The detector(s): per camera, (the depth input port, the detections output port), down
+    to the continuation's score when it is on (:func:`fused_thresholds`)."""
+    config = scenario.perception_config
+    threshold, start_score = fused_thresholds(scenario)
     cameras = [entry.config for entry in scene_cameras(scenario)]
     if config.detector.kind == "geometric":
         ports = []
@@ -75,9 +93,7 @@ def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotMode
             K, X_WC = model.camera_poses[camera.name]
             detector = builder.AddNamedSystem(
                 f"head_detector_{k}",
-                GeometricHeadDetector(
-                    K=K, X_WC=X_WC, score_threshold=config.detector.score_threshold
-                ),
+                GeometricHeadDetector(K=K, X_WC=X_WC, score_threshold=threshold),
             )
             ports.append(
                 (detector.GetInputPort("depth_image_16u"), detector.GetOutputPort("detections"))
@@ -96,7 +112,11 @@ def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotMode
             detector = builder.AddNamedSystem(
                 f"head_detector_{k}",
                 CombinedHeadDetector(
-                    model=cnn, K=K, X_WC=X_WC, score_threshold=config.detector.score_threshold
+                    model=cnn,
+                    K=K,
+                    X_WC=X_WC,
+                    score_threshold=threshold,
+                    start_score=start_score,
                 ),
             )
             ports.append(
@@ -108,7 +128,7 @@ def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotMode
         "head_detector",
         BatchedHeadDetector(
             model=HeadDetectorModel.load(config.detector.weights),
-            score_threshold=config.detector.score_threshold,
+            score_threshold=threshold,
             num_cameras=len(cameras),
         ),
     )
@@ -205,6 +225,7 @@ def add_fused_perception(
             max_operators=config.max_operators,
             period=1.0 / fps,
             offset=capture_offset + config.processing_latency,
+            start_score=fused_thresholds(scenario)[1],
         ),
     )
     for k, (camera, (depth_input, detections)) in enumerate(
@@ -223,6 +244,7 @@ def add_fused_perception(
             depth_input=name,
             exported=exported,
             suffix=f"_{k}",
+            start_score=fused_thresholds(scenario)[1],
         )
         builder.Connect(detections, locator.GetInputPort(f"detections_{k}"))
     builder.Connect(locator.GetOutputPort("heads"), tracker.GetInputPort("heads"))

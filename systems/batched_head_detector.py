@@ -72,6 +72,11 @@ class BatchedHeadDetector(WitnessFreeLeafSystem):
                 prerequisites_of_calc={self._cache.ticket()},
             )
 
+    @property
+    def score_threshold(self) -> float:
+        """Detections scoring below this are dropped."""
+        return self._score_threshold
+
     def _CalcAll(self, context: Context, value: AbstractValue) -> None:
         frames = [np.asarray(p.Eval(context).data)[:, :, 0] for p in self._ports]
         value.set_value(self._model.detect_batch(frames, self._score_threshold))

@@ -9,12 +9,13 @@ LeafSystem whose tracks live in the Context's abstract state. Its settings are
 
 Per frame-set (one instant, every camera):
 
-1. **Fuse**: the world-frame heads of all cameras (:data:`HEAD_COLUMNS`, from
-   :class:`barrierless.systems.head_locator.HeadLocator`) are grouped: a head of one camera
-   joins the nearest group within ``merge_radius`` that holds no head of that camera yet. A
-   group is one measurement: the mean crown height of its heads whose depth was read, the mean
-   position of its head-shaped heads (of those whose depth was read when none is, of all its
-   heads when none was), and the set of cameras that saw it.
+1. **Fuse** (:func:`barrierless.systems.head_fusion.fuse_heads`): the world-frame heads of all
+   cameras (:data:`HEAD_COLUMNS`, from :class:`barrierless.systems.head_locator.HeadLocator`)
+   are grouped: a head of one camera joins the nearest group within ``merge_radius`` that holds
+   no head of that camera yet. A group is one measurement: the mean crown height of its heads
+   whose depth was read, the mean position of its head-shaped heads (of those whose depth was
+   read when none is, of all its heads when none was), its best score and the set of cameras
+   that saw it.
 2. **Predict** every track with a constant-velocity Kalman filter (state ``[x, y, vx, vy]``,
    m and m/s, white-noise acceleration ``acceleration_sigma``, measurement noise
    ``measurement_sigma``; :mod:`barrierless.systems.world_filter`).
@@ -24,9 +25,15 @@ Per frame-set (one instant, every camera):
    measurement at the edge of the covered area revives it only within ``gating``. Where tracks
    outnumber the measurements they could take, followed reported tracks come first, held ones
    second and tracks not reported yet last (as DeepSORT's matching cascade puts confirmed
-   tracks first).
+   tracks first). With low-score continuation (``start_score``, the detector's
+   ``score_threshold``, with the detector run down to the config's ``continue_score``), only
+   measurements scoring at least ``start_score`` take part; the others are then matched, as in
+   ByteTrack (Zhang et al. 2022) and the one-camera SORT tracker, to the *reported* tracks still
+   unmatched, within ``gating`` only, and never start a track. A person whom the detector
+   scores a little under its threshold while he stands still (seen: 0.40-0.49 for a second,
+   one oblique camera, the head where it was) stays followed instead of coasting.
 4. **Update** matched tracks (the reported position of a matched track is its measurement,
-   not the filter's posterior, as in :mod:`barrierless.systems.tracker`); unmatched
+   not the filter's posterior, as in :mod:`barrierless.systems.tracker`); unmatched full
    measurements start new tracks.
 5. **Lost-track rule**: an unmatched track is reported at the point nearer the robot base of
    where it was last seen and its prediction, so its zone stays or becomes more cautious.
@@ -49,7 +56,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -59,15 +65,12 @@ from scipy.optimize import linear_sum_assignment
 
 from barrierless.scenario import WorldTrackerConfig
 from barrierless.systems import world_filter
+from barrierless.systems.head_fusion import HEAD_COLUMNS, fuse_heads
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import EMPTY_SLOT, NOMINAL_HEIGHT, assign_slots
 from barrierless.systems.world_filter import WorldTrack
 
-# Columns of the world heads array (M, 9) of all cameras of one instant. ``measured``: the depth
-# gave the head's crown; ``head_shaped``: that depth also fitted an upright head ellipsoid (a
-# measured head that is not head-shaped is a crown read off something flat or boxy).
-HEAD_COLUMNS = ("x", "y", "height", "measured", "camera", "u", "v", "score", "head_shaped")
 # Columns of the reported world tracks array (N, 8).
 WORLD_TRACK_COLUMNS = ("track_id", "x", "y", "height", "predicted", "held", "vx", "vy")
 # Directions of the samples around a measurement that the edge test checks.
@@ -108,40 +111,6 @@ class CameraFootprint:
             & (v >= top)
             & (v <= self.height - 1 - bottom)
         )
-
-
-class Measurement(NamedTuple):
-    """One person's heads of one instant (:func:`fuse_heads`).
-
-    Attributes:
-        x, y: where the best reads put it (head-shaped fits, else crowns, else rays), m.
-        height: mean crown height of the heads whose depth was read (NaN if none), m.
-        measured: some camera's depth gave its crown.
-        not_head_shaped: some camera read its crown and none fitted a head shape to it.
-        cameras: the cameras that saw it (a sorted tuple).
-        rows: its rows in the heads array, sorted.
-    """
-
-    x: float
-    y: float
-    height: float
-    measured: bool
-    not_head_shaped: bool
-    cameras: tuple[int, ...]
-    rows: tuple[int, ...]
-
-    @property
-    def xy(self) -> np.ndarray:
-        """(2,) [x, y], m."""
-        return np.array([self.x, self.y])
-
-
-def _mean(values: list[float]) -> float:
-    # In order, as numpy's mean of a few values (Python's sum() compensates from 3.12 on).
-    total = 0.0
-    for value in values:
-        total += value
-    return total / len(values)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,70 +173,6 @@ def validate_world_tracker_config(config: WorldTrackerConfig) -> None:
         raise ValueError(f"min_hits={config.min_hits!r} must be >= 1")
 
 
-def _as_heads(heads: np.ndarray) -> np.ndarray:
-    array = np.asarray(heads, dtype=float)
-    if array.size == 0:
-        return np.zeros((0, len(HEAD_COLUMNS)))
-    if array.ndim != 2 or array.shape[1] != len(HEAD_COLUMNS):
-        raise ValueError(f"heads must have shape (M, {len(HEAD_COLUMNS)}); got {array.shape!r}")
-    if not np.all(np.isfinite(array[:, :2])):
-        raise ValueError(f"heads must have finite positions; got {array[:, :2]!r}")
-    return array
-
-
-def fuse_heads(heads: np.ndarray, merge_radius: float) -> list[Measurement]:
-    """Groups the heads of all cameras of one instant into one measurement per person.
-
-    Args:
-        heads: (M, 9) rows of :data:`HEAD_COLUMNS`.
-        merge_radius: heads of different cameras closer than this are one person, m.
-
-    Returns:
-        One :class:`Measurement` per group, in the order the groups were founded.
-    """
-    rows = _as_heads(heads).tolist()
-    # The most confident heads found the groups first; ties keep the input order.
-    order = sorted(range(len(rows)), key=lambda i: -rows[i][7])
-    groups: list[list[int]] = []
-    cameras_of: list[set[float]] = []
-    for i in order:
-        x, y, camera = rows[i][0], rows[i][1], rows[i][4]
-        best, best_distance = -1, merge_radius
-        for g, members in enumerate(groups):
-            if camera in cameras_of[g]:
-                continue
-            dx = _mean([rows[j][0] for j in members]) - x
-            dy = _mean([rows[j][1] for j in members]) - y
-            distance = math.sqrt(dx * dx + dy * dy)
-            if distance <= best_distance:
-                best, best_distance = g, distance
-        if best < 0:
-            groups.append([i])
-            cameras_of.append({camera})
-        else:
-            groups[best].append(i)
-            cameras_of[best].add(camera)
-    measurements = []
-    for members in groups:
-        members = sorted(members)
-        read = [j for j in members if rows[j][3] > 0.5]
-        shaped = [j for j in read if rows[j][8] > 0.5]
-        # Placed where the best reads put it: head-shaped fits, else crowns, else rays.
-        used = shaped if shaped else read if read else members
-        measurements.append(
-            Measurement(
-                x=_mean([rows[j][0] for j in used]),
-                y=_mean([rows[j][1] for j in used]),
-                height=_mean([rows[j][2] for j in read]) if read else math.nan,
-                measured=bool(read),
-                not_head_shaped=bool(read) and not any(rows[j][8] > 0.5 for j in members),
-                cameras=tuple(sorted({int(rows[j][4]) for j in members})),
-                rows=tuple(members),
-            )
-        )
-    return measurements
-
-
 def at_edge(xy: np.ndarray, height: float, cell: CellGeometry, margin: float) -> bool:
     """Whether a head at ``xy`` lies within ``margin`` of a point no camera sees (or outside the
     protective area): where a new person may come in."""
@@ -302,6 +207,7 @@ def world_step(
     dt: float,
     config: WorldTrackerConfig,
     cell: CellGeometry,
+    start_score: float = 0.0,
 ) -> WorldTrackerState:
     """One frame-set: fuse, predict, associate, update, create, delete (see the module).
 
@@ -311,6 +217,8 @@ def world_step(
         dt: time since the previous frame-set, s.
         config: the tracker settings.
         cell: the base, the protective area, v_h and the cameras' footprints.
+        start_score: a measurement whose heads all score under this only continues a reported
+            track (low-score continuation; 0: every measurement is a full one).
 
     Returns:
         The new state.
@@ -320,7 +228,7 @@ def world_step(
     """
     if not dt > 0:
         raise ValueError(f"dt={dt!r} must be > 0")
-    measurements = fuse_heads(heads, config.merge_radius)
+    measurements = fuse_heads(heads, config.merge_radius, start_score)
     q = world_filter.process_noise(dt, config.acceleration_sigma)
     tracks = [world_filter.predict(track, dt, q) for track in state.tracks]
     gating = config.gating
@@ -335,6 +243,10 @@ def world_step(
             edges[k] = at_edge(np.array([m.x, m.y]), m.height, cell, config.entry_margin)
         return edges[k]
 
+    # Low-score continuation (ByteTrack): a measurement whose best head scores under
+    # start_score is matched second, to the reported tracks still unmatched, within gating only,
+    # and never starts a track.
+    full = [k for k, m in enumerate(measurements) if m.score >= start_score]
     candidates = []  # (track, measurement, cost) within the gates
     for i, track in enumerate(tracks):
         # time_since_update counts this frame: a track matched last frame has 1.
@@ -344,20 +256,27 @@ def world_step(
             # A track not yet reported comes last: a person already followed keeps his
             # measurement against a duplicate started beside him.
             extra = 0.0 if is_confirmed(track, config) else 2 * gating
-            for k, m in enumerate(measurements):
-                d = math.hypot(px - m.x, py - m.y)
+            for k in full:
+                d = math.hypot(px - measurements[k].x, py - measurements[k].y)
                 if d <= gating:
                     candidates.append((i, k, d + extra))
             continue
         (sx, sy) = track.seen
         reach = gating + cell.human_speed * track.time_since_update * dt
-        for k, m in enumerate(measurements):
-            d = math.hypot(sx - m.x, sy - m.y)
+        for k in full:
+            d = math.hypot(sx - measurements[k].x, sy - measurements[k].y)
             # A dormant track only where it was lost: nothing says where it went.
             if d <= gating or (d <= reach and not edge(k) and not track.dormant):
                 # Behind every track that is still followed: reviving comes second.
                 candidates.append((i, k, d + gating))
     matches = _assign(candidates, len(tracks), len(measurements), gating)
+    if len(full) < len(measurements):
+        matches += _assign(
+            _continuations(tracks, measurements, full, matches, config),
+            len(tracks),
+            len(measurements),
+            gating,
+        )
 
     r = config.measurement_sigma**2
     matched_measurements = set()
@@ -386,9 +305,10 @@ def world_step(
         matched_measurements.add(k)
 
     next_id = state.next_id
-    for k, m in enumerate(measurements):
+    for k in full:
         if k in matched_measurements:
             continue
+        m = measurements[k]
         tracks.append(
             WorldTrack(
                 id=next_id,
@@ -422,6 +342,32 @@ def world_step(
     else:
         slot_ids = assign_slots(state.slot_ids, np.array(ids, dtype=np.int64))
     return WorldTrackerState(tracks=kept, next_id=next_id, slot_ids=slot_ids)
+
+
+def _continuations(
+    tracks: list[WorldTrack],
+    measurements: list,
+    full: list[int],
+    matches: list[tuple[int, int]],
+    config: WorldTrackerConfig,
+) -> list[tuple[int, int, float]]:
+    """The second stage's (track, measurement, cost) pairs: the low-score measurements (those
+    not in ``full``) within ``gating`` of a reported track that the first stage left unmatched
+    (of its prediction; of where it was last seen, once held)."""
+    taken = {i for i, _ in matches}
+    full_set = set(full)
+    low = [k for k in range(len(measurements)) if k not in full_set]
+    pairs = []
+    for i, track in enumerate(tracks):
+        if i in taken or track.dormant or not is_confirmed(track, config):
+            continue
+        held = track.time_since_update - 1 > config.max_age
+        px, py = track.seen if held else (track.x[0], track.x[1])
+        for k in low:
+            d = math.hypot(px - measurements[k].x, py - measurements[k].y)
+            if d <= config.gating:
+                pairs.append((i, k, d))
+    return pairs
 
 
 def _assign(
@@ -517,6 +463,7 @@ class WorldTracker(WitnessFreeLeafSystem):
         max_operators: int,
         period: float,
         offset: float = 0.0,
+        start_score: float = 0.0,
     ):
         """Builds the tracker.
 
@@ -526,6 +473,8 @@ class WorldTracker(WitnessFreeLeafSystem):
             max_operators: slots of operator_states.
             period: frame period, s.
             offset: time of the first update, s.
+            start_score: heads scoring under this only continue reported tracks (see
+                :func:`world_step`; 0: off).
 
         Raises:
             ValueError: a bad argument, quoting it.
@@ -540,6 +489,9 @@ class WorldTracker(WitnessFreeLeafSystem):
             raise ValueError(f"offset={offset!r} must be >= 0")
         if not cell.protective_radius > 0:
             raise ValueError(f"protective_radius={cell.protective_radius!r} must be > 0")
+        if not 0 <= start_score <= 1:
+            raise ValueError(f"start_score={start_score!r} must be in [0, 1]")
+        self._start_score = float(start_score)
         self._config = dataclasses.replace(config)
         self._cell = cell
         self._n = int(max_operators)
@@ -569,6 +521,11 @@ class WorldTracker(WitnessFreeLeafSystem):
         return dataclasses.replace(self._config)
 
     @property
+    def start_score(self) -> float:
+        """Heads scoring under this only continue reported tracks (0: off)."""
+        return self._start_score
+
+    @property
     def cell(self) -> CellGeometry:
         """The cell geometry it tracks in."""
         return self._cell
@@ -584,7 +541,12 @@ class WorldTracker(WitnessFreeLeafSystem):
     def _Update(self, context: Context, state: State) -> None:
         previous = self.get_tracker_state(context)
         new = world_step(
-            previous, self._heads_port.Eval(context), self._period, self._config, self._cell
+            previous,
+            self._heads_port.Eval(context),
+            self._period,
+            self._config,
+            self._cell,
+            self._start_score,
         )
         state.get_mutable_abstract_state(self._state_index).set_value(new)
 

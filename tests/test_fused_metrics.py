@@ -97,6 +97,24 @@ def test_each_camera_is_scored_on_the_heads_in_its_view_with_its_own_tracks():
         camera_tracks(frames, 2, config=config, cell=CELL, period=DT)
 
 
+def test_a_camera_s_low_score_heads_feed_its_tracks_and_are_no_detections():
+    # Camera 0 scores the walker 0.4 from frame 5 on: under the start score (0.5) those heads
+    # are continuation-only, so they are not detections, but they keep his track matched.
+    frames = _walk_across()
+    for frame in frames[5:15]:
+        frame.heads[frame.heads[:, 4] == 0, 7] = 0.4
+    config = WorldTrackerConfig(continue_score=0.25)
+    first = camera_records(
+        frames, 0, GEOMETRY, config=config, cell=CELL, period=DT, start_score=0.5
+    )
+    assert [len(r.detections) for r in first] == [1] * 5 + [0] * 25
+    tracks = camera_tracks(frames, 0, config=config, cell=CELL, period=DT, start_score=0.5)
+    assert all(len(t) == 1 and t[0, 4] == 0.0 for t in tracks[1:15])  # matched, not predicted
+    # Without continuation (start score 0) every head is a detection.
+    plain = camera_records(frames, 0, GEOMETRY, config=config, cell=CELL, period=DT)
+    assert [len(r.detections) for r in plain] == [1] * 15 + [0] * 15
+
+
 def test_handover_counts_camera_set_changes_and_the_switches_near_them():
     steady = handover_metrics(_walk_across(), [fused_record(f, GEOMETRY) for f in _walk_across()])
     assert steady["handovers"] == 2 and steady["people_handed_over"] == 1

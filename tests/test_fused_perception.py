@@ -5,6 +5,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from barrierless.diagrams.cell import build_cell
+from barrierless.diagrams.fused_perception import fused_thresholds
 from barrierless.diagrams.safety_controller import make_safety_controller, uses_world_tracker
 from barrierless.scenario_loading import load_scenario
 
@@ -128,3 +129,18 @@ def test_every_detector_kind_runs_per_camera_in_the_fused_chain(kind):
     fused = make_safety_controller(scenario)
     assert fused.HasSubsystemNamed("head_detector_0") and fused.HasSubsystemNamed("head_detector_1")
     assert not fused.HasSubsystemNamed("head_detector")
+
+
+def test_low_score_continuation_runs_the_detector_down_to_its_score():
+    """world_tracker.continue_score: the batched CNN reports down to it, and the world tracker
+    takes the detector's threshold as its start score; off (the default), neither changes."""
+    on = load_scenario(
+        scenario_text=TWO_CAMERAS + "perception_config: {world_tracker: {continue_score: 0.25}}"
+    )
+    assert fused_thresholds(on) == (0.25, on.perception_config.detector.score_threshold)
+    fused = make_safety_controller(on)
+    assert fused.GetSubsystemByName("head_detector").score_threshold == 0.25
+    assert fused.GetSubsystemByName("world_tracker").start_score == 0.5
+    off = make_safety_controller(load_scenario(scenario_text=TWO_CAMERAS))
+    assert off.GetSubsystemByName("head_detector").score_threshold == 0.5
+    assert off.GetSubsystemByName("world_tracker").start_score == 0.0

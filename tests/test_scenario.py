@@ -397,6 +397,21 @@ BAD_VALUES = {
         "perception_config.tracker.continue_score=1.5",
         "must be in [0, 1) (0: off)",
     ),
+    "world tracker continue score at the threshold": (
+        "{perception_config: {world_tracker: {continue_score: 0.5}}}",
+        "perception_config.world_tracker.continue_score=0.5",
+        "must be 0 (off) or in (0, perception_config.detector.score_threshold=0.5)",
+    ),
+    "world tracker continue score negative": (
+        "{perception_config: {world_tracker: {continue_score: -0.1}}}",
+        "perception_config.world_tracker.continue_score=-0.1",
+        "set it below the detector's threshold, or to 0",
+    ),
+    "world tracker continue score of a one-camera cell": (
+        "{cameras: [], perception_config: {world_tracker: {continue_score: 1.5}}}",
+        "perception_config.world_tracker.continue_score=1.5",
+        "must be in [0, 1) (0: off)",
+    ),
     "world tracker gating": (
         "{perception_config: {world_tracker: {gating: -1}}}",
         "perception_config.world_tracker.gating=-1.0",

@@ -32,8 +32,9 @@ def _unpack(key: str, n: int) -> list[np.ndarray]:
 
 
 def _setup(n: int) -> tuple[WorldTrackerConfig, world_tracker.CellGeometry]:
-    fields = dataclasses.fields(WorldTrackerConfig)
+    # Settings added since the recording (at the end) keep their defaults, which are off.
     values = DATA[f"s{n}_config"].tolist()
+    fields = dataclasses.fields(WorldTrackerConfig)[: len(values)]
     config = WorldTrackerConfig(
         **{f.name: type(f.default)(v) for f, v in zip(fields, values, strict=True)}
     )

@@ -11,7 +11,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import ImageLabel16I
 
-from barrierless.diagrams.fused_perception import cell_geometry
+from barrierless.diagrams.fused_perception import cell_geometry, fused_thresholds
 from barrierless.diagrams.safety_controller import robot_model, uses_world_tracker
 from barrierless.diagrams.simulate import simulate
 from barrierless.diagrams.station import label_port_name
@@ -188,10 +188,21 @@ def evaluate_fused_recordings(
     names = [entry.config.name for entry in scene_cameras(scenario)]
     period = 1.0 / camera_rate(scenario)[0]
     config = scenario.perception_config.world_tracker
+    # With low-score continuation the heads include ones under the detector's threshold: they
+    # feed tracks only, and are no detector figure (as in the one-camera chain).
+    start_score = fused_thresholds(scenario)[1]
     fused = [[fused_record(f, geometry) for f in frames] for frames in recordings]
     per_camera = {
         name: [
-            camera_records(frames, c, geometry, config=config, cell=cell, period=period)
+            camera_records(
+                frames,
+                c,
+                geometry,
+                config=config,
+                cell=cell,
+                period=period,
+                start_score=start_score,
+            )
             for frames in recordings
         ]
         for c, name in enumerate(names)

@@ -76,8 +76,11 @@ class FusedFrame:
         return np.asarray(self.visible_fraction) >= IN_VIEW_VISIBLE_FRACTION
 
 
-def _record(frame: FusedFrame, camera: int | None, tracks, geometry) -> FrameRecord:
-    """A FrameRecord of one camera's view (``camera``) or of all (None) with ``tracks``."""
+def _record(
+    frame: FusedFrame, camera: int | None, tracks, geometry, start_score: float = 0.0
+) -> FrameRecord:
+    """A FrameRecord of one camera's view (``camera``: its detections are its heads scoring at
+    least ``start_score``) or of all (None) with ``tracks``."""
     tracks = np.asarray(tracks, dtype=float).reshape(-1, len(WORLD_TRACK_COLUMNS))
     n = len(frame.true_xy)
     if camera is None:
@@ -97,7 +100,7 @@ def _record(frame: FusedFrame, camera: int | None, tracks, geometry) -> FrameRec
         fraction = np.asarray(frame.visible_fraction)[camera]
         radius = np.asarray(frame.radius_px)[camera]
         heads = np.asarray(frame.heads).reshape(-1, len(HEAD_COLUMNS))
-        detections = heads[heads[:, 4] == camera, 5:8]
+        detections = heads[(heads[:, 4] == camera) & (heads[:, 7] >= start_score), 5:8]
     return FrameRecord(
         time=frame.time,
         true_xy=np.asarray(frame.true_xy).reshape(-1, 2),
@@ -123,7 +126,13 @@ def fused_record(frame: FusedFrame, geometry: ZoneGeometry) -> FrameRecord:
 
 
 def camera_tracks(
-    frames: list[FusedFrame], camera: int, *, config, cell: CellGeometry, period: float
+    frames: list[FusedFrame],
+    camera: int,
+    *,
+    config,
+    cell: CellGeometry,
+    period: float,
+    start_score: float = 0.0,
 ) -> list[np.ndarray]:
     """Per frame, the tracks (WORLD_TRACK_COLUMNS) the world tracker makes of one camera's heads
     alone: ``cell`` cut to that camera's footprint, lost tracks not held (``lost_timeout`` 0).
@@ -134,6 +143,7 @@ def camera_tracks(
         config: the world tracker's settings (WorldTrackerConfig).
         cell: the cell geometry of all cameras (its footprints are indexed by camera).
         period: the frame period, s.
+        start_score: the world tracker's (heads under it only continue tracks; 0: off).
     """
     if not 0 <= camera < len(cell.footprints):
         raise ValueError(f"camera={camera!r} must index one of {len(cell.footprints)} footprints")
@@ -143,7 +153,9 @@ def camera_tracks(
     out = []
     for frame in frames:
         heads = np.asarray(frame.heads).reshape(-1, len(HEAD_COLUMNS))
-        state = world_step(state, heads[heads[:, 4] == camera], period, no_holding, alone)
+        state = world_step(
+            state, heads[heads[:, 4] == camera], period, no_holding, alone, start_score
+        )
         out.append(reported_world_tracks(state, no_holding, alone))
     return out
 
@@ -156,11 +168,17 @@ def camera_records(
     config,
     cell: CellGeometry,
     period: float,
+    start_score: float = 0.0,
 ) -> list[FrameRecord]:
-    """One camera's FrameRecords: its detections, and its own tracks (:func:`camera_tracks`),
-    against the heads in its view."""
-    tracks = camera_tracks(frames, camera, config=config, cell=cell, period=period)
-    return [_record(f, camera, t, geometry) for f, t in zip(frames, tracks, strict=True)]
+    """One camera's FrameRecords: its detections (its heads scoring at least ``start_score``:
+    those under it only continue tracks), and its own tracks (:func:`camera_tracks`), against
+    the heads in its view."""
+    tracks = camera_tracks(
+        frames, camera, config=config, cell=cell, period=period, start_score=start_score
+    )
+    return [
+        _record(f, camera, t, geometry, start_score) for f, t in zip(frames, tracks, strict=True)
+    ]
 
 
 def handover_metrics(

@@ -114,7 +114,9 @@ def _trial_sequences() -> list[tuple[str, list, world_tracker.WorldTrackerState,
         for index in range(trials):
             calls = []
 
-            def recording(state, heads, dt, config, cell, calls=calls):
+            def recording(state, heads, dt, config, cell, start_score=0.0, calls=calls):
+                # The surrogate chain runs without low-score continuation (start_score 0).
+                assert start_score == 0.0, start_score
                 calls.append((state, np.array(heads, dtype=float), dt, config, cell))
                 return real(state, heads, dt, config, cell)
 
