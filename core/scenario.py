@@ -396,9 +396,10 @@ class WorldTrackerConfig:
     # detector's brief false positive inside does not.
     interior_hold_after: float = 0.5
     # Low-score continuation: with 0 < continue_score < detector.score_threshold the detector
-    # reports down to this score, and heads under its threshold only continue reported tracks
-    # (ByteTrack's second stage, as tracker.continue_score in the one-camera chain); 0: off.
-    continue_score: float = 0.0
+    # reports down to this score, and heads under its threshold that fit an upright head only
+    # continue reported tracks (ByteTrack's second stage, as tracker.continue_score in the
+    # one-camera chain); 0: off.
+    continue_score: float = 0.25
 
 
 @dc.dataclass

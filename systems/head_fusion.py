@@ -55,7 +55,9 @@ def _mean(values: list[float]) -> float:
     return total / len(values)
 
 
-def _as_heads(heads: np.ndarray) -> np.ndarray:
+def as_heads(heads: np.ndarray) -> np.ndarray:
+    """``heads`` as a float (M, 9) array of :data:`HEAD_COLUMNS`; raises ValueError, quoting
+    the shape, for another shape or non-finite positions."""
     array = np.asarray(heads, dtype=float)
     if array.size == 0:
         return np.zeros((0, len(HEAD_COLUMNS)))
@@ -80,7 +82,7 @@ def fuse_heads(
     Returns:
         One :class:`Measurement` per group, in the order the groups were founded.
     """
-    rows = _as_heads(heads).tolist()
+    rows = as_heads(heads).tolist()
     # The most confident heads found the groups first; ties keep the input order.
     order = sorted(range(len(rows)), key=lambda i: -rows[i][7])
     groups: list[list[int]] = []

@@ -65,7 +65,7 @@ from scipy.optimize import linear_sum_assignment
 
 from barrierless.scenario import WorldTrackerConfig
 from barrierless.systems import world_filter
-from barrierless.systems.head_fusion import HEAD_COLUMNS, fuse_heads
+from barrierless.systems.head_fusion import HEAD_COLUMNS, as_heads, fuse_heads
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.position_estimator import EMPTY_SLOT, NOMINAL_HEIGHT, assign_slots
@@ -228,6 +228,11 @@ def world_step(
     """
     if not dt > 0:
         raise ValueError(f"dt={dt!r} must be > 0")
+    if start_score > 0:
+        # A head under the start score counts only where its depth fitted an upright head: a
+        # carried object's false track is not kept alive by the detector's doubts about it.
+        heads = as_heads(heads)
+        heads = heads[(heads[:, 7] >= start_score) | (heads[:, 8] > 0.5)]
     measurements = fuse_heads(heads, config.merge_radius, start_score)
     q = world_filter.process_noise(dt, config.acceleration_sigma)
     tracks = [world_filter.predict(track, dt, q) for track in state.tracks]

@@ -132,15 +132,19 @@ def test_every_detector_kind_runs_per_camera_in_the_fused_chain(kind):
 
 
 def test_low_score_continuation_runs_the_detector_down_to_its_score():
-    """world_tracker.continue_score: the batched CNN reports down to it, and the world tracker
-    takes the detector's threshold as its start score; off (the default), neither changes."""
-    on = load_scenario(
-        scenario_text=TWO_CAMERAS + "perception_config: {world_tracker: {continue_score: 0.25}}"
-    )
+    """world_tracker.continue_score (0.25 by default): the batched CNN reports down to it, and
+    the world tracker takes the detector's threshold as its start score; off, neither
+    changes."""
+    on = load_scenario(scenario_text=TWO_CAMERAS)
+    assert on.perception_config.world_tracker.continue_score == 0.25
     assert fused_thresholds(on) == (0.25, on.perception_config.detector.score_threshold)
     fused = make_safety_controller(on)
     assert fused.GetSubsystemByName("head_detector").score_threshold == 0.25
     assert fused.GetSubsystemByName("world_tracker").start_score == 0.5
-    off = make_safety_controller(load_scenario(scenario_text=TWO_CAMERAS))
-    assert off.GetSubsystemByName("head_detector").score_threshold == 0.5
-    assert off.GetSubsystemByName("world_tracker").start_score == 0.0
+    off = load_scenario(
+        scenario_text=TWO_CAMERAS + "perception_config: {world_tracker: {continue_score: 0}}"
+    )
+    assert fused_thresholds(off) == (0.5, 0.0)
+    fused = make_safety_controller(off)
+    assert fused.GetSubsystemByName("head_detector").score_threshold == 0.5
+    assert fused.GetSubsystemByName("world_tracker").start_score == 0.0

@@ -487,10 +487,16 @@ def test_bad_value_is_named(case):
     assert problem in message
 
 
-def test_the_fused_cell_is_not_held_to_the_detector_threshold():
-    # Its chain does not read tracker.continue_score: a low detector threshold loads.
+def test_the_fused_cell_is_held_to_the_detector_threshold_by_its_own_continuation():
+    # Its chain does not read tracker.continue_score, but its world tracker's continuation
+    # (0.25 by default) must stay under the detector's threshold.
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(None, scenario_text="{perception_config: {detector: {score_threshold: 0.2}}}")
+    assert "perception_config.world_tracker.continue_score=0.25" in str(info.value)
     scenario = load_scenario(
-        None, scenario_text="{perception_config: {detector: {score_threshold: 0.2}}}"
+        None,
+        scenario_text="{perception_config: {detector: {score_threshold: 0.2}, "
+        "world_tracker: {continue_score: 0.1}}}",
     )
     assert scenario.perception_config.tracker.continue_score == 0.25
 

@@ -126,3 +126,18 @@ def test_a_group_is_placed_by_its_full_heads_and_by_a_low_one_only_alone():
     # Every head places the group with the continuation off.
     (m,) = fuse_heads(np.array([_head(0.5, 0.5, 0.9), low]), 0.2)
     assert m.x == 0.55
+
+
+def test_a_low_head_that_fits_no_head_shape_continues_nothing():
+    # A followed person (or a carried box's false track) then seen only by low heads whose
+    # depth fits no upright head: the track coasts and is held as without them.
+    frames, xs = _walk(np.concatenate([np.full(30, 0.8), np.full(20, 0.4)]))
+    for heads in frames[30:]:
+        heads[0][8] = 0.0
+    _, history = _run(frames)
+    assert history[-1][0, 4] == 1.0 and history[-1][0, 5] == 1.0  # predicted, held
+    # The same heads fitted as heads keep it matched.
+    for heads in frames[30:]:
+        heads[0][8] = 1.0
+    _, history = _run(frames)
+    assert history[-1][0, 4] == 0.0

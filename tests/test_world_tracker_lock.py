@@ -32,7 +32,8 @@ def _unpack(key: str, n: int) -> list[np.ndarray]:
 
 
 def _setup(n: int) -> tuple[WorldTrackerConfig, world_tracker.CellGeometry]:
-    # Settings added since the recording (at the end) keep their defaults, which are off.
+    # Settings added since the recording (at the end) keep their defaults; continue_score acts
+    # only with a start score, which these steps (the surrogate chain's) do not pass.
     values = DATA[f"s{n}_config"].tolist()
     fields = dataclasses.fields(WorldTrackerConfig)[: len(values)]
     config = WorldTrackerConfig(
