@@ -46,7 +46,7 @@ from barrierless.systems.bounding import (
     shape_kind,
     witness_bounds,
 )
-from barrierless.systems.operators import STATE_SIZE
+from barrierless.systems.operators import STATE_SIZE, frame_height
 from barrierless.systems.separation import SeparationBounds
 
 # Widening of both bounds, so that a bound never excludes SceneGraph's value: it covers the
@@ -280,12 +280,12 @@ class TrialJudge:
         # Each operator geometry's vertical axis: x, y (M, T).
         x = states[:, :, 0].T[op.slots] + op.offset[:, 0, None]
         y = states[:, :, 1].T[op.slots] + op.offset[:, 1, None]
-        # Its frame's z (M, T): 0.0 exactly while standing, lower while crouching (as
-        # OperatorMotion poses it).
+        # Its frame's z (M, T): 0.0 exactly while standing, lower while crouching (the rule
+        # OperatorMotion poses it by).
         heights = np.array(
             [shape.height for shape in self.operators.trial(self._operator_context).shapes]
         )
-        z_frame = states[:, :, 2].T[op.slots] - heights[op.slots, None]
+        z_frame = frame_height(states[:, :, 2].T[op.slots], heights[op.slots, None])
 
         def coarse(point, z0, z1):
             # (G, M, T) distances from robot points (G, 3, T) to the operators' vertical

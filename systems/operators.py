@@ -452,15 +452,18 @@ class OperatorMotion(WitnessFreeLeafSystem):
             p_WF[:2] = states[STATE_SIZE * i : STATE_SIZE * i + 2]
             # A crouching operator's frame sinks (the whole body lowered: what an overhead view
             # sees of a crouch); 0.0 exactly while standing.
-            p_WF[2] = frame_height(states[STATE_SIZE * i + 2], shapes[i])
+            p_WF[2] = frame_height(states[STATE_SIZE * i + 2], shapes[i].height)
             X_WF.set_translation(p_WF)
             poses.set_value(frame_id, X_WF)
 
 
-def frame_height(height: float, shape: OperatorShape) -> float:
-    """The z of an operator's frame whose head top stands at ``height`` (its state's height):
-    0.0 exactly when he stands at his shape's height, lower while he crouches."""
-    return float(height) - shape.height
+def frame_height(height, shape_height):
+    """The z of an operator's frame whose head top stands at ``height`` (its state's height),
+    for his shape's (standing) ``shape_height``: 0.0 exactly when he stands, lower while he
+    crouches. Floats give a float; arrays broadcast (the judge's (M, T) heights)."""
+    if isinstance(height, float | int) and isinstance(shape_height, float | int):
+        return float(height) - shape_height  # the pose port's per-call path: no numpy
+    return np.subtract(height, shape_height)
 
 
 def _lerp(t: float, times: list, values: list, j: int) -> float:

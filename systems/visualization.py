@@ -116,7 +116,7 @@ class ZoneMeshcatVisualizer(WitnessFreeLeafSystem):
             x, y, height = truth[i, 0:3]
             self._meshcat.SetTransform(
                 f"{_PREFIX}/truth/operator_{i}",
-                RigidTransform([x, y, frame_height(height, shape)]),
+                RigidTransform([x, y, frame_height(height, shape.height)]),
                 time_in_recording=t,
             )
         seen = self._seen_port.Eval(context).reshape(-1, STATE_SIZE)

@@ -213,8 +213,9 @@ def evaluate_fused_recordings(
     )
     metrics["cameras"] = {}
     for name, recs in per_camera.items():
-        # The fused chain's errors are the ones listed.
-        one = evaluate_recordings(recs, seeds, geometry, list_errors=False)
+        # The fused chain's errors and postures are the ones listed: no error listing and no
+        # posture split per camera.
+        one = evaluate_recordings(recs, seeds, geometry, list_errors=False, postures=False)
         one.pop("per_recording", None)
         metrics["cameras"][name] = one
     handovers = [

@@ -282,6 +282,7 @@ def evaluate_recordings(
     geometry: ZoneGeometry | None = None,
     *,
     list_errors: bool = True,
+    postures: bool = True,
 ) -> dict:
     """All perception metrics, pooled over the frames of several recordings (tracking: one
     motmetrics accumulator per recording), with 95 % lower confidence bounds on the per-zone
@@ -290,7 +291,8 @@ def evaluate_recordings(
     (``zones_with_allowance``, one per band of :data:`ALLOWANCE_BANDS_M`; see
     `barrierless.verification.zone_metrics`), beside the strict one. With ``list_errors``,
     also every missed run, ghost track and confused person (``errors``,
-    `verification.error_listing`)."""
+    `verification.error_listing`). With ``postures``, also the pairs by posture (``postures``,
+    when some person crouched; `verification.posture_metrics`)."""
     records = [r for recording in recordings for r in recording]
     pairs = [pair for r in records for pair in zone_pairs(r)]
     matrix = confusion_matrix(pairs)
@@ -316,9 +318,9 @@ def evaluate_recordings(
             "per_person": position_error_split(recordings),
         },
     }
-    postures = posture_split(recordings)
-    if postures is not None:
-        metrics["postures"] = postures
+    split = posture_split(recordings) if postures else None
+    if split is not None:
+        metrics["postures"] = split
     if list_errors:
         metrics["errors"] = error_listing(recordings, seeds)
     if geometry is not None:
