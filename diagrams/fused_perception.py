@@ -9,8 +9,8 @@ of an instant, world-frame heads per camera, one tracker in world coordinates.
 
 With low-score continuation (``world_tracker.continue_score`` between 0 and the detector's
 ``score_threshold``; :func:`fused_thresholds`) the detectors report down to
-``continue_score`` and the heads under ``score_threshold`` only continue the world tracker's
-reported tracks.
+``continue_score`` and the heads under ``score_threshold`` (those whose depth fits an upright
+head) only continue the world tracker's reported tracks.
 
 The detector and the locator are computed from the images (cached per new frame-set); the
 tracker updates ``perception_config.processing_latency`` after each capture, as the one-camera

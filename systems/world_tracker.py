@@ -27,11 +27,14 @@ Per frame-set (one instant, every camera):
    second and tracks not reported yet last (as DeepSORT's matching cascade puts confirmed
    tracks first). With low-score continuation (``start_score``, the detector's
    ``score_threshold``, with the detector run down to the config's ``continue_score``), only
-   measurements scoring at least ``start_score`` take part; the others are then matched, as in
-   ByteTrack (Zhang et al. 2022) and the one-camera SORT tracker, to the *reported* tracks still
-   unmatched, within ``gating`` only, and never start a track. A person whom the detector
-   scores a little under its threshold while he stands still (seen: 0.40-0.49 for a second,
-   one oblique camera, the head where it was) stays followed instead of coasting.
+   measurements scoring at least ``start_score`` take part; a head under it counts only where
+   its depth fitted an upright head (the others are dropped before fusing: a carried object's
+   false track is not fed by the detector's doubts), and the measurements of such heads only
+   are then matched, as in ByteTrack (Zhang et al. 2022) and the one-camera SORT tracker, to
+   the *reported* tracks still unmatched, within ``gating`` only, and never start a track
+   (judged on fresh seeds, README "Low-score continuation in the fused chain"). A person whom
+   the detector scores a little under its threshold while he stands still (seen: 0.40-0.49 for
+   a second, one oblique camera, the head where it was) stays followed instead of coasting.
 4. **Update** matched tracks (the reported position of a matched track is its measurement,
    not the filter's posterior, as in :mod:`barrierless.systems.tracker`); unmatched full
    measurements start new tracks.
@@ -217,8 +220,9 @@ def world_step(
         dt: time since the previous frame-set, s.
         config: the tracker settings.
         cell: the base, the protective area, v_h and the cameras' footprints.
-        start_score: a measurement whose heads all score under this only continues a reported
-            track (low-score continuation; 0: every measurement is a full one).
+        start_score: a head under this counts only where its depth fitted an upright head, and
+            a measurement of such heads only continues a reported track (low-score
+            continuation; 0: every head is a full one).
 
     Returns:
         The new state.
