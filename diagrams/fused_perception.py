@@ -208,6 +208,7 @@ def add_fused_perception(
     config = scenario.perception_config
     cameras = [entry.config for entry in scene_cameras(scenario)]
     fps, capture_offset = camera_rate(scenario)
+    start_score = fused_thresholds(scenario)[1]
     locator = builder.AddNamedSystem(
         "head_locator",
         HeadLocator(
@@ -225,7 +226,7 @@ def add_fused_perception(
             max_operators=config.max_operators,
             period=1.0 / fps,
             offset=capture_offset + config.processing_latency,
-            start_score=fused_thresholds(scenario)[1],
+            start_score=start_score,
         ),
     )
     for k, (camera, (depth_input, detections)) in enumerate(
@@ -244,7 +245,7 @@ def add_fused_perception(
             depth_input=name,
             exported=exported,
             suffix=f"_{k}",
-            start_score=fused_thresholds(scenario)[1],
+            start_score=start_score,
         )
         builder.Connect(detections, locator.GetInputPort(f"detections_{k}"))
     builder.Connect(locator.GetOutputPort("heads"), tracker.GetInputPort("heads"))
