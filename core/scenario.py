@@ -519,6 +519,12 @@ def scene_cameras(scenario: Scenario) -> list[SceneCamera]:
     return [SceneCamera(config=scenario.camera, depth_noise=scenario.depth_noise)]
 
 
+def uses_world_tracker(scenario: Scenario) -> bool:
+    """Whether the rendered chain fuses its cameras in the world tracker (several cameras, or
+    ``perception_config.fusion: world``) rather than SORT in the one camera's image."""
+    return len(scene_cameras(scenario)) > 1 or scenario.perception_config.fusion == "world"
+
+
 def camera_rate(scenario: Scenario) -> tuple[float, float]:
     """(fps, capture_offset) of the scenario's cameras (validated equal for all of them)."""
     first = scene_cameras(scenario)[0].config

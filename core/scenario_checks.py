@@ -12,7 +12,7 @@ from barrierless.scenario import (
     LOCATOR_FITS,
     Scenario,
     ScenarioError,
-    scene_cameras,
+    uses_world_tracker,
 )
 
 # The models folder: beside core/ in the repository (and an editable install), inside the
@@ -222,21 +222,25 @@ def validate_tracking(s: Scenario, source: str) -> None:
     )
     # The continuation is the one-camera SORT chain's: with several cameras (or fusion: world)
     # the fused chain does not read it, and it is not held to the detector's threshold.
-    threshold = config.detector.score_threshold
-    if len(scene_cameras(s)) > 1 or config.fusion == "world":
+    _check_continue_score(
+        s, source, f"{where}.continue_score", t.continue_score, not uses_world_tracker(s)
+    )
+
+
+def _check_continue_score(s: Scenario, source: str, field: str, value: float, read: bool) -> None:
+    """A low-score continuation's ``continue_score``: 0 (off) or under the detector's threshold
+    where its chain runs (``read``); elsewhere only in [0, 1)."""
+    if not read:
         _require(
-            _finite(t.continue_score) and 0 <= t.continue_score < 1,
-            source,
-            f"{where}.continue_score",
-            t.continue_score,
-            "must be in [0, 1) (0: off)",
+            _finite(value) and 0 <= value < 1, source, field, value, "must be in [0, 1) (0: off)"
         )
         return
+    threshold = s.perception_config.detector.score_threshold
     _require(
-        _finite(t.continue_score) and (t.continue_score == 0 or 0 < t.continue_score < threshold),
+        _finite(value) and (value == 0 or 0 < value < threshold),
         source,
-        f"{where}.continue_score",
-        t.continue_score,
+        field,
+        value,
         f"must be 0 (off) or in (0, perception_config.detector.score_threshold={threshold!r}): "
         "set it below the detector's threshold, or to 0",
     )
@@ -270,25 +274,9 @@ def validate_world_tracker(s: Scenario, source: str) -> None:
     _require(w.max_age >= 0, source, f"{where}.max_age", w.max_age, "must be >= 0")
     _require(w.min_hits >= 1, source, f"{where}.min_hits", w.min_hits, "must be >= 1")
     # The fused chain's continuation, held to the detector's threshold where that chain runs.
-    threshold = config.detector.score_threshold
-    if len(scene_cameras(s)) > 1 or config.fusion == "world":
-        _require(
-            _finite(w.continue_score)
-            and (w.continue_score == 0 or 0 < w.continue_score < threshold),
-            source,
-            f"{where}.continue_score",
-            w.continue_score,
-            f"must be 0 (off) or in (0, perception_config.detector.score_threshold={threshold!r})"
-            ": set it below the detector's threshold, or to 0",
-        )
-    else:
-        _require(
-            _finite(w.continue_score) and 0 <= w.continue_score < 1,
-            source,
-            f"{where}.continue_score",
-            w.continue_score,
-            "must be in [0, 1) (0: off)",
-        )
+    _check_continue_score(
+        s, source, f"{where}.continue_score", w.continue_score, uses_world_tracker(s)
+    )
 
 
 def validate_operators(

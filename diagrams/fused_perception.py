@@ -37,6 +37,7 @@ from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import SurrogateStatistics
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.robot_self_filter import RobotSelfFilter
+from barrierless.systems.tracker import continuation_thresholds
 from barrierless.systems.world_tracker import CameraFootprint, CellGeometry, WorldTracker
 
 if TYPE_CHECKING:  # the controller's robot model; imported for the annotation only
@@ -75,10 +76,7 @@ def fused_thresholds(scenario: Scenario) -> tuple[float, float]:
     ``start_score``): ``(world_tracker.continue_score, detector.score_threshold)`` with
     low-score continuation on, ``(detector.score_threshold, 0)`` with it off."""
     config = scenario.perception_config
-    threshold, low = config.detector.score_threshold, config.world_tracker.continue_score
-    if 0 < low < threshold:
-        return float(low), float(threshold)
-    return float(threshold), 0.0
+    return continuation_thresholds(config.detector.score_threshold, config.world_tracker)
 
 
 def _add_detectors(builder: DiagramBuilder, scenario: Scenario, model: RobotModel) -> list:

@@ -63,6 +63,7 @@ from barrierless.scenario import (
     camera_rate,
     scenario_ssm,
     scene_cameras,
+    uses_world_tracker,  # the chain's choice; callers import it from here too
 )
 from barrierless.systems.camera import make_render_cameras, resolve_camera_pose
 from barrierless.systems.nominal_path import plan_nominal_path
@@ -177,12 +178,6 @@ def robot_model(scenario: Scenario) -> RobotModel:
         gripper_closed=list(gripper_closed),
         camera_poses=camera_poses,
     )
-
-
-def uses_world_tracker(scenario: Scenario) -> bool:
-    """Whether the rendered chain fuses its cameras in the world tracker (several cameras, or
-    ``perception_config.fusion: world``) rather than SORT in the one camera's image."""
-    return len(scenario_cameras(scenario)) > 1 or scenario.perception_config.fusion == "world"
 
 
 def _add_rendered_perception(

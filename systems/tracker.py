@@ -51,7 +51,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, State
 from scipy.optimize import linear_sum_assignment
 
-from barrierless.scenario import TrackerConfig
+from barrierless.scenario import TrackerConfig, WorldTrackerConfig
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 
 # Columns of a detections array (K, 3).
@@ -121,11 +121,15 @@ def validate_tracker_config(config: TrackerConfig) -> None:
             raise ValueError(f"{name}={value!r} must be > 0")
 
 
-def continuation_thresholds(score_threshold: float, config: TrackerConfig) -> tuple[float, float]:
+def continuation_thresholds(
+    score_threshold: float, config: TrackerConfig | WorldTrackerConfig
+) -> tuple[float, float]:
     """(the score the detector runs down to, the tracker's ``start_score``) for a detector
-    threshold and the tracker settings: ``(continue_score, score_threshold)`` with low-score
-    continuation on, ``(score_threshold, 0)`` with it off (``continue_score`` 0, or not below
-    ``score_threshold``, which a validated scenario refuses for the one-camera chain)."""
+    threshold and the settings of the chain's tracker (the SORT tracker's, or the fused chain's
+    world tracker's ``continue_score``): ``(continue_score,
+    score_threshold)`` with low-score continuation on, ``(score_threshold, 0)`` with it off
+    (``continue_score`` 0, or not below ``score_threshold``, which a validated scenario refuses
+    for the chain that reads it)."""
     if 0 < config.continue_score < score_threshold:
         return float(config.continue_score), float(score_threshold)
     return float(score_threshold), 0.0

@@ -2,38 +2,19 @@
 heads under the start score continue reported tracks and nothing else."""
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw
+from test_world_tracker import CELL, DT  # two cameras straight down, side by side along y
 
 from barrierless.scenario import WorldTrackerConfig
 from barrierless.systems.head_fusion import fuse_heads
 from barrierless.systems.world_tracker import (
     HEAD_COLUMNS,
-    CameraFootprint,
-    CellGeometry,
     WorldTrackerState,
     reported_world_tracks,
     world_step,
 )
 
-DT = 1.0 / 30
 CONFIG = WorldTrackerConfig(continue_score=0.25)
 START = 0.5
-K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
-CELL = CellGeometry(
-    p_WBase_xy=np.zeros(2),
-    protective_radius=1.55,
-    human_speed=1.6,
-    head_radius=0.11,
-    footprints=(
-        CameraFootprint(
-            K=K,
-            X_WC=RigidTransform(RollPitchYaw(np.pi, 0, 0), [0.0, 0.0, 3.45]),
-            width=640,
-            height=480,
-            border_px=(8, 8, 4, 4),
-        ),
-    ),
-)
 
 
 def _head(x, y, score, camera=0):
