@@ -400,6 +400,12 @@ class WorldTrackerConfig:
     # continue reported tracks (ByteTrack's second stage, as tracker.continue_score in the
     # one-camera chain); 0: off.
     continue_score: float = 0.25
+    # (Settings added since follow: tests/test_world_tracker_lock.py reads its recorded
+    # settings by position.)
+    # A track that started at the edge of the covered area (a person walking in) is reported
+    # from this many matches, in the frames it is matched; through missed frames only once it
+    # has min_hits (1 <= entry_min_hits <= min_hits; = min_hits: as any other track).
+    entry_min_hits: int = 1
 
 
 @dc.dataclass

@@ -273,6 +273,13 @@ def validate_world_tracker(s: Scenario, source: str) -> None:
         _require(_finite(value) and value >= 0, source, f"{where}.{name}", value, "must be >= 0")
     _require(w.max_age >= 0, source, f"{where}.max_age", w.max_age, "must be >= 0")
     _require(w.min_hits >= 1, source, f"{where}.min_hits", w.min_hits, "must be >= 1")
+    _require(
+        1 <= w.entry_min_hits <= w.min_hits,
+        source,
+        f"{where}.entry_min_hits",
+        w.entry_min_hits,
+        f"must be >= 1 and <= {where}.min_hits={w.min_hits!r}",
+    )
     # The fused chain's continuation, held to the detector's threshold where that chain runs.
     _check_continue_score(
         s, source, f"{where}.continue_score", w.continue_score, uses_world_tracker(s)

@@ -46,8 +46,10 @@ Per frame-set (one instant, every camera):
    ``lost_timeout`` s after it was last seen; outside, *dormant* as long (not reported):
    seen again within ``gating`` of where it was lost, it is that person again.
 
-Reported (``min_hits`` matches that were not on something the depth says is no head:
-:func:`is_confirmed`), each track keeps its ``operator_states`` slot while it lives
+Reported (``min_hits`` matches that were not on something the depth says is no head; one that
+started at the edge of the covered area, where a person walks in, from ``entry_min_hits`` of
+them in the frames it is matched: :func:`is_confirmed`), each track keeps its
+``operator_states`` slot while it is reported
 (:func:`barrierless.systems.position_estimator.assign_slots`). The head-shape condition keeps
 a detector's false positive off a carried box from becoming a person: the box's top gives a
 crown, but the upright head ellipsoid fit refuses it in most frames, while a real head fits in
@@ -174,6 +176,11 @@ def validate_world_tracker_config(config: WorldTrackerConfig) -> None:
         raise ValueError(f"max_age={config.max_age!r} must be >= 0")
     if not config.min_hits >= 1:
         raise ValueError(f"min_hits={config.min_hits!r} must be >= 1")
+    if not 1 <= config.entry_min_hits <= config.min_hits:
+        raise ValueError(
+            f"entry_min_hits={config.entry_min_hits!r} must be >= 1 and <= min_hits"
+            f" ({config.min_hits!r})"
+        )
 
 
 def at_edge(xy: np.ndarray, height: float, cell: CellGeometry, margin: float) -> bool:
@@ -401,8 +408,16 @@ def is_confirmed(track: WorldTrack, config: WorldTrackerConfig) -> bool:
     """Whether a track is reported: ``min_hits`` matches that were not crowns read off surfaces
     that fit no head (a carried box, a flat object at head height: the detector fired, the depth
     says it is not a head). A head without depth counts (nothing says it is not one); once
-    confirmed, a track stays so while it lives."""
-    return track.head_hits >= config.min_hits
+    confirmed, a track stays so while it lives. A track that started at the edge of the covered
+    area (a person walking in, seen first at an image border) is reported from its
+    ``entry_min_hits``-th such match in the frames it is matched, through missed frames only
+    once it has ``min_hits`` (judged on fresh seeds: README, "A person walking in is reported
+    at his first fitted head")."""
+    if track.head_hits >= config.min_hits:
+        return True
+    return (
+        track.entered and track.time_since_update == 0 and track.head_hits >= config.entry_min_hits
+    )
 
 
 def holds(track: WorldTrack, config: WorldTrackerConfig, dt: float) -> bool:

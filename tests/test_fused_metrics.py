@@ -71,7 +71,9 @@ def test_the_fused_view_counts_a_head_in_view_of_any_camera_and_no_detections():
 
 def test_each_camera_is_scored_on_the_heads_in_its_view_with_its_own_tracks():
     frames = _walk_across()
-    config = WorldTrackerConfig()
+    # The walker starts at the edge of camera 0's view: min_hits as for any track (entry_min_hits
+    # would report him at once: tests/test_world_tracker_entries.py).
+    config = WorldTrackerConfig(entry_min_hits=2)
     first = camera_records(frames, 0, GEOMETRY, config=config, cell=CELL, period=DT)
     second = camera_records(frames, 1, GEOMETRY, config=config, cell=CELL, period=DT)
     assert sum(r.in_view.sum() for r in first) == 15

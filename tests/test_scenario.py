@@ -427,6 +427,16 @@ BAD_VALUES = {
         "perception_config.world_tracker.min_hits=0",
         "must be >= 1",
     ),
+    "world tracker entry hits above min hits": (
+        "{perception_config: {world_tracker: {entry_min_hits: 3}}}",
+        "perception_config.world_tracker.entry_min_hits=3",
+        "must be >= 1 and <= perception_config.world_tracker.min_hits=2",
+    ),
+    "world tracker entry hits zero": (
+        "{perception_config: {world_tracker: {entry_min_hits: 0}}}",
+        "perception_config.world_tracker.entry_min_hits=0",
+        "must be >= 1",
+    ),
     # Found by a helper's audit: each was a traceback once the cell was built.
     "approach height infinite": (
         "{routine: {approach_height: .inf}}",

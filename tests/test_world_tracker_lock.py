@@ -39,6 +39,8 @@ def _setup(n: int) -> tuple[WorldTrackerConfig, world_tracker.CellGeometry]:
     config = WorldTrackerConfig(
         **{f.name: type(f.default)(v) for f, v in zip(fields, values, strict=True)}
     )
+    # The steps were recorded before the entry rule: a track that walked in waited for min_hits.
+    config = dataclasses.replace(config, entry_min_hits=config.min_hits)
     bx, by, radius, speed, head_radius = DATA[f"s{n}_cell"].tolist()
     footprints = tuple(
         world_tracker.CameraFootprint(
@@ -93,6 +95,37 @@ def test_world_steps_are_the_recorded_ones(n):
         np.testing.assert_array_equal(live[:, :6], internals[step][:, :6])
         np.testing.assert_allclose(live[:, 6:10], internals[step][:, 6:10], rtol=0, atol=1e-9)
         np.testing.assert_allclose(live[:, 10:], internals[step][:, 10:], rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("n", range(len(DATA["names"])), ids=DATA["names"].tolist())
+def test_the_entry_rule_only_adds_walked_in_tracks_in_their_first_matched_frames(n):
+    """With ``entry_min_hits`` 1 the tracks are the recorded ones (ids, hits, flags, filters:
+    the rule decides only what is reported), and the reported tracks are the recorded ones
+    plus tracks that started at the edge, matched in this frame, not yet ``min_hits``."""
+    recorded, cell = _setup(n)
+    config = dataclasses.replace(recorded, entry_min_hits=1)
+    state = world_tracker.WorldTrackerState(slot_ids=DATA[f"s{n}_initial_slots"].astype(np.int64))
+    heads, tracks, internals = (_unpack(k, n) for k in ("heads", "tracks", "internals"))
+    added = 0
+    for step, frame in enumerate(heads):
+        state = world_tracker.world_step(state, frame, DT, config, cell)
+        reported = world_tracker.reported_world_tracks(state, config, cell)
+        live = np.array(
+            [
+                [t.id, t.hits, t.time_since_update, t.head_hits, float(t.entered)]
+                for t in state.tracks
+            ]
+        ).reshape(-1, 5)
+        np.testing.assert_array_equal(live, internals[step][:, :5], err_msg=f"step {step}")
+        extra = set(reported[:, 0].astype(int)) - set(tracks[step][:, 0].astype(int))
+        assert set(tracks[step][:, 0].astype(int)) <= set(reported[:, 0].astype(int)), step
+        for t in state.tracks:
+            if t.id in extra:
+                assert t.entered and t.time_since_update == 0, step
+                assert t.head_hits < recorded.min_hits, step
+        added += len(extra)
+    if n == 0:
+        assert added > 0  # the first trial has people walking in: the rule is exercised
 
 
 def test_the_kalman_steps_are_filterpys_four_by_four_ones():
