@@ -407,12 +407,12 @@ def _assign(
 def is_confirmed(track: WorldTrack, config: WorldTrackerConfig) -> bool:
     """Whether a track is reported: ``min_hits`` matches that were not crowns read off surfaces
     that fit no head (a carried box, a flat object at head height: the detector fired, the depth
-    says it is not a head). A head without depth counts (nothing says it is not one); once
-    confirmed, a track stays so while it lives. A track that started at the edge of the covered
-    area (a person walking in, seen first at an image border) is reported from its
-    ``entry_min_hits``-th such match in the frames it is matched, through missed frames only
-    once it has ``min_hits`` (judged on fresh seeds: README, "A person walking in is reported
-    at his first fitted head")."""
+    says it is not a head). A head without depth counts (nothing says it is not one); with
+    ``min_hits`` of them a track stays reported while it lives. A track that started at the
+    edge of the covered area (a person walking in, seen first at an image border) is reported
+    from its ``entry_min_hits``-th such match in the frames it is matched, through missed
+    frames only once it has ``min_hits`` (judged on fresh seeds: README, "A person walking in
+    is reported at his first fitted head")."""
     if track.head_hits >= config.min_hits:
         return True
     return (
