@@ -406,6 +406,11 @@ class WorldTrackerConfig:
     # from this many matches, in the frames it is matched; through missed frames only once it
     # has min_hits (1 <= entry_min_hits <= min_hits; = min_hits: as any other track).
     entry_min_hits: int = 1
+    # A match whose every head read fits no upright head while its image crosses the camera's
+    # valid-depth border (the border cut the head the fit needs) counts toward an entered
+    # track's entry_min_hits, never toward min_hits; false: it counts toward neither, as a
+    # crown read off something that is no head.
+    entry_border_cut: bool = False
 
 
 @dc.dataclass

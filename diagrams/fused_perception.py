@@ -29,6 +29,7 @@ from barrierless.diagrams.station import POSITION_MEASURED, camera_port_name
 from barrierless.models import resolve_weights_path
 from barrierless.scenario import Scenario, camera_rate, protective_radius, scene_cameras
 from barrierless.systems.combined_head_detector import CombinedHeadDetector
+from barrierless.systems.covered_area import CameraFootprint, CellGeometry
 from barrierless.systems.fused_surrogate import SurrogateHeads
 from barrierless.systems.geometric_head_detector import GeometricHeadDetector
 from barrierless.systems.head_locator import HeadLocator
@@ -38,7 +39,7 @@ from barrierless.systems.perception_surrogate import SurrogateStatistics
 from barrierless.systems.pinhole import camera_intrinsics
 from barrierless.systems.robot_self_filter import RobotSelfFilter
 from barrierless.systems.tracker import continuation_thresholds
-from barrierless.systems.world_tracker import CameraFootprint, CellGeometry, WorldTracker
+from barrierless.systems.world_tracker import WorldTracker
 
 if TYPE_CHECKING:  # the controller's robot model; imported for the annotation only
     from barrierless.diagrams.safety_controller import RobotModel

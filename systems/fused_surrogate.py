@@ -38,7 +38,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context
 
+from barrierless.systems.covered_area import CameraFootprint
 from barrierless.systems.frame_rng import FrameGenerators
+from barrierless.systems.head_fusion import HEAD_COLUMNS
 from barrierless.systems.operators import STATE_SIZE
 from barrierless.systems.perception_surrogate import (
     PersonOffsets,
@@ -47,7 +49,6 @@ from barrierless.systems.perception_surrogate import (
     head_visibility_of,
 )
 from barrierless.systems.pinhole import camera_from_world, check_intrinsics
-from barrierless.systems.world_tracker import HEAD_COLUMNS, CameraFootprint
 
 # A frame-set's index from the time it is read (between its capture and the next one).
 _FRAME_EPS = 1e-9

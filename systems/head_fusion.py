@@ -30,6 +30,7 @@ class Measurement(NamedTuple):
         cameras: the cameras that saw it (a sorted tuple).
         rows: its rows in the heads array, sorted.
         score: the best detector score of its heads.
+        read: the rows whose depth gave its crown (of the heads that place it), sorted.
     """
 
     x: float
@@ -40,6 +41,7 @@ class Measurement(NamedTuple):
     cameras: tuple[int, ...]
     rows: tuple[int, ...]
     score: float = 1.0
+    read: tuple[int, ...] = ()
 
     @property
     def xy(self) -> np.ndarray:
@@ -124,6 +126,7 @@ def fuse_heads(
                 cameras=tuple(sorted({int(rows[j][4]) for j in members})),
                 rows=tuple(members),
                 score=max(rows[j][7] for j in members),
+                read=tuple(read),
             )
         )
     return measurements

@@ -40,6 +40,9 @@ class WorldTrack(NamedTuple):
         dormant: it was lost outside the protective area more than ``max_age`` frames ago:
             kept, not reported, so that the person seen again where he was lost is this track
             again (the world tracker's lost-track rule).
+        border_hits: matches whose every head read fitted no head shape while the head's image
+            crossed its camera's valid-depth border (counted with ``entry_border_cut`` only;
+            the world tracker's ``is_confirmed``).
     """
 
     id: int
@@ -53,6 +56,7 @@ class WorldTrack(NamedTuple):
     head_hits: int = 1
     entered: bool = True
     dormant: bool = False
+    border_hits: int = 0
 
     @property
     def mean(self) -> np.ndarray:

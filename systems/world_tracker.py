@@ -48,7 +48,8 @@ Per frame-set (one instant, every camera):
 
 Reported (``min_hits`` matches that were not on something the depth says is no head; one that
 started at the edge of the covered area, where a person walks in, from ``entry_min_hits`` of
-them in the frames it is matched: :func:`is_confirmed`), each track keeps its
+them in the frames it is matched, where ``entry_border_cut`` lets a head whose fit the image
+border refused count too: :func:`is_confirmed`), each track keeps its
 ``operator_states`` slot while it is reported
 (:func:`barrierless.systems.position_estimator.assign_slots`). The head-shape condition keeps
 a detector's false positive off a carried box from becoming a person: the box's top gives a
@@ -64,12 +65,12 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, Context, State
 from scipy.optimize import linear_sum_assignment
 
 from barrierless.scenario import WorldTrackerConfig
 from barrierless.systems import world_filter
+from barrierless.systems.covered_area import CellGeometry, at_edge, cut_by_border
 from barrierless.systems.head_fusion import HEAD_COLUMNS, as_heads, fuse_heads
 from barrierless.systems.leaf_system import WitnessFreeLeafSystem
 from barrierless.systems.operators import STATE_SIZE
@@ -78,44 +79,6 @@ from barrierless.systems.world_filter import WorldTrack
 
 # Columns of the reported world tracks array (N, 8).
 WORLD_TRACK_COLUMNS = ("track_id", "x", "y", "height", "predicted", "held", "vx", "vy")
-# Directions of the samples around a measurement that the edge test checks.
-_EDGE_DIRECTIONS = np.array(
-    [[np.cos(a), np.sin(a)] for a in np.linspace(0.0, 2 * np.pi, 8, endpoint=False)]
-)
-
-
-@dataclasses.dataclass(frozen=True)
-class CameraFootprint:
-    """Where one camera gives depth: what the edge test needs.
-
-    Attributes:
-        K: (3, 3) intrinsics.
-        X_WC: the depth frame's pose in the world.
-        width, height: image size, px.
-        border_px: [left, right, top, bottom] band without depth, px.
-    """
-
-    K: np.ndarray
-    X_WC: RigidTransform
-    width: int
-    height: int
-    border_px: tuple[int, int, int, int]
-
-    def sees(self, p_W: np.ndarray) -> np.ndarray:
-        """(N,) whether each world point (N, 3) projects inside the valid depth area."""
-        p_C = self.X_WC.inverse().multiply(np.asarray(p_W, dtype=float).reshape(-1, 3).T)
-        z = p_C[2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = self.K[0, 0] * p_C[0] / z + self.K[0, 2]
-            v = self.K[1, 1] * p_C[1] / z + self.K[1, 2]
-        left, right, top, bottom = self.border_px
-        return (
-            (z > 0)
-            & (u >= left)
-            & (u <= self.width - 1 - right)
-            & (v >= top)
-            & (v <= self.height - 1 - bottom)
-        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,25 +106,6 @@ class WorldTrackerState:
         return self
 
 
-@dataclasses.dataclass(frozen=True)
-class CellGeometry:
-    """What the world tracker knows of the cell.
-
-    Attributes:
-        p_WBase_xy: the robot base, m.
-        protective_radius: the protective area's radius around the base, m.
-        human_speed: v_h, m/s (how far a lost person may have walked).
-        head_radius: the head sphere radius, m (a crown height -> the head centre).
-        footprints: the cameras' footprints (the edge test).
-    """
-
-    p_WBase_xy: np.ndarray
-    protective_radius: float
-    human_speed: float
-    head_radius: float
-    footprints: tuple[CameraFootprint, ...]
-
-
 def validate_world_tracker_config(config: WorldTrackerConfig) -> None:
     """Raises ValueError, quoting the value, for a setting out of range."""
     for name in ("merge_radius", "gating", "measurement_sigma", "acceleration_sigma"):
@@ -181,21 +125,6 @@ def validate_world_tracker_config(config: WorldTrackerConfig) -> None:
             f"entry_min_hits={config.entry_min_hits!r} must be >= 1 and <= min_hits"
             f" ({config.min_hits!r})"
         )
-
-
-def at_edge(xy: np.ndarray, height: float, cell: CellGeometry, margin: float) -> bool:
-    """Whether a head at ``xy`` lies within ``margin`` of a point no camera sees (or outside the
-    protective area): where a new person may come in."""
-    xy = np.asarray(xy, dtype=float)
-    if np.linalg.norm(xy - cell.p_WBase_xy) > cell.protective_radius:
-        return True
-    z = (NOMINAL_HEIGHT if not np.isfinite(height) else height) - cell.head_radius
-    samples = np.vstack([xy, xy + margin * _EDGE_DIRECTIONS])
-    points = np.column_stack([samples, np.full(len(samples), z)])
-    seen = np.zeros(len(points), bool)
-    for footprint in cell.footprints:
-        seen |= footprint.sees(points)
-    return not bool(seen.all())
 
 
 def _reported(track: WorldTrack, bx: float, by: float) -> tuple[float, float]:
@@ -294,6 +223,14 @@ def world_step(
             gating,
         )
 
+    # A measurement whose fits were refused only where the image border cut the head
+    # (entry_border_cut): it counts toward an entered track's first report, not min_hits.
+    rows = as_heads(heads) if config.entry_border_cut else None
+    border = [
+        rows is not None and m.not_head_shaped and cut_by_border(rows[list(m.read)], cell)
+        for m in measurements
+    ]
+
     r = config.measurement_sigma**2
     matched_measurements = set()
     for i, k in matches:
@@ -316,6 +253,7 @@ def world_step(
             seen=(m.x, m.y),
             cameras=m.cameras,
             head_hits=track.head_hits + (0 if m.not_head_shaped else 1),
+            border_hits=track.border_hits + (1 if border[k] else 0),
             dormant=False,
         )
         matched_measurements.add(k)
@@ -335,6 +273,7 @@ def world_step(
                 cameras=m.cameras,
                 head_hits=0 if m.not_head_shaped else 1,
                 entered=edge(k),
+                border_hits=1 if border[k] else 0,
             )
         )
         next_id += 1
@@ -412,11 +351,15 @@ def is_confirmed(track: WorldTrack, config: WorldTrackerConfig) -> bool:
     edge of the covered area (a person walking in, seen first at an image border) is reported
     from its ``entry_min_hits``-th such match in the frames it is matched, through missed
     frames only once it has ``min_hits`` (judged on fresh seeds: README, "A person walking in
-    is reported at his first fitted head")."""
+    is reported at his first fitted head"); with ``entry_border_cut``, a match whose fits the
+    image border refused (``border_hits``) counts toward that first report, never toward
+    ``min_hits``."""
     if track.head_hits >= config.min_hits:
         return True
     return (
-        track.entered and track.time_since_update == 0 and track.head_hits >= config.entry_min_hits
+        track.entered
+        and track.time_since_update == 0
+        and track.head_hits + track.border_hits >= config.entry_min_hits
     )
 
 

@@ -158,7 +158,7 @@ def test_heads_on_floats_are_the_per_camera_numpy_computations():
     same values to rounding (the two sum in other orders; up to 1e-12 m, 1e-9 px)."""
     from pydrake.math import RigidTransform, RollPitchYaw
 
-    from barrierless.systems.world_tracker import CameraFootprint
+    from barrierless.systems.covered_area import CameraFootprint
 
     rng = np.random.default_rng(11)
     K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])

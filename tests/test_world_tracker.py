@@ -8,12 +8,10 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from barrierless.scenario import WorldTrackerConfig
+from barrierless.systems.covered_area import CameraFootprint, CellGeometry, at_edge
 from barrierless.systems.world_tracker import (
     HEAD_COLUMNS,
-    CameraFootprint,
-    CellGeometry,
     WorldTrackerState,
-    at_edge,
     fuse_heads,
     holds,
     reported_world_tracks,
@@ -224,6 +222,7 @@ def test_a_group_is_placed_at_its_head_shaped_heads():
     )
     np.testing.assert_allclose(m.xy, [-0.40, 0.90])
     assert m.height == pytest.approx((1.75 + 1.56) / 2) and not m.not_head_shaped
+    assert m.read == (0, 1)  # both crowns were read
 
 
 def test_a_followed_person_keeps_his_measurement_against_a_duplicate_started_beside_him():

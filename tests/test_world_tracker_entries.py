@@ -1,12 +1,13 @@
 """The world tracker at the edge of the covered area, on hand-built heads: a person walking in is
-reported from his first fitted head (``entry_min_hits``), anyone else after ``min_hits``."""
+reported from his first fitted head (``entry_min_hits``; with ``entry_border_cut`` also from a
+head whose fit the image border refused), anyone else after ``min_hits``."""
 
 import dataclasses
 
 import numpy as np
-from test_world_tracker import CELL, CONFIG, _head, _run  # two cameras straight down
+from test_world_tracker import CELL, CONFIG, K, _head, _run  # two cameras straight down
 
-from barrierless.systems.world_tracker import at_edge
+from barrierless.systems.covered_area import at_edge, cut_by_border
 
 BEFORE = dataclasses.replace(CONFIG, entry_min_hits=CONFIG.min_hits)  # the rule before
 ENTRY = dataclasses.replace(CONFIG, entry_min_hits=1)
@@ -45,3 +46,64 @@ def test_a_refused_fit_is_no_head_hit_at_the_edge_either():
     # An entry whose first head the depth called a box waits for a fitted one.
     box_first = [[_head(*EDGE, 0, head_shaped=False)], [_head(*EDGE, 0)], [_head(*EDGE, 0)]]
     assert _counts(box_first, ENTRY) == [0, 1, 1]
+
+
+BORDER = dataclasses.replace(ENTRY, entry_border_cut=True)
+
+
+def _seen_head(x, y, camera, head_shaped=True, height=1.75):
+    # A head at its image point in ``camera`` (the rows above put every head at the centre).
+    centre = CELL.footprints[camera].X_WC.inverse().multiply(np.array([x, y, height - 0.11]))
+    u, v = (K[:2, :2] @ (centre[:2] / centre[2]) + K[:2, 2]).tolist()
+    return [x, y, height, 1.0, camera, u, v, 0.9, float(head_shaped)]
+
+
+def test_cut_by_border_asks_whether_the_heads_image_crosses_the_band_without_depth():
+    # At x = 1.0 the head's image (radius 32 px) reaches past column 631 of camera 0.
+    assert cut_by_border(np.array([_seen_head(*EDGE, 0)]), CELL)
+    assert not cut_by_border(np.array([_seen_head(*INSIDE, 0)]), CELL)
+    # Every head of a measurement must be cut: one camera's whole view says what the head is.
+    both = np.array([_seen_head(*EDGE, 0), _seen_head(*INSIDE, 0)])
+    assert not cut_by_border(both, CELL)
+    assert not cut_by_border(np.zeros((0, 9)), CELL)
+
+
+def test_with_entry_border_cut_a_fit_the_border_refused_reports_an_entry_in_its_frames_only():
+    box_first = [[_seen_head(*EDGE, 0, head_shaped=False)], [_head(*EDGE, 0)], [_head(*EDGE, 0)]]
+    assert _counts(box_first, ENTRY) == [0, 1, 1]
+    assert _counts(box_first, BORDER) == [1, 1, 1]
+    # Refused border reads alone: reported while matched, never min_hits (never coasted).
+    refused = [[_seen_head(*EDGE, 0, head_shaped=False)]] * 4 + [[]] * 2
+    assert _counts(refused, BORDER) == [1, 1, 1, 1, 0, 0]
+    state, _ = _run(refused[:4], config=BORDER)
+    (track,) = state.tracks
+    assert (track.head_hits, track.border_hits) == (0, 4)
+
+
+def test_a_refused_fit_away_from_the_border_or_inside_the_covered_area_counts_for_nothing():
+    # A refused fit on a head the border does not cut: what a carried box gives.
+    box = [[_seen_head(0.95, -0.6, 0, head_shaped=False)]] * 3
+    assert not cut_by_border(np.array(box[0]), CELL)
+    assert at_edge(np.array([0.95, -0.6]), 1.75, CELL, CONFIG.entry_margin)
+    assert _counts(box, BORDER) == [0, 0, 0]
+    # Camera 0's border cuts a head at y = 0.15, which camera 1 sees whole: not an entry.
+    cut_inside = [[_seen_head(0.3, 0.15, 0, head_shaped=False)]] * 3
+    assert cut_by_border(np.array(cut_inside[0]), CELL)
+    assert not at_edge(np.array([0.3, 0.15]), 1.75, CELL, CONFIG.entry_margin)
+    assert _counts(cut_inside, BORDER) == [0, 0, 0]
+
+
+def test_entry_border_cut_decides_only_what_is_reported():
+    """The same tracks (ids, hits, misses, head hits) with the rule and without: a walk-in
+    whose first reads the border cut, a second person inside, misses between."""
+    frames = (
+        [[_seen_head(*EDGE, 0, head_shaped=False), _head(*INSIDE, 1)]] * 2
+        + [[_head(0.97, -0.6, 0)], []]
+        + [[_head(0.9, -0.6, 0), _seen_head(0.3, 0.15, 0, head_shaped=False)]] * 3
+    )
+    tracks = []
+    for config in (ENTRY, BORDER):
+        state, _ = _run(frames, config=config)
+        tracks.append([(t.id, t.hits, t.time_since_update, t.head_hits) for t in state.tracks])
+    assert tracks[0] == tracks[1]
+    assert state.tracks[0].border_hits == 2

@@ -19,7 +19,7 @@ from filterpy.kalman import update as kf_update
 from pydrake.math import RigidTransform
 
 from barrierless.scenario import WorldTrackerConfig
-from barrierless.systems import world_filter, world_tracker
+from barrierless.systems import covered_area, world_filter, world_tracker
 from barrierless.systems.tracker import motion_model
 
 DATA = np.load(pathlib.Path(__file__).parent / "data" / "world_steps.npz")
@@ -31,7 +31,7 @@ def _unpack(key: str, n: int) -> list[np.ndarray]:
     return np.split(rows, np.cumsum(counts)[:-1])
 
 
-def _setup(n: int) -> tuple[WorldTrackerConfig, world_tracker.CellGeometry]:
+def _setup(n: int) -> tuple[WorldTrackerConfig, covered_area.CellGeometry]:
     # Settings added since the recording (at the end) keep their defaults; continue_score acts
     # only with a start score, which these steps (the surrogate chain's) do not pass.
     values = DATA[f"s{n}_config"].tolist()
@@ -39,11 +39,11 @@ def _setup(n: int) -> tuple[WorldTrackerConfig, world_tracker.CellGeometry]:
     config = WorldTrackerConfig(
         **{f.name: type(f.default)(v) for f, v in zip(fields, values, strict=True)}
     )
-    # The steps were recorded before the entry rule: a track that walked in waited for min_hits.
-    config = dataclasses.replace(config, entry_min_hits=config.min_hits)
+    # The steps were recorded before the entry rules: a track that walked in waited for min_hits.
+    config = dataclasses.replace(config, entry_min_hits=config.min_hits, entry_border_cut=False)
     bx, by, radius, speed, head_radius = DATA[f"s{n}_cell"].tolist()
     footprints = tuple(
-        world_tracker.CameraFootprint(
+        covered_area.CameraFootprint(
             K=row[:9].reshape(3, 3),
             X_WC=RigidTransform(row[9:25].reshape(4, 4)),
             width=int(row[25]),
@@ -52,7 +52,7 @@ def _setup(n: int) -> tuple[WorldTrackerConfig, world_tracker.CellGeometry]:
         )
         for row in DATA[f"s{n}_footprints"]
     )
-    cell = world_tracker.CellGeometry(
+    cell = covered_area.CellGeometry(
         p_WBase_xy=np.array([bx, by]),
         protective_radius=radius,
         human_speed=speed,

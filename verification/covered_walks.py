@@ -21,7 +21,7 @@ from barrierless.scenario import (
     scene_cameras,
 )
 from barrierless.scenario_checks import read_floor_bounds
-from barrierless.systems.world_tracker import CellGeometry
+from barrierless.systems.covered_area import CellGeometry
 from barrierless.verification.evaluation_scenarios import (
     HEAD_RADIUS_RANGE_M,
     MIN_OPERATOR_GAP_M,

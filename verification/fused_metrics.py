@@ -30,10 +30,10 @@ import dataclasses
 
 import numpy as np
 
+from barrierless.systems.covered_area import CellGeometry
 from barrierless.systems.world_tracker import (
     HEAD_COLUMNS,
     WORLD_TRACK_COLUMNS,
-    CellGeometry,
     WorldTrackerState,
     reported_world_tracks,
     world_step,
@@ -153,9 +153,9 @@ def camera_tracks(
     out = []
     for frame in frames:
         heads = np.asarray(frame.heads).reshape(-1, len(HEAD_COLUMNS))
-        state = world_step(
-            state, heads[heads[:, 4] == camera], period, no_holding, alone, start_score
-        )
+        own = heads[heads[:, 4] == camera]
+        own[:, 4] = 0  # the one footprint of ``alone``
+        state = world_step(state, own, period, no_holding, alone, start_score)
         out.append(reported_world_tracks(state, no_holding, alone))
     return out
 

@@ -32,7 +32,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from barrierless.scenario import WorldTrackerConfig
 from barrierless.scenario_loading import load_scenario
-from barrierless.systems import world_tracker
+from barrierless.systems import covered_area, world_tracker
 from barrierless.verification import engine
 
 DT = 1.0 / 30
@@ -42,9 +42,9 @@ SYNTHETIC_SEQUENCES = 4
 STEPS = 300
 
 
-def _two_camera_cell() -> world_tracker.CellGeometry:
+def _two_camera_cell() -> covered_area.CellGeometry:
     footprints = tuple(
-        world_tracker.CameraFootprint(
+        covered_area.CameraFootprint(
             K=K,
             X_WC=RigidTransform(RollPitchYaw(np.pi, 0, 0), [0.0, y, 3.45]),
             width=640,
@@ -53,7 +53,7 @@ def _two_camera_cell() -> world_tracker.CellGeometry:
         )
         for y in (-0.6, 0.6)
     )
-    return world_tracker.CellGeometry(
+    return covered_area.CellGeometry(
         p_WBase_xy=np.zeros(2),
         protective_radius=1.55,
         human_speed=1.6,
