@@ -411,6 +411,11 @@ class WorldTrackerConfig:
     # track's entry_min_hits, never toward min_hits; false: it counts toward neither, as a
     # crown read off something that is no head.
     entry_border_cut: bool = False
+    # Association: true: the followed (reported, not held) tracks take their measurements
+    # first, by least total distance, a track left unmatched costing as a pair at `gating`
+    # (DeepSORT's min-cost matching), then held and new tracks what is left; false: as many
+    # matches as possible first over all tracks, least distance second.
+    followed_nearest: bool = False
 
 
 @dc.dataclass

@@ -193,6 +193,7 @@ def world_step(
     # and never starts a track.
     full = [k for k, m in enumerate(measurements) if m.score >= start_score]
     candidates = []  # (track, measurement, cost) within the gates
+    followed = set()  # the reported tracks not held
     for i, track in enumerate(tracks):
         # time_since_update counts this frame: a track matched last frame has 1.
         held = track.time_since_update - 1 > config.max_age
@@ -201,6 +202,8 @@ def world_step(
             # A track not yet reported comes last: a person already followed keeps his
             # measurement against a duplicate started beside him.
             extra = 0.0 if is_confirmed(track, config) else 2 * gating
+            if extra == 0.0:
+                followed.add(i)
             for k in full:
                 d = math.hypot(px - measurements[k].x, py - measurements[k].y)
                 if d <= gating:
@@ -214,7 +217,17 @@ def world_step(
             if d <= gating or (d <= reach and not edge(k) and not track.dormant):
                 # Behind every track that is still followed: reviving comes second.
                 candidates.append((i, k, d + gating))
-    matches = _assign(candidates, len(tracks), len(measurements), gating)
+    if config.followed_nearest:
+        # The followed tracks first, by least total distance (a track left unmatched before two
+        # pairs at long range), then the held and new ones with what is left.
+        matches = _nearest(
+            [c for c in candidates if c[0] in followed], len(tracks), len(measurements), gating
+        )
+        taken = {i for i, _ in matches} | followed, {k for _, k in matches}
+        rest = [c for c in candidates if c[0] not in taken[0] and c[1] not in taken[1]]
+        matches += _assign(rest, len(tracks), len(measurements), gating)
+    else:
+        matches = _assign(candidates, len(tracks), len(measurements), gating)
     if len(full) < len(measurements):
         matches += _assign(
             _continuations(tracks, measurements, full, matches, config),
@@ -341,6 +354,25 @@ def _assign(
         cost[i, k] = c
     rows, cols = linear_sum_assignment(cost)
     return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < big]
+
+
+def _nearest(
+    candidates: list[tuple[int, int, float]], n_tracks: int, n_measurements: int, gating: float
+) -> list[tuple[int, int]]:
+    """The (track, measurement) pairs of least total cost, a pair outside the gates costing just
+    over ``gating`` and dropped (DeepSORT's min-cost matching, Wojke et al. 2017): where two
+    tracks compete for one measurement, one exact pair beats two at long range. Costs must not
+    exceed ``gating``."""
+    tracks_used = {i for i, _, _ in candidates}
+    measurements_used = {k for _, k, _ in candidates}
+    if len(tracks_used) == len(candidates) == len(measurements_used):
+        return sorted((i, k) for i, k, _ in candidates)
+    outside = gating + 1e-5
+    cost = np.full((n_tracks, n_measurements), outside)
+    for i, k, c in candidates:
+        cost[i, k] = c
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < outside]
 
 
 def is_confirmed(track: WorldTrack, config: WorldTrackerConfig) -> bool:
