@@ -20,7 +20,9 @@ def _person_and_thing():
     reach only the person's measurement, the person's track both."""
     steady = [[_head(0.5, 0.0, 0)]] * 5
     thing = [[_head(0.5, 0.0, 0), _row(0.5, 0.22, 1, 0.6)]] * 3
-    merged = [[_row(0.5, 0.0, 0, 0.9), _row(0.65, -0.1, 0, 0.6, False), _row(0.5, 0.17, 1, 0.55, False)]]
+    merged = [
+        [_row(0.5, 0.0, 0, 0.9), _row(0.65, -0.1, 0, 0.6, False), _row(0.5, 0.17, 1, 0.55, False)]
+    ]
     return steady + thing + merged + [[_head(0.5, 0.0, 0)]] * 2
 
 
