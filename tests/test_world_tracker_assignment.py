@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 from test_world_tracker import CONFIG, _head, _run  # two cameras straight down
 
+MOST = dataclasses.replace(CONFIG, followed_nearest=False)  # as many matches as possible first
 NEAREST = dataclasses.replace(CONFIG, followed_nearest=True)
 
 
@@ -32,7 +33,7 @@ def _person_track(history):
 
 
 def test_as_many_matches_as_possible_first_gives_the_person_to_the_track_beside_him():
-    _, history = _run(_person_and_thing(), config=CONFIG)
+    _, history = _run(_person_and_thing(), config=MOST)
     assert len(history[7]) == 2  # the thing's track is reported
     assert _person_track(history)[-3:] == [1, 1, 1]  # an identity switch
 
@@ -46,10 +47,10 @@ def test_followed_tracks_nearest_first_keep_the_person_on_his_track():
 
 def test_followed_nearest_changes_nothing_where_tracks_do_not_compete():
     frames = [[_head(0.5 + 0.02 * n, 0.0, 0), _head(-0.5, 0.4, 1)] for n in range(12)]
-    for config in (CONFIG, NEAREST):
+    for config in (MOST, NEAREST):
         _, history = _run(frames, config=config)
         np.testing.assert_array_equal(history[-1][:, 0], [0, 1])
-    a = _run(frames, config=CONFIG)[1]
+    a = _run(frames, config=MOST)[1]
     b = _run(frames, config=NEAREST)[1]
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)

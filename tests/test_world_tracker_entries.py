@@ -9,8 +9,8 @@ from test_world_tracker import CELL, CONFIG, K, _head, _run  # two cameras strai
 
 from barrierless.systems.covered_area import at_edge, cut_by_border
 
-BEFORE = dataclasses.replace(CONFIG, entry_min_hits=CONFIG.min_hits)  # the rule before
-ENTRY = dataclasses.replace(CONFIG, entry_min_hits=1)
+BEFORE = dataclasses.replace(CONFIG, entry_min_hits=CONFIG.min_hits, entry_border_cut=False)
+ENTRY = dataclasses.replace(CONFIG, entry_min_hits=1, entry_border_cut=False)
 # Camera 0 sees x in [-1.03, 1.03] at 1.75 m: a head at x = 1.0 lies at the edge of the
 # covered area, one at x = 0.3 inside it.
 EDGE, INSIDE = (1.0, -0.6), (0.3, -0.6)

@@ -39,8 +39,11 @@ def _setup(n: int) -> tuple[WorldTrackerConfig, covered_area.CellGeometry]:
     config = WorldTrackerConfig(
         **{f.name: type(f.default)(v) for f, v in zip(fields, values, strict=True)}
     )
-    # The steps were recorded before the entry rules: a track that walked in waited for min_hits.
-    config = dataclasses.replace(config, entry_min_hits=config.min_hits, entry_border_cut=False)
+    # The steps were recorded before the entry rules (a track that walked in waited for
+    # min_hits) and with as many matches as possible first.
+    config = dataclasses.replace(
+        config, entry_min_hits=config.min_hits, entry_border_cut=False, followed_nearest=False
+    )
     bx, by, radius, speed, head_radius = DATA[f"s{n}_cell"].tolist()
     footprints = tuple(
         covered_area.CameraFootprint(
