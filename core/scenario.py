@@ -408,14 +408,14 @@ class WorldTrackerConfig:
     entry_min_hits: int = 1
     # A match whose every head read fits no upright head while its image crosses the camera's
     # valid-depth border (the border cut the head the fit needs) counts toward an entered
-    # track's entry_min_hits, never toward min_hits; false: it counts toward neither, as a
-    # crown read off something that is no head.
-    entry_border_cut: bool = False
+    # track's entry_min_hits, never toward min_hits; false (the rule before): it counts toward
+    # neither, as a crown read off something that is no head.
+    entry_border_cut: bool = True
     # Association: true: the followed (reported, not held) tracks take their measurements
     # first, by least total distance, a track left unmatched costing as a pair at `gating`
-    # (DeepSORT's min-cost matching), then held and new tracks what is left; false: as many
-    # matches as possible first over all tracks, least distance second.
-    followed_nearest: bool = False
+    # (DeepSORT's min-cost matching), then held and new tracks what is left; false (the rule
+    # before): as many matches as possible first over all tracks, least distance second.
+    followed_nearest: bool = True
 
 
 @dc.dataclass

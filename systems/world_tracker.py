@@ -25,7 +25,10 @@ Per frame-set (one instant, every camera):
    measurement at the edge of the covered area revives it only within ``gating``. Where tracks
    outnumber the measurements they could take, followed reported tracks come first, held ones
    second and tracks not reported yet last (as DeepSORT's matching cascade puts confirmed
-   tracks first). With low-score continuation (``start_score``, the detector's
+   tracks first). With ``followed_nearest`` the followed tracks are matched first on their own,
+   by least total distance (DeepSORT's min-cost matching: a pair outside the gates costs just
+   over ``gating``, so one exact pair beats two at long range), and the others then take what
+   is left; without it, one assignment makes as many matches as it can first. With low-score continuation (``start_score``, the detector's
    ``score_threshold``, with the detector run down to the config's ``continue_score``), only
    measurements scoring at least ``start_score`` take part; a head under it counts only where
    its depth fitted an upright head (the others are dropped before fusing: a carried object's
