@@ -65,9 +65,13 @@ def _setup(n: int) -> tuple[WorldTrackerConfig, covered_area.CellGeometry]:
     return config, cell
 
 
+@pytest.mark.parametrize("nearest", [False, True], ids=["most_matches", "followed_nearest"])
 @pytest.mark.parametrize("n", range(len(DATA["names"])), ids=DATA["names"].tolist())
-def test_world_steps_are_the_recorded_ones(n):
+def test_world_steps_are_the_recorded_ones(n, nearest):
+    """Recorded with as many matches as possible first; the followed tracks matched nearest
+    first give the same steps on these sequences."""
     config, cell = _setup(n)
+    config = dataclasses.replace(config, followed_nearest=nearest)
     state = world_tracker.WorldTrackerState(slot_ids=DATA[f"s{n}_initial_slots"].astype(np.int64))
     heads, tracks, internals = (_unpack(k, n) for k in ("heads", "tracks", "internals"))
     slots = DATA[f"s{n}_slots"]
