@@ -28,9 +28,10 @@ Per frame-set (one instant, every camera):
    tracks first). With ``followed_nearest`` the followed tracks are matched first on their own,
    by least total distance (DeepSORT's min-cost matching: a pair outside the gates costs just
    over ``gating``, so one exact pair beats two at long range), and the others then take what
-   is left; without it, one assignment makes as many matches as it can first. With low-score continuation (``start_score``, the detector's
-   ``score_threshold``, with the detector run down to the config's ``continue_score``), only
-   measurements scoring at least ``start_score`` take part; a head under it counts only where
+   is left; without it, one assignment makes as many matches as it can first. With low-score
+   continuation (``start_score``, the detector's ``score_threshold``, with the detector run
+   down to the config's ``continue_score``), only measurements scoring at least
+   ``start_score`` take part; a head under it counts only where
    its depth fitted an upright head (the others are dropped before fusing: a carried object's
    false track is not fed by the detector's doubts), and the measurements of such heads only
    are then matched, as in ByteTrack (Zhang et al. 2022) and the one-camera SORT tracker, to
@@ -226,8 +227,8 @@ def world_step(
         matches = _nearest(
             [c for c in candidates if c[0] in followed], len(tracks), len(measurements), gating
         )
-        taken = {i for i, _ in matches} | followed, {k for _, k in matches}
-        rest = [c for c in candidates if c[0] not in taken[0] and c[1] not in taken[1]]
+        taken = {k for _, k in matches}
+        rest = [c for c in candidates if c[0] not in followed and c[1] not in taken]
         matches += _assign(rest, len(tracks), len(measurements), gating)
     else:
         matches = _assign(candidates, len(tracks), len(measurements), gating)
