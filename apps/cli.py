@@ -44,14 +44,18 @@ ones live in models/scenarios/ and can be named without their path.
 """
 
 
+def _shipped_scenarios() -> list[str]:
+    """The names of the scenarios in models/scenarios/, sorted."""
+    return sorted(path.stem for path in (MODELS_DIR / "scenarios").glob("*.yaml"))
+
+
 def _add_scenario_args(parser: argparse.ArgumentParser, *, default: str | None) -> None:
     parser.add_argument(
         "--scenario",
         default=default,
         metavar="NAME_OR_FILE",
-        help="a shipped scenario name (one_operator, two_operators, worst_case_approach, "
-        "covered_cell, fenced_cell, one_camera, six_camera_cell) or a YAML file (default: "
-        f"{default or 'the built-in defaults: the default cell, five ceiling cameras'}); "
+        help=f"a shipped scenario name ({', '.join(_shipped_scenarios())}) or a YAML file "
+        f"(default: {default or 'the built-in defaults: the default cell, five ceiling cameras'}); "
         "one_camera is the paper's one-camera cell",
     )
     parser.add_argument(

@@ -583,3 +583,13 @@ def test_perceive_names_a_file_given_as_the_frames_and_joints_in_degrees(
     joints.write_text("file,q0,q1,q2,q3,q4,q5\nf000.png,180,-90,90,-90,-90,0\n")
     err = _error(capsys, [*argv, "--frames", str(frames), "--joints", str(joints)])
     assert "q0='180': is past one turn (6.28 rad, the arm's joint limit)" in err, err
+
+
+def test_the_scenario_help_names_every_shipped_scenario(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["simulate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    shipped = sorted(p.stem for p in (cli.MODELS_DIR / "scenarios").glob("*.yaml"))
+    assert "crouching_operator" in shipped
+    for name in shipped:
+        assert name in text, name
