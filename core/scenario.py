@@ -416,6 +416,10 @@ class WorldTrackerConfig:
     # (DeepSORT's min-cost matching), then held and new tracks what is left; false (the rule
     # before): as many matches as possible first over all tracks, least distance second.
     followed_nearest: bool = True
+    # Low-score continuation also continues a track that walked in and was reported at its
+    # match in the previous frame (entry_min_hits), not only tracks with min_hits; false: only
+    # those.
+    entry_continuation: bool = False
 
 
 @dc.dataclass

@@ -324,14 +324,14 @@ def _continuations(
     config: WorldTrackerConfig,
 ) -> list[tuple[int, int, float]]:
     """The second stage's (track, measurement, cost) pairs: the low-score measurements (those
-    not in ``full``) within ``gating`` of a reported track that the first stage left unmatched
-    (of its prediction; of where it was last seen, once held)."""
+    not in ``full``) within ``gating`` of a reported track (:func:`_continued`) that the first
+    stage left unmatched (of its prediction; of where it was last seen, once held)."""
     taken = {i for i, _ in matches}
     full_set = set(full)
     low = [k for k in range(len(measurements)) if k not in full_set]
     pairs = []
     for i, track in enumerate(tracks):
-        if i in taken or track.dormant or not is_confirmed(track, config):
+        if i in taken or track.dormant or not _continued(track, config):
             continue
         held = track.time_since_update - 1 > config.max_age
         px, py = track.seen if held else (track.x[0], track.x[1])
@@ -340,6 +340,20 @@ def _continuations(
             if d <= config.gating:
                 pairs.append((i, k, d))
     return pairs
+
+
+def _continued(track: WorldTrack, config: WorldTrackerConfig) -> bool:
+    """Whether low-score heads may continue a track (after its prediction, as in
+    :func:`world_step`): it is reported, or (``entry_continuation``) it walked in and was
+    reported at its match in the previous frame."""
+    if is_confirmed(track, config):
+        return True
+    return (
+        config.entry_continuation
+        and track.entered
+        and track.time_since_update == 1
+        and track.head_hits + track.border_hits >= config.entry_min_hits
+    )
 
 
 def _assign(

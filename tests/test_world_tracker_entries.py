@@ -5,9 +5,15 @@ head whose fit the image border refused), anyone else after ``min_hits``."""
 import dataclasses
 
 import numpy as np
-from test_world_tracker import CELL, CONFIG, K, _head, _run  # two cameras straight down
+from test_world_tracker import CELL, CONFIG, DT, K, _head, _run  # two cameras straight down
 
 from barrierless.systems.covered_area import at_edge, cut_by_border
+from barrierless.systems.world_tracker import (
+    HEAD_COLUMNS,
+    WorldTrackerState,
+    reported_world_tracks,
+    world_step,
+)
 
 BEFORE = dataclasses.replace(CONFIG, entry_min_hits=CONFIG.min_hits, entry_border_cut=False)
 ENTRY = dataclasses.replace(CONFIG, entry_min_hits=1, entry_border_cut=False)
@@ -107,3 +113,36 @@ def test_entry_border_cut_decides_only_what_is_reported():
         tracks.append([(t.id, t.hits, t.time_since_update, t.head_hits) for t in state.tracks])
     assert tracks[0] == tracks[1]
     assert state.tracks[0].border_hits == 2
+
+
+UNCONTINUED = dataclasses.replace(CONFIG, entry_continuation=False)
+CONTINUED = dataclasses.replace(CONFIG, entry_continuation=True)
+
+
+def _scored(frames, config, start_score=0.5):
+    """Reported track counts per frame, with low-score continuation (heads under
+    ``start_score`` that fitted a head only continue tracks)."""
+    state = WorldTrackerState(slot_ids=np.full(4, -1, np.int64))
+    counts = []
+    for heads in frames:
+        heads = np.array(heads, dtype=float).reshape(-1, len(HEAD_COLUMNS))
+        state = world_step(state, heads, DT, config, CELL, start_score)
+        counts.append(len(reported_world_tracks(state, config, CELL)))
+    return counts
+
+
+def _low(x, y, camera, score=0.4):
+    return [x, y, 1.75, 1.0, camera, 320.0, 240.0, score, 1.0]
+
+
+def test_with_entry_continuation_a_low_fitted_head_continues_a_walk_in_reported_last_frame():
+    # A walk-in's first head is full (reported: entry_min_hits), his second scores 0.4.
+    frames = [[_head(*EDGE, 0)], [_low(*EDGE, 0)], [_head(*EDGE, 0)]]
+    assert _scored(frames, UNCONTINUED) == [1, 0, 1]
+    assert _scored(frames, CONTINUED) == [1, 1, 1]
+    # Missed a frame in between: no longer reported, not continued.
+    gap = [[_head(*EDGE, 0)], [], [_low(*EDGE, 0)], [_low(*EDGE, 0)]]
+    assert _scored(gap, CONTINUED) == [1, 0, 0, 0]
+    # Inside the covered area a track not yet reported is never continued.
+    inside = [[_head(*INSIDE, 0)]] + [[_low(*INSIDE, 0)]] * 3
+    assert _scored(inside, CONTINUED) == [0, 0, 0, 0]
