@@ -35,7 +35,8 @@ Per frame-set (one instant, every camera):
    its depth fitted an upright head (the others are dropped before fusing: a carried object's
    false track is not fed by the detector's doubts), and the measurements of such heads only
    are then matched, as in ByteTrack (Zhang et al. 2022) and the one-camera SORT tracker, to
-   the *reported* tracks still unmatched, within ``gating`` only, and never start a track
+   the *reported* tracks still unmatched (with ``entry_continuation``, also a walk-in's track
+   reported at its match the frame before), within ``gating`` only, and never start a track
    (judged on fresh seeds, README "Low-score continuation in the fused chain"). A person whom
    the detector scores a little under its threshold while he stands still (seen: 0.40-0.49 for
    a second, one oblique camera, the head where it was) stays followed instead of coasting.
