@@ -417,9 +417,9 @@ class WorldTrackerConfig:
     # before): as many matches as possible first over all tracks, least distance second.
     followed_nearest: bool = True
     # Low-score continuation also continues a track that walked in and was reported at its
-    # match in the previous frame (entry_min_hits), not only tracks with min_hits; false: only
-    # those.
-    entry_continuation: bool = False
+    # match in the previous frame (entry_min_hits), not only tracks with min_hits; false (the
+    # rule before): only those.
+    entry_continuation: bool = True
 
 
 @dc.dataclass
