@@ -222,32 +222,30 @@ def world_step(
             if d <= gating or (d <= reach and not edge(k) and not track.dormant):
                 # Behind every track that is still followed: reviving comes second.
                 candidates.append((i, k, d + gating))
+    # _assign's cost outside the gates: beyond every sum of costs (as many pairs as possible
+    # first), or just over the followed tracks' costs (<= gating: least total distance).
+    most, nearest = 1e6 * (1.0 + gating), gating + 1e-5
+    n = len(tracks), len(measurements)
     if config.followed_nearest:
         # The followed tracks first, by least total distance (a track left unmatched before two
         # pairs at long range), then the held and new ones with what is left.
-        matches = _nearest(
-            [c for c in candidates if c[0] in followed], len(tracks), len(measurements), gating
-        )
+        matches = _assign([c for c in candidates if c[0] in followed], *n, nearest)
         taken = {k for _, k in matches}
         rest = [c for c in candidates if c[0] not in followed and c[1] not in taken]
-        matches += _assign(rest, len(tracks), len(measurements), gating)
+        matches += _assign(rest, *n, most)
     else:
-        matches = _assign(candidates, len(tracks), len(measurements), gating)
+        matches = _assign(candidates, *n, most)
     if len(full) < len(measurements):
-        matches += _assign(
-            _continuations(tracks, measurements, full, matches, config),
-            len(tracks),
-            len(measurements),
-            gating,
-        )
+        matches += _assign(_continuations(tracks, measurements, full, matches, config), *n, most)
 
     # A measurement whose fits were refused only where the image border cut the head
     # (entry_border_cut): it counts toward an entered track's first report, not min_hits.
-    rows = as_heads(heads) if config.entry_border_cut else None
-    border = [
-        rows is not None and m.not_head_shaped and cut_by_border(rows[list(m.read)], cell)
-        for m in measurements
-    ]
+    border = [False] * len(measurements)
+    if config.entry_border_cut and any(m.not_head_shaped for m in measurements):
+        rows = as_heads(heads)
+        border = [
+            m.not_head_shaped and cut_by_border(rows[list(m.read)], cell) for m in measurements
+        ]
 
     r = config.measurement_sigma**2
     matched_measurements = set()
@@ -358,35 +356,19 @@ def _continued(track: WorldTrack, config: WorldTrackerConfig) -> bool:
 
 
 def _assign(
-    candidates: list[tuple[int, int, float]], n_tracks: int, n_measurements: int, gating: float
+    candidates: list[tuple[int, int, float]], n_tracks: int, n_measurements: int, outside: float
 ) -> list[tuple[int, int]]:
-    """The (track, measurement) pairs of the Hungarian assignment (scipy) over the gated pairs.
-    Where no two candidates share a track or a measurement, that is all of them (an assignment
-    of the most pairs); only where they compete is the solver asked."""
+    """The (track, measurement) pairs of the Hungarian assignment (scipy) over the gated pairs,
+    a pair outside the gates costing ``outside`` and dropped. With ``outside`` beyond every sum
+    of costs the assignment makes as many pairs as it can first; with it just over every
+    candidate's cost it is DeepSORT's min-cost matching (Wojke et al. 2017):
+    where two tracks compete for one measurement, one exact pair beats two at long range. Where
+    no two candidates share a track or a measurement, that is all of them; only where they
+    compete is the solver asked."""
     tracks_used = {i for i, _, _ in candidates}
     measurements_used = {k for _, k, _ in candidates}
     if len(tracks_used) == len(candidates) == len(measurements_used):
         return sorted((i, k) for i, k, _ in candidates)
-    big = 1e6 * (1.0 + gating)
-    cost = np.full((n_tracks, n_measurements), big)
-    for i, k, c in candidates:
-        cost[i, k] = c
-    rows, cols = linear_sum_assignment(cost)
-    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < big]
-
-
-def _nearest(
-    candidates: list[tuple[int, int, float]], n_tracks: int, n_measurements: int, gating: float
-) -> list[tuple[int, int]]:
-    """The (track, measurement) pairs of least total cost, a pair outside the gates costing just
-    over ``gating`` and dropped (DeepSORT's min-cost matching, Wojke et al. 2017): where two
-    tracks compete for one measurement, one exact pair beats two at long range. Costs must not
-    exceed ``gating``."""
-    tracks_used = {i for i, _, _ in candidates}
-    measurements_used = {k for _, k, _ in candidates}
-    if len(tracks_used) == len(candidates) == len(measurements_used):
-        return sorted((i, k) for i, k, _ in candidates)
-    outside = gating + 1e-5
     cost = np.full((n_tracks, n_measurements), outside)
     for i, k, c in candidates:
         cost[i, k] = c
